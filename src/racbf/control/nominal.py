@@ -1,0 +1,235 @@
+"""The ego's desired input u_des: a human-like driver plus 1 m/s² (paper Sec. V-C).
+
+The paper's ego follows k⁺_bits, the BITS traffic model (Xu et al. 2022) with 1 m/s² of extra
+acceleration, so that its desired input is irresponsible and must be filtered. BITS (its trained
+weights and code) is not public, so this module substitutes a classic human driver model:
+
+- lateral: pure pursuit on the ego's planned route, ω = v·κ with κ = 2 sin α / ℓ, look-ahead
+  ℓ = max(ℓ_min, t_ℓ·|v|);
+- longitudinal: the Intelligent Driver Model (Treiber et al. 2000),
+  a = a_max [1 − (v / v₀)^δ − (s* / s)²],  s* = s₀ + max(0, v T + v Δv / (2√(a_max b))),
+  whose leader is the nearest agent ahead inside the route's corridor; the desired speed v₀
+  is the route's speed limit, lowered ahead of curves (lateral acceleration and yaw-rate
+  limits, previewed with comfortable braking b);
+- the driver does not reverse, then the extra acceleration is added and u_des is clipped to
+  the input box.
+
+The driver does not yield to crossing or merging traffic before it enters its corridor, as a
+human who misjudges a gap: with the extra acceleration this is what makes the unfiltered ego
+collide.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from racbf.constraints import InputBounds
+
+if TYPE_CHECKING:
+    from racbf.sim.rollout import EgoObservation
+
+
+@dataclass(frozen=True)
+class Route:
+    """The ego's planned path.
+
+    Attributes:
+        points: ``[P, 2]`` polyline (x, y), m, P ≥ 2, consecutive points distinct.
+        speed_limits: ``[P]`` legal speed at each point, m/s.
+    """
+
+    points: np.ndarray
+    speed_limits: np.ndarray
+
+    def __post_init__(self) -> None:
+        if self.points.ndim != 2 or self.points.shape[1] != 2 or self.points.shape[0] < 2:
+            raise ValueError(f"route points have shape {self.points.shape}, expected [P>=2, 2]")
+        if self.speed_limits.shape != self.points.shape[:1]:
+            raise ValueError("route speed_limits must be [P]")
+
+    @cached_property
+    def arc_length(self) -> np.ndarray:
+        """``[P]`` cumulative length, m."""
+        seg = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
+        return np.concatenate([[0.0], np.cumsum(seg)])
+
+    @cached_property
+    def curvature(self) -> np.ndarray:
+        """``[P]`` |κ| smoothed over ~5 m (polyline joints would otherwise look like kinks)."""
+        d = np.gradient(self.points, axis=0)
+        heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+        s = self.arc_length
+        kappa = np.abs(np.gradient(heading) / np.maximum(np.gradient(s), 1e-6))
+        width = max(1, int(round(5.0 / max(float(np.median(np.diff(s))), 1e-3))))
+        kernel = np.ones(width) / width
+        return np.convolve(np.pad(kappa, (width // 2, width - 1 - width // 2), mode="edge"),
+                           kernel, mode="valid")
+
+    @property
+    def length(self) -> float:
+        return float(self.arc_length[-1])
+
+    def project(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Closest-point projection of ``xy [N, 2]`` onto the polyline.
+
+        Returns:
+            s ``[N]`` arc length, lateral ``[N]`` signed offset (left positive), heading ``[N]``
+            of the closest segment.
+        """
+        a, b = self.points[:-1], self.points[1:]
+        seg = b - a
+        seg_len_sq = np.maximum((seg**2).sum(-1), 1e-12)
+        rel = xy[:, None, :] - a[None]  # [N, P-1, 2]
+        t = np.clip((rel * seg).sum(-1) / seg_len_sq, 0.0, 1.0)
+        closest = a[None] + t[..., None] * seg[None]
+        dist_sq = ((xy[:, None, :] - closest) ** 2).sum(-1)
+        k = dist_sq.argmin(axis=1)
+        rows = np.arange(len(xy))
+        seg_k = seg[k]
+        rel_k = rel[rows, k]
+        cross = seg_k[:, 0] * rel_k[:, 1] - seg_k[:, 1] * rel_k[:, 0]
+        lateral = np.sign(cross) * np.sqrt(dist_sq[rows, k])
+        s = self.arc_length[k] + t[rows, k] * np.sqrt(seg_len_sq[k])
+        return s, lateral, np.arctan2(seg_k[:, 1], seg_k[:, 0])
+
+    def point_at(self, s: float) -> np.ndarray:
+        """``[2]`` point at arc length ``s`` (clamped to the route)."""
+        arc = self.arc_length
+        return np.array([np.interp(s, arc, self.points[:, 0]), np.interp(s, arc, self.points[:, 1])])
+
+
+@dataclass(frozen=True)
+class NominalConfig:
+    """Human-like driver parameters (IDM: Treiber et al. 2000; pure pursuit: Coulter 1992).
+
+    Attributes:
+        extra_accel: added to the driver's acceleration, m/s² (paper: k⁺_bits = k_bits + 1).
+        accel_max: IDM maximum acceleration a_max, m/s².
+        decel_comfort: IDM comfortable braking b, also used to preview curves, m/s².
+        time_headway: IDM desired time gap T, s.
+        min_gap: IDM jam distance s₀ (bumper to bumper), m.
+        delta: IDM free-road exponent δ.
+        lookahead_min: pure-pursuit minimum look-ahead ℓ_min, m.
+        lookahead_time: pure-pursuit look-ahead time t_ℓ, s.
+        lateral_accel_max: comfortable lateral acceleration in curves, m/s².
+        preview_distance: how far ahead curves and speed limits are previewed, m.
+        corridor_margin: extra half-width of the corridor in which an agent is a leader, m.
+        leader_range: agents farther ahead along the route are ignored, m.
+        bounds: the input box u_des is clipped to (the filter's default box).
+    """
+
+    extra_accel: float = 1.0
+    accel_max: float = 3.0
+    decel_comfort: float = 3.0
+    time_headway: float = 1.5
+    min_gap: float = 2.0
+    delta: float = 4.0
+    lookahead_min: float = 4.0
+    lookahead_time: float = 0.6
+    lateral_accel_max: float = 3.0
+    preview_distance: float = 60.0
+    corridor_margin: float = 0.3
+    leader_range: float = 80.0
+    bounds: InputBounds = field(default_factory=InputBounds)
+
+
+def pure_pursuit_yaw_rate(state: np.ndarray, route: Route, s_ego: float,
+                          config: NominalConfig) -> float:
+    """ω = v·2 sin α / ℓ toward the route point one look-ahead ahead of the ego's projection."""
+    x, y, v, theta = state
+    lookahead = max(config.lookahead_min, config.lookahead_time * abs(v))
+    target = route.point_at(s_ego + lookahead)
+    dx, dy = target[0] - x, target[1] - y
+    dist = max(float(np.hypot(dx, dy)), 1e-3)
+    alpha = np.arctan2(dy, dx) - theta
+    return float(v * 2.0 * np.sin(alpha) / dist)
+
+
+def desired_speed(route: Route, s_ego: float, config: NominalConfig) -> float:
+    """v₀: the speed that lets the driver meet every limit within the preview at braking b."""
+    arc = route.arc_length
+    ahead = (arc >= s_ego) & (arc <= s_ego + config.preview_distance)
+    if not ahead.any():
+        return float(np.interp(s_ego, arc, route.speed_limits))
+    kappa = np.maximum(route.curvature[ahead], 1e-6)
+    cap = np.minimum.reduce([
+        route.speed_limits[ahead],
+        np.sqrt(config.lateral_accel_max / kappa),
+        0.9 * config.bounds.yaw_rate[1] / kappa,
+    ])
+    reach = np.sqrt(cap**2 + 2.0 * config.decel_comfort * (arc[ahead] - s_ego))
+    return float(reach.min())
+
+
+def leader_gap(state: np.ndarray, extent: np.ndarray, s_ego: float, neighbour_states: np.ndarray,
+               neighbour_extents: np.ndarray, route: Route,
+               config: NominalConfig) -> tuple[float, float] | None:
+    """(bumper gap m, speed along the route m/s) of the nearest agent ahead in the corridor."""
+    if len(neighbour_states) == 0:
+        return None
+    s, lateral, heading = route.project(neighbour_states[:, :2])
+    rel = neighbour_states[:, 3] - heading
+    half_l, half_w = 0.5 * neighbour_extents[:, 0], 0.5 * neighbour_extents[:, 1]
+    across = np.abs(half_l * np.sin(rel)) + np.abs(half_w * np.cos(rel))
+    along = np.abs(half_l * np.cos(rel)) + np.abs(half_w * np.sin(rel))
+    ahead = s - s_ego
+    inside = ((ahead > 0.0) & (ahead < config.leader_range)
+              & (np.abs(lateral) < 0.5 * extent[1] + across + config.corridor_margin))
+    if not inside.any():
+        return None
+    k = np.flatnonzero(inside)[np.argmin(ahead[inside])]
+    gap = float(ahead[k] - 0.5 * extent[0] - along[k])
+    return gap, float(neighbour_states[k, 2] * np.cos(rel[k]))
+
+
+def idm_acceleration(v: float, v0: float, leader: tuple[float, float] | None,
+                     config: NominalConfig) -> float:
+    """IDM acceleration for speed ``v``, desired speed ``v0`` and leader (gap, speed)."""
+    a_max, b = config.accel_max, config.decel_comfort
+    acc = a_max * (1.0 - (max(v, 0.0) / max(v0, 0.1)) ** config.delta)
+    if leader is not None:
+        gap, v_lead = leader
+        if gap <= 0.05:
+            return config.bounds.accel[0]
+        s_star = config.min_gap + max(0.0, v * config.time_headway
+                                      + v * (v - v_lead) / (2.0 * np.sqrt(a_max * b)))
+        acc -= a_max * (s_star / gap) ** 2
+    return float(acc)
+
+
+def nominal_input(state: np.ndarray, extent: np.ndarray, neighbour_states: np.ndarray,
+                  neighbour_extents: np.ndarray, route: Route, dt: float,
+                  config: NominalConfig = NominalConfig()) -> np.ndarray:
+    """u_des ``[2]`` = (IDM acceleration + extra, pure-pursuit yaw rate), clipped to the box.
+
+    Args:
+        state: ego ``[4]`` (x, y, v, θ); extent: ``[2]`` (length, width).
+        neighbour_states: ``[N, 4]``; neighbour_extents: ``[N, 2]``.
+        route: the ego's planned path; dt: control period, s (no reversing within one step).
+    """
+    s_ego = float(route.project(state[None, :2])[0][0])
+    omega = pure_pursuit_yaw_rate(state, route, s_ego, config)
+    v0 = desired_speed(route, s_ego, config)
+    leader = leader_gap(state, extent, s_ego, neighbour_states, neighbour_extents, route, config)
+    accel = idm_acceleration(float(state[2]), v0, leader, config)
+    accel = max(accel, -max(float(state[2]), 0.0) / dt)  # a human brakes to a stop, not beyond
+    lo = (config.bounds.accel[0], config.bounds.yaw_rate[0])
+    hi = (config.bounds.accel[1], config.bounds.yaw_rate[1])
+    return np.clip(np.array([accel + config.extra_accel, omega]), lo, hi)
+
+
+def follow_nominal(obs: EgoObservation) -> np.ndarray:
+    """The unfiltered controller (method ``none``): apply u_des as is."""
+    return np.asarray(obs.desired_input, dtype=float)
+
+
+@dataclass(frozen=True)
+class NominalControllerFactory:
+    """Picklable factory of :func:`follow_nominal` for :func:`racbf.sim.rollout.run_scenarios`."""
+
+    def __call__(self):
+        return follow_nominal

@@ -1,0 +1,167 @@
+"""The prepared dataset on disk (written by ``racbf data prepare``), format version 1.
+
+Layout of a prepared directory ``D``::
+
+    D/summary.json         {"format": "racbf-prepared", "version": 1, "source", "path",
+                            "options", "pairs_options", "scenes", "agents", "vehicles",
+                            "pairs", "seconds", "files": [{"file", "scene_id", "agents",
+                            "steps", "pairs"}, ...]}
+    D/scenes/00000.npz     one scene per file, numpy .npz (no pickles), arrays:
+        scene_id ()  str      dt ()  float64      timestamps [T]  float64
+        agent_ids [A] str     agent_types [A] str  extents [A, 2]  float64
+        states [A, T, 4]      inputs [A, T, 2]     valid [A, T]  bool
+        pairs [P, 3] int64    (i, j, t) from :func:`racbf.data.pairs`
+        has_map () bool, and each map polyline set as  <name>_xy [N, 2] + <name>_offsets [K + 1]
+        (polyline k is xy[offsets[k]:offsets[k + 1]]) for name in map_drivable, map_crossings,
+        map_lane_center, map_lane_left, map_lane_right (an empty left/right polyline: unknown
+        boundary), plus map_lane_ids [L] str.
+
+``seconds`` is the summed span ``(T − 1)·dt`` of the scenes. The directory is written next to
+its final place under a temporary name and renamed at the end, so a failed run leaves no
+partial ``D``.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import uuid
+import zipfile
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from racbf.data.pairs import pairs as find_pairs
+from racbf.data.scene import Lane, Scene, SceneMap
+from racbf.errors import RacbfError
+
+FORMAT, VERSION = "racbf-prepared", 1
+SCENE_ARRAYS = ("scene_id", "dt", "timestamps", "agent_ids", "agent_types", "extents",
+                "states", "inputs", "valid", "pairs", "has_map")  # fmt: skip
+POLYLINE_SETS = ("map_drivable", "map_crossings", "map_lane_center", "map_lane_left",
+                 "map_lane_right")  # fmt: skip
+
+
+def save_prepared(
+    scenes: Sequence[Scene],
+    out_dir: str | Path,
+    *,
+    source: str = "",
+    path: str | None = None,
+    options: dict | None = None,
+    pairs_options: dict | None = None,
+    overwrite: bool = False,
+    on_scene: Callable[[Scene], None] | None = None,
+) -> dict:
+    """Write ``scenes`` and their pairs to ``out_dir`` atomically; returns the summary.
+
+    Args:
+        pairs_options: keyword arguments of :func:`racbf.data.pairs` (θ_max, radius, ...).
+        overwrite: replace an existing ``out_dir`` (else it is an error).
+        on_scene: called after each scene is written (progress bars).
+    """
+    out = Path(out_dir)
+    if out.exists() and not overwrite:
+        raise RacbfError(f"{out}: already exists (choose another --out or overwrite it)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.parent / f".{out.name}.tmp-{uuid.uuid4().hex[:8]}"
+    try:
+        (tmp / "scenes").mkdir(parents=True)
+        files = []
+        for k, scene in enumerate(scenes):
+            scene_pairs = find_pairs(scene, **(pairs_options or {}))
+            name = f"scenes/{k:05d}.npz"
+            np.savez(tmp / name, **scene_arrays(scene, scene_pairs))
+            files.append({"file": name, "scene_id": scene.scene_id, "agents": scene.num_agents,
+                          "steps": scene.num_steps, "pairs": int(len(scene_pairs))})  # fmt: skip
+            if on_scene is not None:
+                on_scene(scene)
+        summary = _summary(scenes, files, source, path, options, pairs_options)
+        (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        _replace_dir(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return summary
+
+
+def _summary(scenes, files, source, path, options, pairs_options) -> dict:
+    return {
+        "format": FORMAT,
+        "version": VERSION,
+        "source": source,
+        "path": None if path is None else str(path),
+        "options": {k: _jsonable(v) for k, v in (options or {}).items()},
+        "pairs_options": dict(pairs_options or {}),
+        "scenes": len(files),
+        "agents": int(sum(s.num_agents for s in scenes)),
+        "vehicles": int(sum(t == "vehicle" for s in scenes for t in s.agent_types)),
+        "pairs": int(sum(f["pairs"] for f in files)),
+        "seconds": float(sum(max(s.num_steps - 1, 0) * s.dt for s in scenes)),
+        "files": files,
+    }
+
+
+def _jsonable(value):
+    """Options as JSON (dataclass configs and paths become their repr/str)."""
+    if isinstance(value, str | int | float | bool | type(None)):
+        return value
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    return repr(value) if not isinstance(value, Path) else str(value)
+
+
+def _replace_dir(tmp: Path, out: Path) -> None:
+    """Rename ``tmp`` to ``out``; an existing ``out`` is moved aside first, removed after."""
+    old = None
+    if out.exists():
+        old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
+        out.rename(old)
+    tmp.rename(out)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def scene_arrays(scene: Scene, scene_pairs: np.ndarray) -> dict[str, np.ndarray]:
+    """The npz arrays of one scene (see the module docstring)."""
+    arrays = {
+        "scene_id": np.array(scene.scene_id),
+        "dt": np.array(float(scene.dt)),
+        "timestamps": np.asarray(scene.timestamps, dtype=np.float64),
+        "agent_ids": np.array(scene.agent_ids, dtype=str).reshape(-1),
+        "agent_types": np.array(scene.agent_types, dtype=str).reshape(-1),
+        "extents": np.asarray(scene.extents, dtype=np.float64),
+        "states": np.asarray(scene.states, dtype=np.float64),
+        "inputs": np.asarray(scene.inputs, dtype=np.float64),
+        "valid": np.asarray(scene.valid, dtype=bool),
+        "pairs": np.asarray(scene_pairs, dtype=np.int64).reshape(-1, 3),
+        "has_map": np.array(scene.map is not None),
+    }
+    m = scene.map or SceneMap()
+    lanes = m.lanes
+    sets = {
+        "map_drivable": m.drivable_areas,
+        "map_crossings": m.crossings,
+        "map_lane_center": [lane.centerline for lane in lanes],
+        "map_lane_left": [lane.left_boundary for lane in lanes],
+        "map_lane_right": [lane.right_boundary for lane in lanes],
+    }
+    for name, lines in sets.items():
+        arrays[f"{name}_xy"], arrays[f"{name}_offsets"] = pack_polylines(lines)
+    arrays["map_lane_ids"] = np.array([lane.lane_id for lane in lanes], dtype=str).reshape(-1)
+    return arrays
+
+
+def pack_polylines(lines: Sequence[np.ndarray | None]) -> tuple[np.ndarray, np.ndarray]:
+    """Polylines (None: empty) -> (points ``[N, 2]``, offsets ``[K + 1]``)."""
+    parts = [np.zeros((0, 2)) if p is None else np.asarray(p, dtype=np.float64)[:, :2] for p in lines]
+    offsets = np.concatenate([[0], np.cumsum([len(p) for p in parts])]).astype(np.int64)
+    return (np.concatenate(parts) if parts else np.zeros((0, 2))), offsets
+
+
+def unpack_polylines(xy: np.ndarray, offsets: np.ndarray) -> list[np.ndarray]:
+    """Inverse of :func:`pack_polylines` (empty polylines come back as ``[0, 2]`` arrays)."""
+    return [xy[a:b] for a, b in zip(offsets[:-1], offsets[1:], strict=True)]

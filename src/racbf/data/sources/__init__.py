@@ -1,0 +1,131 @@
+"""Dataset adapters: each translates one format into :class:`~racbf.data.scene.Scene`.
+
+Every adapter ends in :func:`scene_from_tracks`: raw positions and headings on a uniform time
+grid are fitted (:mod:`racbf.data.fitting`) into the states and inputs of eq. 10. The helpers
+here are the checks all adapters share, so every bad file is reported the same way.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from racbf.data.fitting import FitConfig, fit_tracks
+from racbf.data.scene import Scene, SceneMap
+from racbf.errors import RacbfError
+
+
+def fit_config(fit: FitConfig | dict | None) -> FitConfig:
+    """A :class:`FitConfig` from None (defaults), a config, or a dict of its fields."""
+    if fit is None:
+        return FitConfig()
+    if isinstance(fit, FitConfig):
+        return fit
+    try:
+        return FitConfig(**fit)
+    except TypeError as err:
+        raise RacbfError(f"fit options: {err}") from err
+
+
+def scene_from_tracks(
+    scene_id: str,
+    dt: float,
+    positions: np.ndarray,
+    yaw: np.ndarray,
+    valid: np.ndarray,
+    agent_ids: Sequence[str],
+    agent_types: Sequence[str],
+    extents: np.ndarray,
+    scene_map: SceneMap | None = None,
+    fit: FitConfig | None = None,
+) -> Scene:
+    """Fit raw tracks into a :class:`Scene`; agents never valid are dropped.
+
+    Args:
+        positions: ``[A, T, 2]`` observed box centres in the scene frame, m.
+        yaw: ``[A, T]`` observed headings, rad.
+        valid: ``[A, T]`` bool, observed samples.
+        extents: ``[A, 2]`` (length, width), m.
+    """
+    keep = np.asarray(valid, dtype=bool).any(axis=1)
+    valid = np.asarray(valid, dtype=bool)[keep]
+    fitted = fit_tracks(positions[keep], yaw[keep], valid, dt, fit or FitConfig())
+    return Scene(
+        scene_id=scene_id,
+        dt=float(dt),
+        timestamps=np.arange(valid.shape[1]) * float(dt),
+        agent_ids=[str(a) for a, k in zip(agent_ids, keep, strict=True) if k],
+        agent_types=[str(a) for a, k in zip(agent_types, keep, strict=True) if k],
+        extents=np.asarray(extents, dtype=np.float64)[keep],
+        states=fitted.states,
+        inputs=fitted.inputs,
+        valid=valid,
+        map=scene_map,
+    )
+
+
+def time_grid(
+    path: str, stamps_s: np.ndarray, what: str = "timestamps"
+) -> tuple[float, np.ndarray]:
+    """Uniform grid of sorted unique ``stamps_s [K]`` (s) -> (dt, step index of each stamp [K]).
+
+    dt is the median spacing; every stamp must lie within 25 % of dt of a grid point.
+    """
+    if stamps_s.shape[0] < 2:
+        return 0.1, np.zeros(stamps_s.shape[0], dtype=np.int64)
+    gaps = np.diff(stamps_s)
+    if np.any(gaps <= 0):
+        raise RacbfError(f"{path}: {what} are not increasing")
+    dt = float(np.median(gaps))
+    steps = np.round((stamps_s - stamps_s[0]) / dt)
+    off = np.abs(stamps_s - stamps_s[0] - steps * dt)
+    if np.any(off > 0.25 * dt):
+        k = int(np.argmax(off))
+        raise RacbfError(
+            f"{path}: {what} are not on a regular {dt:g} s grid (at {stamps_s[k]:g} s)"
+        )
+    return dt, steps.astype(np.int64)
+
+
+def check_finite(
+    path: str, values: np.ndarray, column: str, rows: np.ndarray | None = None
+) -> None:
+    """Raise a RacbfError naming the first row where ``values [R]`` is NaN or infinite."""
+    bad = ~np.isfinite(values)
+    if bad.any():
+        k = int(np.argmax(bad))
+        row = k if rows is None else int(rows[k])
+        raise RacbfError(f"{path}: row {row}, column {column!r}: not finite ({values[k]})")
+
+
+def check_positive(
+    path: str, values: np.ndarray, column: str, rows: np.ndarray | None = None
+) -> None:
+    """Raise a RacbfError naming the first row where ``values [R]`` is not > 0."""
+    bad = ~(values > 0)
+    if bad.any():
+        k = int(np.argmax(bad))
+        row = k if rows is None else int(rows[k])
+        raise RacbfError(f"{path}: row {row}, column {column!r}: must be positive ({values[k]})")
+
+
+def check_columns(path: str, found: Sequence[str], expected: Sequence[str], extra_ok: bool) -> None:
+    """Raise a RacbfError for missing (or, unless ``extra_ok``, unexpected) columns."""
+    missing = [c for c in expected if c not in found]
+    if missing:
+        raise RacbfError(f"{path}: missing column(s) {', '.join(missing)}")
+    extra = [c for c in found if c not in expected]
+    if extra and not extra_ok:
+        raise RacbfError(f"{path}: unexpected column(s) {', '.join(map(str, extra))}")
+
+
+def dense(
+    agent: np.ndarray, step: np.ndarray, values: np.ndarray, num_agents: int, num_steps: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Scatter rows (agent [R], step [R], values [R, C]) -> (``[A, T, C]``, valid ``[A, T]``)."""
+    out = np.zeros((num_agents, num_steps, values.shape[1]))
+    valid = np.zeros((num_agents, num_steps), dtype=bool)
+    out[agent, step] = values
+    valid[agent, step] = True
+    return out, valid

@@ -1,0 +1,58 @@
+"""Unicycle vehicle model of the paper (eq. 10).
+
+State x = [x, y, v, θ], input u = [a, ω]:
+
+    ẋ = f(x) + g(x) u,   f(x) = [v cos θ, v sin θ, 0, 0],   g = [[0,0],[0,0],[1,0],[0,1]].
+"""
+
+from __future__ import annotations
+
+import torch
+
+STATE_DIM = 4
+INPUT_DIM = 2
+
+
+def drift(state: torch.Tensor) -> torch.Tensor:
+    """f(x): ``[..., 4] -> [..., 4]``."""
+    v, theta = state[..., 2], state[..., 3]
+    zero = torch.zeros_like(v)
+    return torch.stack((v * torch.cos(theta), v * torch.sin(theta), zero, zero), dim=-1)
+
+
+def actuation(state: torch.Tensor) -> torch.Tensor:
+    """g(x): ``[..., 4] -> [..., 4, 2]`` (constant: inputs drive v and θ directly)."""
+    g = torch.zeros(*state.shape[:-1], STATE_DIM, INPUT_DIM, dtype=state.dtype, device=state.device)
+    g[..., 2, 0] = 1.0
+    g[..., 3, 1] = 1.0
+    return g
+
+
+def state_derivative(state: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
+    """ẋ = f(x) + g(x) u: states ``[..., 4]``, inputs ``[..., 2]`` -> ``[..., 4]``."""
+    dx = drift(state)
+    return dx + torch.cat((torch.zeros_like(control), control), dim=-1)
+
+
+def step(state: torch.Tensor, control: torch.Tensor, dt: float) -> torch.Tensor:
+    """One exact step with u held constant over dt (zero-order hold).
+
+    v and θ change linearly; the position integrates v(t)[cos θ(t), sin θ(t)] in closed form
+    where ω ≠ 0 and by the straight-line limit where ω ≈ 0. Speeds may go negative (reverse),
+    matching the unconstrained model of eq. 10. ``[..., 4], [..., 2] -> [..., 4]``.
+    """
+    x, y, v, th = state.unbind(-1)
+    a, w = control.unbind(-1)
+    v1 = v + a * dt
+    th1 = th + w * dt
+    small = w.abs() < 1e-6
+    w_safe = torch.where(small, torch.ones_like(w), w)
+    # ∫ (v + a s) [cos, sin](th + w s) ds over [0, dt], closed form for w != 0
+    sin0, cos0, sin1, cos1 = torch.sin(th), torch.cos(th), torch.sin(th1), torch.cos(th1)
+    dx_turn = (v1 * sin1 - v * sin0) / w_safe + a * (cos1 - cos0) / w_safe**2
+    dy_turn = (-v1 * cos1 + v * cos0) / w_safe + a * (sin1 - sin0) / w_safe**2
+    th_mid = th + 0.5 * w * dt
+    dist = v * dt + 0.5 * a * dt * dt
+    dx = torch.where(small, dist * torch.cos(th_mid), dx_turn)
+    dy = torch.where(small, dist * torch.sin(th_mid), dy_turn)
+    return torch.stack((x + dx, y + dy, v1, th1), dim=-1)
