@@ -91,18 +91,22 @@ def _terms_kernel(xi, xj, ei, ej, horizon_steps, dt, d_min, kappa, saturation, o
         for step in range(horizon_steps + 1):
             tau = step * dt
             best_in, k_in = -math.inf, 0
-            best_out, k_out = math.inf, 0
             for k in range(8):
                 off = off0[k] + tau * offr[k]
-                al = al0[k] + tau * alr[k]
-                cl = min(max(al, 0.0), geo[k, 4])
-                be = al - cl
-                dsq = off * off + be * be
-                if dsq < best_out:
-                    best_out, k_out = dsq, k
                 if off > best_in:
                     best_in, k_in = off, k
             if best_in > 0.0:
+                # outside: the closest feature is the most violated edge or an endpoint of it;
+                # its neighbours are checked too, for collinear edges of aligned boxes
+                best_out, k_out = math.inf, 0
+                for shift in range(7, 10):
+                    k = (k_in + shift) % 8
+                    off = off0[k] + tau * offr[k]
+                    al = al0[k] + tau * alr[k]
+                    be = al - min(max(al, 0.0), geo[k, 4])
+                    dsq = off * off + be * be
+                    if dsq < best_out:
+                        best_out, k_out = dsq, k
                 k = k_out
                 sd = math.sqrt(best_out)
                 off = off0[k] + tau * offr[k]

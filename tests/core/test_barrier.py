@@ -137,3 +137,19 @@ def test_wrong_shape_raises():
     xi, xj, ei, ej = _pairs(3)
     with pytest.raises(ValueError, match=r"\[\.\.\., 4\]"):
         pairwise_barrier(xi[:, :3], xj, ei, ej)
+
+
+def test_compiled_kernel_and_torch_path_agree():
+    xi, xj, ei, ej = _pairs(3000, seed=14, spread=4.0)
+    kernel = barrier_terms(xi, xj, ei, ej, BarrierConfig(backend="numba"))
+    torch_path = barrier_terms(xi, xj, ei, ej, BarrierConfig(backend="torch"))
+    for field in ("h", "grad_i", "grad_j", "lf_h"):
+        torch.testing.assert_close(getattr(kernel, field), getattr(torch_path, field),
+                                   atol=1e-9, rtol=0)
+    k32 = barrier_terms(xi.float(), xj.float(), ei.float(), ej.float())
+    assert k32.h.dtype == torch.float32
+
+
+def test_rejects_unknown_backend():
+    with pytest.raises(ValueError, match="backend"):
+        BarrierConfig(backend="jax")
