@@ -98,14 +98,17 @@ def _flatten_inputs(state_i: torch.Tensor, state_j: torch.Tensor, extent_i: torc
         last = 4 if name.startswith("state") else 2
         if tensor.ndim == 0 or tensor.shape[-1] != last:
             raise ValueError(f"{name} must have shape [..., {last}], got {tuple(tensor.shape)}")
-        if not bool(torch.isfinite(tensor).all()):
-            raise ValueError(f"{name} contains NaN or inf")
-    if not bool((extent_i > 0).all()) or not bool((extent_j > 0).all()):
-        raise ValueError("box extents (length, width) must be > 0")
     if len({t.dtype for t in tensors.values()}) > 1:
         raise ValueError("state and extent tensors must share one dtype")
     batch = torch.broadcast_shapes(*(t.shape[:-1] for t in tensors.values()))
     flat = [t.expand(*batch, t.shape[-1]).reshape(-1, t.shape[-1]) for t in tensors.values()]
+    if not bool(torch.isfinite(torch.cat((flat[0], flat[1]), -1)).all()):
+        raise ValueError("state_i or state_j contains NaN or inf")
+    extents = torch.cat((flat[2], flat[3]), -1)
+    if not bool(torch.isfinite(extents).all()):
+        raise ValueError("extent_i or extent_j contains NaN or inf")
+    if not bool((extents > 0).all()):
+        raise ValueError("box extents (length, width) must be > 0")
     return batch, flat
 
 

@@ -62,8 +62,7 @@ _FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
 _NEGLIGIBLE = 50.0
 
 
-@numba.njit(cache=True, parallel=True, fastmath=_FAST)
-def _terms_kernel(xi, xj, ei, ej, horizon_steps, dt, d_min, kappa, saturation, out):
+def _terms_loop(xi, xj, ei, ej, horizon_steps, dt, d_min, kappa, saturation, out):
     num_pairs = xi.shape[0]
     for p in numba.prange(num_pairs):
         geo = np.empty((8, 8))
@@ -171,12 +170,20 @@ def _terms_kernel(xi, xj, ei, ej, horizon_steps, dt, d_min, kappa, saturation, o
         out[p, 9] = (nsx * vi * ci + nsy * vi * si) - (nsx * vj * cj + nsy * vj * sj)
 
 
+# one compiled loop runs threaded for large batches; small batches (a filter step's handful of
+# pairs) run it single-threaded, where waking the thread pool would cost more than the work
+_terms_parallel = numba.njit(cache=True, parallel=True, fastmath=_FAST)(_terms_loop)
+_terms_serial = numba.njit(cache=True, fastmath=_FAST)(_terms_loop)
+PARALLEL_MIN_PAIRS = 512
+
+
 def barrier_terms_packed(xi: np.ndarray, xj: np.ndarray, ei: np.ndarray, ej: np.ndarray,
                          horizon_steps: int, dt: float, d_min: float, kappa: float,
                          saturation: float) -> np.ndarray:
     """``[P, 10]`` float64 rows (h, ∂h/∂x_i, ∂h/∂x_j, L_f h) from float64 ``[P, 4]``/``[P, 2]``."""
     out = np.empty((xi.shape[0], _OUT))
-    _terms_kernel(np.ascontiguousarray(xi, dtype=np.float64),
+    kernel = _terms_parallel if xi.shape[0] >= PARALLEL_MIN_PAIRS else _terms_serial
+    kernel(np.ascontiguousarray(xi, dtype=np.float64),
                   np.ascontiguousarray(xj, dtype=np.float64),
                   np.ascontiguousarray(ei, dtype=np.float64),
                   np.ascontiguousarray(ej, dtype=np.float64),
