@@ -45,8 +45,11 @@ def test_window_weights_reproduce_a_cubic_exactly():
 
 def test_noise_free_manoeuvre_recovers_v_a_omega():
     pos, v, th, a, w = unicycle(
-        lambda t: 1.5 * np.sin(2 * np.pi * t / 8), lambda t: 0.25 * np.cos(2 * np.pi * t / 6),
-        v0=6.0, theta0=2.8, duration=12.0,
+        lambda t: 1.5 * np.sin(2 * np.pi * t / 8),
+        lambda t: 0.25 * np.cos(2 * np.pi * t / 6),
+        v0=6.0,
+        theta0=2.8,
+        duration=12.0,
     )
     fit = fit_tracks(pos[None], wrap_angle(th)[None], np.ones((1, len(v)), bool), DT)
     inner = slice(10, -10)  # a full centred window; at the ends the fit is one-sided
@@ -62,13 +65,19 @@ def test_noise_free_manoeuvre_recovers_v_a_omega():
 def test_noisy_manoeuvre_rmse():
     rng = np.random.default_rng(0)
     pos, v, th, a, w = unicycle(
-        lambda t: 2.0 * np.sin(2 * np.pi * t / 10), lambda t: 0.3 * np.sin(2 * np.pi * t / 5),
-        v0=3.0, theta0=0.2, duration=15.0,
+        lambda t: 2.0 * np.sin(2 * np.pi * t / 10),
+        lambda t: 0.3 * np.sin(2 * np.pi * t / 5),
+        v0=3.0,
+        theta0=0.2,
+        duration=15.0,
     )
     noisy = pos + rng.normal(0, 0.05, pos.shape)
     yaw = th + rng.normal(0, 0.02, th.shape)
     fit = fit_tracks(noisy[None], yaw[None], np.ones((1, len(v)), bool), DT)
-    rmse = lambda e: float(np.sqrt(np.mean(e**2)))  # noqa: E731
+
+    def rmse(error: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(error**2)))
+
     assert rmse(fit.states[0, :, 2] - v) < 0.1
     assert rmse(fit.inputs[0, :, 0] - a) < 0.3
     assert rmse(fit.inputs[0, :, 1] - w) < 0.05
@@ -100,7 +109,7 @@ def test_parked_car_with_jitter_and_yaw_flips_is_still(seed):
 
 
 def test_yaw_crossing_pi_is_unwrapped():
-    pos, v, th, _, w = unicycle(lambda t: 0 * t, lambda t: 0.5 + 0 * t, 5.0, 3.0, 5.0)
+    pos, v, th, _, _ = unicycle(lambda t: 0 * t, lambda t: 0.5 + 0 * t, 5.0, 3.0, 5.0)
     fit = fit_tracks(pos[None], wrap_angle(th)[None], np.ones((1, len(v)), bool), DT)
     assert np.allclose(fit.inputs[0, :, 1], 0.5, atol=1e-3)
     assert np.abs(wrap_angle(fit.states[0, :, 3] - th)).max() < 1e-3

@@ -17,10 +17,15 @@ def random_scene(seed: int, agents: int = 12, steps: int = 9) -> Scene:
     states[..., 3] = rng.uniform(-np.pi, np.pi, (agents, steps))
     types = list(rng.choice(["vehicle", "vehicle", "pedestrian", "cyclist"], agents))
     return Scene(
-        scene_id=f"random{seed}", dt=0.1, timestamps=np.arange(steps) * 0.1,
-        agent_ids=[str(k) for k in range(agents)], agent_types=types,
-        extents=np.full((agents, 2), [4.0, 2.0]), states=states,
-        inputs=np.zeros((agents, steps, 2)), valid=rng.random((agents, steps)) < 0.8,
+        scene_id=f"random{seed}",
+        dt=0.1,
+        timestamps=np.arange(steps) * 0.1,
+        agent_ids=[str(k) for k in range(agents)],
+        agent_types=types,
+        extents=np.full((agents, 2), [4.0, 2.0]),
+        states=states,
+        inputs=np.zeros((agents, steps, 2)),
+        valid=rng.random((agents, steps)) < 0.8,
     )
 
 
@@ -58,8 +63,17 @@ def test_heading_threshold_wraps_around_pi():
     states[:, 0, :2] = [[0, 0], [5, 0]]
     states[:, 0, 3] = [np.deg2rad(170.0), np.deg2rad(-170.0)]  # 20° apart across ±π
     valid = np.ones((2, 1), bool)
-    scene = Scene(scene.scene_id, 0.1, scene.timestamps, ["a", "b"], ["vehicle"] * 2,
-                  scene.extents, states, scene.inputs, valid)
+    scene = Scene(
+        scene.scene_id,
+        0.1,
+        scene.timestamps,
+        ["a", "b"],
+        ["vehicle"] * 2,
+        scene.extents,
+        states,
+        scene.inputs,
+        valid,
+    )
     assert pairs(scene, theta_max_deg=25.0).tolist() == [[0, 1, 0]]
     assert pairs(scene, theta_max_deg=15.0).shape == (0, 3)
     assert pairs(scene, radius=4.9).shape == (0, 3)

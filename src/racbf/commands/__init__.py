@@ -1,5 +1,5 @@
 """Command groups of the ``racbf`` CLI; each module has ``register(app: typer.Typer)``."""
 
-from racbf.commands import info
+from racbf.commands import data, demo, evaluate, forensics, info, learn
 
-COMMAND_MODULES = [info]
+COMMAND_MODULES = [info, data, learn, evaluate, forensics, demo]

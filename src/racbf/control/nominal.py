@@ -64,7 +64,7 @@ class Route:
         heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
         s = self.arc_length
         kappa = np.abs(np.gradient(heading) / np.maximum(np.gradient(s), 1e-6))
-        width = max(1, int(round(5.0 / max(float(np.median(np.diff(s))), 1e-3))))
+        width = max(1, round(5.0 / max(float(np.median(np.diff(s))), 1e-3)))
         kernel = np.ones(width) / width
         return np.convolve(np.pad(kappa, (width // 2, width - 1 - width // 2), mode="edge"),
                            kernel, mode="valid")

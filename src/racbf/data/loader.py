@@ -7,6 +7,7 @@ highway-env) only matters for its own source.
 
 from __future__ import annotations
 
+import inspect
 from importlib import import_module
 
 from racbf.data.scene import Scene
@@ -24,7 +25,7 @@ def load_scenes(source: str, path: str | None = None, **options) -> list[Scene]:
     """Load every scene of ``path`` with the adapter ``source`` (one of :data:`SOURCES`).
 
     Raises:
-        RacbfError: unknown source, or bad input (the message names the file).
+        RacbfError: unknown source or option, or bad input (the message names the file).
     """
     if source not in SOURCES:
         raise RacbfError(f"unknown data source {source!r}; known sources: {', '.join(SOURCES)}")
@@ -35,4 +36,10 @@ def load_scenes(source: str, path: str | None = None, **options) -> list[Scene]:
         if err.name and module_name.startswith(err.name):
             raise RacbfError(f"data source {source!r} is not available in this build") from err
         raise RacbfError(f"data source {source!r} needs the package {err.name!r}") from err
-    return getattr(module, func_name)(path, **options)
+    func = getattr(module, func_name)
+    try:
+        inspect.signature(func).bind(path, **options)
+    except TypeError as err:
+        known = [p for p in inspect.signature(func).parameters if p != "path"]
+        raise RacbfError(f"data source {source!r}: {err} (options: {', '.join(known)})") from err
+    return func(path, **options)

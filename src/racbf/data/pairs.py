@@ -31,7 +31,8 @@ def pairs(
     keep = np.asarray(scene.valid, dtype=bool)
     if vehicles_only:
         keep = keep & (np.asarray(scene.agent_types) == "vehicle")[:, None]
-    first, second = np.triu_indices(scene.num_agents, k=1)
+    agents = np.nonzero(keep.any(axis=1))[0]  # only agents that can be in a pair
+    first, second = (agents[k] for k in np.triu_indices(len(agents), k=1))
     cos_max = np.cos(np.deg2rad(min(theta_max_deg, 180.0)))
     rows = []
     step = max(1, _CHUNK_ELEMENTS // max(1, scene.num_steps))

@@ -22,8 +22,7 @@ from racbf.data.scene import Scene, SceneMap
 
 CHANNELS = ("drivable", "lane_lines", "crossings", "agent_i", "agent_j", "others")
 MAP_CHANNELS = CHANNELS[:3]
-_ROLE = {"others": 0, "agent_i": 1, "agent_j": 2}
-_CHUNK_ELEMENTS = 2_000_000  # bound on the [queries, agents, H, W] box-test arrays
+_CHUNK_ELEMENTS = 2_000_000  # bound on the [boxes, P, P] box-test arrays
 
 
 @dataclass(frozen=True)
@@ -128,10 +127,14 @@ class SceneRasterizer:
 
     def __init__(self, scene: Scene, config: RasterConfig = RasterConfig(), device: str = "cpu"):
         self.scene, self.config, self.device = scene, config, torch.device(device)
-        self._local = torch.as_tensor(config.pixel_centres(), dtype=torch.float64)
-        self._states = torch.as_tensor(scene.states, dtype=torch.float64)
-        self._half = torch.as_tensor(scene.extents, dtype=torch.float64) / 2.0
-        self._valid = torch.as_tensor(scene.valid, dtype=torch.bool)
+        on = {"device": self.device}
+        self._states = torch.as_tensor(scene.states, dtype=torch.float64).to(**on)
+        self._half = torch.as_tensor(scene.extents, dtype=torch.float64).to(**on) / 2.0
+        self._valid = torch.as_tensor(scene.valid, dtype=torch.bool).to(**on)
+        # odd side of the pixel patch around a box's centre pixel that holds it at any heading
+        diagonal = np.hypot(*np.asarray(scene.extents, dtype=np.float64).reshape(-1, 2).T)
+        patch = 2 * np.ceil((diagonal / config.resolution_m_per_px + 1) / 2) + 1
+        self._patch = torch.as_tensor(patch, dtype=torch.long).to(**on)
         corner = np.abs(config.pixel_centres()).max(axis=(0, 1))
         self._reach = float(np.hypot(*corner)) + config.resolution_m_per_px
         self._map = self._draw_map()
@@ -164,95 +167,162 @@ class SceneRasterizer:
             other_idx: ``[N]`` agent j, or None: then the agent-j channel is zero (one encoding
                 per agent and step, shared by all its pairs) and j counts among the others.
         """
-        i = torch.as_tensor(np.asarray(agent_idx), dtype=torch.long).reshape(-1)
-        t = torch.as_tensor(np.asarray(t_idx), dtype=torch.long).reshape(-1)
-        j = None if other_idx is None else torch.as_tensor(np.asarray(other_idx), dtype=torch.long)
-        world = self._world_points(i, t)  # [N, H, W, 2]
-        layers = {}
+        i, t = (self._index(x) for x in (agent_idx, t_idx))
+        j = None if other_idx is None else self._index(other_idx)
+        size, channels = self.config.size_px, self.config.channels
+        out = torch.zeros(i.shape[0], len(channels), size, size, device=self.device)
         if self._map is not None:
-            layers.update(zip(MAP_CHANNELS, self._sample_map(world).unbind(1), strict=True))
-        layers.update(self._agent_layers(i, t, j))
-        zeros = torch.zeros(world.shape[:3], dtype=torch.float32)
-        out = torch.stack([layers.get(c, zeros) for c in self.config.channels], dim=1)
-        return out.to(self.device)
+            wanted = [c for c in MAP_CHANNELS if c in channels]
+            layers = self._sample_map(i, t)  # [N, 3, H, W]
+            for name in wanted:
+                out[:, channels.index(name)] = layers[:, MAP_CHANNELS.index(name)]
+        self._draw_boxes(out, i, t, j)
+        return out
 
-    def _world_points(self, i: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        """World coordinates of every pixel centre of each query, ``[N, H, W, 2]``."""
+    def _index(self, values) -> torch.Tensor:
+        if isinstance(values, torch.Tensor):
+            return values.to(device=self.device, dtype=torch.long).reshape(-1)
+        return torch.as_tensor(np.asarray(values), dtype=torch.long, device=self.device).reshape(-1)
+
+    def _sample_map(self, i: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """Bilinear samples of the world bitmap in each query's frame -> ``[N, 3, H, W]``.
+
+        Output pixel -> agent frame -> world -> bitmap coordinates is one affine map per query
+        (``affine_grid``); the queries are stacked along the grid's height so the one map
+        tensor is sampled without per-query copies.
+        """
+        bitmap, n, size = self._map, i.shape[0], self.config.size_px
+        res, (ox, oy) = self.config.resolution_m_per_px, self.config.agent_offset
         pose = self._states[i, t]  # [N, 4]
         c, s = torch.cos(pose[:, 3]), torch.sin(pose[:, 3])
-        rot = torch.stack([torch.stack([c, -s], -1), torch.stack([s, c], -1)], -2)  # [N, 2, 2]
-        return torch.einsum("nab,hwb->nhwa", rot, self._local) + pose[:, None, None, :2]
-
-    def _sample_map(self, world: torch.Tensor) -> torch.Tensor:
-        """Bilinear samples of the world bitmap at ``world [N, H, W, 2]`` -> ``[N, 3, H, W]``."""
-        bitmap = self._map
-        n, h, w, _ = world.shape
-        size = torch.tensor(bitmap.image.shape[:0:-1], dtype=torch.float64)  # (Wm, Hm)
-        origin = torch.tensor(bitmap.origin, dtype=torch.float64)
-        grid = 2.0 * (world - origin) / (size * bitmap.resolution) - 1.0
-        grid = grid.reshape(1, n * h, w, 2).to(torch.float32).to(self.device)
-        # the queries are stacked along the grid's height: one input map, no per-query copies
-        out = torch.nn.functional.grid_sample(
-            self._map_image, grid, mode="bilinear", padding_mode="zeros", align_corners=False
+        # agent frame (lx, ly) from normalised output coords (u, v) in [-1, 1]
+        half = size * res / 2.0
+        lx_u, lx_0 = half, size * res * (0.5 - ox)
+        ly_v, ly_0 = -half, size * res * (oy - 0.5)
+        scale = 2.0 / (
+            torch.tensor(bitmap.image.shape[:0:-1], device=self.device) * bitmap.resolution
         )
-        return out.reshape(3, n, h, w).transpose(0, 1).cpu()
+        origin = torch.tensor(bitmap.origin, device=self.device, dtype=torch.float64)
+        theta = torch.zeros(n, 2, 3, dtype=torch.float64, device=self.device)
+        for row, (cos_part, sin_part) in enumerate(((c, -s), (s, c))):
+            theta[:, row, 0] = scale[row] * cos_part * lx_u
+            theta[:, row, 1] = scale[row] * sin_part * ly_v
+            world = pose[:, row] + cos_part * lx_0 + sin_part * ly_0
+            theta[:, row, 2] = scale[row] * (world - origin[row]) - 1.0
+        grid = torch.nn.functional.affine_grid(
+            theta.to(torch.float32), [n, 1, size, size], align_corners=False
+        )
+        out = torch.nn.functional.grid_sample(
+            self._map_image,
+            grid.reshape(1, n * size, size, 2),
+            mode="bilinear",
+            padding_mode="zeros",
+            align_corners=False,
+        )
+        return out.reshape(3, n, size, size).transpose(0, 1)
 
-    def _agent_layers(
-        self, i: torch.Tensor, t: torch.Tensor, j: torch.Tensor | None
-    ) -> dict[str, torch.Tensor]:
-        """Box masks of agent i, agent j and the other valid agents, each ``[N, H, W]``."""
-        wanted = [c for c in ("agent_i", "agent_j", "others") if c in self.config.channels]
-        if not wanted:
-            return {}
-        rows = torch.arange(i.shape[0])
-        pose = self._states[:, t].transpose(0, 1)  # [N, A, 4]
+    def _draw_boxes(
+        self, out: torch.Tensor, i: torch.Tensor, t: torch.Tensor, j: torch.Tensor | None
+    ) -> None:
+        """Set the agent-i, agent-j and other-agent box pixels of ``out [N, C, H, W]``.
+
+        Each visible box is tested only on a P×P pixel patch around its centre (P covers the
+        box at any heading; boxes are grouped by P), then scattered into its channel.
+        """
+        channels = self.config.channels
+        target = torch.tensor(
+            [channels.index(c) if c in channels else -1 for c in ("others", "agent_i", "agent_j")],
+            device=self.device,
+        )
+        q, a, col, row, heading = self._visible_boxes(i, t)
+        role = torch.zeros_like(a)  # 0 others, 1 agent i, 2 agent j
+        if j is not None:
+            role[a == j[q]] = 2
+        role[a == i[q]] = 1
+        channel = target[role]
+        keep = channel >= 0
+        q, a, col, row, heading, channel = (x[keep] for x in (q, a, col, row, heading, channel))
+        patch = self._patch[a]
+        for size in torch.unique(patch).tolist():
+            pick = patch == size
+            self._scatter_boxes(
+                out.view(-1),
+                q[pick],
+                a[pick],
+                col[pick],
+                row[pick],
+                heading[pick],
+                channel[pick],
+                int(size),
+            )
+
+    def _scatter_boxes(self, flat, q, a, col, row, heading, channel, patch: int) -> None:
+        """Set the pixels of each box's P×P patch whose centres lie in the box to 1."""
+        n_channels, size = len(self.config.channels), self.config.size_px
+        res = self.config.resolution_m_per_px
+        offsets = torch.arange(patch, device=self.device) - patch // 2
+        step = max(1, _CHUNK_ELEMENTS // patch**2)
+        for lo in range(0, q.shape[0], step):
+            part = slice(lo, lo + step)
+            cols = torch.round(col[part]).long()[:, None] + offsets  # [M, P]
+            rows = torch.round(row[part]).long()[:, None] + offsets
+            dx = (cols - col[part, None]) * res  # pixel-centre offsets from the box centre, m
+            dy = (row[part, None] - rows) * res
+            dx = torch.where((cols >= 0) & (cols < size), dx, torch.inf)
+            low, high = _box_spans(dy, heading[part], self._half[a[part]])  # [M, P rows]
+            inside = (dx[:, None, :] >= low[..., None]) & (dx[:, None, :] <= high[..., None])
+            m, r, c = torch.nonzero(
+                inside & ((rows >= 0) & (rows < size))[..., None], as_tuple=True
+            )
+            plane = q[part][m] * n_channels + channel[part][m]
+            flat[(plane * size + rows[m, r]) * size + cols[m, c]] = 1.0
+
+    def _visible_boxes(self, i: torch.Tensor, t: torch.Tensor):
+        """(query, agent) of every valid box that may touch the image, with the box centre in
+        continuous pixel coordinates (col, row) and its heading relative to agent i."""
         ego = self._states[i, t]  # [N, 4]
+        pose = self._states[:, t].transpose(0, 1)  # [N, A, 4]
         c, s = torch.cos(ego[:, 3, None]), torch.sin(ego[:, 3, None])
         gap = pose[..., :2] - ego[:, None, :2]
-        # candidate centres and headings in agent i's frame
-        rel = torch.stack(
-            [c * gap[..., 0] + s * gap[..., 1], -s * gap[..., 0] + c * gap[..., 1]], -1
+        n, res, (ox, oy) = (
+            self.config.size_px,
+            self.config.resolution_m_per_px,
+            self.config.agent_offset,
         )
-        heading = pose[..., 3] - ego[:, None, 3]
-        reach = self._reach + self._half.norm(dim=-1)  # [A]
-        near = self._valid[:, t].T & ((rel**2).sum(-1) <= reach**2)
-        near[rows, i] = True
-        role = torch.zeros(near.shape, dtype=torch.long)  # 0 others, 1 agent i, 2 agent j
-        if j is not None:
-            role[rows, j] = 2
-        role[rows, i] = 1
-        # pad the near agents of each query to K candidates
-        k = int(near.sum(1).max())
-        order = torch.argsort((~near).to(torch.int8), dim=1, stable=True)[:, :k]
-        pick = torch.gather(near, 1, order)
-        boxes = [torch.gather(x, 1, order) for x in (rel[..., 0], rel[..., 1], heading)]
-        half = self._half[order]  # [N, K, 2]
-        role = torch.gather(role, 1, order)
-        out = {ch: [] for ch in wanted}
-        chunk = max(1, _CHUNK_ELEMENTS // (k * self._local.shape[0] * self._local.shape[1]))
-        for lo in range(0, i.shape[0], chunk):
-            part = slice(lo, lo + chunk)
-            inside = _inside_boxes(self._local, *(b[part] for b in boxes), half[part])
-            inside &= pick[part, :, None, None]
-            for ch in wanted:
-                mine = role[part, :, None, None] == _ROLE[ch]
-                out[ch].append((inside & mine).any(1).to(torch.float32))
-        return {ch: torch.cat(v) for ch, v in out.items()}
+        col = (c * gap[..., 0] + s * gap[..., 1]) / res + n * ox - 0.5
+        row = n * oy - (-s * gap[..., 0] + c * gap[..., 1]) / res - 0.5
+        margin = self._patch[None, :] / 2 + 1
+        visible = self._valid[:, t].T & (col > -margin) & (col < n + margin)
+        visible &= (row > -margin) & (row < n + margin)
+        visible[torch.arange(i.shape[0], device=self.device), i] = True
+        q, a = torch.nonzero(visible, as_tuple=True)
+        return q, a, col[q, a], row[q, a], (pose[q, a, 3] - ego[q, 3])
 
 
-def _inside_boxes(
-    pixels: torch.Tensor,
-    x: torch.Tensor,
-    y: torch.Tensor,
-    heading: torch.Tensor,
-    half: torch.Tensor,
-) -> torch.Tensor:
-    """Point-in-rotated-box test: pixel centres ``[H, W, 2]`` against boxes centred at
-    ``x, y [N, K]`` with ``heading [N, K]`` and half-extents ``half [N, K, 2]`` -> ``[N, K, H, W]``."""
-    c, s = (f(heading)[..., None, None].to(torch.float32) for f in (torch.cos, torch.sin))
-    px, py = pixels[..., 0].to(torch.float32), pixels[..., 1].to(torch.float32)
-    dx = px - x[..., None, None].to(torch.float32)
-    dy = py - y[..., None, None].to(torch.float32)
-    along = (dx * c + dy * s).abs() <= half[..., 0, None, None].to(torch.float32)
-    across = (-dx * s + dy * c).abs() <= half[..., 1, None, None].to(torch.float32)
-    return along & across
+def _box_spans(
+    dy: torch.Tensor, heading: torch.Tensor, half: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """For rows at offsets ``dy [M, R]`` (m) from box centres, the interval of x offsets
+    [low, high] ``[M, R]`` inside boxes with ``heading [M]`` and half-extents ``half [M, 2]``.
+
+    A point (x, y) is in the box when |x c + y s| ≤ l/2 and |−x s + y c| ≤ w/2 (c, s = cos, sin
+    of the heading); each slab bounds x on the row y (or holds for every x when its
+    coefficient vanishes), and the box is their intersection.
+    """
+    c, s = torch.cos(heading)[:, None], torch.sin(heading)[:, None]
+    length, width = half[:, 0, None], half[:, 1, None]
+    low1, high1 = _slab(c, -dy * s, length)
+    low2, high2 = _slab(-s, -dy * c, width)
+    return torch.maximum(low1, low2), torch.minimum(high1, high2)
+
+
+def _slab(coef: torch.Tensor, shift: torch.Tensor, bound: torch.Tensor):
+    """x interval where |coef·x − shift| ≤ bound (the whole line or nothing if coef ≈ 0)."""
+    flat = coef.abs() < 1e-12
+    safe = torch.where(flat, torch.ones_like(coef), coef)
+    a, b = (shift - bound) / safe, (shift + bound) / safe
+    low, high = torch.minimum(a, b), torch.maximum(a, b)
+    holds = shift.abs() <= bound
+    low = torch.where(flat, torch.where(holds, -torch.inf, torch.inf), low)
+    high = torch.where(flat, torch.where(holds, torch.inf, -torch.inf), high)
+    return low, high

@@ -39,9 +39,18 @@ if TYPE_CHECKING:
     import pandas as pd
 
 COLUMNS = (
-    "track_id", "frame_id", "timestamp_ms", "agent_type",
-    "x", "y", "vx", "vy", "psi_rad", "length", "width",
-)  # fmt: skip
+    "track_id",
+    "frame_id",
+    "timestamp_ms",
+    "agent_type",
+    "x",
+    "y",
+    "vx",
+    "vy",
+    "psi_rad",
+    "length",
+    "width",
+)
 INT_COLUMNS = ("track_id", "frame_id", "timestamp_ms")
 FLOAT_COLUMNS = ("x", "y", "vx", "vy", "psi_rad", "length", "width")
 # agent_type -> Scene type; anything else (e.g. "pedestrian/bicycle") is "other"
@@ -186,11 +195,20 @@ def scenes_of_table(
         if valid[:, part].any(axis=0).sum() < 2:
             continue
         sizes = _median_extents(data[:, part, 3:], valid[:, part])
-        scenes.append(scene_from_tracks(
-            name if length >= valid.shape[1] else f"{name}_{k}", dt,
-            data[:, part, :2], data[:, part, 2], valid[:, part], [str(t) for t in tracks],
-            [types[a] for a in range(len(tracks))], sizes, None, fit,
-        ))  # fmt: skip
+        scenes.append(
+            scene_from_tracks(
+                name if length >= valid.shape[1] else f"{name}_{k}",
+                dt,
+                data[:, part, :2],
+                data[:, part, 2],
+                valid[:, part],
+                [str(t) for t in tracks],
+                [types[a] for a in range(len(tracks))],
+                sizes,
+                None,
+                fit,
+            )
+        )
     return scenes
 
 

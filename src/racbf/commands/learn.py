@@ -1,0 +1,88 @@
+"""``racbf train`` (learn γ from a prepared dataset) and ``racbf responsibility`` (annotate a log)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from racbf.errors import RacbfError
+
+
+def register(app: typer.Typer) -> None:
+    app.command("train")(train)
+    app.command("responsibility")(responsibility)
+
+
+def train(
+    data: Annotated[Path, typer.Option("--data", help="Directory of `racbf data prepare`.")],
+    out: Annotated[Path, typer.Option("--out", help="Run directory to create (or --resume).")],
+    epochs: Annotated[int | None, typer.Option("--epochs", help="Epochs (overrides config).")] = None,
+    config: Annotated[Path | None, typer.Option("--config", help="YAML TrainConfig file.")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its "
+                                         "last checkpoint, with its saved config.")] = False,
+    accelerator: Annotated[str | None, typer.Option(help="cpu (default), gpu, auto.")] = None,
+    devices: Annotated[int | None, typer.Option(help="Devices per node.")] = None,
+    strategy: Annotated[str | None, typer.Option(help="Lightning strategy, e.g. ddp.")] = None,
+    num_nodes: Annotated[int | None, typer.Option("--num-nodes", help="Nodes (DDP).")] = None,
+    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress bar.")] = True,
+) -> None:
+    """Learn the responsibility allocation γ (paper Sec. IV, V-B): writes RUN/model.pt,
+    RUN/config.yaml and RUN/metrics.json (held-out constraint violation rates, Table 1 row 1)."""
+    from racbf.data.prepared import load_prepared, load_prepared_pairs
+    from racbf.learn.config import TrainConfig, load_train_config
+    from racbf.learn.train import fit
+
+    if resume and config is not None:
+        raise RacbfError(f"{config}: --resume uses the run's saved config.yaml; drop --config")
+    cfg = load_train_config(config) if config is not None else TrainConfig()
+    flags = {"accelerator": accelerator, "devices": devices, "strategy": strategy,
+             "num_nodes": num_nodes}
+    chosen = {k: v for k, v in flags.items() if v is not None}
+    try:
+        cfg = replace(cfg, **chosen)
+    except ValueError as err:
+        raise RacbfError(f"bad training option: {err}") from err
+    scenes, rows = load_prepared(data), load_prepared_pairs(data)
+    started = time.perf_counter()
+    metrics = fit(scenes, rows, out, cfg, resume=resume, epochs=epochs, progress=progress,
+                  trainer_overrides=chosen)
+    rates = metrics["validation_constraint_violation"]
+    typer.echo(f"trained on {metrics['train_constraints'] // 2} pair samples, validated on "
+               f"{metrics['validation_constraints'] // 2} ({metrics['split']} split) in "
+               f"{time.perf_counter() - started:.1f} s")
+    typer.echo("held-out constraint violation: " + ", ".join(
+        f"{k} {100 * v:.2f} %" for k, v in rates.items()))
+    typer.echo(f"wrote {out / 'model.pt'}, {out / 'config.yaml'}, {out / 'metrics.json'}")
+
+
+def responsibility(
+    model: Annotated[Path, typer.Option("--model", help="Run directory of `racbf train`.")],
+    source: Annotated[str, typer.Option("--source", help="Data source: av2, nuscenes, csv, sim.")],
+    path: Annotated[str, typer.Option("--path", help="Log or directory the source reads.")],
+    out: Annotated[Path, typer.Option("--out", help="CSV file to write.")],
+    theta_max: Annotated[float, typer.Option("--theta-max", help="Pair θ_max, deg.")] = 100.0,
+    radius: Annotated[float, typer.Option("--radius", help="Pair radius, m.")] = 30.0,
+) -> None:
+    """Annotate every interacting pair and step of a log with learned γ, h and the RA-CBF,
+    even-split and worst-case constraint values (one CSV row per pair and step)."""
+    from rich.progress import Progress
+
+    from racbf.data import load_scenes, pairs
+    from racbf.learn.annotate import GammaPredictor, annotate, write_csv
+
+    predictor = GammaPredictor.from_run(model)
+    scenes = load_scenes(source, path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tables = []
+    with Progress(transient=True) as bar:
+        task = bar.add_task("annotating", total=len(scenes))
+        for scene in scenes:
+            rows = pairs(scene, theta_max_deg=theta_max, radius=radius)
+            tables.append(annotate(predictor, scene, rows))
+            bar.advance(task)
+    count = write_csv(tables, out)
+    typer.echo(f"wrote {count} rows for {len(scenes)} scene(s) to {out}")

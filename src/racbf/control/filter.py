@@ -1,0 +1,237 @@
+"""The RA-CBF safety filter (paper eq. 9 with Q_i = ‖u_i − u_des‖², Sec. V-C).
+
+Each controlled agent i keeps the input closest to its desired one that meets one constraint per
+neighbour j, all affine in u_i (pairwise barrier, N = 2):
+
+    learned:     L_{g_i}h·u_i + ½(α h + L_f h) − γ_i ≥ 0        (eq. 8, γ from a model)
+    even_split:  the same with γ_i = 0
+    worst_case:  L_{g_i}h·u_i + α h + L_f h + min_{u_j ∈ 𝒰_j} L_{g_j}h·u_j ≥ 0   (eq. 6)
+    none:        no constraint; u = u_des clipped to 𝒰
+
+with slack so the QP is always feasible (:mod:`racbf.control.qp`). Everything is batched over
+B agents × N neighbours padded with a mask; the ego alone is B = 1.
+
+h is not differentiable in the headings where two box faces are parallel (car following): turning
+either way brings a corner closer, so h has a concave kink and the gradient the barrier returns
+belongs to one side only. A filter trusting it steers across the kink every step (ω chatters
+±ω_max) while h falls. ``heading_margin`` > 0 also imposes each neighbour's constraint at
+θ_i ± margin, which covers both one-sided derivatives near a kink (take ω_max·dt: the headings
+reachable in one step); 0 keeps the paper's single row per neighbour.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import torch
+
+from racbf.barrier import BarrierConfig, BarrierTerms, barrier_terms
+from racbf.constraints import InputBounds, ra_cbf_offset, worst_case_offset
+from racbf.control.qp import DEFAULT_SLACK_PENALTY, SOLVERS, solve_filter_qp
+
+MODES = ("none", "worst_case", "even_split", "learned")
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Safety-filter settings (paper defaults: α = 0.5, the authors' input box).
+
+    Attributes:
+        mode: one of :data:`MODES`.
+        alpha: α of the linear class-K function α(h) = α h.
+        bounds: 𝒰_i, the box of the filtered agent's inputs.
+        other_bounds: 𝒰_j assumed for the neighbour by ``worst_case`` (eq. 6).
+        slack_penalty: ρ of the ℓ1 slack penalty (see :mod:`racbf.control.qp`).
+        barrier: parameters of h.
+        solver: ``"fast"`` (exact, batched), ``"clarabel"`` or ``"osqp"``.
+        input_weights: (w_a, w_ω) of the QP's norm ‖u − u_des‖²_W ((1, 1) = the paper's).
+        heading_margin: rad; > 0 adds the rows at θ_i ± margin (module docstring).
+    """
+
+    mode: str = "even_split"
+    alpha: float = 0.5
+    bounds: InputBounds = field(default_factory=InputBounds)
+    other_bounds: InputBounds = field(default_factory=InputBounds)
+    slack_penalty: float = DEFAULT_SLACK_PENALTY
+    barrier: BarrierConfig = field(default_factory=BarrierConfig)
+    solver: str = "fast"
+    input_weights: tuple[float, float] = (1.0, 1.0)
+    heading_margin: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"unknown filter mode {self.mode!r}; choose one of {MODES}")
+        if self.solver not in SOLVERS:
+            raise ValueError(f"unknown solver {self.solver!r}; choose one of {SOLVERS}")
+        if not self.alpha > 0 or not self.slack_penalty > 0:
+            raise ValueError("alpha and slack_penalty must be > 0")
+        if not self.heading_margin >= 0 or min(self.input_weights) <= 0:
+            raise ValueError("heading_margin must be >= 0 and input_weights > 0")
+
+
+class ConstraintRows(NamedTuple):
+    """Agent i's constraints ``lg · u_i + offset ≥ 0``, one per neighbour.
+
+    Attributes:
+        lg: ``[B, N, 2]`` L_{g_i}h.   offset: ``[B, N]`` the u_i-free part for the mode.
+        terms: :class:`BarrierTerms` with fields ``[B, N, ...]`` seen from agent i.
+    Masked rows hold zeros in every field.
+    """
+
+    lg: torch.Tensor
+    offset: torch.Tensor
+    terms: BarrierTerms
+
+
+def constraint_rows(states: torch.Tensor, extents: torch.Tensor, nbr_states: torch.Tensor,
+                    nbr_extents: torch.Tensor, mask: torch.Tensor, config: FilterConfig,
+                    gamma: torch.Tensor | None = None) -> ConstraintRows:
+    """Barrier terms and constraint rows of the mode for B agents against N neighbours each.
+
+    Args:
+        states: ``[B, 4]``; extents: ``[B, 2]``; nbr_states: ``[B, N, 4]``; nbr_extents:
+            ``[B, N, 2]``; mask: ``[B, N]`` bool (False = padding; its values are never read).
+        config: the mode (``none`` gets the even-split rows, for diagnostics), α, bounds.
+        gamma: ``[B, N]`` γ_i for mode ``learned`` (required there, refused elsewhere).
+    Returns:
+        :class:`ConstraintRows`.
+    """
+    _check_shapes(states, extents, nbr_states, nbr_extents, mask)
+    if (gamma is None) == (config.mode == "learned"):
+        raise ValueError("gamma [B, N] is required for mode 'learned' and only there")
+    b_idx, n_idx = mask.nonzero(as_tuple=True)
+    flat = barrier_terms(states[b_idx], nbr_states[b_idx, n_idx], extents[b_idx],
+                         nbr_extents[b_idx, n_idx], config.barrier)
+    terms = BarrierTerms(*(_scatter(value, mask) for value in (
+        flat.h, flat.grad_i, flat.grad_j, flat.lf_h, flat.lg_i_h, flat.lg_j_h)))
+    if config.mode == "worst_case":
+        offset = worst_case_offset(terms, config.alpha, config.other_bounds)
+    else:
+        share = torch.zeros_like(terms.h) if gamma is None else gamma.to(terms.h)
+        if tuple(share.shape) != tuple(mask.shape):
+            raise ValueError(f"gamma must be [B, N] = {tuple(mask.shape)}")
+        offset = ra_cbf_offset(terms, torch.where(mask, share, 0.0), config.alpha)
+    return ConstraintRows(lg=terms.lg_i_h, offset=torch.where(mask, offset, 0.0), terms=terms)
+
+
+def _scatter(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Place per-pair values ``[P, ...]`` at the True entries of ``mask [B, N]``; zeros elsewhere."""
+    out = values.new_zeros(*mask.shape, *values.shape[1:])
+    out[mask] = values
+    return out
+
+
+def _check_shapes(states: torch.Tensor, extents: torch.Tensor, nbr_states: torch.Tensor,
+                  nbr_extents: torch.Tensor, mask: torch.Tensor) -> None:
+    batch, num = tuple(mask.shape) if mask.ndim == 2 else (-1, -1)
+    expected = {"states": (states, (batch, 4)), "extents": (extents, (batch, 2)),
+                "nbr_states": (nbr_states, (batch, num, 4)),
+                "nbr_extents": (nbr_extents, (batch, num, 2))}
+    if mask.ndim != 2 or mask.dtype != torch.bool:
+        raise ValueError(f"mask must be a bool [B, N] tensor, got {tuple(mask.shape)}")
+    for name, (tensor, shape) in expected.items():
+        if tuple(tensor.shape) != shape:
+            raise ValueError(f"{name} must have shape {shape}, got {tuple(tensor.shape)}")
+
+
+@dataclass(frozen=True)
+class FilterResult:
+    """Output of :class:`SafetyFilter` for B agents and N neighbour slots.
+
+    Attributes:
+        u: ``[B, 2]`` filtered inputs.
+        slack: ``[B, N]`` constraint violation at u (0 where masked or satisfied).
+        intervention: ``[B]`` ‖u − u_des‖.
+        constraint: ``[B, N]`` lg·u + offset at u (+inf where masked, so ``.min(-1)`` is the
+            tightest constraint); for mode ``none`` the even-split values.
+        converged: ``[B]`` bool solver status.
+        rows: the :class:`ConstraintRows` used.
+    """
+
+    u: torch.Tensor
+    slack: torch.Tensor
+    intervention: torch.Tensor
+    constraint: torch.Tensor
+    converged: torch.Tensor
+    rows: ConstraintRows
+
+
+class SafetyFilter:
+    """``SafetyFilter(config)(states, extents, nbr_states, nbr_extents, mask, u_des, gamma)``."""
+
+    def __init__(self, config: FilterConfig = FilterConfig()) -> None:
+        self.config = config
+
+    def __call__(self, states: torch.Tensor, extents: torch.Tensor, nbr_states: torch.Tensor,
+                 nbr_extents: torch.Tensor, mask: torch.Tensor, u_des: torch.Tensor,
+                 gamma: torch.Tensor | None = None) -> FilterResult:
+        """Filter ``u_des [B, 2]``; shapes as in :func:`constraint_rows`.
+
+        With ``heading_margin`` > 0, ``slack`` and ``constraint`` are the worst over the three
+        heading samples of each neighbour; ``rows`` are those at the actual heading.
+        """
+        cfg = self.config
+        rows = constraint_rows(states, extents, nbr_states, nbr_extents, mask, cfg, gamma)
+        lg, offset = rows.lg, rows.offset
+        if cfg.heading_margin > 0:
+            turn = torch.zeros_like(states)
+            turn[:, 3] = cfg.heading_margin
+            extra = [constraint_rows(states + sign * turn, extents, nbr_states, nbr_extents, mask,
+                                     cfg, gamma) for sign in (1.0, -1.0)]
+            lg = torch.stack([rows.lg] + [r.lg for r in extra], 2)  # [B, N, 3, 2]
+            offset = torch.stack([rows.offset] + [r.offset for r in extra], 2)
+        if cfg.mode == "none":
+            lower, upper = cfg.bounds.lower(u_des), cfg.bounds.upper(u_des)
+            u = torch.minimum(torch.maximum(u_des, lower), upper)
+            converged = torch.ones(u.shape[0], dtype=torch.bool, device=u.device)
+        else:
+            copies = offset.shape[2] if offset.ndim == 3 else 1
+            sol = solve_filter_qp(u_des, lg.reshape(lg.shape[0], -1, 2),
+                                  offset.reshape(offset.shape[0], -1),
+                                  mask.repeat_interleave(copies, 1), bounds=cfg.bounds,
+                                  slack_penalty=cfg.slack_penalty, solver=cfg.solver,
+                                  input_weights=cfg.input_weights)
+            u, converged = sol.u, sol.converged
+        value = (lg * u.to(lg).reshape(-1, *([1] * (lg.ndim - 2)), 2)).sum(-1) + offset
+        if value.ndim == 3:
+            value = value.min(-1).values
+        constraint = torch.where(mask, value, torch.inf)
+        slack = torch.where(mask, torch.clamp(-value, min=0.0), 0.0)
+        return FilterResult(u=u, slack=slack.to(u), intervention=torch.linalg.vector_norm(
+            u - u_des, dim=-1), constraint=constraint, converged=converged, rows=rows)
+
+
+class Neighbours(NamedTuple):
+    """Every agent's neighbours in a scene of A agents (slot order = other agents' order).
+
+    Attributes: states ``[A, A−1, 4]``, extents ``[A, A−1, 2]``, mask ``[A, A−1]``, index
+    ``[A, A−1]`` (the neighbour's row in the scene).
+    """
+
+    states: torch.Tensor
+    extents: torch.Tensor
+    mask: torch.Tensor
+    index: torch.Tensor
+
+
+def scene_neighbours(states: torch.Tensor, extents: torch.Tensor,
+                     present: torch.Tensor | None = None,
+                     max_distance: float | None = None) -> Neighbours:
+    """All other agents as neighbours of each agent, for filtering a whole scene in one call.
+
+    Args:
+        states: ``[A, 4]``; extents: ``[A, 2]``; present: ``[A]`` bool (absent agents are masked
+            as neighbours); max_distance: also mask neighbours whose centres are farther, m.
+    """
+    num = states.shape[0]
+    others = torch.arange(num, device=states.device).expand(num, num)
+    keep = ~torch.eye(num, dtype=torch.bool, device=states.device)
+    index = others[keep].reshape(num, num - 1)
+    mask = torch.ones_like(index, dtype=torch.bool)
+    if present is not None:
+        mask = mask & present[index] & present.unsqueeze(-1)
+    if max_distance is not None:
+        gap = torch.linalg.vector_norm(states[index, :2] - states[:, None, :2], dim=-1)
+        mask = mask & (gap <= max_distance)
+    return Neighbours(states=states[index], extents=extents[index], mask=mask, index=index)

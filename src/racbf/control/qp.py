@@ -1,0 +1,186 @@
+"""The filter's QP (eq. 9 with Q_i = ‖u_i − u_des‖²) with slack, and its solvers.
+
+For one agent with constraint rows ``a_k · u + b_k ≥ 0`` (one per neighbour k):
+
+    min_{u, s}  ‖u − u_des‖²_W + ρ Σ_k s_k          (‖v‖²_W = w_a v_a² + w_ω v_ω², W = I default)
+    s.t.        a_k · u + b_k + s_k ≥ 0,   s_k ≥ 0,   u ∈ 𝒰 (box).
+
+Why an ℓ1 (linear) slack penalty: it is an *exact* penalty — whenever the hard QP (s = 0) is
+feasible and ρ exceeds its Lagrange multipliers, the solution is the hard QP's and the slack is
+exactly 0, so a feasible filter never trades safety for comfort; a quadratic penalty ρ‖s‖² would
+leave a violation λ/2ρ on every active constraint. When the hard QP is infeasible the ℓ1 term
+minimises the total violation first (for large ρ). No extra quadratic term is needed for
+uniqueness: the objective is strictly convex in u, and for the optimal u each s_k is forced to
+max(0, −c_k(u)). The slack reported is that value, recomputed from u for every solver.
+
+A diagonal W is handled by the change of variables u' = W^½ u (box and rows scale, constraint
+values and slacks are unchanged), so every solver sees the isotropic problem.
+
+Solvers: ``"clarabel"`` (interior point) and ``"osqp"`` (ADMM) through their own Python APIs, one
+problem at a time; ``"fast"``, the exact enumeration of :mod:`racbf.control.fast_qp`, batched
+(it agrees with Clarabel at tight tolerance to 1e-6, see tests/control/test_qp.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import torch
+
+from racbf.constraints import InputBounds
+from racbf.control import fast_qp
+
+SOLVERS = ("fast", "clarabel", "osqp")
+DEFAULT_SLACK_PENALTY = 1e4
+_DEFAULT_BOUNDS = InputBounds()
+
+
+@dataclass(frozen=True)
+class QPSolution:
+    """Filter QP results for B agents with N constraint rows each.
+
+    Attributes:
+        u: ``[B, 2]`` filtered input (dtype/device of ``u_des``).
+        slack: ``[B, N]`` s_k = max(0, −(a_k·u + b_k)); 0 where the mask is False.
+        converged: ``[B]`` bool, the library's "solved" status (always True for ``"fast"``).
+        solver: the solver's name.
+    """
+
+    u: torch.Tensor
+    slack: torch.Tensor
+    converged: torch.Tensor
+    solver: str
+
+
+def solve_filter_qp(u_des: torch.Tensor, lg: torch.Tensor, offset: torch.Tensor,
+                    mask: torch.Tensor | None = None, *, bounds: InputBounds = _DEFAULT_BOUNDS,
+                    slack_penalty: float = DEFAULT_SLACK_PENALTY, solver: str = "fast",
+                    input_weights: tuple[float, float] = (1.0, 1.0),
+                    tolerance: float = 1e-8) -> QPSolution:
+    """Solve the slack QP of the module docstring for B agents at once.
+
+    Args:
+        u_des: ``[B, 2]`` desired inputs (a, ω).
+        lg: ``[B, N, 2]`` rows a_k (L_{g_i}h for neighbour k).
+        offset: ``[B, N]`` constant parts b_k (e.g. :func:`racbf.constraints.ra_cbf_offset`).
+        mask: ``[B, N]`` bool, False for padding rows (their values are ignored, NaN allowed);
+            None = all rows used.
+        bounds: the input box 𝒰.  slack_penalty: ρ > 0.  solver: one of :data:`SOLVERS`.
+        input_weights: (w_a, w_ω) > 0 of the weighted norm ‖u − u_des‖²_W.
+        tolerance: gap/feasibility tolerance handed to the library solvers.
+    Returns:
+        :class:`QPSolution`.
+    Raises:
+        ValueError: bad shapes, NaN/inf in used rows, unknown solver, ρ ≤ 0 or W ≤ 0.
+    """
+    u_np, a_np, b_np, m_np = _as_numpy(u_des, lg, offset, mask)
+    if solver not in SOLVERS:
+        raise ValueError(f"unknown solver {solver!r}; choose one of {SOLVERS}")
+    if not slack_penalty > 0:
+        raise ValueError(f"slack_penalty must be > 0, got {slack_penalty}")
+    root_w = np.sqrt(np.asarray(input_weights, dtype=np.float64))
+    if root_w.shape != (2,) or not (root_w > 0).all():
+        raise ValueError(f"input_weights must be two numbers > 0, got {input_weights}")
+    lower = np.array((bounds.accel[0], bounds.yaw_rate[0]), dtype=np.float64)
+    upper = np.array((bounds.accel[1], bounds.yaw_rate[1]), dtype=np.float64)
+    u_scaled, ok = _solve_scaled(u_np * root_w, a_np / root_w, b_np, m_np, lower * root_w,
+                                 upper * root_w, slack_penalty, solver, tolerance)
+    u = np.clip(u_scaled / root_w, lower, upper)  # undo the scaling; clip its rounding
+    slack = np.where(m_np, np.maximum(-(np.einsum("bkx,bx->bk", a_np, u) + b_np), 0.0), 0.0)
+    like = {"dtype": u_des.dtype, "device": u_des.device}
+    return QPSolution(u=torch.as_tensor(u, **like), slack=torch.as_tensor(slack, **like),
+                      converged=torch.as_tensor(ok, device=u_des.device), solver=solver)
+
+
+def _solve_scaled(u_des: np.ndarray, a: np.ndarray, b: np.ndarray, mask: np.ndarray,
+                  lower: np.ndarray, upper: np.ndarray, rho: float, solver: str,
+                  tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """The isotropic problem (W = I) with the chosen solver: u ``[B, 2]``, solved ``[B]``."""
+    if solver == "fast":
+        u = fast_qp.solve_batch(u_des, a, b, mask, lower, upper, rho)
+        return u, np.ones(u.shape[0], dtype=bool)
+    solve_one = _solve_clarabel if solver == "clarabel" else _solve_osqp
+    results = [solve_one(u_des[k], a[k][mask[k]], b[k][mask[k]], lower, upper, rho, tol)
+               for k in range(u_des.shape[0])]
+    u = np.array([r[0] for r in results]).reshape(-1, 2)
+    return u, np.array([r[1] for r in results], dtype=bool)
+
+
+def _as_numpy(u_des: torch.Tensor, lg: torch.Tensor, offset: torch.Tensor,
+              mask: torch.Tensor | None) -> tuple[np.ndarray, ...]:
+    """Validate shapes, zero the padding rows, convert to float64 numpy."""
+    if u_des.ndim != 2 or u_des.shape[-1] != 2:
+        raise ValueError(f"u_des must be [B, 2], got {tuple(u_des.shape)}")
+    batch = u_des.shape[0]
+    if lg.ndim != 3 or lg.shape[0] != batch or lg.shape[-1] != 2:
+        raise ValueError(f"lg must be [B, N, 2] with B = {batch}, got {tuple(lg.shape)}")
+    rows = lg.shape[1]
+    if tuple(offset.shape) != (batch, rows):
+        raise ValueError(f"offset must be [B, N] = {(batch, rows)}, got {tuple(offset.shape)}")
+    if mask is None:
+        mask = torch.ones(batch, rows, dtype=torch.bool)
+    if tuple(mask.shape) != (batch, rows) or mask.dtype != torch.bool:
+        raise ValueError(f"mask must be a bool [B, N] = {(batch, rows)} tensor")
+    m_np = mask.detach().cpu().numpy()
+    a_np = np.where(m_np[..., None], lg.detach().cpu().double().numpy(), 0.0)
+    b_np = np.where(m_np, offset.detach().cpu().double().numpy(), 0.0)
+    u_np = u_des.detach().cpu().double().numpy()
+    if not (np.isfinite(a_np).all() and np.isfinite(b_np).all() and np.isfinite(u_np).all()):
+        raise ValueError("u_des, lg or offset contains NaN or inf in an unmasked row")
+    return u_np, a_np, b_np, m_np
+
+
+def _qp_matrices(u_des: np.ndarray, a: np.ndarray, b: np.ndarray,
+                 rho: float) -> tuple[sp.csc_matrix, np.ndarray, np.ndarray]:
+    """x = [u, s]: P (upper triangle), q, and the rows [a_k, e_k] of a_k·u + s_k (n = len(b))."""
+    n = b.shape[0]
+    p = sp.csc_matrix((np.array([2.0, 2.0]), (np.array([0, 1]), np.array([0, 1]))),
+                      shape=(n + 2, n + 2))
+    q = np.concatenate((-2.0 * u_des, np.full(n, rho)))
+    rows = np.concatenate((a, np.eye(n)), 1)
+    return p, q, rows
+
+
+def _solve_clarabel(u_des: np.ndarray, a: np.ndarray, b: np.ndarray, lower: np.ndarray,
+                    upper: np.ndarray, rho: float, tol: float) -> tuple[np.ndarray, bool]:
+    """One problem with Clarabel (A x + z = h, z ≥ 0)."""
+    import clarabel
+
+    n = b.shape[0]
+    p, q, rows = _qp_matrices(u_des, a, b, rho)
+    eye_u = np.concatenate((np.eye(2), np.zeros((2, n))), 1)
+    slack_only = np.concatenate((np.zeros((n, 2)), np.eye(n)), 1)
+    a_mat = sp.csc_matrix(np.concatenate((-rows, -slack_only, eye_u, -eye_u), 0))
+    h = np.concatenate((b, np.zeros(n), upper, -lower))
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = tol
+    settings.tol_ktratio = min(settings.tol_ktratio, tol)
+    settings.max_iter = 200
+    # the ρ-sized linear costs of the slacks upset Clarabel's equilibration: with it, simple
+    # problems end in MaxIterations (tests/control/test_qp.py has examples); without, all solve
+    settings.equilibrate_enable = False
+    result = clarabel.DefaultSolver(p, q, a_mat, h, [clarabel.NonnegativeConeT(h.shape[0])],
+                                    settings).solve()
+    return np.asarray(result.x[:2]), str(result.status) == "Solved"
+
+
+def _solve_osqp(u_des: np.ndarray, a: np.ndarray, b: np.ndarray, lower: np.ndarray,
+                upper: np.ndarray, rho: float, tol: float) -> tuple[np.ndarray, bool]:
+    """One problem with OSQP (l ≤ A x ≤ u); no polishing (it prints to stdout)."""
+    import osqp
+
+    n = b.shape[0]
+    p, q, rows = _qp_matrices(u_des, a, b, rho)
+    slack_only = np.concatenate((np.zeros((n, 2)), np.eye(n)), 1)
+    eye_u = np.concatenate((np.eye(2), np.zeros((2, n))), 1)
+    a_mat = sp.csc_matrix(np.concatenate((rows, slack_only, eye_u), 0))
+    low = np.concatenate((-b, np.zeros(n), lower))
+    high = np.concatenate((np.full(2 * n, np.inf), upper))
+    model = osqp.OSQP()
+    model.setup(p, q, a_mat, low, high, verbose=False, eps_abs=tol, eps_rel=tol, polishing=False,
+                max_iter=100_000)
+    result = model.solve()
+    return np.asarray(result.x[:2]), result.info.status == "solved"

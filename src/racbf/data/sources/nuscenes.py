@@ -1,0 +1,340 @@
+"""``nuscenes`` source: nuScenes through the official ``nuscenes-devkit`` (the paper's data).
+
+Options: ``version`` (default ``v1.0-mini``), ``dataroot`` (default: the path), ``subset``: a
+location (``log.location``), default ``boston-seaport`` as in the paper (Sec. V); ``None`` or
+``"all"`` keeps every location. The map comes from the map expansion
+(``<dataroot>/maps/expansion/<location>.json``, read with ``NuScenesMap``) when it is present:
+drivable areas (outer rings; holes are not kept), pedestrian crossings, and lane / lane-connector
+centrelines (``arcline_path_3`` discretised at 0.5 m). Without it scenes have no map.
+
+Time base: annotations exist only at the 2 Hz keyframes. Positions and (unwrapped) yaw are
+interpolated linearly to the 10 Hz grid (``hz``) between consecutive annotated keyframes of an
+instance, and the Bézier fit (:mod:`racbf.data.fitting`, 2 s window) runs on that grid, as for
+every other source. A skipped keyframe is a gap. The recording car is agent ``"ego"`` from the
+ego poses of the ``LIDAR_TOP`` sample_data chain (20 Hz sweeps when present, else keyframes);
+its frame's origin is the rear axle (nuScenes convention), so the box centre is put
+:data:`EGO_REAR_AXLE_TO_CENTER_M` ahead, with the Renault Zoe box :data:`EGO_EXTENT`.
+
+Categories: ``vehicle.*`` are vehicles (``vehicle.trailer`` is "other", ``vehicle.bicycle``
+and ``vehicle.motorcycle`` cyclists), ``human.pedestrian.*`` pedestrians, ``animal`` other;
+``movable_object.*`` and ``static_object.*`` are skipped unless ``include_static``. Rows in
+error messages count records of the JSON table from 1.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from racbf.data.fitting import FitConfig
+from racbf.data.scene import Lane, Scene, SceneMap
+from racbf.data.sources import fit_config, scene_from_tracks
+from racbf.errors import RacbfError
+
+TABLES = (
+    "category",
+    "attribute",
+    "visibility",
+    "instance",
+    "sensor",
+    "calibrated_sensor",
+    "ego_pose",
+    "log",
+    "scene",
+    "sample",
+    "sample_data",
+    "sample_annotation",
+    "map",
+)
+EGO_EXTENT = (4.084, 1.730)  # m, Renault Zoe
+EGO_REAR_AXLE_TO_CENTER_M = 1.3  # approximate (2.59 m wheelbase)
+MAP_MARGIN_M = 60.0  # map records kept around the scene's agents
+STATIC_PREFIXES = ("movable_object.", "static_object.")
+
+
+def load_nuscenes_scenes(
+    path: str | Path | None,
+    version: str = "v1.0-mini",
+    dataroot: str | Path | None = None,
+    subset: str | None = "boston-seaport",
+    hz: float = 10.0,
+    include_static: bool = False,
+    ego_extent: tuple[float, float] = EGO_EXTENT,
+    fit: FitConfig | dict | None = None,
+) -> list[Scene]:
+    """Scenes of a nuScenes database (see the module docstring)."""
+    root = Path(dataroot if dataroot is not None else path or "")
+    if not str(root) or not root.is_dir():
+        raise RacbfError(f"{root}: not a directory (give the nuScenes dataroot as --path)")
+    check_tables(root / version)
+    nusc = _open(root, version)
+    try:
+        return _scenes(nusc, subset, 1.0 / hz, include_static, tuple(ego_extent), fit_config(fit))
+    except (KeyError, TypeError, IndexError) as err:
+        raise RacbfError(
+            f"{root / version}: inconsistent nuScenes tables ({type(err).__name__}: {err})"
+        ) from err
+
+
+def _scenes(nusc, subset, dt, include_static, ego_extent, fit) -> list[Scene]:
+    subset = None if subset in (None, "", "all") else subset
+    chosen = [s for s in nusc.scene if subset is None or _location(nusc, s) == subset]
+    if not chosen:
+        found = sorted({_location(nusc, s) for s in nusc.scene})
+        raise RacbfError(f"{nusc.table_root}: no scenes in subset {subset!r} (locations: {found})")
+    maps: dict[str, object] = {}
+    return [_scene(nusc, s, dt, include_static, ego_extent, maps, fit) for s in chosen]
+
+
+def _open(root: Path, version: str):
+    """The devkit's database; its assertion and lookup errors become one-line RacbfErrors."""
+    from nuscenes.nuscenes import NuScenes
+
+    try:
+        return NuScenes(version=version, dataroot=str(root), verbose=False)
+    except Exception as err:  # the devkit asserts and indexes without messages of its own
+        raise RacbfError(
+            f"{root / version}: inconsistent nuScenes tables ({type(err).__name__}: {err})"
+        ) from err
+
+
+def _location(nusc, scene: dict) -> str:
+    return nusc.get("log", scene["log_token"])["location"]
+
+
+def check_tables(table_root: Path) -> None:
+    """Every devkit table exists and is a JSON list of records; poses, boxes and times are
+    numbers (the devkit itself would fail later with bare assertions or KeyErrors)."""
+    if not table_root.is_dir():
+        raise RacbfError(f"{table_root}: no such nuScenes version directory")
+    tables = {name: _read_table(table_root / f"{name}.json") for name in TABLES}
+    annotations = table_root / "sample_annotation.json"
+    for field, size, positive in (
+        ("translation", 3, False),
+        ("size", 3, True),
+        ("rotation", 4, False),
+    ):
+        _check_vectors(annotations, tables["sample_annotation"], field, size, positive)
+    for field, size in (("translation", 3), ("rotation", 4)):
+        _check_vectors(table_root / "ego_pose.json", tables["ego_pose"], field, size, False)
+    for name in ("sample", "ego_pose", "sample_data"):
+        _check_vectors(table_root / f"{name}.json", tables[name], "timestamp", None, False)
+    seen = set()
+    for row, record in enumerate(tables["sample_annotation"], start=1):
+        key = (record.get("instance_token"), record.get("sample_token"))
+        if key in seen:
+            raise RacbfError(
+                f"{annotations}: row {row}: duplicate frame (instance {key[0]} "
+                f"annotated twice in sample {key[1]})"
+            )
+        seen.add(key)
+
+
+def _read_table(file: Path) -> list[dict]:
+    if not file.is_file():
+        raise RacbfError(f"{file}: missing nuScenes table")
+    try:
+        with open(file, "rb") as f:
+            table = json.loads(f.read().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise RacbfError(f"{file}: not valid JSON ({err})") from err
+    if not isinstance(table, list) or not all(isinstance(r, dict) and "token" in r for r in table):
+        raise RacbfError(f"{file}: not a list of records with a 'token'")
+    return table
+
+
+def _check_vectors(
+    file: Path, table: list[dict], field: str, size: int | None, positive: bool
+) -> None:
+    """Each record's ``field`` is ``size`` finite numbers (a number when size is None)."""
+    for row, record in enumerate(table, start=1):
+        value = record.get(field)
+        items = [value] if size is None else value
+        ok = (
+            isinstance(items, list)
+            and len(items) == (size or 1)
+            and all(isinstance(v, int | float) and not isinstance(v, bool) for v in items)
+        )
+        if not ok:
+            raise RacbfError(f"{file}: row {row}, field {field!r}: expected {size or 1} number(s)")
+        if not np.all(np.isfinite(items)):
+            raise RacbfError(f"{file}: row {row}, field {field!r}: not finite")
+        if positive and not np.all(np.asarray(items) > 0):
+            raise RacbfError(f"{file}: row {row}, field {field!r}: must be positive")
+        if field == "rotation" and np.linalg.norm(items) < 1e-6:
+            raise RacbfError(f"{file}: row {row}, field 'rotation': zero quaternion")
+
+
+def quaternion_yaw(q_wxyz: np.ndarray) -> np.ndarray:
+    """Heading of scalar-first quaternions ``[..., 4]``."""
+    w, x, y, z = np.moveaxis(np.asarray(q_wxyz, dtype=np.float64), -1, 0)
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def resample(
+    times: np.ndarray, xy: np.ndarray, yaw: np.ndarray, grid: np.ndarray, max_gap: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Linear interpolation of observations (``times [n]`` sorted, ``xy [n, 2]``, ``yaw [n]``)
+    onto ``grid [M]`` -> (xy ``[M, 2]``, yaw ``[M]``, valid ``[M]``).
+
+    Grid points between two observations at most ``max_gap`` apart are valid; an isolated
+    observation fills its nearest grid point.
+    """
+    yaw = np.unwrap(yaw)
+    n, step = len(times), grid[1] - grid[0] if len(grid) > 1 else 1.0
+    left = np.clip(np.searchsorted(times, grid, side="right") - 1, 0, max(n - 2, 0))
+    right = np.minimum(left + 1, n - 1)
+    span = times[right] - times[left]
+    inside = (grid >= times[left] - 1e-9) & (grid <= times[right] + 1e-9) & (span <= max_gap)
+    w = np.where(span > 0, (grid - times[left]) / np.where(span > 0, span, 1.0), 0.0)
+    out_xy = xy[left] * (1 - w[:, None]) + xy[right] * w[:, None]
+    out_yaw = yaw[left] * (1 - w) + yaw[right] * w
+    valid = inside & (n > 1)
+    nearest = np.clip(np.round((times - grid[0]) / step).astype(int), 0, len(grid) - 1)
+    lone = ~valid[nearest] & (np.abs(grid[nearest] - times) <= step / 2)
+    out_xy[nearest[lone]], out_yaw[nearest[lone]] = xy[lone], yaw[lone]
+    valid[nearest[lone]] = True
+    return out_xy, out_yaw, valid
+
+
+def _scene(nusc, scene: dict, dt: float, include_static: bool, ego_extent, maps, fit) -> Scene:
+    """One nuScenes scene -> Scene on the ``dt`` grid, the ego last."""
+    samples = _samples(nusc, scene)
+    start = samples[0]["timestamp"]
+    tau = np.array([(s["timestamp"] - start) / 1e6 for s in samples])
+    grid = np.arange(int(np.floor(tau[-1] / dt + 1e-6)) + 1) * dt
+    max_gap = 1.5 * float(np.median(np.diff(tau))) if len(tau) > 1 else dt
+    tracks = _annotations(nusc, samples, include_static)
+    ids, types, extents, xy, yaw, valid = [], [], [], [], [], []
+    for instance, (kind, obs) in tracks.items():
+        k = np.array([o[0] for o in obs])
+        arr = np.array([o[1:] for o in obs])  # x, y, yaw, length, width
+        a_xy, a_yaw, a_valid = resample(tau[k], arr[:, :2], arr[:, 2], grid, max_gap)
+        ids.append(instance)
+        types.append(kind)
+        extents.append(np.median(arr[:, 3:5], axis=0))
+        xy.append(a_xy), yaw.append(a_yaw), valid.append(a_valid)
+    e_times, e_xy, e_yaw = _ego_poses(nusc, samples, start)
+    e_xy = e_xy + EGO_REAR_AXLE_TO_CENTER_M * np.stack([np.cos(e_yaw), np.sin(e_yaw)], -1)
+    a_xy, a_yaw, a_valid = resample(e_times, e_xy, e_yaw, grid, max_gap)
+    ids.append("ego"), types.append("vehicle"), extents.append(ego_extent)
+    xy.append(a_xy), yaw.append(a_yaw), valid.append(a_valid)
+    log = nusc.get("log", scene["log_token"])
+    scene_map = _scene_map(
+        nusc.dataroot,
+        log["location"],
+        np.concatenate([p[v] for p, v in zip(xy, valid, strict=True)]),
+        maps,
+    )
+    return scene_from_tracks(
+        scene["name"],
+        dt,
+        np.stack(xy),
+        np.stack(yaw),
+        np.stack(valid),
+        ids,
+        types,
+        np.array(extents),
+        scene_map,
+        fit,
+    )
+
+
+def _samples(nusc, scene: dict) -> list[dict]:
+    """The scene's keyframes in order; time must increase along the chain."""
+    out, token = [], scene["first_sample_token"]
+    while token:
+        sample = nusc.get("sample", token)
+        if out and sample["timestamp"] <= out[-1]["timestamp"]:
+            raise RacbfError(
+                f"{Path(nusc.table_root) / 'sample.json'}: sample {token}: time goes backwards"
+            )
+        out.append(sample)
+        token = sample["next"]
+    return out
+
+
+def _annotations(nusc, samples: Sequence[dict], include_static: bool) -> dict:
+    """instance -> (type, [(keyframe, x, y, yaw, length, width), ...])."""
+    tracks: dict[str, tuple[str, list]] = {}
+    for k, sample in enumerate(samples):
+        for token in sample["anns"]:
+            ann = nusc.get("sample_annotation", token)
+            kind = category_type(ann["category_name"])
+            if kind is None and not include_static:
+                continue
+            x, y = ann["translation"][:2]
+            width, length = ann["size"][:2]  # nuScenes sizes are (width, length, height)
+            row = (k, x, y, float(quaternion_yaw(ann["rotation"])), length, width)
+            tracks.setdefault(ann["instance_token"], (kind or "other", []))[1].append(row)
+    return tracks
+
+
+def category_type(name: str) -> str | None:
+    """Scene type of a nuScenes category (None: a static object)."""
+    if name.startswith(STATIC_PREFIXES):
+        return None
+    if name in ("vehicle.bicycle", "vehicle.motorcycle"):
+        return "cyclist"
+    if name.startswith("vehicle.") and name != "vehicle.trailer":
+        return "vehicle"
+    return "pedestrian" if name.startswith("human.pedestrian") else "other"
+
+
+def _ego_poses(nusc, samples: Sequence[dict], start: int):
+    """Ego (times [n] s, rear-axle xy [n, 2], yaw [n]) along the LIDAR_TOP sample_data chain."""
+    token = samples[0]["data"].get("LIDAR_TOP")
+    if token is None:
+        raise RacbfError(f"{nusc.table_root}: sample {samples[0]['token']} has no LIDAR_TOP data")
+    end, poses = samples[-1]["timestamp"], []
+    while token:
+        record = nusc.get("sample_data", token)
+        if record["timestamp"] > end:
+            break
+        poses.append(nusc.get("ego_pose", record["ego_pose_token"]))
+        token = record["next"]
+    times = np.array([(p["timestamp"] - start) / 1e6 for p in poses])
+    order = np.argsort(times, kind="stable")
+    xy = np.array([p["translation"][:2] for p in poses])[order]
+    yaw = quaternion_yaw(np.array([p["rotation"] for p in poses]))[order]
+    return times[order], xy, yaw
+
+
+def _scene_map(dataroot: str, location: str, points: np.ndarray, maps: dict) -> SceneMap | None:
+    """The map-expansion records around ``points [N, 2]`` (None without the expansion)."""
+    if not (Path(dataroot) / "maps" / "expansion" / f"{location}.json").is_file():
+        return None
+    from nuscenes.map_expansion.map_api import NuScenesMap
+
+    file = Path(dataroot) / "maps" / "expansion" / f"{location}.json"
+    if location not in maps:
+        try:
+            maps[location] = NuScenesMap(dataroot=str(dataroot), map_name=location)
+        except Exception as err:  # the devkit asserts and indexes without messages of its own
+            raise RacbfError(
+                f"{file}: not a nuScenes map expansion ({type(err).__name__}: {err})"
+            ) from err
+    return map_patch(maps[location], points.min(0) - MAP_MARGIN_M, points.max(0) + MAP_MARGIN_M)
+
+
+def map_patch(nmap, low: np.ndarray, high: np.ndarray) -> SceneMap:
+    """Drivable areas, crossings and lane centrelines of ``nmap`` in the box [low, high]."""
+    box = (float(low[0]), float(low[1]), float(high[0]), float(high[1]))
+    layers = ["drivable_area", "ped_crossing", "lane", "lane_connector"]
+    found = nmap.get_records_in_patch(box, layers, mode="intersect")
+
+    def ring(token: str) -> np.ndarray:
+        return np.asarray(nmap.extract_polygon(token).exterior.coords)
+
+    areas = [
+        ring(p)
+        for t in found["drivable_area"]
+        for p in nmap.get("drivable_area", t)["polygon_tokens"]
+    ]
+    crossings = [ring(nmap.get("ped_crossing", t)["polygon_token"]) for t in found["ped_crossing"]]
+    centres = nmap.discretize_lanes(found["lane"] + found["lane_connector"], 0.5)
+    lanes = [Lane(np.asarray(p)[:, :2], lane_id=t) for t, p in centres.items() if len(p) >= 2]
+    return SceneMap(areas, lanes, crossings)

@@ -1,0 +1,147 @@
+"""Using a trained γ: the closed-loop predictor and per-pair annotation of a log (Sec. V-B, V-D).
+
+:class:`GammaPredictor` loads ``RUN/config.yaml`` and ``RUN/model.pt`` and scores pairs of any
+:class:`Scene` (a recorded log or the rollout so far). :func:`annotate` adds, for every pair and
+step, the barrier value, the RA-CBF constraint values with the learned γ (eq. 8), the even split
+(γ ≡ 0) and the worst case (eq. 6): the rows of ``racbf responsibility``.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import uuid
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from racbf.data.scene import Scene
+from racbf.errors import RacbfError
+from racbf.learn.checkpoint import load_state_dict
+from racbf.learn.config import TrainConfig, load_train_config
+from racbf.learn.dataset import quantize_raster, scene_samples
+from racbf.learn.model import GammaNet, relative_features
+
+CSV_COLUMNS = ("scene_id", "t", "agent_i", "agent_j", "gamma_i", "gamma_j", "h",
+               "constraint_i", "constraint_j", "even_split_i", "even_split_j",
+               "worst_case_i", "worst_case_j")
+
+
+class GammaPredictor:
+    """γ(i, x) and γ(j, x) for pairs of a scene, from a trained network.
+
+    Args:
+        net: the network (put in eval mode here).
+        config: the configuration it was trained with (features, raster, α).
+        device: torch device for the network.
+        chunk_pairs: pairs scored per forward pass (bounds memory).
+    """
+
+    def __init__(self, net: GammaNet, config: TrainConfig, device: str = "cpu",
+                 chunk_pairs: int = 1024):
+        self.net = net.to(device).eval()
+        self.config, self.device, self.chunk_pairs = config, torch.device(device), chunk_pairs
+
+    @classmethod
+    def from_run(cls, run: str | Path, device: str = "cpu") -> GammaPredictor:
+        """Load ``run/config.yaml`` and the tensors-only ``run/model.pt``."""
+        run = Path(run)
+        if not run.is_dir():
+            raise RacbfError(f"{run}: not a training run directory (run `racbf train`)")
+        config = load_train_config(run / "config.yaml")
+        net = GammaNet(config.model, len(config.raster.channels))
+        return cls(load_state_dict(net, run / "model.pt"), config, device)
+
+    @torch.no_grad()
+    def predict(self, scene: Scene, t_idx, i_idx, j_idx) -> tuple[torch.Tensor, torch.Tensor]:
+        """(γ_i, γ_j) for pairs (i_idx[p], j_idx[p]) at steps t_idx[p]; each ``[P]`` int
+        arrays or tensors -> two ``[P]`` float64 CPU tensors. States of the pair agents must
+        be valid at those steps."""
+        t, i, j = (torch.as_tensor(np.asarray(a), dtype=torch.long).reshape(-1)
+                   for a in (t_idx, i_idx, j_idx))
+        if not t.shape == i.shape == j.shape:
+            raise ValueError("t_idx, i_idx and j_idx must have the same length")
+        states = torch.as_tensor(scene.states, dtype=torch.float64)
+        rasterizer = self._rasterizer(scene) if self.net.uses_rasters else None
+        out_i, out_j = [], []
+        for lo in range(0, t.shape[0], self.chunk_pairs):
+            part = slice(lo, lo + self.chunk_pairs)
+            gi, gj = self._chunk(states, rasterizer, t[part], i[part], j[part])
+            out_i.append(gi)
+            out_j.append(gj)
+        if not out_i:
+            return torch.zeros(0, dtype=torch.float64), torch.zeros(0, dtype=torch.float64)
+        return torch.cat(out_i), torch.cat(out_j)
+
+    def _rasterizer(self, scene: Scene):
+        from racbf.data.raster import SceneRasterizer
+
+        return SceneRasterizer(scene, self.config.raster)
+
+    def _chunk(self, states, rasterizer, t, i, j) -> tuple[torch.Tensor, torch.Tensor]:
+        x_i, x_j = states[i, t], states[j, t]
+        model = self.config.model
+        feats_i = relative_features(x_i, x_j, model).to(torch.float32).to(self.device)
+        feats_j = relative_features(x_j, x_i, model).to(torch.float32).to(self.device)
+        rasters, idx = None, torch.zeros(2 * t.shape[0], dtype=torch.long)
+        if rasterizer is not None:
+            steps = int(t.max()) + 1
+            keys, idx = torch.unique(torch.cat((i, j)) * steps + torch.cat((t, t)),
+                                     return_inverse=True)
+            rasters = rasterizer.render((keys // steps).numpy(), (keys % steps).numpy())
+            rasters = (quantize_raster(rasters).to(torch.float32) / 255.0).to(self.device)
+        idx = idx.to(self.device)
+        n = t.shape[0]
+        gamma_i, gamma_j = self.net(rasters, idx[:n], idx[n:], feats_i, feats_j)
+        return gamma_i.double().cpu(), gamma_j.double().cpu()
+
+
+def annotate(predictor: GammaPredictor, scene: Scene, rows: np.ndarray) -> dict[str, np.ndarray]:
+    """The :data:`CSV_COLUMNS` for pair rows ``[P, 3]`` (i, j, t) of ``scene``, each ``[P]``.
+
+    ``t`` is the step index, ``agent_i``/``agent_j`` the scene's agent ids; constraint_k =
+    c_k − γ_k (eq. 8 with the learned γ), even_split_k = c_k, worst_case_k = eq. 6.
+    """
+    rows = np.asarray(rows, dtype=np.int64).reshape(-1, 3)
+    cfg = predictor.config
+    samples = scene_samples(scene, 0, rows, cfg.model, cfg.barrier, cfg.loss.alpha,
+                            dtype=torch.float64)
+    gamma_i, gamma_j = predictor.predict(scene, rows[:, 2], rows[:, 0], rows[:, 1])
+    ids = np.asarray(scene.agent_ids, dtype=object)
+    c_i, c_j = samples.c_i, samples.c_j
+    return {
+        "scene_id": np.full(len(rows), scene.scene_id, dtype=object),
+        "t": rows[:, 2], "agent_i": ids[rows[:, 0]], "agent_j": ids[rows[:, 1]],
+        "gamma_i": gamma_i.numpy(), "gamma_j": gamma_j.numpy(), "h": samples.h.numpy(),
+        "constraint_i": (c_i - gamma_i).numpy(), "constraint_j": (c_j - gamma_j).numpy(),
+        "even_split_i": c_i.numpy(), "even_split_j": c_j.numpy(),
+        "worst_case_i": samples.worst_i.numpy(), "worst_case_j": samples.worst_j.numpy(),
+    }
+
+
+def write_csv(tables: Iterable[dict[str, np.ndarray]], path: str | Path) -> int:
+    """Write annotation tables (from :func:`annotate`) to one CSV atomically; returns rows."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
+    count = 0
+    try:
+        with tmp.open("w", newline="") as handle:
+            writer = csv.writer(handle)
+            writer.writerow(CSV_COLUMNS)
+            for table in tables:
+                columns = [table[c] for c in CSV_COLUMNS]
+                for values in zip(*columns, strict=True):
+                    writer.writerow([_cell(v) for v in values])
+                    count += 1
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return count
+
+
+def _cell(value) -> str:
+    if isinstance(value, float | np.floating):
+        return repr(float(value))
+    return str(value)

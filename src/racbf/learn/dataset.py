@@ -1,0 +1,240 @@
+"""Training samples for γ: one per interacting pair (i, j) and step t (paper Sec. IV-B, V-B).
+
+Each sample holds, for both agents' views of the pair, the quantities the loss and the Table-1
+metrics need, computed once from the scene's fitted states and inputs:
+
+    c_k      = L_{g_k}h·u_k + ½(α h + L_f h)          (eq. 8 with γ = 0: the even split)
+    worst_k  = L_{g_k}h·u_k + α h + L_f h + min_{u_l ∈ 𝒰} L_{g_l}h·u_l        (eq. 6)
+
+plus the relative-state features of each view (:func:`racbf.learn.model.relative_features`) and
+the (scene, agent, step) of each agent's raster. A batch holds every pair of a few (scene, step)
+groups, so an agent's raster at a step is rendered and encoded once for all of its pairs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, fields
+
+import numpy as np
+import torch
+
+from racbf.barrier import BarrierConfig, barrier_terms
+from racbf.constraints import InputBounds, ra_cbf_constraint, worst_case_constraint
+from racbf.data.scene import Scene
+from racbf.learn.model import ModelConfig, relative_features
+
+DEFAULT_BARRIER, DEFAULT_BOUNDS = BarrierConfig(), InputBounds()
+
+
+@dataclass(frozen=True)
+class PairSamples:
+    """P pair samples; integer fields ``[P]`` int64, the rest float32.
+
+    Attributes:
+        scene, t, agent_i, agent_j: scene index (into the scene list), step, agents (i < j).
+        features_i, features_j: ``[P, 6]`` relative states seen from i and from j.
+        c_i, c_j: even-split constraint values c_k ``[P]``; worst_i, worst_j: eq. 6 ``[P]``.
+        h: barrier value ``[P]``.
+    """
+
+    scene: torch.Tensor
+    t: torch.Tensor
+    agent_i: torch.Tensor
+    agent_j: torch.Tensor
+    features_i: torch.Tensor
+    features_j: torch.Tensor
+    c_i: torch.Tensor
+    c_j: torch.Tensor
+    worst_i: torch.Tensor
+    worst_j: torch.Tensor
+    h: torch.Tensor
+
+    def __len__(self) -> int:
+        return int(self.scene.shape[0])
+
+    def subset(self, index: torch.Tensor | np.ndarray) -> PairSamples:
+        """The samples at ``index [Q]``."""
+        index = torch.as_tensor(index, dtype=torch.long)
+        return PairSamples(*(getattr(self, f.name)[index] for f in fields(self)))
+
+    @staticmethod
+    def concat(parts: Sequence[PairSamples]) -> PairSamples:
+        return PairSamples(*(torch.cat([getattr(p, f.name) for p in parts]) for f in fields(PairSamples)))
+
+
+def scene_samples(scene: Scene, scene_index: int, rows: np.ndarray, model: ModelConfig,
+                  barrier: BarrierConfig = DEFAULT_BARRIER, alpha: float = 0.5,
+                  bounds: InputBounds = DEFAULT_BOUNDS,
+                  dtype: torch.dtype = torch.float32) -> PairSamples:
+    """Samples of ``scene`` for pair rows ``[P, 3]`` (i, j, t), e.g. from :func:`racbf.data.pairs`.
+
+    Barrier terms are computed in float64; the float fields are returned as ``dtype``.
+    """
+    rows = np.asarray(rows, dtype=np.int64).reshape(-1, 3)
+    i, j, t = (torch.as_tensor(rows[:, k]) for k in range(3))
+    states = torch.as_tensor(scene.states, dtype=torch.float64)
+    inputs = torch.as_tensor(scene.inputs, dtype=torch.float64)
+    extents = torch.as_tensor(scene.extents, dtype=torch.float64)
+    x_i, x_j = states[i, t], states[j, t]
+    terms = barrier_terms(x_i, x_j, extents[i], extents[j], barrier)
+    u_i, u_j = inputs[i, t], inputs[j, t]
+    seen_by_j = terms.swapped()
+    f32 = dtype
+    return PairSamples(
+        scene=torch.full((rows.shape[0],), scene_index, dtype=torch.long),
+        t=t, agent_i=i, agent_j=j,
+        features_i=relative_features(x_i, x_j, model).to(f32),
+        features_j=relative_features(x_j, x_i, model).to(f32),
+        c_i=ra_cbf_constraint(terms, u_i, 0.0, alpha).to(f32),
+        c_j=ra_cbf_constraint(seen_by_j, u_j, 0.0, alpha).to(f32),
+        worst_i=worst_case_constraint(terms, u_i, alpha, bounds).to(f32),
+        worst_j=worst_case_constraint(seen_by_j, u_j, alpha, bounds).to(f32),
+        h=terms.h.to(f32),
+    )
+
+
+def build_samples(scenes: Sequence[Scene], rows: Sequence[np.ndarray], model: ModelConfig,
+                  barrier: BarrierConfig = DEFAULT_BARRIER, alpha: float = 0.5) -> PairSamples:
+    """Samples of every scene; ``rows[k]`` are scene k's ``[P_k, 3]`` pairs."""
+    parts = [scene_samples(s, k, r, model, barrier, alpha)
+             for k, (s, r) in enumerate(zip(scenes, rows, strict=True)) if len(r)]
+    if not parts:
+        return scene_samples(scenes[0], 0, np.zeros((0, 3)), model, barrier, alpha)
+    return PairSamples.concat(parts)
+
+
+def step_groups(samples: PairSamples) -> list[torch.Tensor]:
+    """Sample indices grouped by (scene, step), groups ordered by scene then step."""
+    if len(samples) == 0:
+        return []
+    key = samples.scene * (int(samples.t.max()) + 1) + samples.t
+    order = torch.argsort(key, stable=True)
+    _, counts = torch.unique_consecutive(key[order], return_counts=True)
+    return list(torch.split(order, counts.tolist()))
+
+
+def quantize_raster(raster: torch.Tensor) -> torch.Tensor:
+    """Rasters in [0, 1] -> uint8 (256 levels); training caches them this way and
+    :class:`racbf.learn.annotate.GammaPredictor` applies the same rounding, so both see the same
+    input. ``[..., C, H, W]`` float -> uint8."""
+    return torch.round(raster.clamp(0.0, 1.0) * 255.0).to(torch.uint8)
+
+
+class StepDataset(torch.utils.data.Dataset):
+    """Items are (scene, step) groups of samples; the collate turns a list of them into a batch.
+
+    Args:
+        samples: all samples.
+        scenes: the scenes the samples index (for rasters).
+        raster: raster geometry, or None for a state-only model (no rasters rendered).
+        cache_mb: rendered rasters (uint8) are kept for later epochs up to this many MiB per
+            process; 0 renders every batch anew.
+    """
+
+    def __init__(self, samples: PairSamples, scenes: Sequence[Scene], raster=None,
+                 cache_mb: float = 2048.0):
+        self.samples, self.scenes, self.raster = samples, list(scenes), raster
+        self.groups = step_groups(samples)
+        self.cache_bytes = int(cache_mb * 2**20)
+        self._rasterizers: dict[int, object] = {}  # per process, built on first use
+        self._cache: dict[tuple[int, int, int], torch.Tensor] = {}
+        self._cached_bytes = 0
+
+    def __len__(self) -> int:
+        return len(self.groups)
+
+    def __getitem__(self, k: int) -> torch.Tensor:
+        return self.groups[k]
+
+    def collate(self, groups: list[torch.Tensor]) -> dict[str, torch.Tensor | None]:
+        """Batch of the samples of ``groups``: the :class:`PairSamples` fields, plus ``rasters``
+        ``[K, C, H, W]`` of the K unique (scene, agent, step) keys (None without raster) and
+        ``raster_i``, ``raster_j`` ``[B]`` indices into them."""
+        batch = self.samples.subset(torch.cat(groups))
+        out: dict[str, torch.Tensor | None] = {f.name: getattr(batch, f.name)
+                                               for f in fields(PairSamples)}
+        if self.raster is None:
+            n = len(batch)
+            out.update(rasters=None, raster_i=torch.zeros(n, dtype=torch.long),
+                       raster_j=torch.zeros(n, dtype=torch.long))
+            return out
+        rasters, raster_i, raster_j = self.render(batch)
+        out.update(rasters=rasters, raster_i=raster_i, raster_j=raster_j)
+        return out
+
+    def render(self, batch: PairSamples) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Unique rasters of a batch (the agent-j channel empty, see
+        :meth:`racbf.data.raster.SceneRasterizer.render`), float in [0, 1] after
+        :func:`quantize_raster`, and each pair's two indices into them."""
+        n = len(batch)
+        keys = torch.stack((torch.cat((batch.scene, batch.scene)),
+                            torch.cat((batch.agent_i, batch.agent_j)),
+                            torch.cat((batch.t, batch.t))), dim=1)
+        unique, inverse = torch.unique(keys, dim=0, return_inverse=True)
+        wanted = [tuple(k) for k in unique.tolist()]
+        fresh = self._render_missing([k for k in wanted if k not in self._cache])
+        images = torch.stack([self._cache[k] if k in self._cache else fresh[k] for k in wanted])
+        return images.to(torch.float32) / 255.0, inverse[:n], inverse[n:]
+
+    def _render_missing(self, keys: list[tuple[int, int, int]]) -> dict:
+        """Render ``keys`` (scene, agent, step) as uint8, caching them while the budget lasts."""
+        out = {}
+        for s in sorted({k[0] for k in keys}):
+            mine = [k for k in keys if k[0] == s]
+            agent = np.array([k[1] for k in mine])
+            step = np.array([k[2] for k in mine])
+            images = quantize_raster(self._rasterizer(s).render(agent, step))
+            for key, image in zip(mine, images, strict=True):
+                out[key] = image
+                if self._cached_bytes + image.numel() <= self.cache_bytes:
+                    self._cache[key] = image.clone()
+                    self._cached_bytes += image.numel()
+        return out
+
+    def _rasterizer(self, scene_index: int):
+        if scene_index not in self._rasterizers:
+            from racbf.data.raster import SceneRasterizer
+
+            self._rasterizers[scene_index] = SceneRasterizer(self.scenes[scene_index], self.raster)
+        return self._rasterizers[scene_index]
+
+
+class EpochSampler(torch.utils.data.Sampler[int]):
+    """A permutation of ``range(n)`` drawn from ``seed + epoch``: the same order after a resume
+    (Lightning calls :meth:`set_epoch` before every epoch)."""
+
+    def __init__(self, n: int, seed: int, shuffle: bool = True):
+        self.n, self.seed, self.shuffle, self.epoch = n, seed, shuffle, 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __iter__(self):
+        if not self.shuffle:
+            return iter(range(self.n))
+        generator = torch.Generator().manual_seed(self.seed + self.epoch)
+        return iter(torch.randperm(self.n, generator=generator).tolist())
+
+
+def validation_split(samples: PairSamples, val_fraction: float,
+                     seed: int) -> tuple[torch.Tensor, torch.Tensor, str]:
+    """Hold out whole scenes (``"scene"``), or the last part of the time span when the samples
+    come from one scene (``"time"``), so that no validation step neighbours a training step of
+    the same scene. Returns (train indices, validation indices, kind)."""
+    present = torch.unique(samples.scene)
+    if len(present) > 1:
+        generator = torch.Generator().manual_seed(seed)
+        shuffled = present[torch.randperm(len(present), generator=generator)]
+        n_val = min(max(1, round(val_fraction * len(present))), len(present) - 1)
+        held = torch.isin(samples.scene, shuffled[:n_val])
+        kind = "scene"
+    else:
+        t0, t1 = (int(samples.t.min()), int(samples.t.max())) if len(samples) else (0, 0)
+        cut = t0 + (1.0 - val_fraction) * (t1 - t0)
+        held = samples.t.to(torch.float64) > cut
+        kind = "time"
+    return torch.nonzero(~held).flatten(), torch.nonzero(held).flatten(), kind

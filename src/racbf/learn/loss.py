@@ -1,0 +1,107 @@
+"""The responsibility-learning loss (eq. 11 with the maximum-likelihood regulariser, eq. 13).
+
+For a batch of B pairs (x, u) with agents k ∈ {i, j}, c_k = L_{g_k}h·u_k + ½(α h + L_f h)
+(eq. 8, N = 2) and learned γ_k:
+
+    ℒ = λ0 ‖γ‖ + λ1 Σ_pairs Σ_k H_ℓ1(γ_k − c_k) + λ2 Σ_pairs H_ℓ2(−(γ_i + γ_j)) − λ3 Σ_pairs Σ_k γ_k
+
+with the hinge H_ℓ(z) = max(z, ℓ z) (ℓ = 0: the paper's [z]₊; ℓ > 0: the "leaky hinge" of the
+authors' released code, ℓ1 = 0.1 on the constraint term, ℓ2 = 0.01 on the Σγ term).
+
+Reduction: every Σ over the batch is divided by B (a per-pair mean, so the weights do not depend
+on the batch size), and ‖γ‖ is the root mean square of the 2B values, the batch-size-free form of
+the Euclidean norm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Loss weights (paper Sec. V-B: λ1 = 1, λ2 = 10, λ3 = 0.01, α = 0.5).
+
+    Attributes:
+        lambda0: weight of ‖γ‖ (the paper writes 1; the authors' code leaves the term out).
+        lambda1, lambda2, lambda3: constraint, Σγ ≥ 0 and maximum-likelihood weights.
+        alpha: α of the class-K function α(h) = α h in c_k.
+        constraint_slope: ℓ of the hinge on γ_k − c_k (0: hinge).
+        sum_slope: ℓ of the hinge on −Σγ (0: hinge).
+    """
+
+    lambda0: float = 0.0
+    lambda1: float = 1.0
+    lambda2: float = 10.0
+    lambda3: float = 0.01
+    alpha: float = 0.5
+    constraint_slope: float = 0.0
+    sum_slope: float = 0.0
+
+    def __post_init__(self) -> None:
+        weights = (self.lambda0, self.lambda1, self.lambda2, self.lambda3, self.alpha)
+        if any(w < 0 for w in weights):
+            raise ValueError("loss weights and alpha must be ≥ 0")
+        if not (0 <= self.constraint_slope < 1 and 0 <= self.sum_slope < 1):
+            raise ValueError("hinge slopes must lie in [0, 1)")
+
+
+@dataclass(frozen=True)
+class LossTerms:
+    """The loss and its parts (scalars): ``total``, ``norm``, ``constraint``, ``sum``,
+    ``likelihood`` (the λ3 part, −mean Σγ), each before its weight except ``total``."""
+
+    total: torch.Tensor
+    norm: torch.Tensor
+    constraint: torch.Tensor
+    sum: torch.Tensor
+    likelihood: torch.Tensor
+
+
+def hinge(z: torch.Tensor, slope: float) -> torch.Tensor:
+    """H_ℓ(z) = max(z, ℓ z): ``[...] -> [...]`` (ℓ = 0 is [z]₊)."""
+    return torch.maximum(z, slope * z)
+
+
+def responsibility_loss(gamma_i: torch.Tensor, gamma_j: torch.Tensor, c_i: torch.Tensor,
+                        c_j: torch.Tensor, config: LossConfig = LossConfig(),
+                        penalised_sum: torch.Tensor | None = None) -> LossTerms:
+    """ℒ of the module docstring for ``[B]`` pairs (γ and c of agents i and j).
+
+    ``penalised_sum [B]`` is what the λ2 term penalises below 0 (default γ_i + γ_j); the
+    projected pair output passes the raw scores' sum s_i + s_j here, since its γ_i + γ_j is
+    never negative and gives the scores no gradient where s_i + s_j < 0.
+    """
+    gamma = torch.cat((gamma_i, gamma_j))
+    total_gamma = gamma_i + gamma_j
+    penalised_sum = total_gamma if penalised_sum is None else penalised_sum
+    norm = gamma.square().mean().add(1e-12).sqrt()
+    constraint = (hinge(gamma_i - c_i, config.constraint_slope)
+                  + hinge(gamma_j - c_j, config.constraint_slope)).mean()
+    sum_term = hinge(-penalised_sum, config.sum_slope).mean()
+    likelihood = -total_gamma.mean()
+    total = (config.lambda0 * norm + config.lambda1 * constraint + config.lambda2 * sum_term
+             + config.lambda3 * likelihood)
+    return LossTerms(total, norm, constraint, sum_term, likelihood)
+
+
+def violation_counts(gamma_i: torch.Tensor, gamma_j: torch.Tensor, c_i: torch.Tensor,
+                     c_j: torch.Tensor, worst_i: torch.Tensor,
+                     worst_j: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Agent-constraints < 0 among the 2B of a batch (Table 1, row 1), as counts.
+
+    ``learned``: c_k − γ_k < 0 (eq. 8); ``even_split``: c_k < 0 (γ ≡ 0); ``worst_case``: eq. 6
+    values ``worst_k`` < 0; ``sum_negative``: pairs with γ_i + γ_j < 0; ``constraints``: 2B.
+    """
+    def count(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        return (a < 0).sum() + (b < 0).sum()
+
+    return {
+        "learned": count(c_i - gamma_i, c_j - gamma_j),
+        "even_split": count(c_i, c_j),
+        "worst_case": count(worst_i, worst_j),
+        "sum_negative": (gamma_i + gamma_j < 0).sum(),
+        "constraints": torch.tensor(2 * c_i.shape[0], device=c_i.device),
+    }

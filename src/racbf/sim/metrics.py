@@ -1,0 +1,88 @@
+"""Closed-loop metrics (paper Table 1), per rollout and over a set of rollouts.
+
+Keys (exactly): ``collision_rate`` (share of scenarios where the ego's box overlapped another
+box), ``off_road_fraction`` (share of ego steps whose box is not inside the drivable area),
+``distance_covered`` (mean ego path length per scenario, m), ``mean_slack`` (the filter's
+reported slack per step) and ``mean_intervention`` (‖u − u_des‖ per step). Box overlap is the
+exact oriented-box test of :func:`racbf.geometry.box_signed_distance` (negative signed
+distance); the drivable area is the shapely union of the map's drivable polygons.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+import shapely
+
+from racbf.data.scene import SceneMap
+
+if TYPE_CHECKING:
+    from racbf.sim.rollout import RolloutResult
+
+METRIC_KEYS = ("collision_rate", "off_road_fraction", "distance_covered", "mean_slack",
+               "mean_intervention")
+AREA_TOLERANCE_M = 0.02  # closes float slivers between lane polygons that share a boundary
+
+
+def box_corners(states: np.ndarray, extent: np.ndarray) -> np.ndarray:
+    """Corners ``[..., 4, 2]`` of boxes at ``states [..., 4]`` with ``extent [..., 2]``."""
+    half = 0.5 * np.broadcast_to(extent, states.shape[:-1] + (2,))
+    c, s = np.cos(states[..., 3]), np.sin(states[..., 3])
+    signs = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
+    local = signs * half[..., None, :]  # [..., 4, 2]
+    x = states[..., None, 0] + c[..., None] * local[..., 0] - s[..., None] * local[..., 1]
+    y = states[..., None, 1] + s[..., None] * local[..., 0] + c[..., None] * local[..., 1]
+    return np.stack([x, y], -1)
+
+
+def drivable_area(scene_map: SceneMap | None) -> shapely.Geometry | None:
+    """Union of the drivable polygons (prepared for fast queries), None without any."""
+    if scene_map is None or not scene_map.drivable_areas:
+        return None
+    polygons = [shapely.make_valid(shapely.Polygon(p)) for p in scene_map.drivable_areas
+                if len(p) >= 3]
+    area = shapely.union_all(polygons).buffer(AREA_TOLERANCE_M)
+    shapely.prepare(area)
+    return area
+
+
+def off_road_flags(states: np.ndarray, extent: np.ndarray, area: shapely.Geometry) -> np.ndarray:
+    """``[T]`` True where the box at ``states [T, 4]`` is not inside ``area``."""
+    boxes = shapely.polygons(box_corners(states, extent))
+    return ~shapely.covers(area, boxes)
+
+
+def path_length(positions: np.ndarray) -> float:
+    """Length of the polyline ``positions [T, 2]``, m."""
+    return float(np.linalg.norm(np.diff(positions, axis=0), axis=1).sum())
+
+
+def rollout_metrics(result: RolloutResult) -> dict[str, float]:
+    """The metric keys for one rollout (collision_rate is 0 or 1; off-road NaN without map)."""
+    steps = len(result.slack)
+    return {
+        "collision_rate": float(result.collided),
+        "off_road_fraction": float(result.off_road.mean()) if result.has_map else float("nan"),
+        "distance_covered": path_length(result.ego_states[:, :2]),
+        "mean_slack": float(result.slack.mean()) if steps else 0.0,
+        "mean_intervention": float(result.intervention.mean()) if steps else 0.0,
+    }
+
+
+def aggregate_metrics(results: Sequence[RolloutResult]) -> dict[str, float]:
+    """The metric keys over rollouts: scenario means; off-road and per-step means pooled over
+    all steps (of the rollouts with a map, for off-road)."""
+    if not results:
+        raise ValueError("no rollouts to aggregate")
+    mapped = [r.off_road for r in results if r.has_map]
+    slack = np.concatenate([r.slack for r in results])
+    intervention = np.concatenate([r.intervention for r in results])
+    return {
+        "collision_rate": float(np.mean([r.collided for r in results])),
+        "off_road_fraction": float(np.concatenate(mapped).mean()) if mapped else float("nan"),
+        "distance_covered": float(np.mean([path_length(r.ego_states[:, :2]) for r in results])),
+        "mean_slack": float(slack.mean()) if len(slack) else 0.0,
+        "mean_intervention": float(intervention.mean()) if len(intervention) else 0.0,
+    }

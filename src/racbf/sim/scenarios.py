@@ -1,0 +1,547 @@
+"""Closed-loop scenarios (paper Sec. V-C): highway-env scenes fixed by seed, and logged scenes.
+
+Four highway-env kinds (its environments ``intersection-v0``, ``merge-v0``, ``roundabout-v0``,
+``highway-v0``, built directly from their classes, without rendering, stepped at 10 Hz):
+
+- ``intersection``: the ego, first on the lowest-priority approach, goes straight, left or
+  right through an unsignalised intersection; highway-env seeds up to 16 drivers (kept 15 m
+  apart) and spawns one at 80 % every second.
+- ``merge``: the ego comes up the on-ramp and must merge into a dense two-lane highway.
+- ``roundabout``: the ego enters a two-lane roundabout with 4 extra circulating and entering
+  cars beside highway-env's own, and leaves by a random exit.
+- ``highway``: three lanes, the ego behind slower cars (the car ahead of it slowed further).
+
+The other drivers are highway-env's IDM/MOBIL vehicles (``density`` scales their number).
+:func:`build_world` turns a :class:`ScenarioSpec` (or a logged :class:`Scene`) into a
+:class:`World`: the traffic, the ego's initial state, its planned route and the scene map.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from highway_env import utils
+from highway_env.envs.common.abstract import AbstractEnv
+from highway_env.envs.highway_env import HighwayEnv
+from highway_env.envs.intersection_env import IntersectionEnv
+from highway_env.envs.merge_env import MergeEnv
+from highway_env.envs.roundabout_env import RoundaboutEnv
+from highway_env.road.lane import AbstractLane, StraightLane
+from highway_env.road.road import RoadNetwork
+from highway_env.vehicle.controller import ControlledVehicle
+from highway_env.vehicle.kinematics import Vehicle
+
+from racbf.control.nominal import Route
+from racbf.data.scene import Lane, Scene, SceneMap
+from racbf.sim.agents import (
+    HighwayTraffic,
+    HumanDriver,
+    IntersectionRoad,
+    LogTraffic,
+    PriorityRoad,
+    UnicycleEgo,
+    resample_path,
+    traffic_road,
+)
+
+KINDS = ("intersection", "merge", "roundabout", "highway")
+EGO_EXTENT = np.array([Vehicle.LENGTH, Vehicle.WIDTH])
+ROUTE_AHEAD_M = 450.0  # more than the ego can cover in 10 s
+MAP_MARGIN_M = 400.0
+JOIN_OVERLAP_M = 3.0
+_IDM_DEFAULTS = {"DISTANCE_WANTED": 5.0 + ControlledVehicle.LENGTH, "COMFORT_ACC_MAX": 3.0,
+                 "COMFORT_ACC_MIN": -5.0}
+
+
+@dataclass(frozen=True)
+class ScenarioSpec:
+    """One simulated scenario, fully determined by its fields.
+
+    Attributes:
+        kind: one of :data:`KINDS`.
+        seed: highway-env's seed (initial traffic and all its random choices).
+        duration_s: simulated time, s (paper: 10).
+        dt: control and recording step, s (paper: 10 Hz).
+        density: multiplies the number of other drivers.
+    """
+
+    kind: str
+    seed: int
+    duration_s: float = 10.0
+    dt: float = 0.1
+    density: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"unknown scenario kind {self.kind!r}; known: {', '.join(KINDS)}")
+
+    @property
+    def scenario_id(self) -> str:
+        return f"sim-{self.kind}-{self.seed}"
+
+    @property
+    def num_steps(self) -> int:
+        return round(self.duration_s / self.dt)
+
+
+def make_scenario_set(n: int, seed: int = 0, *, kinds: tuple[str, ...] = KINDS,
+                      duration_s: float = 10.0, density: float = 1.0,
+                      purpose: str = "evaluation") -> list[ScenarioSpec]:
+    """``n`` scenarios cycling ``kinds``, seeds drawn from ``seed`` (the same set every time).
+
+    ``purpose="evaluation"`` gives even seeds and ``"demonstration"`` odd ones, so that
+    training demonstrations (:mod:`racbf.data.sources.sim`) never replay an evaluation scene.
+    """
+    if purpose not in ("evaluation", "demonstration"):
+        raise ValueError(f"purpose must be 'evaluation' or 'demonstration', got {purpose!r}")
+    draws = np.random.default_rng(seed).integers(0, 2**30, size=n)
+    parity = 0 if purpose == "evaluation" else 1
+    return [ScenarioSpec(kinds[i % len(kinds)], int(2 * d + parity), duration_s, 0.1, density)
+            for i, d in enumerate(draws)]
+
+
+class _DeferredReset:
+    """highway-env resets in ``__init__``; skip that unseeded reset (we reset with a seed)."""
+
+    def __init__(self, config: dict | None = None) -> None:
+        self._constructing = True
+        super().__init__(config=config)
+        self._constructing = False
+
+    def reset(self, **kwargs):
+        if getattr(self, "_constructing", False):
+            return None, {}
+        return super().reset(**kwargs)
+
+
+class IntersectionScenario(_DeferredReset, IntersectionEnv):
+    """``intersection-v0`` with denser traffic, the ego first on its approach."""
+
+    def _make_road(self) -> None:
+        super()._make_road()
+        self.road = traffic_road(self.road, IntersectionRoad)
+
+    def _make_vehicles(self, n_vehicles: int = 10) -> None:
+        super()._make_vehicles(n_vehicles)
+        ego = self.vehicle
+        s_ego = ego.lane.local_coordinates(ego.position)[0]
+        self.road.vehicles = [v for v in self.road.vehicles if v is ego or not (
+            v.lane_index == ego.lane_index and ego.lane.local_coordinates(v.position)[0] > s_ego)]
+
+
+class _TrafficRoadMixin:
+    """Build the environment's road as a :class:`TrafficRoad` (vectorised, same rules)."""
+
+    def _make_road(self) -> None:
+        super()._make_road()
+        self.road = traffic_road(self.road)
+
+    def _create_road(self) -> None:
+        super()._create_road()
+        self.road = traffic_road(self.road)
+
+
+class MergeScenario(_DeferredReset, _TrafficRoadMixin, MergeEnv):
+    """``merge-v0`` with the ego on the ramp and both highway lanes filled."""
+
+    def _make_vehicles(self) -> None:
+        road, rng = self.road, self.np_random
+        density = self.config["racbf_density"]
+        ramp = road.network.get_lane(("j", "k", 0))
+        s_ego = rng.uniform(100.0, 130.0)
+        ego = self.action_type.vehicle_class(road, ramp.position(s_ego, 0.0),
+                                             heading=ramp.heading_at(s_ego),
+                                             speed=rng.uniform(18.0, 22.0))
+        road.vehicles.append(ego)
+        self.vehicle = ego
+        other = utils.class_from_path(self.config["other_vehicles_type"])
+        for lane_id in (0, 1):
+            x = rng.uniform(0.0, 15.0)
+            while x < 300.0:
+                edge, s = (("a", "b"), x) if x < 230.0 else (("b", "c"), x - 230.0)
+                lane = road.network.get_lane((*edge, lane_id))
+                v = other(road, lane.position(s, 0.0), heading=lane.heading_at(s),
+                          speed=rng.uniform(18.0, 22.0))
+                v.randomize_behavior()
+                road.vehicles.append(v)
+                x += rng.uniform(25.0, 40.0) / density
+
+
+class RoundaboutScenario(_DeferredReset, RoundaboutEnv):
+    """``roundabout-v0`` with extra circulating and entering cars and a random ego exit."""
+
+    RING = (("se", "ex"), ("ex", "ee"), ("ee", "nx"), ("nx", "ne"), ("ne", "wx"), ("wx", "we"),
+            ("we", "sx"), ("sx", "se"))
+    ENTRIES = (("eer", "ees"), ("ner", "nes"), ("wer", "wes"))
+    EXITS = ("exr", "nxr", "wxr")
+
+    def _make_road(self) -> None:
+        """highway-env's roundabout, where circulating traffic has the right of way."""
+        super()._make_road()
+        ring = set(self.RING)
+        for (start, end, _), lane in self.road.network.lanes_dict().items():
+            lane.priority = 1 if (start, end) in ring else 0
+        self.road = traffic_road(self.road, PriorityRoad)
+
+    def _make_vehicles(self) -> None:
+        super()._make_vehicles()
+        rng, road = self.np_random, self.road
+        other = utils.class_from_path(self.config["other_vehicles_type"])
+        count = round(4 * self.config["racbf_density"])
+        placed = 0
+        for _ in range(20 * count):
+            if placed >= count:
+                break
+            edge = self.RING[rng.integers(len(self.RING))] if rng.uniform() < 0.6 else \
+                self.ENTRIES[rng.integers(len(self.ENTRIES))]
+            lane_id = int(rng.integers(len(road.network.graph[edge[0]][edge[1]])))
+            lane = road.network.get_lane((*edge, lane_id))
+            s = rng.uniform(0.0, lane.length if edge in self.RING else 60.0)
+            if edge in self.ENTRIES:
+                s = lane.length - s
+            v = other.make_on_lane(road, (*edge, lane_id), s, speed=rng.uniform(8.0, 14.0))
+            gaps = [np.linalg.norm(v.position - w.position) for w in road.vehicles]
+            if min(gaps) < 12.0 or np.linalg.norm(v.position - self.vehicle.position) < 25.0:
+                continue
+            v.plan_route_to(self.EXITS[rng.integers(len(self.EXITS))])
+            v.randomize_behavior()
+            road.vehicles.append(v)
+            placed += 1
+        self.ego_destination = self.EXITS[rng.integers(len(self.EXITS))]
+
+
+class HighwayScenario(_DeferredReset, _TrafficRoadMixin, HighwayEnv):
+    """``highway-v0``: the ego behind a slower car, which it overtakes on an adjacent lane
+    where faster cars come from behind.
+
+    Attributes set at reset: ``ego_target_lane`` (lane index to change to) and
+    ``ego_change_at`` (arc length where the change begins, m).
+    """
+
+    def _create_vehicles(self) -> None:
+        super()._create_vehicles()
+        ego, rng = self.vehicle, self.np_random
+        lane = ego.lane
+        s_ego = lane.local_coordinates(ego.position)[0]
+        ahead = [v for v in self.road.vehicles if v is not ego and v.lane_index == ego.lane_index
+                 and lane.local_coordinates(v.position)[0] > s_ego]
+        if ahead:
+            slow = min(ahead, key=lambda v: lane.local_coordinates(v.position)[0])
+            slow.target_speed = rng.uniform(14.0, 19.0)
+            slow.speed = min(slow.speed, slow.target_speed + 2.0)
+        sides = self.road.network.side_lanes(ego.lane_index)
+        self.ego_target_lane = sides[int(rng.integers(len(sides)))]
+        self.ego_change_at = s_ego + rng.uniform(5.0, 25.0)
+        other = utils.class_from_path(self.config["other_vehicles_type"])
+        target = self.road.network.get_lane(self.ego_target_lane)
+        behind = s_ego - rng.uniform(5.0, 20.0)
+        for _ in range(round(2 * self.config["racbf_density"])):
+            speed = rng.uniform(27.0, 32.0)
+            v = other(self.road, target.position(behind, 0.0), target.heading_at(behind), speed)
+            v.target_speed = speed
+            v.randomize_behavior()
+            self.road.vehicles.append(v)
+            behind -= rng.uniform(25.0, 45.0)
+
+
+_ENVS = {"intersection": IntersectionScenario, "merge": MergeScenario,
+         "roundabout": RoundaboutScenario, "highway": HighwayScenario}
+
+
+def env_config(spec: ScenarioSpec) -> dict:
+    """highway-env config: one simulation step per control step, nothing rendered."""
+    hz = round(1.0 / spec.dt)
+    config = {"other_vehicles_type": "racbf.sim.agents.HumanDriver",
+              "simulation_frequency": hz, "policy_frequency": hz, "duration": spec.duration_s,
+              "offscreen_rendering": True, "render_agent": False, "show_trajectories": False,
+              "racbf_density": spec.density}
+    if spec.kind == "intersection":
+        config.update(initial_vehicle_count=round(16 * spec.density),
+                      spawn_probability=0.8, destination=None)
+    elif spec.kind == "highway":
+        config.update(lanes_count=3, vehicles_count=round(14 * spec.density),
+                      vehicles_density=1.5, ego_spacing=1.5)
+    return config
+
+
+def make_env(spec: ScenarioSpec) -> AbstractEnv:
+    """The reset highway-env environment of ``spec`` (its ego still highway-env's vehicle)."""
+    for name, value in _IDM_DEFAULTS.items():  # intersection-v0 edits these class-wide
+        setattr(HumanDriver, name, value)
+    env = _ENVS[spec.kind](config=env_config(spec))
+    env.reset(seed=spec.seed)
+    return env
+
+
+def lane_points(lane: AbstractLane, s0: float, s1: float, lateral: float = 0.0,
+                spacing: float = 1.0) -> np.ndarray:
+    """``[P, 2]`` points of a lane between arc lengths s0 < s1 at a lateral offset."""
+    if type(lane) is StraightLane:
+        s = np.array([s0, s1])
+    else:
+        s = np.linspace(s0, s1, max(2, int(np.ceil((s1 - s0) / spacing)) + 1))
+    return np.array([lane.position(float(si), lateral) for si in s])
+
+
+def _crop(lane: AbstractLane, window: np.ndarray) -> tuple[float, float] | None:
+    """Arc-length range of a lane inside the box ``window = [xmin, ymin, xmax, ymax]``."""
+    if type(lane) is not StraightLane:
+        return 0.0, float(lane.length)
+    corners = np.array([[window[0], window[1]], [window[0], window[3]], [window[2], window[1]],
+                        [window[2], window[3]]])
+    s = (corners - lane.start) @ lane.direction
+    s0, s1 = max(0.0, float(s.min())), min(float(lane.length), float(s.max()))
+    return (s0, s1) if s1 - s0 > 1.0 else None
+
+
+def scene_map_from_road(network: RoadNetwork, window: np.ndarray) -> SceneMap:
+    """Lanes (centerline, left/right boundaries) and lane polygons as drivable areas.
+
+    Left is +lateral in highway-env's lane frame; straight lanes are cropped to ``window``.
+    There are no crossings on highway-env roads.
+    """
+    lanes, areas = [], []
+    entered = {end for tos in network.graph.values() for end in tos}
+    for (start, end, k), lane in network.lanes_dict().items():
+        span = _crop(lane, window)
+        if span is None:
+            continue
+        half = 0.5 * lane.width_at(0.0)
+        center = lane_points(lane, *span)
+        left, right = lane_points(lane, *span, half), lane_points(lane, *span, -half)
+        lanes.append(Lane(center, left, right, lane_id=f"{start}-{end}-{k}"))
+        # highway-env joins some lanes with small gaps (roundabout entries end on the ring's
+        # edge): drivable polygons go on along the lane by JOIN_OVERLAP_M where it connects
+        s0 = span[0] - JOIN_OVERLAP_M * (start in entered and span[0] == 0.0)
+        s1 = span[1] + JOIN_OVERLAP_M * (end in network.graph and span[1] == lane.length)
+        left, right = lane_points(lane, s0, s1, half), lane_points(lane, s0, s1, -half)
+        areas.append(np.vstack([left, right[::-1]]))
+    return SceneMap(drivable_areas=areas + junction_patches(network), lanes=lanes, crossings=[])
+
+
+def junction_patches(network: RoadNetwork, max_gap: float = 12.0) -> list[np.ndarray]:
+    """Convex patches bridging the gap between the end of a lane and the start of each lane
+    that continues it (highway-env leaves such gaps where roundabout entries and exits meet
+    the ring); lanes that join exactly get none."""
+    patches = []
+    for tos in network.graph.values():
+        for end, lanes_in in tos.items():
+            for lane_in in lanes_in:
+                half = 0.5 * lane_in.width_at(lane_in.length)
+                tail = [lane_in.position(lane_in.length, d) for d in (half, -half)]
+                for lanes_out in network.graph.get(end, {}).values():
+                    for lane_out in lanes_out:
+                        gap = np.linalg.norm(lane_out.position(0.0, 0.0)
+                                             - lane_in.position(lane_in.length, 0.0))
+                        if not 0.5 < gap < max_gap:
+                            continue
+                        w = 0.5 * lane_out.width_at(0.0)
+                        head = [lane_out.position(0.0, d) for d in (-w, w)]
+                        hull = shapely.MultiPoint(np.array(tail + head)).convex_hull
+                        if hull.area > 0.1:
+                            patches.append(np.array(hull.exterior.coords)[:-1])
+    return patches
+
+
+def _next_lane_id(network: RoadNetwork, edge: tuple[str, str], after: np.ndarray | None) -> int:
+    """Lane of ``edge`` whose start is closest to the previous lane's end (highway-env's rule)."""
+    lanes = network.graph[edge[0]][edge[1]]
+    if after is None or len(lanes) == 1:
+        return 0
+    return int(np.argmin([np.linalg.norm(lane.position(0.0, 0.0) - after) for lane in lanes]))
+
+
+def extend_straight(points: np.ndarray, length: float) -> np.ndarray:
+    """Append a straight continuation of ``length`` m along the last segment."""
+    d = points[-1] - points[-2]
+    d = d / max(float(np.linalg.norm(d)), 1e-9)
+    extra = points[-1] + np.outer(np.arange(1.0, length + 1.0), d)
+    return np.vstack([points, extra])
+
+
+def route_from_lanes(network: RoadNetwork, lanes: list[tuple], s_start: float) -> Route:
+    """The polyline of a highway-env lane route from arc length ``s_start`` of its first lane.
+
+    ``lanes`` are highway-env lane indices (``(from, to, id)``; id None picks the lane that
+    continues the previous one). The route is then extended straight to ``ROUTE_AHEAD_M``.
+    """
+    pieces, limits, end = [], [], None
+    for n, (a, b, k) in enumerate(lanes):
+        k = _next_lane_id(network, (a, b), end) if k is None else k
+        lane = network.get_lane((a, b, k))
+        s0 = s_start if n == 0 else 0.0
+        s1 = min(float(lane.length), s0 + ROUTE_AHEAD_M)
+        pts = lane_points(lane, s0, s1) if type(lane) is not StraightLane else \
+            np.array([lane.position(s, 0.0) for s in np.append(np.arange(s0, s1, 1.0), s1)])
+        pieces.append(pts)
+        limits.append(np.full(len(pts), lane.speed_limit or 20.0))
+        end = pts[-1]
+    points, speed = np.vstack(pieces), np.concatenate(limits)
+    return _finish_route(points, speed)
+
+
+def _finish_route(points: np.ndarray, speed: np.ndarray) -> Route:
+    keep = np.concatenate([[True], np.linalg.norm(np.diff(points, axis=0), axis=1) > 0.05])
+    points, speed = points[keep], speed[keep]
+    length = float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
+    extra = max(ROUTE_AHEAD_M - length, 50.0)
+    points = extend_straight(points, extra)
+    speed = np.concatenate([speed, np.full(len(points) - len(speed), speed[-1])])
+    return Route(points, speed)
+
+
+def lane_change(lane_a: AbstractLane, lane_b: AbstractLane, s0: float, s1: float,
+                begin: float, end: float) -> np.ndarray:
+    """``[P, 2]`` path over arc lengths [s0, s1] of two parallel lanes that moves from lane a to
+    lane b between ``begin`` and ``end`` (smoothstep blend of the two centerlines)."""
+    s = np.append(np.arange(s0, s1, 1.0), s1)
+    w = np.clip((s - begin) / (end - begin), 0.0, 1.0)
+    w = w * w * (3.0 - 2.0 * w)
+    return np.array([(1 - wi) * lane_a.position(si, 0.0) + wi * lane_b.position(si, 0.0)
+                     for si, wi in zip(s, w, strict=True)])
+
+
+def merge_route(network: RoadNetwork, s_start: float) -> Route:
+    """Ramp, then a lane change from the acceleration lane into the right lane."""
+    ramp = route_from_lanes(network, [("j", "k", 0), ("k", "b", 0)], s_start)
+    ramp_pts = ramp.points[: np.flatnonzero(ramp.points[:, 0] <= 230.0).max() + 1]
+    accel_lane, target = network.get_lane(("b", "c", 2)), network.get_lane(("b", "c", 1))
+    merge = lane_change(accel_lane, target, 0.0, float(accel_lane.length), 10.0, 50.0)
+    after = network.get_lane(("c", "d", 1))
+    rest = np.array([after.position(si, 0.0) for si in np.arange(0.0, after.length, 1.0)])
+    points = np.vstack([ramp_pts, merge, rest])
+    return _finish_route(points, np.full(len(points), float(target.speed_limit)))
+
+
+def overtake_route(network: RoadNetwork, lane_index: tuple, target_index: tuple,
+                   s_start: float, change_at: float) -> Route:
+    """Straight lane, then a 35 m lane change to an adjacent lane at ``change_at``."""
+    lane, target = network.get_lane(lane_index), network.get_lane(target_index)
+    points = lane_change(lane, target, s_start, s_start + ROUTE_AHEAD_M, change_at,
+                         change_at + 35.0)
+    return _finish_route(points, np.full(len(points), float(target.speed_limit)))
+
+
+def ego_route(env: AbstractEnv, kind: str) -> Route:
+    """The ego's planned route in a reset environment (its lane, then its destination)."""
+    ego, network = env.vehicle, env.road.network
+    s_ego = float(ego.lane.local_coordinates(ego.position)[0])
+    start = max(0.0, s_ego - 5.0)
+    if kind == "merge":
+        return merge_route(network, start)
+    if kind == "highway":
+        return overtake_route(network, ego.lane_index, env.ego_target_lane, start,
+                              env.ego_change_at)
+    if kind == "roundabout":
+        ego.plan_route_to(env.ego_destination)
+    if kind in ("intersection", "roundabout") and ego.route:
+        return route_from_lanes(network, list(ego.route), start)
+    return route_from_lanes(network, [ego.lane_index], start)
+
+
+def _map_window(env: AbstractEnv) -> np.ndarray:
+    xy = np.array([v.position for v in env.road.vehicles])
+    return np.concatenate([xy.min(0) - MAP_MARGIN_M, xy.max(0) + MAP_MARGIN_M])
+
+
+@dataclass
+class World:
+    """A scenario ready to roll out.
+
+    Attributes:
+        scenario_id, kind: names (kind ``"log"`` for logged scenes).
+        dt: step, s; num_steps: steps to simulate.
+        traffic: :class:`HighwayTraffic` or :class:`LogTraffic`.
+        ego_state: ``[4]`` initial (x, y, v, θ); ego_extent: ``[2]``.
+        route: the ego's planned route; map: scene map (None if the log has none).
+        start_time: scene time of step 0, s.
+    """
+
+    scenario_id: str
+    kind: str
+    dt: float
+    num_steps: int
+    traffic: HighwayTraffic | LogTraffic
+    ego_state: np.ndarray
+    ego_extent: np.ndarray
+    route: Route
+    map: SceneMap | None
+    start_time: float = 0.0
+
+
+def sim_world(spec: ScenarioSpec) -> World:
+    """Closed-loop world of a highway-env scenario; the ego becomes a :class:`UnicycleEgo`."""
+    env = make_env(spec)
+    placeholder = env.vehicle
+    route = ego_route(env, spec.kind)
+    state = np.array([*placeholder.position, placeholder.speed, placeholder.heading], dtype=float)
+    limit = float(np.interp(0.0, route.arc_length, route.speed_limits))
+    ego = UnicycleEgo(env.road, state, route, target_speed=limit)
+    vehicles = env.road.vehicles
+    vehicles[vehicles.index(placeholder)] = ego
+    env.controlled_vehicles = [ego]
+    spawn = spec.kind == "intersection"
+    traffic = HighwayTraffic(env, spec.dt, ego=ego, spawn_every=round(1 / spec.dt) * spawn,
+                             spawn_probability=env.config.get("spawn_probability", 0.0))
+    return World(spec.scenario_id, spec.kind, spec.dt, spec.num_steps, traffic, state,
+                 EGO_EXTENT.copy(), route, scene_map_from_road(env.road.network, _map_window(env)))
+
+
+def human_world(spec: ScenarioSpec) -> tuple[HighwayTraffic, SceneMap]:
+    """Demonstration traffic: the ego is one more highway-env IDM/MOBIL driver, id ``"ego"``."""
+    env = make_env(spec)
+    placeholder = env.vehicle
+    if spec.kind == "roundabout":
+        placeholder.plan_route_to(env.ego_destination)
+    human = HumanDriver.create_from(placeholder)
+    human.route = placeholder.route or [placeholder.lane_index]
+    human.target_speed = placeholder.lane.speed_limit or human.target_speed
+    human.randomize_behavior()
+    vehicles = env.road.vehicles
+    vehicles[vehicles.index(placeholder)] = human
+    env.controlled_vehicles = [human]
+    spawn = spec.kind == "intersection"
+    traffic = HighwayTraffic(env, spec.dt, human_ego=human,
+                             spawn_every=round(1 / spec.dt) * spawn,
+                             spawn_probability=env.config.get("spawn_probability", 0.0))
+    return traffic, scene_map_from_road(env.road.network, _map_window(env))
+
+
+def log_world(scene: Scene, others: str = "idm", ego_id: str = "ego", duration_s: float = 10.0,
+              dt: float = 0.1, speed_limit: float | None = None) -> World:
+    """Closed-loop world of a logged scene: the ego starts from its logged state.
+
+    The ego's route is its logged path (extended straight beyond the log); its speed limit is
+    ``speed_limit`` or its highest logged speed (at least 3 m/s). The others replay the log or
+    follow their logged paths with IDM (``others``).
+    """
+    if ego_id not in scene.agent_ids:
+        raise ValueError(f"scene {scene.scene_id} has no agent {ego_id!r}")
+    e = scene.agent_ids.index(ego_id)
+    valid = np.flatnonzero(scene.valid[e])
+    if len(valid) == 0:
+        raise ValueError(f"scene {scene.scene_id}: agent {ego_id!r} is never valid")
+    first = int(valid[0])
+    start = float(scene.timestamps[first])
+    state = scene.states[e, first].astype(float)
+    path = resample_path(scene.states[e, valid, :2])
+    if len(path) < 2 or np.linalg.norm(path[-1] - path[0]) < 1.0:
+        path = state[:2] + np.outer([0.0, 1.0], [np.cos(state[3]), np.sin(state[3])])
+    limit = speed_limit or max(float(np.abs(scene.states[e, valid, 2]).max()), 3.0)
+    route = _finish_route(path, np.full(len(path), limit))
+    span = float(scene.timestamps[-1]) - start
+    steps = max(1, int(np.floor(min(duration_s, span) / dt + 1e-9)))
+    traffic = LogTraffic(scene, e, others, dt, start)
+    return World(scene.scene_id, "log", dt, steps, traffic, state, scene.extents[e].astype(float),
+                 route, scene.map, start)
+
+
+def build_world(scenario: ScenarioSpec | Scene, *, others: str = "idm", ego_id: str = "ego",
+                duration_s: float = 10.0, dt: float = 0.1,
+                speed_limit: float | None = None) -> World:
+    """:func:`sim_world` for a spec, :func:`log_world` for a logged scene."""
+    if isinstance(scenario, ScenarioSpec):
+        return sim_world(scenario)
+    return log_world(scenario, others, ego_id, duration_s, dt, speed_limit)

@@ -1,0 +1,122 @@
+"""GammaPredictor and `racbf responsibility` (racbf.learn.annotate)."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from racbf.barrier import pairwise_barrier
+from racbf.data import pairs
+from racbf.data.raster import RasterConfig
+from racbf.learn.annotate import CSV_COLUMNS, GammaPredictor, annotate, write_csv
+from racbf.learn.config import TrainConfig
+from racbf.learn.model import ModelConfig
+from racbf.learn.train import fit
+from tests.learn.scenes import traffic_scene
+from tests.learn.test_train import rates_of
+
+EXPECTED_COLUMNS = ["scene_id", "t", "agent_i", "agent_j", "gamma_i", "gamma_j", "h",
+                    "constraint_i", "constraint_j", "even_split_i", "even_split_j",
+                    "worst_case_i", "worst_case_j"]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("runs")
+    scenes = [traffic_scene(k, agents=4, steps=10) for k in range(3)]
+    rows = [pairs(s) for s in scenes]
+    fit(scenes, rows, root / "mlp", TrainConfig(model=ModelConfig(encoder="none"), epochs=2),
+        progress=False)
+    cnn = TrainConfig(model=ModelConfig(encoder="small_cnn", feature_dim=32),
+                      raster=RasterConfig(size_px=32, resolution_m_per_px=2.0), epochs=1)
+    fit(scenes, rows, root / "cnn", cnn, progress=False)
+    return root
+
+
+def test_predictor_views_chunks_and_frames(runs):
+    scene = traffic_scene(7, agents=5, steps=8)
+    rows = pairs(scene)
+    for name in ("mlp", "cnn"):
+        p = GammaPredictor.from_run(runs / name)
+        g_i, g_j = p.predict(scene, rows[:, 2], rows[:, 0], rows[:, 1])
+        assert g_i.dtype == torch.float64 and g_i.shape == (len(rows),)
+        h_j, h_i = p.predict(scene, rows[:, 2], rows[:, 1], rows[:, 0])
+        assert torch.allclose(g_i, h_i, atol=1e-6) and torch.allclose(g_j, h_j, atol=1e-6)
+        p.chunk_pairs = 3
+        c_i, c_j = p.predict(scene, rows[:, 2], rows[:, 0], rows[:, 1])
+        assert torch.allclose(g_i, c_i, atol=1e-6) and torch.allclose(g_j, c_j, atol=1e-6)
+        assert bool((g_i + g_j >= 0).all())  # projected pair output, the default
+
+
+def test_state_only_gamma_is_invariant_to_the_world_frame(runs):
+    scene = traffic_scene(8, agents=4, steps=5, with_map=False)
+    rows = pairs(scene)
+    moved = scene.states.copy()
+    angle, shift = 1.1, np.array([30.0, -12.0])
+    rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    moved[..., :2] = scene.states[..., :2] @ rot.T + shift
+    moved[..., 3] += angle
+    from dataclasses import replace
+
+    p = GammaPredictor.from_run(runs / "mlp")
+    a = p.predict(scene, rows[:, 2], rows[:, 0], rows[:, 1])
+    b = p.predict(replace(scene, states=moved), rows[:, 2], rows[:, 0], rows[:, 1])
+    assert torch.allclose(a[0], b[0], atol=1e-5) and torch.allclose(a[1], b[1], atol=1e-5)
+
+
+def test_annotation_table(runs, tmp_path):
+    scene = traffic_scene(9, agents=4, steps=6)
+    rows = pairs(scene)
+    table = annotate(GammaPredictor.from_run(runs / "cnn"), scene, rows)
+    n = write_csv([table, table], tmp_path / "out.csv")
+    with (tmp_path / "out.csv").open() as handle:
+        read = list(csv.reader(handle))
+    assert read[0] == EXPECTED_COLUMNS == list(CSV_COLUMNS) and n == 2 * len(rows) == len(read) - 1
+    first = dict(zip(read[0], read[1], strict=True))
+    i, j, t = rows[0]
+    assert (first["scene_id"], first["t"], first["agent_i"], first["agent_j"]) == (
+        scene.scene_id, str(t), scene.agent_ids[i], scene.agent_ids[j])
+    x = torch.as_tensor(scene.states)
+    e = torch.as_tensor(scene.extents)
+    h = pairwise_barrier(x[rows[:, 0], rows[:, 2]], x[rows[:, 1], rows[:, 2]], e[rows[:, 0]],
+                         e[rows[:, 1]])
+    assert np.allclose(table["h"], h.numpy())
+    assert np.allclose(table["constraint_i"], table["even_split_i"] - table["gamma_i"])
+    assert np.allclose(table["constraint_j"], table["even_split_j"] - table["gamma_j"])
+    even = np.concatenate([table["even_split_i"], table["even_split_j"]])
+    worst = np.concatenate([table["worst_case_i"], table["worst_case_j"]])
+    assert ((even < 0).mean(), (worst < 0).mean()) == pytest.approx(rates_of(scene, rows))
+
+
+def cli(*args):
+    return subprocess.run([sys.executable, "-c", "from racbf.cli import main; main()", *args],
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_cli_on_the_shared_av2_scenario(runs, tmp_path, shared_data):
+    scenario = shared_data / "av2" / "motion_forecasting"
+    done = cli("responsibility", "--model", str(runs / "mlp"), "--source", "av2", "--path",
+               str(scenario), "--out", str(tmp_path / "r.csv"))
+    assert done.returncode == 0, done.stderr
+    from racbf.data import load_scenes
+
+    (scene,) = load_scenes("av2", str(scenario))
+    with (tmp_path / "r.csv").open() as handle:
+        read = list(csv.reader(handle))
+    assert read[0] == EXPECTED_COLUMNS and len(read) - 1 == len(pairs(scene))
+
+
+def test_cli_refuses_a_model_file_that_is_not_tensors(runs, tmp_path):
+    import shutil
+
+    shutil.copytree(runs / "mlp", tmp_path / "run")
+    torch.save({"net": torch.nn.Linear(2, 2)}, tmp_path / "run" / "model.pt")
+    done = cli("responsibility", "--model", str(tmp_path / "run"), "--source", "csv", "--path",
+               str(tmp_path), "--out", str(tmp_path / "r.csv"))
+    assert done.returncode == 1 and "refused" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1 and not (tmp_path / "r.csv").exists()

@@ -1,0 +1,62 @@
+"""Tensors-only model files (racbf.learn.checkpoint): round trip and refusal of anything else."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from racbf.errors import RacbfError
+from racbf.learn.checkpoint import load_state_dict, read_state_dict, save_state_dict
+from racbf.learn.model import GammaNet, ModelConfig
+
+
+class Payload:
+    """Pickles into a call that writes a marker file: what a hostile checkpoint would do."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (str(self.marker), "w"))
+
+
+def test_round_trip(tmp_path):
+    torch.manual_seed(0)
+    net = GammaNet(ModelConfig(encoder="small_cnn"), 6).eval()
+    save_state_dict(net, tmp_path / "model.pt")
+    torch.manual_seed(1)
+    other = load_state_dict(GammaNet(ModelConfig(encoder="small_cnn"), 6), tmp_path / "model.pt")
+    other.eval()
+    x = torch.rand(2, 6, 64, 64), torch.zeros(3, dtype=torch.long), torch.randn(3, 6)
+    assert torch.equal(net.pair_scores(x[0], x[1], x[1], x[2], x[2])[0],
+                       other.pair_scores(x[0], x[1], x[1], x[2], x[2])[0])
+    assert list(tmp_path.iterdir()) == [tmp_path / "model.pt"]  # no temp file left
+
+
+def test_code_in_a_checkpoint_never_runs(tmp_path):
+    marker = tmp_path / "pwned"
+    torch.save({"w": torch.zeros(1), "evil": Payload(marker)}, tmp_path / "model.pt")
+    with pytest.raises(RacbfError, match="refused"):
+        read_state_dict(tmp_path / "model.pt")
+    assert not marker.exists()
+
+
+@pytest.mark.parametrize("content", [[torch.zeros(2)], {"a": 1.0}, {3: torch.zeros(1)}])
+def test_non_state_dicts_are_refused(tmp_path, content):
+    torch.save(content, tmp_path / "model.pt")
+    with pytest.raises(RacbfError, match="tensors-only"):
+        read_state_dict(tmp_path / "model.pt")
+
+
+def test_garbage_and_mismatch(tmp_path):
+    (tmp_path / "text.pt").write_text("hello")
+    with pytest.raises(RacbfError, match="text.pt"):
+        read_state_dict(tmp_path / "text.pt")
+    save_state_dict(GammaNet(ModelConfig(encoder="none"), 6), tmp_path / "mlp.pt")
+    with pytest.raises(RacbfError, match="does not match"):
+        load_state_dict(GammaNet(ModelConfig(encoder="small_cnn"), 6), tmp_path / "mlp.pt")
+    with pytest.raises(RacbfError, match="shape"):
+        load_state_dict(GammaNet(ModelConfig(encoder="none", hidden=(64, 128)), 6),
+                        tmp_path / "mlp.pt")
+    with pytest.raises(RacbfError, match="not found"):
+        read_state_dict(tmp_path / "missing.pt")

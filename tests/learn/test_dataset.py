@@ -1,0 +1,116 @@
+"""Pair samples (racbf.learn.dataset) against finite differences of h and brute force."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from racbf.barrier import pairwise_barrier
+from racbf.data import pairs
+from racbf.data.raster import RasterConfig, SceneRasterizer
+from racbf.learn.dataset import (
+    PairSamples,
+    StepDataset,
+    build_samples,
+    quantize_raster,
+    scene_samples,
+    step_groups,
+    validation_split,
+)
+from racbf.learn.model import ModelConfig, relative_features
+from tests.learn.scenes import traffic_scene
+
+EPS = 1e-5
+
+
+def h_of(x_i, x_j, ext):
+    return float(pairwise_barrier(torch.tensor(x_i), torch.tensor(x_j), ext, ext))
+
+
+def fd_rate(x_i, x_j, dx_i, dx_j, ext) -> float:
+    """dh/dε of h(x_i + ε dx_i, x_j + ε dx_j) by central differences."""
+    plus = h_of(x_i + EPS * dx_i, x_j + EPS * dx_j, ext)
+    minus = h_of(x_i - EPS * dx_i, x_j - EPS * dx_j, ext)
+    return (plus - minus) / (2 * EPS)
+
+
+def drift(x):
+    return np.array([x[2] * np.cos(x[3]), x[2] * np.sin(x[3]), 0.0, 0.0])
+
+
+def push(u):
+    return np.array([0.0, 0.0, u[0], u[1]])
+
+
+def test_constraint_values_match_finite_differences():
+    scene = traffic_scene(0, agents=4, steps=12)
+    rows = pairs(scene)
+    rows = rows[np.random.default_rng(0).choice(len(rows), 12, replace=False)]
+    s = scene_samples(scene, 0, rows, ModelConfig(), alpha=0.5, dtype=torch.float64)
+    ext = torch.tensor([4.5, 1.9], dtype=torch.float64)
+    corners = [np.array([a, w]) for a in (-9.0, 9.0) for w in (-np.pi / 4, np.pi / 4)]
+    for k, (i, j, t) in enumerate(rows):
+        x_i, x_j = scene.states[i, t], scene.states[j, t]
+        u_i, u_j = scene.inputs[i, t], scene.inputs[j, t]
+        h = h_of(x_i, x_j, ext)
+        lf = fd_rate(x_i, x_j, drift(x_i), drift(x_j), ext)
+        lg_i = fd_rate(x_i, x_j, push(u_i), np.zeros(4), ext)
+        lg_j = fd_rate(x_i, x_j, np.zeros(4), push(u_j), ext)
+        assert abs(s.h[k] - h) < 1e-9
+        assert abs(s.c_i[k] - (lg_i + 0.5 * (0.5 * h + lf))) < 1e-5
+        assert abs(s.c_j[k] - (lg_j + 0.5 * (0.5 * h + lf))) < 1e-5
+        worst_j = min(fd_rate(x_i, x_j, push(c), np.zeros(4), ext) for c in corners)
+        worst_i = min(fd_rate(x_i, x_j, np.zeros(4), push(c), ext) for c in corners)
+        assert abs(s.worst_i[k] - (lg_i + 0.5 * h + lf + worst_i)) < 1e-5
+        assert abs(s.worst_j[k] - (lg_j + 0.5 * h + lf + worst_j)) < 1e-5
+
+
+def test_features_of_both_views():
+    scene = traffic_scene(1)
+    rows = pairs(scene)
+    s = scene_samples(scene, 3, rows, ModelConfig())
+    x = torch.as_tensor(scene.states)
+    i, j, t = (torch.as_tensor(rows[:, c]) for c in range(3))
+    assert torch.equal(s.scene, torch.full((len(rows),), 3))
+    assert torch.allclose(s.features_i, relative_features(x[i, t], x[j, t], ModelConfig()).float())
+    assert torch.allclose(s.features_j, relative_features(x[j, t], x[i, t], ModelConfig()).float())
+
+
+def test_groups_and_splits():
+    scenes = [traffic_scene(k, steps=20) for k in range(5)]
+    samples = build_samples(scenes, [pairs(s) for s in scenes], ModelConfig())
+    groups = step_groups(samples)
+    assert sorted(torch.cat(groups).tolist()) == list(range(len(samples)))
+    for g in groups:
+        assert len(set(samples.scene[g].tolist())) == 1 and len(set(samples.t[g].tolist())) == 1
+    train, val, kind = validation_split(samples, 0.2, seed=0)
+    assert kind == "scene" and len(train) + len(val) == len(samples)
+    assert not set(samples.scene[train].tolist()) & set(samples.scene[val].tolist())
+    assert len(set(samples.scene[val].tolist())) == 1  # 20 % of 5 scenes
+    one = samples.subset(torch.nonzero(samples.scene == 2).flatten())
+    train, val, kind = validation_split(one, 0.25, seed=0)
+    assert kind == "time" and int(one.t[train].max()) < int(one.t[val].min())
+    assert abs(len(set(one.t[val].tolist())) - 5) <= 1  # the last quarter of 20 steps
+
+
+def test_collate_renders_each_agent_step_once_and_indexes_it():
+    scenes = [traffic_scene(k, agents=4, steps=6) for k in range(2)]
+    samples = build_samples(scenes, [pairs(s) for s in scenes], ModelConfig())
+    config = RasterConfig()
+    data = StepDataset(samples, scenes, config)
+    batch = data.collate([data[k] for k in (0, 3, 7)])
+    chosen = PairSamples.subset(samples, torch.cat([data[k] for k in (0, 3, 7)]))
+    keys = {(int(s), int(a), int(t)) for s, a, t in zip(
+        torch.cat((chosen.scene, chosen.scene)), torch.cat((chosen.agent_i, chosen.agent_j)),
+        torch.cat((chosen.t, chosen.t)), strict=True)}
+    assert batch["rasters"].shape == (len(keys), 6, 64, 64)
+    for p in range(len(chosen)):
+        s, t = int(chosen.scene[p]), int(chosen.t[p])
+        for agent, idx in ((chosen.agent_i[p], batch["raster_i"][p]),
+                           (chosen.agent_j[p], batch["raster_j"][p])):
+            direct = SceneRasterizer(scenes[s], config).render([int(agent)], [t])[0]
+            expected = quantize_raster(direct).float() / 255
+            assert torch.equal(batch["rasters"][idx], expected)
+    again = data.collate([data[k] for k in (0, 3, 7)])  # from the cache, identical
+    assert torch.equal(again["rasters"], batch["rasters"])
+    assert torch.equal(batch["c_i"], chosen.c_i)

@@ -1,0 +1,157 @@
+"""Training runs (racbf.learn.train, `racbf train`): outputs, metrics, seeds, resume."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+
+import lightning as L
+import numpy as np
+import pytest
+import torch
+
+from racbf.barrier import barrier_terms
+from racbf.constraints import ra_cbf_constraint, worst_case_constraint
+from racbf.data import pairs
+from racbf.data.prepared import save_prepared
+from racbf.data.raster import RasterConfig
+from racbf.errors import RacbfError
+from racbf.learn.config import TrainConfig, load_train_config
+from racbf.learn.model import ModelConfig
+from racbf.learn.train import fit
+from tests.learn.scenes import traffic_scene
+
+STATE_ONLY = TrainConfig(model=ModelConfig(encoder="none"), epochs=3, steps_per_batch=4)
+
+
+def scenes_and_rows(count=3, steps=10, agents=4):
+    scenes = [traffic_scene(k, agents=agents, steps=steps) for k in range(count)]
+    return scenes, [pairs(s) for s in scenes]
+
+
+def rates_of(scene, rows):
+    """Even-split and worst-case violation shares of one scene, straight from the core math."""
+    x, u = (torch.as_tensor(a) for a in (scene.states, scene.inputs))
+    e = torch.as_tensor(scene.extents)
+    i, j, t = (torch.as_tensor(rows[:, c]) for c in range(3))
+    terms = barrier_terms(x[i, t], x[j, t], e[i], e[j])
+    even = torch.cat([ra_cbf_constraint(terms, u[i, t], 0.0),
+                      ra_cbf_constraint(terms.swapped(), u[j, t], 0.0)])
+    worst = torch.cat([worst_case_constraint(terms, u[i, t]),
+                       worst_case_constraint(terms.swapped(), u[j, t])])
+    return float((even < 0).double().mean()), float((worst < 0).double().mean())
+
+
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory):
+    """One uninterrupted 3-epoch run: (run directory, metrics)."""
+    run = tmp_path_factory.mktemp("straight") / "run"
+    scenes, rows = scenes_and_rows()
+    return run, fit(scenes, rows, run, STATE_ONLY, progress=False)
+
+
+def test_run_directory_and_metrics(straight):
+    scenes, rows = scenes_and_rows()
+    run, metrics = straight
+    for name in ("model.pt", "config.yaml", "metrics.json", "checkpoints/last.ckpt"):
+        assert (run / name).is_file(), name
+    assert list((run / "logs" / "csv").glob("*/metrics.csv"))
+    assert list((run / "logs" / "tensorboard").glob("*/events.out.tfevents.*"))
+    state = torch.load(run / "model.pt", weights_only=True)
+    assert all(isinstance(v, torch.Tensor) for v in state.values())
+    assert load_train_config(run / "config.yaml") == STATE_ONLY
+    assert json.loads((run / "metrics.json").read_text()) == metrics
+    rates = metrics["validation_constraint_violation"]
+    assert set(rates) == {"learned", "even_split", "worst_case"}
+    per_scene = [rates_of(s, r) for s, r in zip(scenes, rows, strict=True)]
+    held = [k for k, (even, worst) in enumerate(per_scene)
+            if even == pytest.approx(rates["even_split"]) and
+            worst == pytest.approx(rates["worst_case"])]
+    assert len(held) == 1 and metrics["split"] == "scene"
+    assert metrics["validation_constraints"] == 2 * len(rows[held[0]])
+
+
+def test_fixed_seed_gives_identical_metrics_and_weights(straight, tmp_path):
+    scenes, rows = scenes_and_rows()
+    run_a, a = straight
+    b = fit(scenes, rows, tmp_path / "b", STATE_ONLY, progress=False)
+    assert a == b
+    wa = torch.load(run_a / "model.pt", weights_only=True)
+    wb = torch.load(tmp_path / "b" / "model.pt", weights_only=True)
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    c = fit(scenes, rows, tmp_path / "c", replace(STATE_ONLY, seed=1), progress=False)
+    assert c["losses"] != a["losses"]
+
+
+class Crash(L.Callback):
+    """Simulates a kill at the start of the second epoch (after the first checkpoint)."""
+
+    def on_train_epoch_start(self, trainer, module):
+        if trainer.current_epoch == 1:
+            raise RuntimeError("killed")
+
+
+def test_resume_after_a_kill_continues_exactly(straight, tmp_path):
+    scenes, rows = scenes_and_rows()
+    config = STATE_ONLY
+    with pytest.raises(RuntimeError, match="killed"):
+        fit(scenes, rows, tmp_path / "killed", config, progress=False, callbacks=[Crash()])
+    killed = tmp_path / "killed"
+    assert (killed / "checkpoints" / "last.ckpt").is_file()
+    assert not (killed / "model.pt").exists() and not (killed / "metrics.json").exists()
+    with pytest.raises(RacbfError, match="--resume"):
+        fit(scenes, rows, killed, config, progress=False)
+    resumed = fit(scenes, rows, killed, config, resume=True, progress=False)
+    assert resumed == straight[1]
+    w1 = torch.load(straight[0] / "model.pt", weights_only=True)
+    w2 = torch.load(killed / "model.pt", weights_only=True)
+    assert all(torch.equal(w1[k], w2[k]) for k in w1)
+
+
+def test_refusals(tmp_path):
+    scenes, rows = scenes_and_rows(count=2)
+    with pytest.raises(RacbfError, match="nothing to resume"):
+        fit(scenes, rows, tmp_path / "none", STATE_ONLY, resume=True, progress=False)
+    fit(scenes, rows, tmp_path / "done", replace(STATE_ONLY, epochs=1), progress=False)
+    with pytest.raises(RacbfError, match="already holds a trained model"):
+        fit(scenes, rows, tmp_path / "done", STATE_ONLY, progress=False)
+    lonely = [traffic_scene(0, agents=2, steps=1)]
+    with pytest.raises(RacbfError, match="validation split"):
+        fit(lonely, [pairs(lonely[0])], tmp_path / "lonely", STATE_ONLY, progress=False)
+
+
+def test_raster_model_trains_on_one_scene_with_a_time_split(tmp_path):
+    scenes, rows = scenes_and_rows(count=1, steps=12)
+    config = TrainConfig(model=ModelConfig(encoder="small_cnn", feature_dim=32),
+                         raster=RasterConfig(size_px=32, resolution_m_per_px=2.0), epochs=1)
+    metrics = fit(scenes, rows, tmp_path / "run", config, progress=False)
+    assert metrics["split"] == "time" and metrics["validation_sum_gamma_negative"] == 0.0
+
+
+def cli(*args):
+    return subprocess.run([sys.executable, "-c", "from racbf.cli import main; main()", *args],
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_cli_train(tmp_path):
+    scenes, _ = scenes_and_rows()
+    save_prepared(scenes, tmp_path / "prep")
+    (tmp_path / "cfg.yaml").write_text("model: {encoder: none}\nsteps_per_batch: 4\n")
+    done = cli("train", "--data", str(tmp_path / "prep"), "--out", str(tmp_path / "run"),
+               "--epochs", "1", "--config", str(tmp_path / "cfg.yaml"), "--no-progress")
+    assert done.returncode == 0, done.stderr
+    assert "held-out constraint violation" in done.stdout
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["epochs"] == 1
+    (tmp_path / "bad.yaml").write_text("model: {encoder: none}\nlr: 3\n")
+    bad = cli("train", "--data", str(tmp_path / "prep"), "--out", str(tmp_path / "run2"),
+              "--config", str(tmp_path / "bad.yaml"))
+    assert bad.returncode == 1
+    assert bad.stderr.strip().splitlines() == [
+        f"racbf: error: {tmp_path / 'bad.yaml'}: unknown key 'lr' (known: "
+        + ", ".join(sorted(TrainConfig.__dataclass_fields__)) + ")"]
+    assert not (tmp_path / "run2").exists()
+    np.testing.assert_equal(cli("train", "--data", str(tmp_path / "nope"), "--out",
+                                str(tmp_path / "r3")).returncode, 1)

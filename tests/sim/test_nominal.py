@@ -1,0 +1,109 @@
+"""The human-like desired input (pure pursuit + IDM + 1 m/s²) against closed forms."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from racbf.control.nominal import (
+    NominalConfig,
+    Route,
+    desired_speed,
+    nominal_input,
+    pure_pursuit_yaw_rate,
+)
+
+CAR = np.array([4.5, 2.0])
+NONE4, NONE2 = np.zeros((0, 4)), np.zeros((0, 2))
+
+
+def straight(length: float = 300.0, limit: float = 15.0) -> Route:
+    x = np.arange(0.0, length + 1.0, 1.0)
+    return Route(np.column_stack([x, np.zeros_like(x)]), np.full(len(x), limit))
+
+
+def circle(radius: float, limit: float = 30.0) -> Route:
+    phi = np.linspace(0.0, 2 * np.pi * 0.9, 800)
+    pts = radius * np.column_stack([np.sin(phi), 1.0 - np.cos(phi)])  # starts at 0, heading +x
+    return Route(pts, np.full(len(pts), limit))
+
+
+def test_route_projection_of_an_l_shape():
+    route = Route(np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]]), np.full(3, 10.0))
+    s, lateral, heading = route.project(np.array([[4.0, 1.5], [11.0, 6.0], [-3.0, -2.0]]))
+    np.testing.assert_allclose(s, [4.0, 16.0, 0.0])
+    np.testing.assert_allclose(lateral, [1.5, -1.0, -np.hypot(3.0, 2.0)])
+    np.testing.assert_allclose(heading, [0.0, np.pi / 2, 0.0])
+
+
+def test_pure_pursuit_on_a_circle_gives_v_over_r():
+    # the look-ahead point lies on the circle, so κ = 2 sin α / ℓ is exactly 1 / R
+    for radius, v in [(20.0, 8.0), (50.0, 15.0)]:
+        omega = pure_pursuit_yaw_rate(np.array([0.0, 0.0, v, 0.0]), circle(radius), 0.0,
+                                      NominalConfig())
+        assert omega == pytest.approx(v / radius, rel=0.01)
+
+
+def test_pure_pursuit_steers_back_to_the_route():
+    config = NominalConfig()
+    left_of_route = pure_pursuit_yaw_rate(np.array([10.0, 1.0, 10.0, 0.0]), straight(), 10.0,
+                                          config)
+    assert left_of_route < 0.0  # +y is left: turn right, toward the route
+
+
+def test_free_road_idm_plus_extra_acceleration():
+    cfg = NominalConfig()
+    # v = v0: IDM gives 0, so u_des = +1 m/s²
+    u = nominal_input(np.array([0.0, 0.0, 15.0, 0.0]), CAR, NONE4, NONE2, straight(), 0.1, cfg)
+    assert u == pytest.approx([1.0, 0.0], abs=1e-9)
+    # v = v0 / 2: a_max (1 − 2⁻⁴) + 1
+    u = nominal_input(np.array([0.0, 0.0, 7.5, 0.0]), CAR, NONE4, NONE2, straight(), 0.1, cfg)
+    assert u[0] == pytest.approx(3.0 * (1 - 0.5**4) + 1.0)
+
+
+def test_idm_interaction_term_closed_form():
+    cfg = NominalConfig()
+    v, v_lead, gap = 10.0, 8.0, 30.0
+    lead = np.array([[gap + CAR[0], 0.0, v_lead, 0.0]])  # bumper gap = centre distance − L
+    u = nominal_input(np.array([0.0, 0.0, v, 0.0]), CAR, lead, CAR[None], straight(), 0.1, cfg)
+    s_star = 2.0 + v * 1.5 + v * (v - v_lead) / (2 * np.sqrt(3.0 * 3.0))
+    expected = 3.0 * (1 - (v / 15.0) ** 4 - (s_star / gap) ** 2) + 1.0
+    assert u[0] == pytest.approx(expected)
+
+
+def test_agents_outside_the_corridor_are_not_leaders():
+    cfg = NominalConfig()
+    beside = np.array([[20.0, 4.0, 0.0, 0.0]])  # next lane: |lateral| 4 > 1 + 1 + 0.3
+    behind = np.array([[-20.0, 0.0, 0.0, 0.0]])
+    ego = np.array([0.0, 0.0, 15.0, 0.0])
+    for other in (beside, behind):
+        u = nominal_input(ego, CAR, other, CAR[None], straight(), 0.1, cfg)
+        assert u[0] == pytest.approx(1.0)
+
+
+def test_braking_is_clipped_and_never_reverses():
+    cfg = NominalConfig()
+    stopped = np.array([[10.0 + CAR[0], 0.0, 0.0, 0.0]])
+    u = nominal_input(np.array([0.0, 0.0, 15.0, 0.0]), CAR, stopped, CAR[None], straight(), 0.1,
+                      cfg)
+    assert u[0] == pytest.approx(cfg.bounds.accel[0])
+    # creeping at 0.5 m/s against a car 0.5 m ahead: the driver stops (a = −v/dt), plus 1
+    touching = np.array([[0.5 + CAR[0], 0.0, 0.0, 0.0]])
+    u = nominal_input(np.array([0.0, 0.0, 0.5, 0.0]), CAR, touching, CAR[None], straight(), 0.1,
+                      cfg)
+    assert u[0] == pytest.approx(-0.5 / 0.1 + 1.0)
+
+
+def test_curve_speed_limit():
+    cfg = NominalConfig()
+    radius = 10.0
+    route = circle(radius)
+    mid = route.length / 2
+    # on the arc: min(limit, √(a_lat R), 0.9 ω_max R) = √30
+    assert desired_speed(route, mid, cfg) == pytest.approx(np.sqrt(3.0 * radius), rel=0.02)
+    # 40 m before a curve the driver may still go faster: √(v_c² + 2 b d)
+    x = np.arange(0.0, 41.0, 1.0)
+    before = np.column_stack([x - 40.0, np.zeros_like(x)])
+    joined = Route(np.vstack([before[:-1], route.points]), np.full(len(x) - 1 + 800, 30.0))
+    assert desired_speed(joined, 0.0, cfg) == pytest.approx(np.sqrt(30.0 + 2 * 3.0 * 40.0),
+                                                            rel=0.05)

@@ -1,0 +1,110 @@
+"""Closed-loop rollouts: determinism, the unicycle ego, observations, collisions, log scenes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from racbf.control.nominal import NominalControllerFactory, follow_nominal
+from racbf.data.scene import Scene
+from racbf.sim.rollout import EGO_ID, RolloutConfig, rollout
+from racbf.sim.scenarios import ScenarioSpec, make_scenario_set
+
+def brake_to_stop(obs):
+    """Brakes as hard as allowed, down to standstill (no reversing)."""
+    return np.array([max(-9.0, -obs.ego_state[2] / obs.dt), 0.0])
+
+
+def test_same_seed_same_rollout():
+    spec = ScenarioSpec("intersection", 20, duration_s=4.0)
+    a, b = rollout(spec, follow_nominal), rollout(spec, follow_nominal)
+    np.testing.assert_array_equal(a.ego_states, b.ego_states)
+    assert a.scene.agent_ids == b.scene.agent_ids
+    np.testing.assert_array_equal(a.scene.states, b.scene.states)
+    other = rollout(ScenarioSpec("intersection", 22, duration_s=4.0), follow_nominal)
+    assert not np.array_equal(other.scene.states[0], a.scene.states[0])
+
+
+def test_ego_follows_the_unicycle_model_and_is_recorded():
+    spec = ScenarioSpec("highway", 4, duration_s=2.0)
+    r = rollout(spec, lambda obs: np.zeros(2))  # coast: straight line at constant speed
+    x0, y0, v0, th0 = r.ego_states[0]
+    k = np.arange(len(r.times))
+    expected = np.column_stack([x0 + v0 * 0.1 * k * np.cos(th0), y0 + v0 * 0.1 * k * np.sin(th0),
+                                np.full(len(k), v0), np.full(len(k), th0)])
+    np.testing.assert_allclose(r.ego_states, expected, atol=1e-9)
+    assert r.times.shape == (21,) and r.ego_inputs.shape == (20, 2)
+    ego = r.scene.agent_ids.index(EGO_ID)
+    np.testing.assert_array_equal(r.scene.states[ego], r.ego_states)
+    np.testing.assert_array_equal(r.scene.inputs[ego, :20], r.ego_inputs)
+    assert r.scene.valid[ego].all() and r.scene.num_steps == 21
+    assert r.scene.map is not None and r.has_map
+
+
+def test_observation_and_controller_info():
+    seen = []
+
+    def controller(obs):
+        seen.append(obs)
+        return obs.desired_input + np.array([0.5, 0.0]), {"slack": np.array([0.25, 0.0])}
+
+    r = rollout(ScenarioSpec("merge", 8, duration_s=1.0), controller,
+                config=RolloutConfig(neighbour_radius=40.0))
+    np.testing.assert_allclose(r.intervention, 0.5)
+    np.testing.assert_allclose(r.slack, 0.25)
+    np.testing.assert_allclose(r.ego_inputs - r.desired_inputs, [[0.5, 0.0]] * 10, atol=1e-12)
+    obs = seen[4]
+    assert obs.step == 4 and obs.time == pytest.approx(0.4) and obs.dt == 0.1
+    hist = obs.scene
+    assert hist.num_steps == 5 and hist.agent_ids[0] == EGO_ID
+    np.testing.assert_array_equal(hist.states[0, -1], obs.ego_state)
+    d = np.linalg.norm(obs.neighbour_states[:, :2] - obs.ego_state[:2], axis=1)
+    assert np.all(d <= 40.0) and np.all(np.diff(d) >= 0)
+    for n, state in zip(obs.neighbour_ids, obs.neighbour_states, strict=True):
+        np.testing.assert_array_equal(hist.states[hist.agent_ids.index(n), -1], state)
+    assert obs.neighbour_extents.shape == (len(obs.neighbour_ids), 2)
+    with pytest.raises(ValueError, match="finite input"):
+        rollout(ScenarioSpec("merge", 8, duration_s=0.3), lambda o: np.array([np.nan, 0.0]))
+
+
+def test_nominal_collides_and_hard_braking_far_less():
+    specs = [ScenarioSpec(s.kind, s.seed, duration_s=5.0) for s in make_scenario_set(4, 0)]
+    nominal = [rollout(s, NominalControllerFactory()()) for s in specs]
+    braking = [rollout(s, brake_to_stop) for s in specs]
+    hits = sum(r.collided for r in nominal)
+    assert hits >= 2
+    assert sum(r.collided for r in braking) <= hits // 2
+    for r in nominal:
+        if r.collided:
+            k = int(round(r.collision_time / r.dt))
+            assert r.collision_with in r.scene.agent_ids and 0 < k < len(r.times)
+
+
+def _toy_log() -> Scene:
+    """Ego at 10 m/s; a car 30 m behind logged at 15 m/s straight through the ego; a walker."""
+    t = np.arange(101) * 0.1
+    zero = np.zeros_like(t)
+    ego = np.column_stack([10 * t, zero, zero + 10, zero])
+    car = np.column_stack([-30 + 15 * t, zero, zero + 15, zero])
+    walker = np.column_stack([zero + 20, zero + 5, zero, zero])
+    return Scene("toy", 0.1, t, ["ego", "car", "walker"], ["vehicle", "vehicle", "pedestrian"],
+                 np.array([[4.5, 2.0], [4.5, 2.0], [0.5, 0.5]]), np.stack([ego, car, walker]),
+                 np.zeros((3, 101, 2)), np.ones((3, 101), bool))
+
+
+def test_log_scene_replay_versus_reactive_idm():
+    scene = _toy_log()
+    replay = rollout(scene, brake_to_stop, others="replay")
+    car = replay.scene.agent_ids.index("car")
+    np.testing.assert_allclose(replay.scene.states[car], scene.states[1], atol=1e-9)
+    assert replay.collided and replay.collision_with == "car"
+    assert not replay.has_map
+    reactive = rollout(scene, brake_to_stop, others="idm")
+    car_states = reactive.scene.states[reactive.scene.agent_ids.index("car")]
+    assert not reactive.collided
+    gap = reactive.ego_states[-1, 0] - car_states[-1, 0] - 4.5
+    assert car_states[-1, 2] < 0.1 and 0.0 < gap < 5.0  # stopped behind the stopped ego
+    walker = reactive.scene.agent_ids.index("walker")
+    np.testing.assert_allclose(reactive.scene.states[walker], scene.states[2])
+    with pytest.raises(ValueError):
+        rollout(scene, brake_to_stop, others="teleport")
