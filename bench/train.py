@@ -6,7 +6,7 @@ road scene): raster rendering speed, and optimizer steps (forward, backward, Ada
 ``steps_per_batch`` (scene, step) groups with their rasters already rendered, all in one run so
 the figures compare.
 
-    python bench/train.py [--device cpu|cuda] [--batches 6] [--steps-per-batch 16]
+    python bench/train.py [--device cpu|cuda] [--batches 3] [--steps-per-batch 16]
 """
 
 from __future__ import annotations
@@ -81,13 +81,13 @@ def bench_preset(name: str, config: TrainConfig, scene, rows, args) -> None:
     render = f"{rasters / render_s:8.1f} rasters/s" if rasters else "   (no rasters)   "
     print(f"{name:26s} pairs {pairs_n:5d} rasters {rasters:5d} | render {render} | train "
           f"{pairs_n / train_s:9.1f} pairs/s {rasters / train_s:8.1f} rasters/s "
-          f"| pairs/raster {pairs_n / max(rasters, 1):.2f}", flush=True)
+          f"| encodings shared by {2 * pairs_n / max(rasters, 1):.1f} views", flush=True)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--batches", type=int, default=6)
+    parser.add_argument("--batches", type=int, default=3)
     parser.add_argument("--steps-per-batch", type=int, default=16)
     parser.add_argument("--presets", nargs="+", default=list(PRESETS), choices=list(PRESETS))
     args = parser.parse_args()

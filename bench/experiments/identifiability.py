@@ -29,16 +29,17 @@ from racbf.learn.identifiability import DemoConfig, demonstration_scenes, evalua
 from racbf.learn.loss import LossConfig
 from racbf.learn.model import ModelConfig
 
-VARIANTS = {  # name: (pair_output, lambda0, constraint_slope, sum_slope)
-    "projected hinge λ0=0": ("projected", 0.0, 0.0, 0.0),
-    "penalty   hinge λ0=0": ("penalty", 0.0, 0.0, 0.0),
-    "projected leaky λ0=0": ("projected", 0.0, 0.1, 0.01),
-    "penalty   leaky λ0=0": ("penalty", 0.0, 0.1, 0.01),
-    "projected hinge λ0=0.01": ("projected", 0.01, 0.0, 0.0),
-    "penalty   hinge λ0=0.01": ("penalty", 0.01, 0.0, 0.0),
-    "projected hinge λ0=1": ("projected", 1.0, 0.0, 0.0),
-    "penalty   hinge λ0=1 (paper)": ("penalty", 1.0, 0.0, 0.0),
-    "penalty   leaky λ0=1": ("penalty", 1.0, 0.1, 0.01),
+VARIANTS = {  # name: (pair_output, lambda0, constraint_slope, sum_slope, lambda3)
+    "projected hinge λ0=0": ("projected", 0.0, 0.0, 0.0, 0.01),
+    "penalty   hinge λ0=0": ("penalty", 0.0, 0.0, 0.0, 0.01),
+    "projected leaky λ0=0": ("projected", 0.0, 0.1, 0.01, 0.01),
+    "penalty   leaky λ0=0": ("penalty", 0.0, 0.1, 0.01, 0.01),
+    "projected hinge λ0=0.01": ("projected", 0.01, 0.0, 0.0, 0.01),
+    "penalty   hinge λ0=0.01": ("penalty", 0.01, 0.0, 0.0, 0.01),
+    "projected hinge λ0=1": ("projected", 1.0, 0.0, 0.0, 0.01),
+    "penalty   hinge λ0=1 (paper)": ("penalty", 1.0, 0.0, 0.0, 0.01),
+    "penalty   leaky λ0=1": ("penalty", 1.0, 0.1, 0.01, 0.01),
+    "projected hinge λ0=0 λ3=0": ("projected", 0.0, 0.0, 0.0, 0.0),
 }
 
 
@@ -58,11 +59,11 @@ def run_variant(name: str, train: list[Scene], test: list[Scene], demo: DemoConf
                 epochs: int, seed: int, workdir: Path) -> dict:
     from racbf.learn.train import fit
 
-    pair_output, lambda0, c_slope, s_slope = VARIANTS[name]
+    pair_output, lambda0, c_slope, s_slope, lambda3 = VARIANTS[name]
     config = TrainConfig(
         model=ModelConfig(encoder="none", pair_output=pair_output),
         loss=LossConfig(lambda0=lambda0, constraint_slope=c_slope, sum_slope=s_slope,
-                        alpha=demo.alpha),
+                        lambda3=lambda3, alpha=demo.alpha),
         epochs=epochs, steps_per_batch=64, seed=seed)
     run = workdir / f"{abs(hash((name, seed)))}"
     started = time.perf_counter()

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import csv
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -18,7 +16,7 @@ from racbf.learn.config import TrainConfig
 from racbf.learn.model import ModelConfig
 from racbf.learn.train import fit
 from tests.learn.scenes import traffic_scene
-from tests.learn.test_train import rates_of
+from tests.learn.test_train import cli, rates_of
 
 EXPECTED_COLUMNS = ["scene_id", "t", "agent_i", "agent_j", "gamma_i", "gamma_j", "h",
                     "constraint_i", "constraint_j", "even_split_i", "even_split_j",
@@ -91,11 +89,6 @@ def test_annotation_table(runs, tmp_path):
     even = np.concatenate([table["even_split_i"], table["even_split_j"]])
     worst = np.concatenate([table["worst_case_i"], table["worst_case_j"]])
     assert ((even < 0).mean(), (worst < 0).mean()) == pytest.approx(rates_of(scene, rows))
-
-
-def cli(*args):
-    return subprocess.run([sys.executable, "-c", "from racbf.cli import main; main()", *args],
-                          capture_output=True, text=True, timeout=300)
 
 
 def test_cli_on_the_shared_av2_scenario(runs, tmp_path, shared_data):

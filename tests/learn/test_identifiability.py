@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+import pytest
 import torch
 
 from racbf.barrier import barrier_terms
@@ -30,7 +31,7 @@ def test_true_gamma_sums_to_2g0_and_loads_the_car_behind():
     behind = torch.tensor([0.0, 0.0, 8.0, 0.0], dtype=torch.float64)
     ahead = torch.tensor([12.0, 0.5, 6.0, 0.05], dtype=torch.float64)
     g_b, g_a = true_gamma(behind, ahead, DEMO), true_gamma(ahead, behind, DEMO)
-    assert float(g_b + g_a) == 2 * DEMO.g0 and g_b > g_a
+    assert float(g_b + g_a) == pytest.approx(2 * DEMO.g0, abs=1e-12) and g_b > g_a
 
 
 def test_demonstrators_solve_the_ra_cbf_qp():

@@ -132,7 +132,7 @@ def test_raster_model_trains_on_one_scene_with_a_time_split(tmp_path):
 
 def cli(*args):
     return subprocess.run([sys.executable, "-c", "from racbf.cli import main; main()", *args],
-                          capture_output=True, text=True, timeout=300)
+                          check=False, capture_output=True, text=True, timeout=300)
 
 
 def test_cli_train(tmp_path):

@@ -10,6 +10,7 @@ from racbf.data.scene import Scene
 from racbf.sim.rollout import EGO_ID, RolloutConfig, rollout
 from racbf.sim.scenarios import ScenarioSpec, make_scenario_set
 
+
 def brake_to_stop(obs):
     """Brakes as hard as allowed, down to standstill (no reversing)."""
     return np.array([max(-9.0, -obs.ego_state[2] / obs.dt), 0.0])
@@ -76,7 +77,7 @@ def test_nominal_collides_and_hard_braking_far_less():
     assert sum(r.collided for r in braking) <= hits // 2
     for r in nominal:
         if r.collided:
-            k = int(round(r.collision_time / r.dt))
+            k = round(r.collision_time / r.dt)
             assert r.collision_with in r.scene.agent_ids and 0 < k < len(r.times)
 
 
@@ -99,6 +100,11 @@ def test_log_scene_replay_versus_reactive_idm():
     np.testing.assert_allclose(replay.scene.states[car], scene.states[1], atol=1e-9)
     assert replay.collided and replay.collision_with == "car"
     assert not replay.has_map
+    k = round(replay.collision_time / 0.1)
+    stopped = rollout(scene, brake_to_stop, others="replay",
+                      config=RolloutConfig(stop_on_collision=True))
+    assert stopped.collision_time == replay.collision_time and len(stopped.times) == k + 1
+    assert len(stopped.ego_inputs) == k and stopped.scene.num_steps == k + 1
     reactive = rollout(scene, brake_to_stop, others="idm")
     car_states = reactive.scene.states[reactive.scene.agent_ids.index("car")]
     assert not reactive.collided
@@ -108,3 +114,12 @@ def test_log_scene_replay_versus_reactive_idm():
     np.testing.assert_allclose(reactive.scene.states[walker], scene.states[2])
     with pytest.raises(ValueError):
         rollout(scene, brake_to_stop, others="teleport")
+
+
+def test_log_scene_with_another_agent_as_ego():
+    scene = _toy_log()
+    r = rollout(scene, brake_to_stop, others="replay", ego_id="car")
+    ids = r.scene.agent_ids
+    assert ids[0] == EGO_ID and "log-ego" in ids and "car" not in ids
+    np.testing.assert_allclose(r.ego_states[0], scene.states[1, 0])
+    np.testing.assert_allclose(r.scene.states[ids.index("log-ego")], scene.states[0], atol=1e-9)

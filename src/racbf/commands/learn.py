@@ -1,4 +1,4 @@
-"""``racbf train`` (learn γ from a prepared dataset) and ``racbf responsibility`` (annotate a log)."""
+"""``racbf train`` (learn γ from prepared data) and ``racbf responsibility`` (annotate a log)."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ def register(app: typer.Typer) -> None:
 def train(
     data: Annotated[Path, typer.Option("--data", help="Directory of `racbf data prepare`.")],
     out: Annotated[Path, typer.Option("--out", help="Run directory to create (or --resume).")],
-    epochs: Annotated[int | None, typer.Option("--epochs", help="Epochs (overrides config).")] = None,
+    epochs: Annotated[int | None, typer.Option(help="Epochs (overrides the config).")] = None,
     config: Annotated[Path | None, typer.Option("--config", help="YAML TrainConfig file.")] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its "
                                          "last checkpoint, with its saved config.")] = False,
@@ -28,7 +28,7 @@ def train(
     devices: Annotated[int | None, typer.Option(help="Devices per node.")] = None,
     strategy: Annotated[str | None, typer.Option(help="Lightning strategy, e.g. ddp.")] = None,
     num_nodes: Annotated[int | None, typer.Option("--num-nodes", help="Nodes (DDP).")] = None,
-    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress bar.")] = True,
+    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show bar.")] = True,
 ) -> None:
     """Learn the responsibility allocation γ (paper Sec. IV, V-B): writes RUN/model.pt,
     RUN/config.yaml and RUN/metrics.json (held-out constraint violation rates, Table 1 row 1)."""
@@ -50,6 +50,8 @@ def train(
     started = time.perf_counter()
     metrics = fit(scenes, rows, out, cfg, resume=resume, epochs=epochs, progress=progress,
                   trainer_overrides=chosen)
+    if metrics is None:  # another rank of a DDP run: rank 0 reports
+        return
     rates = metrics["validation_constraint_violation"]
     typer.echo(f"trained on {metrics['train_constraints'] // 2} pair samples, validated on "
                f"{metrics['validation_constraints'] // 2} ({metrics['split']} split) in "

@@ -1,4 +1,4 @@
-"""Exact closed-form solver of the 2-input slack QP of the filter (see :mod:`racbf.control.qp`).
+"""Exact solver of the 2-input slack QP of the filter (see :mod:`racbf.control.qp`), compiled.
 
 Eliminating the slacks (s_k = max(0, −c_k(u)) at the optimum) leaves, for one agent,
 
@@ -15,19 +15,19 @@ t_V = u_des + (ρ/2) Σ_{k∈V} a_k. The unique minimiser u* therefore lies
 
 Every cell touches some segment, so the candidate set {clip(t_V)} ∪ {segment minimisers} over all
 segments and the two cells beside each contains u*; all candidates lie in the box, so u* is the
-candidate of least F. Constraints that hold (or fail) on the whole box are removed first (or folded
-into the target), so only lines crossing the box are enumerated: O(L²·K) work for K crossing
-constraints and L = K + 4 lines, batched over agents with numpy in float64.
+candidate of least F. Rows that hold (or fail) on the whole box are dropped first (or folded into
+the target t), so only the K lines crossing the box are walked: O(K² log K) work per agent (plus
+O(K) per cell candidate inside the box, rare for large ρ), a loop over agents compiled with
+numba, float64 throughout (no fast-math: exactness matters here).
 """
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
-# relative tolerance below which a constraint counts as lying on a segment's line
+# relative tolerance below which a row counts as lying on a segment's line (parallel duplicates)
 _ON_LINE_RTOL = 1e-10
-# bounds the [chunk, candidates, constraints] work arrays
-_MAX_CHUNK_ELEMENTS = 2_000_000
 
 
 def solve_batch(u_des: np.ndarray, a: np.ndarray, b: np.ndarray, mask: np.ndarray,
@@ -40,116 +40,180 @@ def solve_batch(u_des: np.ndarray, a: np.ndarray, b: np.ndarray, mask: np.ndarra
     Returns:
         u* ``[B, 2]`` (float64).
     """
-    lo_term = np.minimum(a * lower, a * upper).sum(-1)
-    hi_term = np.maximum(a * lower, a * upper).sum(-1)
-    always_violated = mask & (b + hi_term <= 0.0)
-    crossing = mask & (b + lo_term < 0.0) & (b + hi_term > 0.0)
-    target = u_des + 0.5 * rho * (a * always_violated[..., None]).sum(1)
-    num_crossing = crossing.sum(1)
-    width = int(num_crossing.max(initial=0))
-    if width == 0:
-        return np.clip(target, lower, upper)
-    order = np.argsort(~crossing, axis=1, kind="stable")[:, :width]
-    a_c = np.take_along_axis(a, order[..., None], axis=1)
-    b_c = np.take_along_axis(b, order, axis=1)
-    valid = np.take_along_axis(crossing, order, axis=1)
-    a_c = np.where(valid[..., None], a_c, 0.0)
-    b_c = np.where(valid, b_c, 1.0)  # padding: c ≡ 1 > 0, never violated
-    out = np.empty_like(target)
-    num_lines = width + 4
-    per_problem = (1 + 3 * num_lines * (width + 1)) * width
-    chunk = max(1, _MAX_CHUNK_ELEMENTS // per_problem)
-    for start in range(0, target.shape[0], chunk):
-        sl = slice(start, start + chunk)
-        out[sl] = _solve_crossing(target[sl], a_c[sl], b_c[sl], valid[sl], lower, upper, rho)
+    out = np.empty((u_des.shape[0], 2))
+    _solve_all(np.ascontiguousarray(u_des, np.float64), np.ascontiguousarray(a, np.float64),
+               np.ascontiguousarray(b, np.float64), np.ascontiguousarray(mask, np.bool_),
+               np.asarray(lower, np.float64), np.asarray(upper, np.float64), float(rho), out)
     return out
 
 
-def _lines(a: np.ndarray, b: np.ndarray, valid: np.ndarray, lower: np.ndarray,
-           upper: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Constraint lines then the 4 box edges as p0 + τ d with τ ∈ [τ_lo, τ_hi] inside the box.
+@numba.njit(cache=True)
+def _solve_all(u_des, a, b, mask, lower, upper, rho, out):
+    for p in range(u_des.shape[0]):
+        _solve_one(u_des[p], a[p], b[p], mask[p], lower, upper, rho, out[p])
 
-    Returns p0 ``[B, L, 2]``, unit d ``[B, L, 2]``, τ_lo and τ_hi ``[B, L]`` (L = K + 4).
+
+@numba.njit(cache=True)
+def _solve_one(u_des, a, b, mask, lower, upper, rho, out):
+    """One agent: fold/drop the rows, enumerate the candidates, keep the least F."""
+    t = u_des.copy()
+    keep = np.empty(a.shape[0], np.int64)
+    num = 0
+    for k in range(a.shape[0]):
+        if not mask[k]:
+            continue
+        low = b[k] + min(a[k, 0] * lower[0], a[k, 0] * upper[0]) + min(
+            a[k, 1] * lower[1], a[k, 1] * upper[1])
+        high = b[k] + max(a[k, 0] * lower[0], a[k, 0] * upper[0]) + max(
+            a[k, 1] * lower[1], a[k, 1] * upper[1])
+        if high <= 0.0:  # violated on the whole box: a constant pull on the target
+            t[0] += 0.5 * rho * a[k, 0]
+            t[1] += 0.5 * rho * a[k, 1]
+        elif low < 0.0:
+            keep[num] = k
+            num += 1
+    if num == 0:
+        out[0] = min(max(t[0], lower[0]), upper[0])
+        out[1] = min(max(t[1], lower[1]), upper[1])
+        return
+    ac = a[keep[:num]].copy()
+    bc = b[keep[:num]].copy()
+    points = _candidates(t, ac, bc, lower, upper, rho)
+    best = _least_objective(points, t, ac, bc, rho)
+    out[0] = points[best, 0]
+    out[1] = points[best, 1]
+
+
+@numba.njit(cache=True)
+def _lines(a, b, lower, upper):
+    """Crossing-row lines then the 4 box edges as p0 + τ d, τ ∈ [lo, hi]: ``[L, 6]``."""
+    num = a.shape[0]
+    lines = np.empty((num + 4, 6))
+    for k in range(num):
+        norm_sq = a[k, 0] ** 2 + a[k, 1] ** 2
+        norm = np.sqrt(norm_sq)
+        p0x, p0y = -b[k] * a[k, 0] / norm_sq, -b[k] * a[k, 1] / norm_sq
+        dx, dy = -a[k, 1] / norm, a[k, 0] / norm
+        enter, leave = -np.inf, np.inf
+        for p, d, lo, hi in ((p0x, dx, lower[0], upper[0]), (p0y, dy, lower[1], upper[1])):
+            if d != 0.0:
+                t1, t2 = (lo - p) / d, (hi - p) / d
+                enter, leave = max(enter, min(t1, t2)), min(leave, max(t1, t2))
+        _put(lines[k], p0x, p0y, dx, dy, enter, max(enter, leave))
+    (la, lw), (ua, uw) = (lower[0], lower[1]), (upper[0], upper[1])
+    _put(lines[num], la, lw, 0.0, 1.0, 0.0, uw - lw)
+    _put(lines[num + 1], ua, lw, 0.0, 1.0, 0.0, uw - lw)
+    _put(lines[num + 2], la, lw, 1.0, 0.0, 0.0, ua - la)
+    _put(lines[num + 3], la, uw, 1.0, 0.0, 0.0, ua - la)
+    return lines
+
+
+@numba.njit(cache=True, inline="always")
+def _put(row, p0x, p0y, dx, dy, lo, hi):
+    row[0], row[1], row[2], row[3], row[4], row[5] = p0x, p0y, dx, dy, lo, hi
+
+
+@numba.njit(cache=True)
+def _candidates(t, a, b, lower, upper, rho):
+    """Candidate points ``[C, 2]`` in the box: clip(t), each line's exact minimiser and the t_V of
+    the cells beside every segment that lie strictly inside the box (a clipped t_V is a boundary
+    point, never better than the box edges' own minimisers)."""
+    num = a.shape[0]
+    lines = _lines(a, b, lower, upper)
+    scale = max(abs(lower[0]), abs(upper[0])) + max(abs(lower[1]), abs(upper[1]))
+    tol = np.empty(num)
+    for k in range(num):
+        tol[k] = _ON_LINE_RTOL * ((abs(a[k, 0]) + abs(a[k, 1])) * scale + abs(b[k]))
+    points = np.empty((1 + lines.shape[0] * (1 + 2 * (num + 1)), 2))
+    points[0, 0] = min(max(t[0], lower[0]), upper[0])
+    points[0, 1] = min(max(t[1], lower[1]), upper[1])
+    count = 1
+    cross = np.empty(num)
+    rows = np.empty(num, np.int64)
+    for line in range(lines.shape[0]):
+        count = _walk_line(lines[line], line if line < num else -1, t, a, b, tol, lower, upper,
+                           rho, points, count, cross, rows)
+    return points[:count]
+
+
+@numba.njit(cache=True)
+def _walk_line(line, own, t, a, b, tol, lower, upper, rho, points, count, cross, rows):
+    """Walk one line through its crossings with the rows, keeping F's violated set V.
+
+    Along the line F = (τ − τ_t)² + ρ Σ_V (−c_k) + const and every crossing drops the slope sum
+    G = Σ_V a_k·d by |a_k·d|, so the exact 1-D minimiser is the first segment's clipped
+    stationary point that does not pass the segment's end. Rows lying on the line (its own row,
+    duplicates) are kept apart, and both cells beside each segment are offered.
     """
-    batch = a.shape[0]
-    norm_sq = np.where(valid, (a * a).sum(-1), 1.0)
-    p0 = np.where(valid[..., None], -(b / norm_sq)[..., None] * a, lower)
-    d = np.stack((-a[..., 1], a[..., 0]), -1) / np.sqrt(norm_sq)[..., None]
-    d = np.where(valid[..., None], d, np.array([1.0, 0.0]))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t1, t2 = (lower - p0) / d, (upper - p0) / d
-    inside = (p0 >= lower) & (p0 <= upper)
-    enter = np.where(d != 0.0, np.minimum(t1, t2), np.where(inside, -np.inf, np.inf))
-    leave = np.where(d != 0.0, np.maximum(t1, t2), np.where(inside, np.inf, -np.inf))
-    tau_lo = np.where(valid, enter.max(-1), 0.0)
-    tau_hi = np.where(valid, np.maximum(leave.min(-1), tau_lo), 0.0)
-    (la, lw), (ua, uw) = lower, upper
-    edge_p0 = np.array([[la, lw], [ua, lw], [la, lw], [la, uw]])
-    edge_d = np.array([[0.0, 1.0], [0.0, 1.0], [1.0, 0.0], [1.0, 0.0]])
-    edge_len = np.array([uw - lw, uw - lw, ua - la, ua - la])
-    p0 = np.concatenate((p0, np.broadcast_to(edge_p0, (batch, 4, 2))), 1)
-    d = np.concatenate((d, np.broadcast_to(edge_d, (batch, 4, 2))), 1)
-    tau_lo = np.concatenate((tau_lo, np.zeros((batch, 4))), 1)
-    tau_hi = np.concatenate((tau_hi, np.broadcast_to(edge_len, (batch, 4))), 1)
-    return p0, d, tau_lo, tau_hi
+    p0x, p0y, dx, dy, lo, hi = line[0], line[1], line[2], line[3], line[4], line[5]
+    slope = sx = sy = on_x = on_y = 0.0
+    found = 0
+    for k in range(a.shape[0]):
+        rate = a[k, 0] * dx + a[k, 1] * dy
+        c_lo = a[k, 0] * (p0x + lo * dx) + a[k, 1] * (p0y + lo * dy) + b[k]
+        if k == own or (abs(c_lo) <= tol[k] and abs(c_lo + rate * (hi - lo)) <= tol[k]):
+            on_x, on_y = on_x + a[k, 0], on_y + a[k, 1]
+            continue
+        at = lo - c_lo / rate if rate != 0.0 else (np.inf if c_lo < 0.0 else -np.inf)
+        if (rate >= 0.0 and at > lo) or (rate < 0.0 and at <= lo):  # violated just after lo
+            slope, sx, sy = slope + rate, sx + a[k, 0], sy + a[k, 1]
+        if lo < at < hi:
+            cross[found], rows[found] = at, k
+            found += 1
+    order = np.argsort(cross[:found])
+    tau_t = (t[0] - p0x) * dx + (t[1] - p0y) * dy
+    start, done = lo, False
+    for i in range(found + 1):
+        end = cross[order[i]] if i < found else hi
+        for inc in (0.0, 1.0):
+            cx = t[0] + 0.5 * rho * (sx + inc * on_x)
+            cy = t[1] + 0.5 * rho * (sy + inc * on_y)
+            if lower[0] < cx < upper[0] and lower[1] < cy < upper[1]:
+                points[count, 0], points[count, 1] = cx, cy
+                count += 1
+        stationary = tau_t + 0.5 * rho * slope
+        if not done and (stationary <= end or i == found):
+            tau = min(max(stationary, start), end)
+            points[count, 0], points[count, 1] = p0x + tau * dx, p0y + tau * dy
+            count += 1
+            done = True
+        if i < found:
+            k = rows[order[i]]
+            rate = a[k, 0] * dx + a[k, 1] * dy
+            sign = -1.0 if rate > 0.0 else 1.0  # leaves V (c rising) or enters it (c falling)
+            slope, sx, sy = slope - abs(rate), sx + sign * a[k, 0], sy + sign * a[k, 1]
+        start = end
+    return count
 
 
-def _segments(p0: np.ndarray, d: np.ndarray, tau_lo: np.ndarray, tau_hi: np.ndarray,
-              a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Cut every line at its crossings with the constraint lines: segment ends ``[B, L, K+1]``."""
-    rate = np.einsum("blx,bkx->blk", d, a)  # dc_k/dτ along line l
-    at_p0 = np.einsum("blx,bkx->blk", p0, a) + b[:, None, :]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        cross = np.where(rate != 0.0, -at_p0 / rate, tau_lo[..., None])
-    cross = np.clip(np.nan_to_num(cross, nan=0.0), tau_lo[..., None], tau_hi[..., None])
-    breaks = np.sort(np.concatenate((tau_lo[..., None], cross, tau_hi[..., None]), -1), -1)
-    return breaks[..., :-1], breaks[..., 1:]
-
-
-def _candidates(target: np.ndarray, a: np.ndarray, b: np.ndarray, valid: np.ndarray,
-                lower: np.ndarray, upper: np.ndarray, rho: float) -> np.ndarray:
-    """All candidate points of the module docstring, ``[B, C, 2]``, each inside the box."""
-    p0, d, tau_lo, tau_hi = _lines(a, b, valid, lower, upper)
-    start, end = _segments(p0, d, tau_lo, tau_hi, a, b)
-    mid = p0[:, :, None, :] + (0.5 * (start + end))[..., None] * d[:, :, None, :]
-    c_mid = np.einsum("blsx,bkx->blsk", mid, a) + b[:, None, None, :]
-    scale = np.abs(upper).max() + np.abs(lower).max()
-    tol = _ON_LINE_RTOL * (np.abs(a).sum(-1) * scale + np.abs(b))[:, None, None, :]
-    strict = valid[:, None, None, :] & (c_mid < -tol)
-    on_line = valid[:, None, None, :] & (np.abs(c_mid) <= tol)
-    pull_out = 0.5 * rho * np.einsum("blsk,bkx->blsx", strict.astype(float), a)
-    pull_on = 0.5 * rho * np.einsum("blsk,bkx->blsx", on_line.astype(float), a)
-    # minimiser of the segment's quadratic |u − t_V|² along the line, clipped to the segment
-    shift = target[:, None, None, :] + pull_out - p0[:, :, None, :]
-    tau = np.clip((shift * d[:, :, None, :]).sum(-1), start, end)
-    on_segment = p0[:, :, None, :] + tau[..., None] * d[:, :, None, :]
-    beside = target[:, None, None, :] + pull_out
-    batch = target.shape[0]
-    points = np.concatenate((
-        target[:, None, :],
-        on_segment.reshape(batch, -1, 2),
-        beside.reshape(batch, -1, 2),
-        (beside + pull_on).reshape(batch, -1, 2)), 1)
-    return np.clip(points, lower, upper)
-
-
-def _solve_crossing(target: np.ndarray, a: np.ndarray, b: np.ndarray, valid: np.ndarray,
-                    lower: np.ndarray, upper: np.ndarray, rho: float) -> np.ndarray:
-    """Pick the least-F candidate; a second pass compares F differences to a first pick u0.
+@numba.njit(cache=True)
+def _least_objective(points, t, a, b, rho):
+    """Index of the least-F point; a second pass compares F differences to a first pick u0.
 
     F reaches ρ·violation ≫ 1 on infeasible problems, so plain F values lose the digits that
     separate near-tied candidates; differences are formed from a_k·(u − u0) instead.
     """
-    points = _candidates(target, a, b, valid, lower, upper, rho)
-    c = np.einsum("bcx,bkx->bck", points, a) + b[:, None, :]
-    objective = ((points - target[:, None, :]) ** 2).sum(-1) + rho * np.maximum(-c, 0.0).sum(-1)
-    first = np.argmin(objective, axis=1)
-    rows = np.arange(points.shape[0])
-    u0, c0 = points[rows, first], c[rows, first][:, None, :]
-    step = points - u0[:, None, :]
-    dc = np.einsum("bcx,bkx->bck", step, a)
-    both = (c0 < 0.0) & (c < 0.0)
-    d_pen = np.where(both, -dc, np.maximum(-c, 0.0) - np.maximum(-c0, 0.0)).sum(-1)
-    d_quad = (step * (points + u0[:, None, :] - 2.0 * target[:, None, :])).sum(-1)
-    best = np.argmin(d_quad + rho * d_pen, axis=1)
-    return points[rows, best]
+    num = a.shape[0]
+    values = np.empty((points.shape[0], num))
+    first, first_f = 0, np.inf
+    for c in range(points.shape[0]):
+        f = (points[c, 0] - t[0]) ** 2 + (points[c, 1] - t[1]) ** 2
+        for k in range(num):
+            values[c, k] = a[k, 0] * points[c, 0] + a[k, 1] * points[c, 1] + b[k]
+            f += rho * max(-values[c, k], 0.0)
+        if f < first_f:
+            first, first_f = c, f
+    ux, uy = points[first, 0], points[first, 1]
+    best, best_df = first, 0.0
+    for c in range(points.shape[0]):
+        sx, sy = points[c, 0] - ux, points[c, 1] - uy
+        df = sx * (points[c, 0] + ux - 2.0 * t[0]) + sy * (points[c, 1] + uy - 2.0 * t[1])
+        for k in range(num):
+            c_new, c_old = values[c, k], values[first, k]
+            if c_new < 0.0 and c_old < 0.0:
+                df -= rho * (a[k, 0] * sx + a[k, 1] * sy)
+            else:
+                df += rho * (max(-c_new, 0.0) - max(-c_old, 0.0))
+        if df < best_df:
+            best, best_df = c, df
+    return best

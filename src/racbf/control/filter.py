@@ -100,11 +100,7 @@ def constraint_rows(states: torch.Tensor, extents: torch.Tensor, nbr_states: tor
     _check_shapes(states, extents, nbr_states, nbr_extents, mask)
     if (gamma is None) == (config.mode == "learned"):
         raise ValueError("gamma [B, N] is required for mode 'learned' and only there")
-    b_idx, n_idx = mask.nonzero(as_tuple=True)
-    flat = barrier_terms(states[b_idx], nbr_states[b_idx, n_idx], extents[b_idx],
-                         nbr_extents[b_idx, n_idx], config.barrier)
-    terms = BarrierTerms(*(_scatter(value, mask) for value in (
-        flat.h, flat.grad_i, flat.grad_j, flat.lf_h, flat.lg_i_h, flat.lg_j_h)))
+    terms = _masked_terms(states, extents, nbr_states, nbr_extents, mask, config.barrier)
     if config.mode == "worst_case":
         offset = worst_case_offset(terms, config.alpha, config.other_bounds)
     else:
@@ -113,6 +109,20 @@ def constraint_rows(states: torch.Tensor, extents: torch.Tensor, nbr_states: tor
             raise ValueError(f"gamma must be [B, N] = {tuple(mask.shape)}")
         offset = ra_cbf_offset(terms, torch.where(mask, share, 0.0), config.alpha)
     return ConstraintRows(lg=terms.lg_i_h, offset=torch.where(mask, offset, 0.0), terms=terms)
+
+
+def _masked_terms(states: torch.Tensor, extents: torch.Tensor, nbr_states: torch.Tensor,
+                  nbr_extents: torch.Tensor, mask: torch.Tensor,
+                  config: BarrierConfig) -> BarrierTerms:
+    """Barrier terms ``[B, N]`` of the used pairs only; zeros where the mask is False."""
+    if bool(mask.all()):  # no padding: broadcast, nothing to gather or scatter
+        return barrier_terms(states.unsqueeze(1), nbr_states, extents.unsqueeze(1), nbr_extents,
+                             config)
+    b_idx, n_idx = mask.nonzero(as_tuple=True)
+    flat = barrier_terms(states[b_idx], nbr_states[b_idx, n_idx], extents[b_idx],
+                         nbr_extents[b_idx, n_idx], config)
+    return BarrierTerms(*(_scatter(value, mask) for value in (
+        flat.h, flat.grad_i, flat.grad_j, flat.lf_h, flat.lg_i_h, flat.lg_j_h)))
 
 
 def _scatter(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

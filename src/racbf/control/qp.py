@@ -12,13 +12,16 @@ leave a violation λ/2ρ on every active constraint. When the hard QP is infeasi
 minimises the total violation first (for large ρ). No extra quadratic term is needed for
 uniqueness: the objective is strictly convex in u, and for the optimal u each s_k is forced to
 max(0, −c_k(u)). The slack reported is that value, recomputed from u for every solver.
+ρ = 1e4 by default: a multiplier is about 2‖u − u_des‖/‖a_k‖ ≤ 40/‖a_k‖ on the default box, so
+the penalty is exact for rows with ‖L_{g_i}h‖ above ~4e-3 (flatter rows are left to slack).
 
 A diagonal W is handled by the change of variables u' = W^½ u (box and rows scale, constraint
 values and slacks are unchanged), so every solver sees the isotropic problem.
 
 Solvers: ``"clarabel"`` (interior point) and ``"osqp"`` (ADMM) through their own Python APIs, one
 problem at a time; ``"fast"``, the exact enumeration of :mod:`racbf.control.fast_qp`, batched
-(it agrees with Clarabel at tight tolerance to 1e-6, see tests/control/test_qp.py).
+(it agrees to 1e-6 with Clarabel at tolerance 1e-12, or with OSQP where Clarabel falls short of
+that, on thousands of random problems, see tests/control/test_qp.py).
 """
 
 from __future__ import annotations
@@ -182,5 +185,5 @@ def _solve_osqp(u_des: np.ndarray, a: np.ndarray, b: np.ndarray, lower: np.ndarr
     model = osqp.OSQP()
     model.setup(p, q, a_mat, low, high, verbose=False, eps_abs=tol, eps_rel=tol, polishing=False,
                 max_iter=100_000)
-    result = model.solve()
+    result = model.solve(raise_error=False)  # the status is reported instead
     return np.asarray(result.x[:2]), result.info.status == "solved"

@@ -81,7 +81,8 @@ def load_train_config(path: str | Path) -> TrainConfig:
     except FileNotFoundError as err:
         raise RacbfError(f"{path}: config file not found") from err
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
-        raise RacbfError(f"{path}: not a readable YAML file ({' '.join(str(err).split())})") from err
+        reason = " ".join(str(err).split())
+        raise RacbfError(f"{path}: not a readable YAML file ({reason})") from err
     return config_from_mapping(TrainConfig, {} if data is None else data, str(path))
 
 

@@ -29,7 +29,8 @@ DEFAULT_BARRIER, DEFAULT_BOUNDS = BarrierConfig(), InputBounds()
 
 @dataclass(frozen=True)
 class PairSamples:
-    """P pair samples; integer fields ``[P]`` int64, the rest float32.
+    """P pair samples; integer fields ``[P]`` int64, the rest float32 (or the dtype asked of
+    :func:`scene_samples`).
 
     Attributes:
         scene, t, agent_i, agent_j: scene index (into the scene list), step, agents (i < j).
@@ -60,7 +61,8 @@ class PairSamples:
 
     @staticmethod
     def concat(parts: Sequence[PairSamples]) -> PairSamples:
-        return PairSamples(*(torch.cat([getattr(p, f.name) for p in parts]) for f in fields(PairSamples)))
+        return PairSamples(*(torch.cat([getattr(p, f.name) for p in parts])
+                             for f in fields(PairSamples)))
 
 
 def scene_samples(scene: Scene, scene_index: int, rows: np.ndarray, model: ModelConfig,

@@ -1,8 +1,8 @@
 """Can γ be recovered from demonstrations? Synthetic demonstrators with a known γ* (Sec. IV).
 
 Two cars in the same or a neighbouring lane, at random gaps, speeds and world poses; each solves
-the RA-CBF QP of eq. 9 with Q = ‖u − u_des‖² (:func:`racbf.control.qp.solve_filter_qp`, input box
-𝒰, slack) for a random desired input, under the known allocation
+the RA-CBF QP of eq. 9 with Q = ‖u − u_des‖² (:func:`racbf.control.filter.solve_filter_qp`,
+input box 𝒰, slack) for a random desired input, under the known allocation
 
     γ*(i, x) = g0 + A tanh(d_i / ℓ),   d_i = ½ (x_j^i − x_i^j),
 
@@ -77,7 +77,8 @@ def true_gamma(state_i: torch.Tensor, state_j: torch.Tensor,
     return config.g0 + config.amplitude * torch.tanh(d / config.length)
 
 
-def _snapshots(rng: np.random.Generator, n: int, config: DemoConfig) -> tuple[np.ndarray, np.ndarray]:
+def _snapshots(rng: np.random.Generator, n: int,
+               config: DemoConfig) -> tuple[np.ndarray, np.ndarray]:
     """Random pair states ``[n, 4]`` x2 in random world poses."""
     lo, hi = config.speed
     v = rng.uniform(lo, hi, (2, n))
@@ -101,8 +102,9 @@ def _snapshots(rng: np.random.Generator, n: int, config: DemoConfig) -> tuple[np
 def demonstrate(state_i: torch.Tensor, state_j: torch.Tensor, u_des: torch.Tensor,
                 extent: torch.Tensor, config: DemoConfig,
                 bounds: InputBounds = DEFAULT_BOUNDS) -> torch.Tensor:
-    """Agent i's RA-CBF QP input (eq. 9) under γ*: states ``[n, 4]``, ``u_des [n, 2]`` -> ``[n, 2]``."""
-    from racbf.control.qp import solve_filter_qp
+    """Agent i's RA-CBF QP input (eq. 9) under γ*: states ``[n, 4]``, ``u_des [n, 2]`` ->
+    ``[n, 2]``."""
+    from racbf.control.filter import solve_filter_qp
 
     terms = barrier_terms(state_i, state_j, extent, extent, BarrierConfig())
     offset = ra_cbf_offset(terms, true_gamma(state_i, state_j, config), config.alpha)

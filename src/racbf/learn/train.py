@@ -65,7 +65,7 @@ class GammaModule(L.LightningModule):
         n = int(batch["c_i"].shape[0])
         for name in ("total", "constraint", "sum", "likelihood", "norm"):
             self.log(f"{stage}/{name}", getattr(terms, name), batch_size=n,
-                     prog_bar=name == "total", sync_dist=stage == "val", on_epoch=True,
+                     prog_bar=name == "total", sync_dist=True, on_epoch=True,
                      on_step=stage == "train" and name == "total")
         return terms.total, gamma_i, gamma_j
 
@@ -87,7 +87,7 @@ class GammaModule(L.LightningModule):
                  for k, v in self._val_counts.items()}
         n = total["constraints"].clamp(min=1)
         for key in ("learned", "even_split", "worst_case"):
-            self.log(f"val/violation_{key}", total[key] / n)
+            self.log(f"val/violation_{key}", total[key] / n, sync_dist=True)  # equal on all ranks
 
     def configure_optimizers(self):
         return torch.optim.Adam(self.parameters(), lr=self.config.learning_rate,
@@ -166,10 +166,14 @@ def _trainer(out: Path, config: TrainConfig, progress: bool, callbacks: list) ->
                                  every_n_train_steps=config.checkpoint_every_steps or None,
                                  every_n_epochs=None if config.checkpoint_every_steps else 1)
     bars = [RichProgressBar()] if progress else []
+    # bitwise reproducible on CPU; CUDA lacks deterministic kernels for some backward passes
+    # (adaptive average pooling), so there it only warns
+    deterministic = True if config.accelerator == "cpu" else "warn"
     return L.Trainer(
         max_epochs=config.epochs, accelerator=config.accelerator, devices=config.devices,
-        strategy=config.strategy, num_nodes=config.num_nodes, deterministic=True,
-        logger=[CSVLogger(out / "logs", name="csv"), TensorBoardLogger(out / "logs", name="tensorboard")],
+        strategy=config.strategy, num_nodes=config.num_nodes, deterministic=deterministic,
+        logger=[CSVLogger(out / "logs", name="csv"),
+                TensorBoardLogger(out / "logs", name="tensorboard")],
         callbacks=[checkpoint, *bars, *callbacks], enable_progress_bar=progress,
         enable_model_summary=False, log_every_n_steps=1, num_sanity_val_steps=0)
 
@@ -177,7 +181,7 @@ def _trainer(out: Path, config: TrainConfig, progress: bool, callbacks: list) ->
 def fit(scenes: Sequence[Scene], rows: Sequence[np.ndarray], out: str | Path,
         config: TrainConfig | None = None, *, resume: bool = False, epochs: int | None = None,
         progress: bool = True, callbacks: Sequence = (),
-        trainer_overrides: dict | None = None) -> dict:
+        trainer_overrides: dict | None = None) -> dict | None:
     """Train γ on the pairs ``rows[k]`` ``[P_k, 3]`` of ``scenes[k]`` and write ``out/``.
 
     Args:
@@ -189,9 +193,11 @@ def fit(scenes: Sequence[Scene], rows: Sequence[np.ndarray], out: str | Path,
         progress: show the rich progress bar.
         callbacks: extra Lightning callbacks.
     Returns:
-        The metrics written to ``out/metrics.json``.
+        The metrics written to ``out/metrics.json`` (None on the other ranks of a DDP run).
     """
     out = Path(out)
+    if not scenes:
+        raise RacbfError("no scenes to train on")
     config = prepare_run_dir(out, config or TrainConfig(), resume)
     config = _override(config, {**(trainer_overrides or {}),
                                 **({} if epochs is None else {"epochs": epochs})})
@@ -199,7 +205,8 @@ def fit(scenes: Sequence[Scene], rows: Sequence[np.ndarray], out: str | Path,
     samples = build_samples(scenes, rows, config.model, config.barrier, config.loss.alpha)
     train_idx, val_idx, split = validation_split(samples, config.val_fraction, config.seed)
     if len(train_idx) == 0 or len(val_idx) == 0:
-        raise RacbfError(f"too few interacting pairs ({len(samples)}) to hold out a validation split")
+        raise RacbfError(f"too few interacting pairs ({len(samples)}) to hold out a validation "
+                         "split")
     train_loader = make_loader(samples.subset(train_idx), scenes, config, True)
     val_loader = make_loader(samples.subset(val_idx), scenes, config, False)
     module = GammaModule(config)
@@ -211,10 +218,11 @@ def fit(scenes: Sequence[Scene], rows: Sequence[np.ndarray], out: str | Path,
         trainer.fit(module, train_loader, val_loader,
                     ckpt_path=out / "checkpoints" / "last.ckpt" if resume else None,
                     weights_only=True)
+    if not trainer.is_global_zero:
+        return None
     metrics = _metrics(module.net.cpu(), train_loader, val_loader, config, split, trainer)
-    if trainer.is_global_zero:
-        save_state_dict(module.net, out / "model.pt")
-        _atomic_write(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
+    save_state_dict(module.net, out / "model.pt")
+    _atomic_write(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
     return metrics
 
 

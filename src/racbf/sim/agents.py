@@ -9,6 +9,12 @@
 
 Both expose ``agents() -> AgentStates`` (everyone but the ego, now) and ``step(ego_next)``.
 States are (x, y, v, θ) with θ continuous (not wrapped).
+
+highway-env pieces: :class:`HumanDriver` (its IDM/MOBIL driver without two 10 Hz artefacts),
+:class:`TrafficRoad` / :class:`TrafficNetwork` (its road with the neighbour search, collision
+pre-check and closest-lane search vectorised or pruned — same results, checked against
+highway-env in the tests) and :class:`PriorityRoad` (its right-of-way rules, checked at 5 Hz,
+never stopping a car inside the intersection).
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ from racbf.control.nominal import NominalConfig, Route, idm_acceleration, leader
 from racbf.data.scene import Scene
 
 OTHERS_MODES = ("replay", "idm")
+EGO_ID = "ego"  # the ego's agent id in every recorded scene
 
 
 @dataclass(frozen=True)
@@ -94,7 +101,13 @@ class HumanDriver(IDMVehicle):
 
     A driver told to stop (``target_speed`` 0, when it yields) holds still instead of IDM's
     0/0 free-road term pushing it back and forth, and no driver rolls backwards by braking.
+    Its IDM parameters are highway-env's defaults, held on this class so that environments
+    editing ``IDMVehicle``'s class-wide do not change them.
     """
+
+    DISTANCE_WANTED = 5.0 + ControlledVehicle.LENGTH
+    COMFORT_ACC_MAX = 3.0
+    COMFORT_ACC_MIN = -5.0
 
     def acceleration(self, ego_vehicle: ControlledVehicle, front_vehicle: Vehicle = None,
                      rear_vehicle: Vehicle = None) -> float:
@@ -107,6 +120,11 @@ class HumanDriver(IDMVehicle):
         if not self.crashed and self.speed >= 0.0:
             self.action["acceleration"] = max(float(self.action["acceleration"]), -self.speed / dt)
         super().step(dt)
+
+
+class IntersectionDriver(HumanDriver):
+    """The intersection's drivers: ``intersection-v0`` sets their IDM parameters class-wide
+    (jam distance 7 m, comfortable accelerations +6 / −3 m/s²), here on this class only."""
 
 
 def lane_coordinates(lane: AbstractLane, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -378,7 +396,7 @@ class HighwayTraffic:
         self._counter = [0]
         self._steps = 0
         if human_ego is not None:
-            human_ego._racbf_id = "ego"
+            human_ego._racbf_id = EGO_ID
 
     def agents(self) -> AgentStates:
         road = self.env.road
@@ -466,6 +484,9 @@ class LogTraffic:
         self.config = config or NominalConfig(extra_accel=0.0)
         self.ego_state: np.ndarray | None = None
         self.drivers = self._make_drivers() if mode == "idm" else {}
+        # a logged agent called "ego" that is not the rollout's ego keeps its track as "log-ego"
+        self.names = [f"log-{a}" if a == EGO_ID and i != ego_index else a
+                      for i, a in enumerate(scene.agent_ids)]
 
     def _make_drivers(self) -> dict[int, _PathDriver]:
         drivers = {}
@@ -495,7 +516,7 @@ class LogTraffic:
         valid[self.ego_index] = False
         idx = np.flatnonzero(valid)
         sc = self.scene
-        return AgentStates(tuple(sc.agent_ids[i] for i in idx),
+        return AgentStates(tuple(self.names[i] for i in idx),
                            tuple(sc.agent_types[i] for i in idx),
                            sc.extents[idx].astype(float), states[idx].astype(float))
 

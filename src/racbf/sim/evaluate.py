@@ -26,6 +26,7 @@ from racbf.sim.scenarios import ScenarioSpec
 
 DT = 0.1
 HORIZON_S = 10
+EVAL_WEIGHTS = (1.0, 1e6)  # (acceleration, yaw rate) weights of the filter's QP cost
 
 
 @lru_cache(maxsize=4)
@@ -93,7 +94,11 @@ class EvaluationConfig:
         seed: seeds the controllers; scenario sets carry their own seeds.
         neighbour_radius: neighbours within this distance get a constraint, m.
         others: logged scenes only — ``"idm"`` (reactive) or ``"replay"``.
-        filter: base filter settings; each method sets its ``mode``.
+        filter: base filter settings; each method sets its ``mode``. The default weighs
+            yaw-rate deviations 10⁶ × acceleration deviations in ‖u − u_des‖²_W, so the ego brakes
+            rather than swerves: with the paper's unweighted cost the filter steers (∂h/∂θ is
+            about 20× ∂h/∂v under the straight-line backup flow) and leaves the road; see
+            ``bench/experiments/filter_weights.py`` for the measured comparison.
     """
 
     methods: tuple[str, ...] = MODES
@@ -102,7 +107,7 @@ class EvaluationConfig:
     seed: int = 0
     neighbour_radius: float = 30.0
     others: str = "idm"
-    filter: FilterConfig = field(default_factory=FilterConfig)
+    filter: FilterConfig = field(default_factory=lambda: FilterConfig(input_weights=EVAL_WEIGHTS))
 
 
 def evaluate_methods(scenarios: Sequence[ScenarioSpec | Scene], model_dir: str | None,

@@ -20,11 +20,9 @@ from racbf.control.nominal import NominalConfig, Route, nominal_input
 from racbf.data.scene import Scene, SceneMap
 from racbf.dynamics import step as unicycle_step
 from racbf.geometry import box_signed_distance
-from racbf.sim.agents import AgentStates
+from racbf.sim.agents import EGO_ID, AgentStates
 from racbf.sim.metrics import drivable_area, off_road_flags
 from racbf.sim.scenarios import ScenarioSpec, World, build_world
-
-EGO_ID = "ego"
 
 
 @dataclass(frozen=True)
@@ -333,9 +331,13 @@ class _Job:
 
 
 def _run_job(job: _Job) -> RolloutResult:
-    torch.set_num_threads(1)
     return rollout(job.scenario, job.factory(), seed=job.seed, others=job.others,
                    ego_id=job.ego_id, config=job.config, nominal=job.nominal)
+
+
+def _run_job_in_worker(job: _Job) -> RolloutResult:
+    torch.set_num_threads(1)  # one rollout per CPU
+    return _run_job(job)
 
 
 def run_scenarios(scenarios: Sequence[ScenarioSpec | Scene],
@@ -352,7 +354,7 @@ def run_scenarios(scenarios: Sequence[ScenarioSpec | Scene],
     ``workers`` CPUs (started once per process and kept for later calls).
     """
     jobs = [_Job(s, controller_factory, seed, others, ego_id, config, nominal) for s in scenarios]
-    with _progress(progress, len(jobs)) as advance:
+    with _Progress(progress, len(jobs)) as advance:
         if workers <= 1 and ray_address is None:
             results = []
             for job in jobs:
@@ -372,7 +374,7 @@ def _run_on_ray(jobs: list[_Job], workers: int, address: str | None,
                      logging_level="ERROR")
         else:
             ray.init(address=address, log_to_driver=False, logging_level="ERROR")
-    task = ray.remote(num_cpus=1)(_run_job)
+    task = ray.remote(num_cpus=1)(_run_job_in_worker)
     results: list[RolloutResult | None] = [None] * len(jobs)
     pending: dict[Any, int] = {}
     queue = list(enumerate(jobs))
@@ -387,7 +389,7 @@ def _run_on_ray(jobs: list[_Job], workers: int, address: str | None,
     return results  # type: ignore[return-value]
 
 
-class _progress:
+class _Progress:
     """A rich progress bar over rollouts (or nothing)."""
 
     def __init__(self, enabled: bool, total: int):

@@ -8,10 +8,16 @@ Four highway-env kinds (its environments ``intersection-v0``, ``merge-v0``, ``ro
   apart) and spawns one at 80 % every second.
 - ``merge``: the ego comes up the on-ramp and must merge into a dense two-lane highway.
 - ``roundabout``: the ego enters a two-lane roundabout with 4 extra circulating and entering
-  cars beside highway-env's own, and leaves by a random exit.
-- ``highway``: three lanes, the ego behind slower cars (the car ahead of it slowed further).
+  cars beside highway-env's own (circulating traffic has the right of way), and leaves by a
+  random exit.
+- ``highway``: three lanes; the ego, behind a slower car, pulls out into an adjacent lane where
+  faster cars come from behind.
 
-The other drivers are highway-env's IDM/MOBIL vehicles (``density`` scales their number).
+The other drivers are highway-env's IDM/MOBIL vehicles (``density`` scales their number) with
+highway-env's right-of-way rules at the intersection and roundabout
+(:mod:`racbf.sim.agents`). The ego's route (its lane, its destination through the junction,
+its merge or lane change) is planned at the start; the human-like driver of
+:mod:`racbf.control.nominal` follows it without yielding, which is what makes it collide.
 :func:`build_world` turns a :class:`ScenarioSpec` (or a logged :class:`Scene`) into a
 :class:`World`: the traffic, the ego's initial state, its planned route and the scene map.
 """
@@ -30,7 +36,6 @@ from highway_env.envs.merge_env import MergeEnv
 from highway_env.envs.roundabout_env import RoundaboutEnv
 from highway_env.road.lane import AbstractLane, StraightLane
 from highway_env.road.road import RoadNetwork
-from highway_env.vehicle.controller import ControlledVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
 from racbf.control.nominal import Route
@@ -38,6 +43,7 @@ from racbf.data.scene import Lane, Scene, SceneMap
 from racbf.sim.agents import (
     HighwayTraffic,
     HumanDriver,
+    IntersectionDriver,
     IntersectionRoad,
     LogTraffic,
     PriorityRoad,
@@ -51,8 +57,6 @@ EGO_EXTENT = np.array([Vehicle.LENGTH, Vehicle.WIDTH])
 ROUTE_AHEAD_M = 450.0  # more than the ego can cover in 10 s
 MAP_MARGIN_M = 400.0
 JOIN_OVERLAP_M = 3.0
-_IDM_DEFAULTS = {"DISTANCE_WANTED": 5.0 + ControlledVehicle.LENGTH, "COMFORT_ACC_MAX": 3.0,
-                 "COMFORT_ACC_MIN": -5.0}
 
 
 @dataclass(frozen=True)
@@ -76,6 +80,8 @@ class ScenarioSpec:
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise ValueError(f"unknown scenario kind {self.kind!r}; known: {', '.join(KINDS)}")
+        if not (self.dt > 0 and self.duration_s > 0 and self.density > 0):
+            raise ValueError(f"scenario {self.scenario_id}: dt, duration_s and density must be > 0")
 
     @property
     def scenario_id(self) -> str:
@@ -253,7 +259,8 @@ _ENVS = {"intersection": IntersectionScenario, "merge": MergeScenario,
 def env_config(spec: ScenarioSpec) -> dict:
     """highway-env config: one simulation step per control step, nothing rendered."""
     hz = round(1.0 / spec.dt)
-    config = {"other_vehicles_type": "racbf.sim.agents.HumanDriver",
+    driver = IntersectionDriver if spec.kind == "intersection" else HumanDriver
+    config = {"other_vehicles_type": f"{driver.__module__}.{driver.__qualname__}",
               "simulation_frequency": hz, "policy_frequency": hz, "duration": spec.duration_s,
               "offscreen_rendering": True, "render_agent": False, "show_trajectories": False,
               "racbf_density": spec.density}
@@ -268,8 +275,6 @@ def env_config(spec: ScenarioSpec) -> dict:
 
 def make_env(spec: ScenarioSpec) -> AbstractEnv:
     """The reset highway-env environment of ``spec`` (its ego still highway-env's vehicle)."""
-    for name, value in _IDM_DEFAULTS.items():  # intersection-v0 edits these class-wide
-        setattr(HumanDriver, name, value)
     env = _ENVS[spec.kind](config=env_config(spec))
     env.reset(seed=spec.seed)
     return env
@@ -495,7 +500,7 @@ def human_world(spec: ScenarioSpec) -> tuple[HighwayTraffic, SceneMap]:
     placeholder = env.vehicle
     if spec.kind == "roundabout":
         placeholder.plan_route_to(env.ego_destination)
-    human = HumanDriver.create_from(placeholder)
+    human = utils.class_from_path(env.config["other_vehicles_type"]).create_from(placeholder)
     human.route = placeholder.route or [placeholder.lane_index]
     human.target_speed = placeholder.lane.speed_limit or human.target_speed
     human.randomize_behavior()
