@@ -19,9 +19,9 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
-from naive_barrier import naive_barrier_and_gradients  # noqa: E402
+from naive_barrier import naive_barrier_and_gradients
 
-from racbf.barrier import BarrierConfig, barrier_terms  # noqa: E402
+from racbf.barrier import BarrierConfig, barrier_terms
 
 
 def traffic_pairs(n: int, device: str, dtype=torch.float32, seed: int = 0):
@@ -64,12 +64,13 @@ def main() -> None:
     print(f"{'pairs':>8} {'naive':>12} {'torch path':>12} {'default':>12} {'speed-up':>9}")
     for n in args.pairs:
         xi, xj, ei, ej = traffic_pairs(n, args.device)
-        naive = pairs_per_second(lambda: naive_barrier_and_gradients(xi, xj, ei, ej), n,
+        batch = (xi, xj, ei, ej)
+        naive = pairs_per_second(lambda b=batch: naive_barrier_and_gradients(*b), n,
                                  args.naive_repeats, args.device)
         torch_path = pairs_per_second(
-            lambda: barrier_terms(xi, xj, ei, ej, BarrierConfig(backend="torch")), n, args.repeats,
+            lambda b=batch: barrier_terms(*b, BarrierConfig(backend="torch")), n, args.repeats,
             args.device)
-        default = pairs_per_second(lambda: barrier_terms(xi, xj, ei, ej), n, args.repeats,
+        default = pairs_per_second(lambda b=batch: barrier_terms(*b), n, args.repeats,
                                    args.device)
         print(f"{n:>8} {naive:>12,.0f} {torch_path:>12,.0f} {default:>12,.0f} "
               f"{default / naive:>8.0f}x")

@@ -38,9 +38,10 @@ def _box_signed_distance(ca: torch.Tensor, cb: torch.Tensor) -> torch.Tensor:
 
 
 def naive_barrier(xi: torch.Tensor, xj: torch.Tensor, ei: torch.Tensor, ej: torch.Tensor,
-                  config: BarrierConfig = BarrierConfig()) -> torch.Tensor:
+                  config: BarrierConfig | None = None) -> torch.Tensor:
     """h ``[P]`` from states ``[P, 4]`` and extents ``[P, 2]`` by explicit rollout."""
-    steps = int(round(config.horizon / config.dt))
+    config = config or BarrierConfig()
+    steps = round(config.horizon / config.dt)
     d = []
     for _ in range(steps + 1):
         ca = box_corners(xi[:, :2], xi[:, 3], ei)
@@ -58,7 +59,7 @@ def naive_barrier(xi: torch.Tensor, xj: torch.Tensor, ei: torch.Tensor, ej: torc
     return s * torch.tanh(h_raw / (2 * s)) if s > 0 else h_raw
 
 
-def naive_barrier_and_gradients(xi, xj, ei, ej, config: BarrierConfig = BarrierConfig()):
+def naive_barrier_and_gradients(xi, xj, ei, ej, config: BarrierConfig | None = None):
     """(h, ∂h/∂x_i, ∂h/∂x_j) with autograd."""
     xi = xi.detach().requires_grad_(True)
     xj = xj.detach().requires_grad_(True)

@@ -81,7 +81,8 @@ def bench_preset(name: str, config: TrainConfig, scene, rows, args) -> None:
     render = f"{rasters / render_s:8.1f} rasters/s" if rasters else "   (no rasters)   "
     print(f"{name:26s} pairs {pairs_n:5d} rasters {rasters:5d} | render {render} | train "
           f"{pairs_n / train_s:9.1f} pairs/s {rasters / train_s:8.1f} rasters/s "
-          f"| encodings shared by {2 * pairs_n / max(rasters, 1):.1f} views", flush=True)
+          f"| views per encoding {2 * pairs_n / rasters if rasters else float('nan'):.1f}",
+          flush=True)
 
 
 def main() -> None:

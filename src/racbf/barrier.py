@@ -59,7 +59,7 @@ class BarrierConfig:
     @property
     def num_samples(self) -> int:
         """K + 1 with K = round(T / dt) (101 by default)."""
-        return int(round(self.horizon / self.dt)) + 1
+        return round(self.horizon / self.dt) + 1
 
     def sample_times(self, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
         """τ_k = k·dt, ``[K + 1]``."""

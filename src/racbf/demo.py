@@ -85,8 +85,8 @@ def _prepare(d: Path, config: DemoConfig, steps: _Steps) -> None:
         scenes = load_scenes("sim", None, num_scenes=config.train_scenes, seed=config.seed)
         summary = save_prepared(scenes, d / "data", source="sim",
                                 options={"num_scenes": config.train_scenes, "seed": config.seed})
-        return summary, f"{summary['scenes']} scenes, {summary['agents']} agents, " \
-                        f"{summary['pairs']} pairs"
+        return summary, (f"{summary['scenes']} scenes, {summary['agents']} agents, "
+                         f"{summary['pairs']} pairs")
 
     steps.run("simulated demonstrations (highway-env)", work)
 
@@ -140,8 +140,8 @@ def _forensics(d: Path, config: DemoConfig, results: dict, steps: _Steps) -> dic
                 crash["figure"] = f"figures/{crash['figure']}"
         (d / "forensics.json").write_text(json.dumps(found, indent=1))
         verdicts = ", ".join(str(c["culpable"]) for c in found["crashes"]) or "no crash"
-        return found, f"{len(found['crashes'])} crashes in {len(crashed)} crashed rollouts: " \
-                      f"culpable {verdicts}"
+        return found, (f"{len(found['crashes'])} crashes in {len(crashed)} crashed rollouts: "
+                       f"culpable {verdicts}")
 
     return steps.run("forensics (paper Sec. V-D)", work)
 

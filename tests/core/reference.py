@@ -36,7 +36,7 @@ def signed_distance(box_a: np.ndarray, box_b: np.ndarray) -> float:
 def barrier(state_i, state_j, extent_i, extent_j, horizon=1.0, dt=0.01, d_min=0.4, kappa=20.0,
             saturation=5.0) -> float:
     """h by explicit rollout of the idle flow, one sample at a time."""
-    steps = int(round(horizon / dt))
+    steps = round(horizon / dt)
     xi, xj = np.array(state_i, dtype=float), np.array(state_j, dtype=float)
     d = []
     for _ in range(steps + 1):

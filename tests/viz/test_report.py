@@ -59,13 +59,13 @@ def test_report_renders_in_a_real_browser(tmp_path):
     page = (tmp_path / "report.html").as_uri()
     profile = tmp_path / "profile"
     dom = subprocess.run([browser, *_FLAGS, f"--user-data-dir={profile}", "--dump-dom", page],
-                         capture_output=True, text=True, timeout=120).stdout
+                         capture_output=True, text=True, timeout=120, check=False).stdout
     assert dom.count("<table") == 3
     cells = re.findall(r"<td>(.*?)</td>", dom)
     assert "8.00 % (paper 8.13 %)" in cells and "ego" in cells
     shot = tmp_path / "shot.png"
     subprocess.run([browser, *_FLAGS, f"--user-data-dir={profile}", f"--screenshot={shot}",
-                    "--window-size=1200,3000", page], capture_output=True, timeout=120)
+                    "--window-size=1200,3000", page], capture_output=True, timeout=120, check=False)
     pixels = np.asarray(Image.open(shot).convert("RGB")).reshape(-1, 3).astype(int)
     pure_red = (pixels[:, 0] > 240) & (pixels[:, 1] < 20) & (pixels[:, 2] < 20)
     assert pure_red.sum() > 5000  # the figure was loaded and drawn, not a broken-image icon

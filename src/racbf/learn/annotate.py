@@ -9,14 +9,13 @@ step, the barrier value, the RA-CBF constraint values with the learned γ (eq. 8
 from __future__ import annotations
 
 import csv
-import os
-import uuid
 from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from racbf import atomic
 from racbf.data.scene import Scene
 from racbf.errors import RacbfError
 from racbf.learn.checkpoint import load_state_dict
@@ -124,20 +123,15 @@ def annotate(predictor: GammaPredictor, scene: Scene, rows: np.ndarray) -> dict[
 def write_csv(tables: Iterable[dict[str, np.ndarray]], path: str | Path) -> int:
     """Write annotation tables (from :func:`annotate`) to one CSV atomically; returns rows."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
     count = 0
-    try:
-        with tmp.open("w", newline="") as handle:
-            writer = csv.writer(handle)
-            writer.writerow(CSV_COLUMNS)
-            for table in tables:
-                columns = [table[c] for c in CSV_COLUMNS]
-                for values in zip(*columns, strict=True):
-                    writer.writerow([_cell(v) for v in values])
-                    count += 1
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with atomic.output_file(path) as tmp, tmp.open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(CSV_COLUMNS)
+        for table in tables:
+            columns = [table[c] for c in CSV_COLUMNS]
+            for values in zip(*columns, strict=True):
+                writer.writerow([_cell(v) for v in values])
+                count += 1
     return count
 
 

@@ -7,13 +7,12 @@ is not a flat ``{name: tensor}`` mapping matching the network is refused with a
 
 from __future__ import annotations
 
-import os
-import uuid
 from pathlib import Path
 
 import torch
 from torch import nn
 
+from racbf import atomic
 from racbf.errors import RacbfError
 
 
@@ -21,12 +20,8 @@ def save_state_dict(model: nn.Module, path: str | Path) -> None:
     """Write ``model``'s state dict (CPU tensors only) to ``path`` atomically."""
     path = Path(path)
     state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
-    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
-    try:
+    with atomic.output_file(path) as tmp:
         torch.save(state, tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 def read_state_dict(path: str | Path) -> dict[str, torch.Tensor]:

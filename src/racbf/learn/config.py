@@ -32,7 +32,9 @@ class TrainConfig:
     Attributes:
         model, loss, raster, barrier: see their classes (raster unused with ``encoder: none``).
         epochs: training epochs.
-        steps_per_batch: (scene, step) groups per batch; a batch holds all of their pairs.
+        steps_per_batch: (scene, step) groups per batch; a batch holds all of their pairs (on
+            the AV2 sensor log, 4 groups ≈ 300 pairs and 31 optimizer steps per epoch: γ needs
+            a few thousand steps to climb to the data's envelope, so keep batches small).
         learning_rate, weight_decay: Adam settings.
         seed: seeds weights, shuffling and the validation split.
         val_fraction: held-out share of scenes (of the time span when there is one scene).
@@ -47,7 +49,7 @@ class TrainConfig:
     raster: RasterConfig = field(default_factory=RasterConfig)
     barrier: BarrierConfig = field(default_factory=BarrierConfig)
     epochs: int = 20
-    steps_per_batch: int = 16
+    steps_per_batch: int = 4
     learning_rate: float = 1e-3
     weight_decay: float = 0.0
     seed: int = 0

@@ -16,8 +16,6 @@ the split are reproducible and so are the metrics (CPU, ``deterministic=True``).
 from __future__ import annotations
 
 import json
-import os
-import uuid
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -26,6 +24,7 @@ import lightning as L
 import numpy as np
 import torch
 
+from racbf import atomic
 from racbf.data.scene import Scene
 from racbf.errors import RacbfError
 from racbf.learn.checkpoint import save_state_dict
@@ -130,15 +129,6 @@ def evaluate(net: GammaNet, loader: torch.utils.data.DataLoader) -> dict[str, fl
     }
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{uuid.uuid4().hex[:8]}")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def prepare_run_dir(out: Path, config: TrainConfig, resume: bool) -> TrainConfig:
     """Check ``out`` for a new run or a resume; returns the config to use (the saved one when
     resuming) after writing ``out/config.yaml`` for a new run."""
@@ -152,13 +142,18 @@ def prepare_run_dir(out: Path, config: TrainConfig, resume: bool) -> TrainConfig
     if last.exists():
         raise RacbfError(f"{out}: holds an unfinished run (pass --resume to continue it)")
     out.mkdir(parents=True, exist_ok=True)
-    _atomic_write(out / "config.yaml", config_to_yaml(config))
+    atomic.write_text(out / "config.yaml", config_to_yaml(config))
     return config
 
 
 def _trainer(out: Path, config: TrainConfig, progress: bool, callbacks: list) -> L.Trainer:
+    import logging
+
     from lightning.pytorch.callbacks import ModelCheckpoint, RichProgressBar
     from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
+
+    # keep Lightning's banner lines (hardware summary, advertising tips) out of the output
+    logging.getLogger("lightning.pytorch.utilities.rank_zero").setLevel(logging.WARNING)
 
     # Lightning writes last.ckpt only after a regular checkpoint: keep the newest one (top_k = 1
     # without a monitor) and link last.ckpt to it
@@ -222,7 +217,7 @@ def fit(scenes: Sequence[Scene], rows: Sequence[np.ndarray], out: str | Path,
         return None
     metrics = _metrics(module.net.cpu(), train_loader, val_loader, config, split, trainer)
     save_state_dict(module.net, out / "model.pt")
-    _atomic_write(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
+    atomic.write_text(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
     return metrics
 
 

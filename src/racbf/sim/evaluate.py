@@ -37,20 +37,33 @@ def _predictor(model_dir: str):
 
 
 class FilteredEgo:
-    """The ego's controller: the safety filter of one mode around the desired input."""
+    """The ego's controller: the safety filter of one mode around the desired input.
 
-    def __init__(self, config: FilterConfig, model_dir: str | None = None) -> None:
+    With a learned γ, γ(ego, x) against each neighbour is re-evaluated every ``gamma_every``
+    steps (a neighbour seen for the first time is scored at once) and held in between: the
+    network costs far more than the filter, and γ changes on the scale of seconds.
+    """
+
+    def __init__(self, config: FilterConfig, model_dir: str | None = None,
+                 gamma_every: int = 1) -> None:
         self.filter = SafetyFilter(config)
         self.predictor = _predictor(model_dir) if config.mode == "learned" else None
+        self.gamma_every = max(1, gamma_every)
+        self._held: dict[str, float] = {}
 
     def gamma(self, obs: EgoObservation) -> torch.Tensor:
         """γ(ego, x) against each neighbour ``[1, N]`` from the learned model."""
-        ids = obs.scene.agent_ids
-        ego = ids.index(EGO_ID)
-        j_idx = np.array([ids.index(n) for n in obs.neighbour_ids])
-        t_idx = np.full(len(j_idx), obs.step)
-        gamma_i, _ = self.predictor.predict(obs.scene, t_idx, np.full(len(j_idx), ego), j_idx)
-        return gamma_i.unsqueeze(0)
+        fresh = obs.step % self.gamma_every == 0
+        todo = [n for n in obs.neighbour_ids if fresh or n not in self._held]
+        if todo:
+            ids = obs.scene.agent_ids
+            j_idx = np.array([ids.index(n) for n in todo])
+            i_idx = np.full(len(j_idx), ids.index(EGO_ID))
+            gamma_i, _ = self.predictor.predict(obs.scene, np.full(len(j_idx), obs.step), i_idx,
+                                                j_idx)
+            self._held.update(zip(todo, gamma_i.tolist()))
+        values = [self._held[n] for n in obs.neighbour_ids]
+        return torch.tensor(values, dtype=torch.float64).unsqueeze(0)
 
     def __call__(self, obs: EgoObservation) -> tuple[np.ndarray, dict]:
         u_des = torch.as_tensor(obs.desired_input, dtype=torch.float64).unsqueeze(0)
@@ -79,9 +92,10 @@ class ControllerFactory:
 
     config: FilterConfig
     model_dir: str | None = None
+    gamma_every: int = 1
 
     def __call__(self) -> FilteredEgo:
-        return FilteredEgo(self.config, self.model_dir)
+        return FilteredEgo(self.config, self.model_dir, self.gamma_every)
 
 
 @dataclass(frozen=True)
@@ -94,6 +108,8 @@ class EvaluationConfig:
         seed: seeds the controllers; scenario sets carry their own seeds.
         neighbour_radius: neighbours within this distance get a constraint, m.
         others: logged scenes only — ``"idm"`` (reactive) or ``"replay"``.
+        gamma_every: re-evaluate the learned γ every this many steps (5 = 2 Hz, the rate of
+            nuScenes keyframes the paper learned from); 1 = every step.
         filter: base filter settings; each method sets its ``mode``. The default weighs
             yaw-rate deviations 10⁶ × acceleration deviations in ‖u − u_des‖²_W, so the ego brakes
             rather than swerves: with the paper's unweighted cost the filter steers (∂h/∂θ is
@@ -107,6 +123,7 @@ class EvaluationConfig:
     seed: int = 0
     neighbour_radius: float = 30.0
     others: str = "idm"
+    gamma_every: int = 5
     filter: FilterConfig = field(default_factory=lambda: FilterConfig(input_weights=EVAL_WEIGHTS))
 
 
@@ -123,7 +140,8 @@ def evaluate_methods(scenarios: Sequence[ScenarioSpec | Scene], model_dir: str |
     results = {}
     for method in config.methods:
         factory = ControllerFactory(replace(config.filter, mode=method),
-                                    None if model_dir is None else str(model_dir))
+                                    None if model_dir is None else str(model_dir),
+                                    config.gamma_every)
         if progress:
             print(f"closed loop: {method} ({len(scenarios)} scenarios)", flush=True)
         results[method] = run_scenarios(scenarios, factory, workers=config.workers,
@@ -195,8 +213,8 @@ def pick_animations(results: dict[str, list[RolloutResult]], count: int = 3) -> 
         for method in ("learned", "even_split", "worst_case"):
             if method in results and len(picks) < count:
                 picks.append((method, crashed[0]))
-    for method in results:
-        for k in range(len(results[method])):
+    for method, rollouts in results.items():
+        for k in range(len(rollouts)):
             if len(picks) >= count:
                 return picks
             if (method, k) not in picks:
