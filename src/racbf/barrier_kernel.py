@@ -10,6 +10,7 @@ O(P). Tests check it against the torch path and an explicit-rollout reference.
 from __future__ import annotations
 
 import math
+import types
 
 import numba
 import numpy as np
@@ -172,7 +173,17 @@ def _terms_loop(xi, xj, ei, ej, horizon_steps, dt, d_min, kappa, saturation, out
 
 # one compiled loop runs threaded for large batches; small batches (a filter step's handful of
 # pairs) run it single-threaded, where waking the thread pool would cost more than the work
-_terms_parallel = numba.njit(cache=True, parallel=True, fastmath=_FAST)(_terms_loop)
+def _renamed(func, name: str):
+    """A copy of ``func`` under another name: numba's on-disk cache is keyed by function name
+    and line, so the threaded and the serial compilation of one loop need distinct names."""
+    code = func.__code__.replace(co_name=name, co_qualname=name)
+    copy = types.FunctionType(code, func.__globals__, name, func.__defaults__, func.__closure__)
+    copy.__qualname__ = name
+    return copy
+
+
+_terms_parallel = numba.njit(cache=True, parallel=True, fastmath=_FAST)(
+    _renamed(_terms_loop, "_terms_loop_parallel"))
 _terms_serial = numba.njit(cache=True, fastmath=_FAST)(_terms_loop)
 PARALLEL_MIN_PAIRS = 512
 
