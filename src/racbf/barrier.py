@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from racbf.dynamics import drift
@@ -90,7 +91,10 @@ class BarrierTerms:
 
 def _flatten_inputs(state_i: torch.Tensor, state_j: torch.Tensor, extent_i: torch.Tensor,
                     extent_j: torch.Tensor) -> tuple[torch.Size, list[torch.Tensor]]:
-    """Validate, broadcast and flatten to ``[P, 4]`` / ``[P, 2]``."""
+    """Check types and shapes, broadcast and flatten to ``[P, 4]`` / ``[P, 2]``.
+
+    Values are checked by :func:`_check_values`, on whichever array the path computes with.
+    """
     tensors = {"state_i": state_i, "state_j": state_j, "extent_i": extent_i, "extent_j": extent_j}
     for name, tensor in tensors.items():
         if not isinstance(tensor, torch.Tensor) or not tensor.is_floating_point():
@@ -102,14 +106,20 @@ def _flatten_inputs(state_i: torch.Tensor, state_j: torch.Tensor, extent_i: torc
         raise ValueError("state and extent tensors must share one dtype")
     batch = torch.broadcast_shapes(*(t.shape[:-1] for t in tensors.values()))
     flat = [t.expand(*batch, t.shape[-1]).reshape(-1, t.shape[-1]) for t in tensors.values()]
-    if not bool(torch.isfinite(torch.cat((flat[0], flat[1]), -1)).all()):
-        raise ValueError("state_i or state_j contains NaN or inf")
-    extents = torch.cat((flat[2], flat[3]), -1)
-    if not bool(torch.isfinite(extents).all()):
-        raise ValueError("extent_i or extent_j contains NaN or inf")
-    if not bool((extents > 0).all()):
-        raise ValueError("box extents (length, width) must be > 0")
     return batch, flat
+
+
+def _check_values(xi, xj, ei, ej, isfinite=torch.isfinite) -> None:
+    """Raise ValueError for NaN/inf states or extents and non-positive extents.
+
+    Works on torch tensors and (with ``isfinite=np.isfinite``) on numpy arrays alike.
+    """
+    if not (bool(isfinite(xi).all()) and bool(isfinite(xj).all())):
+        raise ValueError("state_i or state_j contains NaN or inf")
+    if not (bool(isfinite(ei).all()) and bool(isfinite(ej).all())):
+        raise ValueError("extent_i or extent_j contains NaN or inf")
+    if not (bool((ei > 0).all()) and bool((ej > 0).all())):
+        raise ValueError("box extents (length, width) must be > 0")
 
 
 def _octagon_with_sample_axis(octagon: Octagon) -> Octagon:
@@ -168,6 +178,7 @@ def pairwise_barrier(state_i: torch.Tensor, state_j: torch.Tensor, extent_i: tor
     if not needs_graph and _use_kernel(state_i, config):
         return barrier_terms(state_i, state_j, extent_i, extent_j, config).h
     batch, (xi, xj, ei, ej) = _flatten_inputs(state_i, state_j, extent_i, extent_j)
+    _check_values(xi, xj, ei, ej)
     tau = config.sample_times(xi.dtype, xi.device)
     out = []
     for start in range(0, xi.shape[0], config.chunk_size):
@@ -209,6 +220,7 @@ def barrier_terms(state_i: torch.Tensor, state_j: torch.Tensor, extent_i: torch.
     batch, (xi, xj, ei, ej) = _flatten_inputs(state_i, state_j, extent_i, extent_j)
     if _use_kernel(xi, config):
         return _unpack(_kernel_terms(xi, xj, ei, ej, config), batch)
+    _check_values(xi, xj, ei, ej)
     tau = config.sample_times(xi.dtype, xi.device)
     with torch.no_grad():
         parts = [_terms_chunk(xi[s:s + config.chunk_size], xj[s:s + config.chunk_size],
@@ -247,7 +259,8 @@ def _kernel_terms(xi: torch.Tensor, xj: torch.Tensor, ei: torch.Tensor, ej: torc
     """``[P, 10]`` packed terms from the compiled kernel, in the inputs' dtype."""
     from racbf.barrier_kernel import barrier_terms_packed
 
-    packed = barrier_terms_packed(
-        *(t.detach().double().numpy() for t in (xi, xj, ei, ej)),
-        config.num_samples - 1, config.dt, config.d_min, config.softmin_kappa, config.saturation)
+    arrays = [t.detach().double().numpy() for t in (xi, xj, ei, ej)]
+    _check_values(*arrays, isfinite=np.isfinite)
+    packed = barrier_terms_packed(*arrays, config.num_samples - 1, config.dt, config.d_min,
+                                  config.softmin_kappa, config.saturation)
     return torch.from_numpy(packed).to(xi.dtype)

@@ -2,9 +2,19 @@
 
 Same math as the torch path in :mod:`racbf.barrier` and :mod:`racbf.geometry` (octagon edge
 coordinates affine in τ, contact normal and witness split, analytic gradients), fused into one
-loop per pair so nothing of size ``[P, K, 8]`` is ever materialised. The soft-min and its
-weighted sums are accumulated in a single streaming pass (online log-sum-exp), so memory is
-O(P). Tests check it against the torch path and an explicit-rollout reference.
+loop per pair so nothing of size ``[P, K, 8]`` is ever materialised; memory is O(P).
+
+Per pair, exact up to float64 rounding and faster than visiting every sample:
+
+- the relative position moves on a line through one fixed convex octagon, so sd(τ) is convex:
+  a bisection on its slope finds the nearest sample, and a walk outwards from it stops once sd
+  has risen by more than ``_NEGLIGIBLE / κ`` (every later sample is farther still);
+- along the walk the closest feature (a face strip or a vertex cone) is reused while the point
+  stays in its region, an O(1) test; the 8-edge search runs only when it leaves;
+- the soft-min weights are taken relative to the smallest distance found, in a second pass over
+  the kept samples.
+
+Tests check it against the torch path and an explicit-rollout reference.
 """
 
 from __future__ import annotations
@@ -19,22 +29,25 @@ _OUT = 10  # h, grad_i (4), grad_j (4), L_f h
 
 
 @numba.njit(cache=True, inline="always")
-def _octagon(hi, hj, li, wi, lj, wj, geo):
-    """Fill ``geo [8, 8]`` rows: start(2) normal(2) length start_i(2) unused, per edge."""
+def _octagon(ci, si, hi, hj, li, wi, lj, wj, geo):
+    """Fill ``geo[:, :7]`` rows: start(2) normal(2) length start_i(2), per edge.
+
+    ``ci, si``: cos and sin of θ_i. φ is reduced from θ_j - θ_i exactly as the torch path does,
+    so both choose the same side of every quadrant boundary (where ∂h/∂θ is one-sided).
+    """
     half_pi = 0.5 * math.pi
     psi = hj - hi
     quarter = math.floor(psi / half_pi)
     phi = psi - quarter * half_pi
     odd = (quarter % 2.0) == 1.0
+    c, s = math.cos(phi), math.sin(phi)
     a, b = 0.5 * li, 0.5 * wi
     a2, b2 = (0.5 * wj, 0.5 * lj) if odd else (0.5 * lj, 0.5 * wj)
-    c, s = math.cos(phi), math.sin(phi)
     # box-i and box-j parts of vertices U_0..U_3 (box-i frame); U_{k+4} = -U_k
     pa = ((a, b), (a, b), (-a, b), (-a, b))
     pb = ((c * a2 + s * b2, s * a2 - c * b2), (c * a2 - s * b2, s * a2 + c * b2),
           (c * a2 - s * b2, s * a2 + c * b2), (-c * a2 - s * b2, -s * a2 + c * b2))
     nrm = ((1.0, 0.0), (c, s), (0.0, 1.0), (-s, c))
-    ch, sh = math.cos(hi), math.sin(hi)
     for k in range(8):
         sign = 1.0 if k < 4 else -1.0
         m = k % 4
@@ -47,128 +60,215 @@ def _octagon(hi, hj, li, wi, lj, wj, geo):
         vx, vy = sign * (pa[m][0] + pb[m][0]), sign * (pa[m][1] + pb[m][1])
         sx, sy = ax + bx, ay + by
         nx, ny = sign * nrm[m][0], sign * nrm[m][1]
-        geo[k, 0] = ch * sx - sh * sy
-        geo[k, 1] = sh * sx + ch * sy
-        geo[k, 2] = ch * nx - sh * ny
-        geo[k, 3] = sh * nx + ch * ny
-        geo[k, 4] = math.hypot(vx - sx, vy - sy)
-        geo[k, 5] = ch * ax - sh * ay
-        geo[k, 6] = sh * ax + ch * ay
+        geo[k, 0] = ci * sx - si * sy
+        geo[k, 1] = si * sx + ci * sy
+        geo[k, 2] = ci * nx - si * ny
+        geo[k, 3] = si * nx + ci * ny
+        geo[k, 4] = math.sqrt((vx - sx) ** 2 + (vy - sy) ** 2)  # (libm hypot is slow)
+        geo[k, 5] = ci * ax - si * ay
+        geo[k, 6] = si * ax + ci * ay
 
 
 # IEEE-safe subset of fast-math: infinities are used as sentinels, so no 'ninf'/'nnan'
 _FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
-# a sample whose soft-min weight is below exp(-_NEGLIGIBLE) of the running maximum changes the
-# float64 sums by less than one ulp; its exp() is skipped
+# samples whose soft-min weight is below exp(-_NEGLIGIBLE) of the largest (sd more than
+# _NEGLIGIBLE/κ above its minimum) change the float64 sums by less than one ulp, even all 101
+# together; they are skipped
 _NEGLIGIBLE = 50.0
+
+
+@numba.njit(cache=True, inline="always")
+def _closest(tau, off0, offr, al0, alr, geo):
+    """Signed distance of the moving point from the octagon at τ and its closest feature.
+
+    Returns (sd, edge, clamp, nx, ny, rate): the edge whose segment (or face) is closest, the
+    clamped position along it, the outward unit normal and d sd/dτ (a subgradient at kinks).
+    """
+    best_in, k_in = -math.inf, 0
+    for k in range(8):
+        off = off0[k] + tau * offr[k]
+        if off > best_in:
+            best_in, k_in = off, k
+    if best_in > 0.0:
+        # outside: the closest feature is the most violated edge or an endpoint of it; its
+        # neighbours are checked too, for collinear edges of aligned boxes
+        best_out, k_out = math.inf, 0
+        for shift in range(7, 10):
+            k = (k_in + shift) % 8
+            off = off0[k] + tau * offr[k]
+            al = al0[k] + tau * alr[k]
+            be = al - min(max(al, 0.0), geo[k, 4])
+            dsq = off * off + be * be
+            if dsq < best_out:
+                best_out, k_out = dsq, k
+        k = k_out
+        sd = math.sqrt(best_out)
+        off = off0[k] + tau * offr[k]
+        al = al0[k] + tau * alr[k]
+        cl = min(max(al, 0.0), geo[k, 4])
+        be = al - cl
+        nx = (off * geo[k, 2] - be * geo[k, 3]) / sd
+        ny = (off * geo[k, 3] + be * geo[k, 2]) / sd
+        rate = (off * offr[k] + be * alr[k]) / sd
+        return sd, k, cl, nx, ny, rate
+    k = k_in
+    al = al0[k] + tau * alr[k]
+    return best_in, k, min(max(al, 0.0), geo[k, 4]), geo[k, 2], geo[k, 3], offr[k]
+
+
+# the closest feature of the octagon, as tracked from one sample to the next
+_INSIDE, _FACE, _END, _START = 0, 1, 2, 3  # inside; an edge's face; its end or start vertex
+
+
+@numba.njit(cache=True, inline="always")
+def _closest_from(tau, edge, kind, off0, offr, al0, alr, geo):
+    """:func:`_closest` at τ, reusing the previous sample's feature while the point stays in its
+    Voronoi region (a face strip or a vertex cone of the convex octagon; O(1) to test).
+
+    Returns (sd, edge, clamp, nx, ny, kind) with kind one of _INSIDE/_FACE/_END/_START.
+    """
+    if kind == _FACE:
+        off = off0[edge] + tau * offr[edge]
+        al = al0[edge] + tau * alr[edge]
+        if off > 0.0 and 0.0 <= al <= geo[edge, 4]:
+            return off, edge, al, geo[edge, 2], geo[edge, 3], _FACE
+    elif kind == _END or kind == _START:
+        other = (edge + 1) % 8 if kind == _END else (edge + 7) % 8
+        al = al0[edge] + tau * alr[edge]
+        al_other = al0[other] + tau * alr[other]
+        cl = geo[edge, 4] if kind == _END else 0.0
+        inside_cone = (al >= cl and al_other <= 0.0) if kind == _END else (
+            al <= 0.0 and al_other >= geo[other, 4])
+        if inside_cone:
+            off = off0[edge] + tau * offr[edge]
+            be = al - cl
+            sd = math.sqrt(off * off + be * be)
+            if sd > 0.0:
+                nx = (off * geo[edge, 2] - be * geo[edge, 3]) / sd
+                ny = (off * geo[edge, 3] + be * geo[edge, 2]) / sd
+                return sd, edge, cl, nx, ny, kind
+    sd, k, cl, nx, ny, _ = _closest(tau, off0, offr, al0, alr, geo)
+    if sd <= 0.0:
+        kind = _INSIDE
+    else:
+        al = al0[k] + tau * alr[k]
+        kind = _FACE if al == cl else (_END if al > cl else _START)
+    return sd, k, cl, nx, ny, kind
+
+
+@numba.njit(cache=True, inline="always")
+def _turns(k, cl, nx, ny, geo):
+    """(n × w_i, n × w_j): the heading terms of the witness split of the closest point."""
+    # box i's part of the closest point slides along even edges, box j's along odd ones
+    slx, sly = -cl * geo[k, 3], cl * geo[k, 2]
+    wix, wiy = geo[k, 5], geo[k, 6]
+    wjx, wjy = geo[k, 0] - wix + slx, geo[k, 1] - wiy + sly
+    if k % 2 == 0:
+        wix += slx
+        wiy += sly
+        wjx -= slx
+        wjy -= sly
+    return nx * wiy - ny * wix, nx * wjy - ny * wjx
+
+
+@numba.njit(cache=True, fastmath=_FAST)
+def _pair_terms(p, xi, xj, ei, ej, horizon_steps, dt, d_min, kappa, saturation, geo, kept, out):
+    """Row ``out[p]`` for pair p; ``geo [8, 11]`` and ``kept [K+1, 6]`` are scratch."""
+    # samples farther than this above the minimum distance have negligible soft-min weight
+    reach = _NEGLIGIBLE / kappa
+    ci, si = math.cos(xi[p, 3]), math.sin(xi[p, 3])
+    cj, sj = math.cos(xj[p, 3]), math.sin(xj[p, 3])
+    _octagon(ci, si, xi[p, 3], xj[p, 3], ei[p, 0], ei[p, 1], ej[p, 0], ej[p, 1], geo)
+    qx, qy = xi[p, 0] - xj[p, 0], xi[p, 1] - xj[p, 1]
+    rx = xi[p, 2] * ci - xj[p, 2] * cj
+    ry = xi[p, 2] * si - xj[p, 2] * sj
+    off0, offr, al0, alr = geo[:, 7], geo[:, 8], geo[:, 9], geo[:, 10]
+    for k in range(8):
+        nx, ny = geo[k, 2], geo[k, 3]
+        tx, ty = -ny, nx
+        relx, rely = qx - geo[k, 0], qy - geo[k, 1]
+        off0[k] = relx * nx + rely * ny
+        al0[k] = relx * tx + rely * ty
+        offr[k] = rx * nx + ry * ny
+        alr[k] = rx * tx + ry * ty
+    # sd(τ) is convex (the signed distance of a convex set along a line), so only the
+    # samples within `reach` of its minimum matter: find the first sample where sd stops
+    # decreasing, then walk outwards until sd has risen by more than `reach`
+    prune = math.hypot(rx, ry) * horizon_steps * dt > reach
+    first = 0
+    if prune:
+        lo, hi = 0, horizon_steps
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if _closest(mid * dt, off0, offr, al0, alr, geo)[5] >= 0.0:
+                hi = mid
+            else:
+                lo = mid + 1
+        first = lo
+    # the kept samples, as rows (sd, n_x, n_y, τ, turn_i, turn_j) of `kept`
+    lowest, count = math.inf, 0
+    edge, kind, first_edge, first_kind = 0, _INSIDE, 0, _INSIDE
+    for direction in range(2):
+        if direction == 0:
+            start, stop, stride = first, horizon_steps + 1, 1
+        else:
+            start, stop, stride = first - 1, -1, -1
+            edge, kind = first_edge, first_kind
+        for step in range(start, stop, stride):
+            tau = step * dt
+            sd, edge, cl, nx, ny, kind = _closest_from(tau, edge, kind, off0, offr, al0, alr,
+                                                       geo)
+            if step == first:
+                first_edge, first_kind = edge, kind
+            if prune and sd > lowest + reach:
+                break
+            lowest = min(lowest, sd)
+            kept[count, 0], kept[count, 1], kept[count, 2], kept[count, 3] = sd, nx, ny, tau
+            kept[count, 4], kept[count, 5] = _turns(edge, cl, nx, ny, geo)
+            count += 1
+    # soft-min weights relative to the smallest distance: w = exp(-κ (sd - min sd)) ≤ 1
+    total = sn_x = sn_y = sm_x = sm_y = s_ti = s_tj = 0.0
+    for row in range(count):
+        w = math.exp(-kappa * (kept[row, 0] - lowest))
+        total += w
+        sn_x += w * kept[row, 1]
+        sn_y += w * kept[row, 2]
+        sm_x += w * kept[row, 3] * kept[row, 1]
+        sm_y += w * kept[row, 3] * kept[row, 2]
+        s_ti += w * kept[row, 4]
+        s_tj += w * kept[row, 5]
+    h_raw = lowest - d_min - math.log(total) / kappa
+    if saturation > 0.0:
+        squashed = math.tanh(h_raw / (2.0 * saturation))
+        h, dh = saturation * squashed, 0.5 * (1.0 - squashed * squashed)
+    else:
+        h, dh = h_raw, 1.0
+    g = dh / total
+    nsx, nsy, msx, msy = sn_x * g, sn_y * g, sm_x * g, sm_y * g
+    vi, vj = xi[p, 2], xj[p, 2]
+    out[p, 0] = h
+    out[p, 1] = nsx
+    out[p, 2] = nsy
+    out[p, 3] = ci * msx + si * msy
+    out[p, 4] = vi * (-si * msx + ci * msy) + s_ti * g
+    out[p, 5] = -nsx
+    out[p, 6] = -nsy
+    out[p, 7] = -(cj * msx + sj * msy)
+    out[p, 8] = -vj * (-sj * msx + cj * msy) + s_tj * g
+    out[p, 9] = (nsx * vi * ci + nsy * vi * si) - (nsx * vj * cj + nsy * vj * sj)
+
+
+_CHUNK = 64  # pairs per scratch allocation (and per unit of threaded work)
 
 
 def _terms_loop(xi, xj, ei, ej, horizon_steps, dt, d_min, kappa, saturation, out):
     num_pairs = xi.shape[0]
-    for p in numba.prange(num_pairs):
-        geo = np.empty((8, 8))
-        _octagon(xi[p, 3], xj[p, 3], ei[p, 0], ei[p, 1], ej[p, 0], ej[p, 1], geo)
-        ci, si = math.cos(xi[p, 3]), math.sin(xi[p, 3])
-        cj, sj = math.cos(xj[p, 3]), math.sin(xj[p, 3])
-        qx, qy = xi[p, 0] - xj[p, 0], xi[p, 1] - xj[p, 1]
-        rx = xi[p, 2] * ci - xj[p, 2] * cj
-        ry = xi[p, 2] * si - xj[p, 2] * sj
-        off0 = np.empty(8)
-        offr = np.empty(8)
-        al0 = np.empty(8)
-        alr = np.empty(8)
-        for k in range(8):
-            nx, ny = geo[k, 2], geo[k, 3]
-            tx, ty = -ny, nx
-            relx, rely = qx - geo[k, 0], qy - geo[k, 1]
-            off0[k] = relx * nx + rely * ny
-            al0[k] = relx * tx + rely * ty
-            offr[k] = rx * nx + ry * ny
-            alr[k] = rx * tx + ry * ty
-        zmax = -math.inf
-        total = 0.0
-        acc = np.zeros(6)
-        for step in range(horizon_steps + 1):
-            tau = step * dt
-            best_in, k_in = -math.inf, 0
-            for k in range(8):
-                off = off0[k] + tau * offr[k]
-                if off > best_in:
-                    best_in, k_in = off, k
-            if best_in > 0.0:
-                # outside: the closest feature is the most violated edge or an endpoint of it;
-                # its neighbours are checked too, for collinear edges of aligned boxes
-                best_out, k_out = math.inf, 0
-                for shift in range(7, 10):
-                    k = (k_in + shift) % 8
-                    off = off0[k] + tau * offr[k]
-                    al = al0[k] + tau * alr[k]
-                    be = al - min(max(al, 0.0), geo[k, 4])
-                    dsq = off * off + be * be
-                    if dsq < best_out:
-                        best_out, k_out = dsq, k
-                k = k_out
-                sd = math.sqrt(best_out)
-                off = off0[k] + tau * offr[k]
-                al = al0[k] + tau * alr[k]
-                cl = min(max(al, 0.0), geo[k, 4])
-                be = al - cl
-                nx = (off * geo[k, 2] - be * geo[k, 3]) / sd
-                ny = (off * geo[k, 3] + be * geo[k, 2]) / sd
-            else:
-                k = k_in
-                sd = best_in
-                al = al0[k] + tau * alr[k]
-                cl = min(max(al, 0.0), geo[k, 4])
-                nx, ny = geo[k, 2], geo[k, 3]
-            # witness split of the closest point: box i's part slides along even edges
-            slx, sly = -cl * geo[k, 3], cl * geo[k, 2]
-            wix, wiy = geo[k, 5], geo[k, 6]
-            wjx, wjy = geo[k, 0] - wix + slx, geo[k, 1] - wiy + sly
-            if k % 2 == 0:
-                wix += slx
-                wiy += sly
-                wjx -= slx
-                wjy -= sly
-            turn_i = nx * wiy - ny * wix
-            turn_j = nx * wjy - ny * wjx
-            z = -kappa * (sd - d_min)
-            if z > zmax:
-                scale = math.exp(zmax - z) if total > 0.0 else 0.0
-                total = total * scale + 1.0
-                for m in range(6):
-                    acc[m] *= scale
-                zmax, w = z, 1.0
-            elif z > zmax - _NEGLIGIBLE:
-                w = math.exp(z - zmax)
-                total += w
-            else:
-                continue
-            acc[0] += w * nx
-            acc[1] += w * ny
-            acc[2] += w * tau * nx
-            acc[3] += w * tau * ny
-            acc[4] += w * turn_i
-            acc[5] += w * turn_j
-        h_raw = -(zmax + math.log(total)) / kappa
-        if saturation > 0.0:
-            squashed = math.tanh(h_raw / (2.0 * saturation))
-            h, dh = saturation * squashed, 0.5 * (1.0 - squashed * squashed)
-        else:
-            h, dh = h_raw, 1.0
-        g = dh / total
-        nsx, nsy, msx, msy = acc[0] * g, acc[1] * g, acc[2] * g, acc[3] * g
-        vi, vj = xi[p, 2], xj[p, 2]
-        out[p, 0] = h
-        out[p, 1] = nsx
-        out[p, 2] = nsy
-        out[p, 3] = ci * msx + si * msy
-        out[p, 4] = vi * (-si * msx + ci * msy) + acc[4] * g
-        out[p, 5] = -nsx
-        out[p, 6] = -nsy
-        out[p, 7] = -(cj * msx + sj * msy)
-        out[p, 8] = -vj * (-sj * msx + cj * msy) + acc[5] * g
-        out[p, 9] = (nsx * vi * ci + nsy * vi * si) - (nsx * vj * cj + nsy * vj * sj)
+    for chunk in numba.prange((num_pairs + _CHUNK - 1) // _CHUNK):
+        geo = np.empty((8, 11))
+        kept = np.empty((horizon_steps + 1, 6))
+        for p in range(chunk * _CHUNK, min(num_pairs, (chunk + 1) * _CHUNK)):
+            _pair_terms(p, xi, xj, ei, ej, horizon_steps, dt, d_min, kappa, saturation, geo,
+                        kept, out)
 
 
 # one compiled loop runs threaded for large batches; small batches (a filter step's handful of
@@ -194,9 +294,6 @@ def barrier_terms_packed(xi: np.ndarray, xj: np.ndarray, ei: np.ndarray, ej: np.
     """``[P, 10]`` float64 rows (h, ∂h/∂x_i, ∂h/∂x_j, L_f h) from float64 ``[P, 4]``/``[P, 2]``."""
     out = np.empty((xi.shape[0], _OUT))
     kernel = _terms_parallel if xi.shape[0] >= PARALLEL_MIN_PAIRS else _terms_serial
-    kernel(np.ascontiguousarray(xi, dtype=np.float64),
-                  np.ascontiguousarray(xj, dtype=np.float64),
-                  np.ascontiguousarray(ei, dtype=np.float64),
-                  np.ascontiguousarray(ej, dtype=np.float64),
-                  horizon_steps, dt, d_min, kappa, saturation, out)
+    kernel(*(np.ascontiguousarray(a, dtype=np.float64) for a in (xi, xj, ei, ej)),
+           horizon_steps, dt, d_min, kappa, saturation, out)
     return out

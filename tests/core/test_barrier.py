@@ -150,6 +150,48 @@ def test_compiled_kernel_and_torch_path_agree():
     assert k32.h.dtype == torch.float32
 
 
+def _structured_traffic(n_per_scene=400, seed=21):
+    """Pairs where the kernel's shortcuts matter: aligned lanes (zero-length octagon edges),
+    right-angle crossings and head-on passes whose closest approach falls inside, at the start
+    or at the end of the horizon, flows that run through an overlap, and headings on exact
+    multiples of π/2 (the octagon's quadrant boundaries)."""
+    g = np.random.default_rng(seed)
+    quarter = np.pi / 2 * g.integers(-4, 5, n_per_scene)
+    scenes = []
+    for relative_heading in (0.0, np.pi / 2, np.pi, -np.pi / 2):
+        xi = np.zeros((n_per_scene, 4))
+        xj = np.zeros((n_per_scene, 4))
+        xi[:, 3] = quarter
+        xj[:, 3] = quarter + relative_heading
+        along = g.uniform(-30.0, 30.0, n_per_scene)
+        lateral = g.choice([0.0, 1.0, 2.2, 3.5], n_per_scene) * g.choice([-1.0, 1.0], n_per_scene)
+        c, s = np.cos(quarter), np.sin(quarter)
+        xj[:, 0], xj[:, 1] = c * along - s * lateral, s * along + c * lateral
+        xi[:, 2] = g.uniform(0.0, 30.0, n_per_scene)
+        xj[:, 2] = g.uniform(0.0, 30.0, n_per_scene)
+        scenes.append((xi, xj))
+    xi, xj = (np.concatenate(parts) for parts in zip(*scenes))
+    ei = np.tile([4.5, 1.9], (len(xi), 1))
+    ej = np.where(g.random((len(xi), 1)) < 0.5, [4.5, 1.9], [2.0, 2.0])
+    return [torch.from_numpy(a) for a in (xi, xj, ei, ej)]
+
+
+@pytest.mark.parametrize("kappa", [20.0, 2.0])
+def test_compiled_kernel_is_exact_on_structured_traffic(kappa):
+    xi, xj, ei, ej = _structured_traffic()
+    kernel = barrier_terms(xi, xj, ei, ej, BarrierConfig(backend="numba", softmin_kappa=kappa))
+    torch_path = barrier_terms(xi, xj, ei, ej, BarrierConfig(backend="torch", softmin_kappa=kappa))
+    for field in ("h", "grad_i", "grad_j", "lf_h"):
+        torch.testing.assert_close(getattr(kernel, field), getattr(torch_path, field),
+                                   atol=1e-9, rtol=0)
+    # the set really has close approaches, overlaps and far pairs
+    assert (kernel.h < 0).sum() > 50 and (kernel.h > 4).sum() > 50
+    rows = range(0, len(xi), 97)
+    ref = [reference_barrier(xi[k].numpy(), xj[k].numpy(), ei[k].numpy(), ej[k].numpy(),
+                             kappa=kappa) for k in rows]
+    np.testing.assert_allclose(kernel.h[list(rows)].numpy(), ref, atol=1e-9)
+
+
 def test_rejects_unknown_backend():
     with pytest.raises(ValueError, match="backend"):
         BarrierConfig(backend="jax")

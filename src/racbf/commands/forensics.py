@@ -8,15 +8,13 @@ Both write into a staging folder next to ``--out`` and publish only at the end (
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import uuid
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Annotated, Self
+from typing import Annotated
 
 import typer
 
+from racbf.atomic import files_into
 from racbf.errors import RacbfError
 
 EVEN_SPLIT = "even-split"
@@ -40,33 +38,6 @@ def load_gamma(model: str):
     predictor = GammaPredictor.from_run(model)
     cfg = predictor.config
     return predictor_gamma(predictor), VerdictConfig(alpha=cfg.loss.alpha, barrier=cfg.barrier)
-
-
-class _Staging:
-    """A temporary folder beside ``out``; :meth:`publish` moves its files into ``out``."""
-
-    def __init__(self, out: Path):
-        self.out = out
-        out.parent.mkdir(parents=True, exist_ok=True)
-        self.dir = out.parent / f".{out.name}.tmp-{uuid.uuid4().hex[:8]}"
-        self.dir.mkdir()
-
-    def publish(self) -> list[Path]:
-        """Rename the staging folder to ``out`` when ``out`` is new (one atomic step), else
-        replace ``out``'s files of the same names one by one."""
-        names = sorted(item.name for item in self.dir.iterdir())
-        if not self.out.exists():
-            os.replace(self.dir, self.out)
-        else:
-            for name in names:
-                os.replace(self.dir / name, self.out / name)
-        return [self.out / name for name in names]
-
-    def __enter__(self) -> Self:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        shutil.rmtree(self.dir, ignore_errors=True)
 
 
 def _progress(enabled: bool):
@@ -119,11 +90,10 @@ def analyze_scenes(scenes: Sequence, gamma_fn, config, rss_config=None, priority
 def run_forensics(scenes: Sequence, gamma_fn, out: Path, config, progress: bool = True,
                   **options) -> dict:
     """Write ``out/forensics.json`` and one figure per crash, atomically; returns the JSON."""
-    with _Staging(Path(out)) as staging:
-        result = analyze_scenes(scenes, gamma_fn, config, staging=staging.dir, progress=progress,
+    with files_into(out) as staging:
+        result = analyze_scenes(scenes, gamma_fn, config, staging=staging, progress=progress,
                                 **options)
-        (staging.dir / "forensics.json").write_text(json.dumps(result, indent=1))
-        staging.publish()
+        (staging / "forensics.json").write_text(json.dumps(result, indent=1))
     return result
 
 
@@ -187,19 +157,20 @@ def plot_surfaces(gamma_fn, out: Path, config=None, scenes: Sequence[str] | None
     config = config or SurfaceConfig()
     names = list(scenes or SURFACE_SCENES)
     arrays = {}
-    with _Staging(Path(out)) as staging, _progress(progress) as bar:
+    with files_into(out) as staging, _progress(progress) as bar:
         task = bar.add_task("surfaces", total=len(names) * len(config.speeds))
         for name in names:
             panels = []
             for speed in config.speeds:
                 panels.append(responsibility_surface(name, speed, gamma_fn, config))
                 bar.advance(task)
-            save_figure(surface_figure(panels), staging.dir / f"surface_{name}.png")
+            save_figure(surface_figure(panels), staging / f"surface_{name}.png")
             arrays[f"{name}_gamma"] = np.stack([p.gamma for p in panels])
             arrays[f"{name}_xs"], arrays[f"{name}_ys"] = panels[0].xs, panels[0].ys
         arrays["speeds"] = np.asarray(config.speeds, dtype=float)
-        np.savez(staging.dir / "surfaces.npz", **arrays)
-        return staging.publish()
+        np.savez(staging / "surfaces.npz", **arrays)
+        written = sorted(Path(out) / item.name for item in staging.iterdir())
+    return written
 
 
 def surface(

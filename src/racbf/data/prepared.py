@@ -24,8 +24,6 @@ partial ``D``.
 from __future__ import annotations
 
 import json
-import shutil
-import uuid
 import zipfile
 from collections.abc import Callable, Sequence
 from itertools import pairwise
@@ -33,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from racbf.atomic import output_dir
 from racbf.data.pairs import pairs as find_pairs
 from racbf.data.scene import Lane, Scene, SceneMap
 from racbf.errors import RacbfError
@@ -81,10 +80,8 @@ def save_prepared(
     out = Path(out_dir)
     if out.exists() and not overwrite:
         raise RacbfError(f"{out}: already exists (choose another --out or overwrite it)")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.parent / f".{out.name}.tmp-{uuid.uuid4().hex[:8]}"
-    try:
-        (tmp / "scenes").mkdir(parents=True)
+    with output_dir(out) as tmp:
+        (tmp / "scenes").mkdir()
         files = []
         for k, scene in enumerate(scenes):
             scene_pairs = find_pairs(scene, **(pairs_options or {}))
@@ -103,10 +100,6 @@ def save_prepared(
                 on_scene(scene)
         summary = _summary(scenes, files, source, path, options, pairs_options)
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-        _replace_dir(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return summary
 
 
@@ -136,17 +129,6 @@ def _jsonable(value):
     if isinstance(value, dict):
         return {str(k): _jsonable(v) for k, v in value.items()}
     return repr(value) if not isinstance(value, Path) else str(value)
-
-
-def _replace_dir(tmp: Path, out: Path) -> None:
-    """Rename ``tmp`` to ``out``; an existing ``out`` is moved aside first, removed after."""
-    old = None
-    if out.exists():
-        old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
-        out.rename(old)
-    tmp.rename(out)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
 
 
 def scene_arrays(scene: Scene, scene_pairs: np.ndarray) -> dict[str, np.ndarray]:
