@@ -22,8 +22,8 @@ from highway_env.road.road import Road, RoadNetwork
 
 from racbf.control.nominal import follow_nominal
 from racbf.data.sources.sim import load_sim_scenes
-from racbf.sim.agents import PriorityRoad
 from racbf.sim.metrics import aggregate_metrics
+from racbf.sim.roads import PriorityRoad
 from racbf.sim.rollout import rollout
 from racbf.sim.scenarios import KINDS, ScenarioSpec, build_world, make_env, make_scenario_set
 

@@ -7,8 +7,9 @@ import pytest
 import shapely
 from highway_env.road.road import Road, RoadNetwork
 
-from racbf.sim.agents import HumanDriver, TrafficRoad
+from racbf.sim.agents import HumanDriver
 from racbf.sim.metrics import box_corners, drivable_area
+from racbf.sim.roads import TrafficRoad
 from racbf.sim.scenarios import KINDS, ScenarioSpec, build_world, make_env, make_scenario_set
 
 
