@@ -9,7 +9,7 @@ def _listing(path):
     return sorted(p.name for p in path.parent.iterdir())
 
 
-def test_write_text_replaces_only_on_success(tmp_path):
+def test_write_text_replaces_and_leaves_no_temporary(tmp_path):
     target = tmp_path / "a.txt"
     write_text(target, "one")
     assert target.read_text() == "one"

@@ -176,19 +176,23 @@ def _structured_traffic(n_per_scene=400, seed=21):
     return [torch.from_numpy(a) for a in (xi, xj, ei, ej)]
 
 
-@pytest.mark.parametrize("kappa", [20.0, 2.0])
-def test_compiled_kernel_is_exact_on_structured_traffic(kappa):
+@pytest.mark.parametrize("options", [
+    {}, {"softmin_kappa": 2.0}, {"softmin_kappa": 200.0, "saturation": 0.0},
+    {"horizon": 2.0, "dt": 0.05, "d_min": 0.0}])
+def test_compiled_kernel_is_exact_on_structured_traffic(options):
     xi, xj, ei, ej = _structured_traffic()
-    kernel = barrier_terms(xi, xj, ei, ej, BarrierConfig(backend="numba", softmin_kappa=kappa))
-    torch_path = barrier_terms(xi, xj, ei, ej, BarrierConfig(backend="torch", softmin_kappa=kappa))
+    kernel = barrier_terms(xi, xj, ei, ej, BarrierConfig(backend="numba", **options))
+    torch_path = barrier_terms(xi, xj, ei, ej, BarrierConfig(backend="torch", **options))
     for field in ("h", "grad_i", "grad_j", "lf_h"):
         torch.testing.assert_close(getattr(kernel, field), getattr(torch_path, field),
                                    atol=1e-9, rtol=0)
     # the set really has close approaches, overlaps and far pairs
     assert (kernel.h < 0).sum() > 50 and (kernel.h > 4).sum() > 50
     rows = range(0, len(xi), 97)
+    cfg = BarrierConfig(**options)
     ref = [reference_barrier(xi[k].numpy(), xj[k].numpy(), ei[k].numpy(), ej[k].numpy(),
-                             kappa=kappa) for k in rows]
+                             horizon=cfg.horizon, dt=cfg.dt, d_min=cfg.d_min,
+                             kappa=cfg.softmin_kappa, saturation=cfg.saturation) for k in rows]
     np.testing.assert_allclose(kernel.h[list(rows)].numpy(), ref, atol=1e-9)
 
 
