@@ -62,22 +62,23 @@ def peak_memory_bytes(n: int) -> int:
     """Peak resident memory one default-path call adds to a fresh process, bytes (Linux: freed
     heap is trimmed and the high-water mark reset just before the call)."""
     here = str(Path(__file__).parent)
-    script = "\n".join((
-        f"import ctypes, sys; sys.path.insert(0, {here!r})",
-        "from barrier import traffic_pairs",
-        "from racbf.barrier import barrier_terms",
-        "def kib(key):",
-        "    return next(int(x.split()[1]) for x in open('/proc/self/status') if x.startswith(key))",
-        "barrier_terms(*traffic_pairs(64, 'cpu'))",  # compile / load the kernel first
-        f"batch = traffic_pairs({n}, 'cpu')",
-        "ctypes.CDLL('libc.so.6').malloc_trim(0)",
-        "open('/proc/self/clear_refs', 'w').write('5')",
-        "before = kib('VmRSS')",
-        "barrier_terms(*batch)",
-        "print(kib('VmHWM') - before)",
-    ))
-    out = subprocess.run([sys.executable, "-c", script], check=True, capture_output=True,
-                         text=True)
+    script = "\n".join(
+        (
+            f"import ctypes, sys; sys.path.insert(0, {here!r})",
+            "from barrier import traffic_pairs",
+            "from racbf.barrier import barrier_terms",
+            "def kib(key):",
+            "    return next(int(x.split()[1]) for x in open('/proc/self/status') if x.startswith(key))",
+            "barrier_terms(*traffic_pairs(64, 'cpu'))",  # compile / load the kernel first
+            f"batch = traffic_pairs({n}, 'cpu')",
+            "ctypes.CDLL('libc.so.6').malloc_trim(0)",
+            "open('/proc/self/clear_refs', 'w').write('5')",
+            "before = kib('VmRSS')",
+            "barrier_terms(*batch)",
+            "print(kib('VmHWM') - before)",
+        )
+    )
+    out = subprocess.run([sys.executable, "-c", script], check=True, capture_output=True, text=True)
     return int(out.stdout.split()[-1]) * 1024
 
 
@@ -94,15 +95,20 @@ def main() -> None:
     for n in args.pairs:
         xi, xj, ei, ej = traffic_pairs(n, args.device)
         batch = (xi, xj, ei, ej)
-        naive = pairs_per_second(lambda b=batch: naive_barrier_and_gradients(*b), n,
-                                 args.naive_repeats, args.device)
+        naive = pairs_per_second(
+            lambda b=batch: naive_barrier_and_gradients(*b), n, args.naive_repeats, args.device
+        )
         torch_path = pairs_per_second(
-            lambda b=batch: barrier_terms(*b, BarrierConfig(backend="torch")), n, args.repeats,
-            args.device)
-        default = pairs_per_second(lambda b=batch: barrier_terms(*b), n, args.repeats,
-                                   args.device)
-        print(f"{n:>8} {naive:>12,.0f} {torch_path:>12,.0f} {default:>12,.0f} "
-              f"{default / naive:>8.0f}x")
+            lambda b=batch: barrier_terms(*b, BarrierConfig(backend="torch")),
+            n,
+            args.repeats,
+            args.device,
+        )
+        default = pairs_per_second(lambda b=batch: barrier_terms(*b), n, args.repeats, args.device)
+        print(
+            f"{n:>8} {naive:>12,.0f} {torch_path:>12,.0f} {default:>12,.0f} "
+            f"{default / naive:>8.0f}x"
+        )
     if args.memory_pairs and args.device == "cpu":
         print("peak memory of the default path (fresh process per size): bytes per pair")
         for n in args.memory_pairs:

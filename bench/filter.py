@@ -56,22 +56,29 @@ def per_agent(num: int, repeats: int) -> dict[str, float]:
     states, ext, nbr, nbr_ext, mask, u_des = traffic(1, num)
     cfg = FilterConfig()
     rows = constraint_rows(states, ext, nbr, nbr_ext, mask, cfg)
-    out = {"barrier + rows": median_us(
-        lambda: constraint_rows(states, ext, nbr, nbr_ext, mask, cfg), repeats)}
+    out = {
+        "barrier + rows": median_us(
+            lambda: constraint_rows(states, ext, nbr, nbr_ext, mask, cfg), repeats
+        )
+    }
     for solver in ("fast", "clarabel", "osqp"):
         out[f"QP {solver}"] = median_us(
-            lambda s=solver: solve_filter_qp(u_des, rows.lg, rows.offset, mask, solver=s), repeats)
+            lambda s=solver: solve_filter_qp(u_des, rows.lg, rows.offset, mask, solver=s), repeats
+        )
     for solver in ("fast", "clarabel"):
         filt = SafetyFilter(FilterConfig(solver=solver))
         out[f"filter ({solver})"] = median_us(
-            lambda f=filt: f(states, ext, nbr, nbr_ext, mask, u_des), repeats)
+            lambda f=filt: f(states, ext, nbr, nbr_ext, mask, u_des), repeats
+        )
     margin = SafetyFilter(FilterConfig(heading_margin=0.08))
     out["filter (fast, heading_margin)"] = median_us(
-        lambda: margin(states, ext, nbr, nbr_ext, mask, u_des), repeats)
+        lambda: margin(states, ext, nbr, nbr_ext, mask, u_des), repeats
+    )
     out.update(gamma_stand_in(states, nbr, repeats))
     reach = (rows.lg.abs() * cfg.bounds.upper(rows.offset)).sum(-1)  # symmetric box
-    out["(rows crossing the box)"] = float(((rows.offset - reach < 0)
-                                            & (rows.offset + reach > 0)).sum())
+    out["(rows crossing the box)"] = float(
+        ((rows.offset - reach < 0) & (rows.offset + reach > 0)).sum()
+    )
     return out
 
 
@@ -105,11 +112,13 @@ def batched(batch: int, repeats: int) -> dict[str, float]:
     stages = {
         "barrier + rows": lambda: constraint_rows(states, ext, nbr, nbr_ext, mask, cfg),
         "QP fast": lambda: solve_filter_qp(u_des, rows.lg, rows.offset, mask),
-        "QP clarabel": lambda: solve_filter_qp(u_des, rows.lg, rows.offset, mask,
-                                               solver="clarabel"),
+        "QP clarabel": lambda: solve_filter_qp(
+            u_des, rows.lg, rows.offset, mask, solver="clarabel"
+        ),
         "filter (fast)": lambda: SafetyFilter(cfg)(states, ext, nbr, nbr_ext, mask, u_des),
         "filter (clarabel)": lambda: SafetyFilter(FilterConfig(solver="clarabel"))(
-            states, ext, nbr, nbr_ext, mask, u_des),
+            states, ext, nbr, nbr_ext, mask, u_des
+        ),
     }
     for name, fn in stages.items():
         out[name] = batch / (1e-6 * median_us(fn, repeats))
@@ -124,8 +133,10 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s), float64, "
-          f"median of {args.repeats}")
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} thread(s), float64, "
+        f"median of {args.repeats}"
+    )
     results = {n: per_agent(n, args.repeats) for n in args.neighbours}
     print("\nper agent-step, µs (goal: filter ≤ 500 µs, γ apart)")
     print(f"{'stage':32s}" + "".join(f"{f'N = {n}':>12s}" for n in args.neighbours))
@@ -133,12 +144,13 @@ def main() -> None:
         print(f"{stage:32s}" + "".join(f"{results[n][stage]:12.0f}" for n in args.neighbours))
     for n in args.neighbours:
         r = results[n]
-        print(f"N = {n}: barrier + rows are {100 * r['barrier + rows'] / r['filter (fast)']:.0f}% "
-              f"of the fast filter; fast QP {r['QP clarabel'] / r['QP fast']:.1f}x faster than "
-              f"Clarabel; filter {r['filter (clarabel)'] / r['filter (fast)']:.1f}x")
+        print(
+            f"N = {n}: barrier + rows are {100 * r['barrier + rows'] / r['filter (fast)']:.0f}% "
+            f"of the fast filter; fast QP {r['QP clarabel'] / r['QP fast']:.1f}x faster than "
+            f"Clarabel; filter {r['filter (clarabel)'] / r['filter (fast)']:.1f}x"
+        )
     reps = max(3, args.repeats // 30)
-    print(f"\nbatched: {args.batch} agents × 8 neighbours in one call, agents/s "
-          f"(median of {reps})")
+    print(f"\nbatched: {args.batch} agents × 8 neighbours in one call, agents/s (median of {reps})")
     for stage, rate in batched(args.batch, reps).items():
         print(f"{stage:32s}{rate:12.0f}")
 

@@ -32,13 +32,20 @@ def _box_signed_distance(ca: torch.Tensor, cb: torch.Tensor) -> torch.Tensor:
     normals = normals / torch.linalg.vector_norm(normals, dim=-1, keepdim=True)
     pa = torch.einsum("pkd,pnd->pkn", ca, normals)
     pb = torch.einsum("pkd,pnd->pkn", cb, normals)
-    overlap = torch.minimum(pa.max(1).values - pb.min(1).values, pb.max(1).values - pa.min(1).values)
+    overlap = torch.minimum(
+        pa.max(1).values - pb.min(1).values, pb.max(1).values - pa.min(1).values
+    )
     depth = overlap.min(-1).values
     return torch.where(depth > 0, -depth, dist)
 
 
-def naive_barrier(xi: torch.Tensor, xj: torch.Tensor, ei: torch.Tensor, ej: torch.Tensor,
-                  config: BarrierConfig | None = None) -> torch.Tensor:
+def naive_barrier(
+    xi: torch.Tensor,
+    xj: torch.Tensor,
+    ei: torch.Tensor,
+    ej: torch.Tensor,
+    config: BarrierConfig | None = None,
+) -> torch.Tensor:
     """h ``[P]`` from states ``[P, 4]`` and extents ``[P, 2]`` by explicit rollout."""
     config = config or BarrierConfig()
     steps = round(config.horizon / config.dt)
@@ -47,12 +54,24 @@ def naive_barrier(xi: torch.Tensor, xj: torch.Tensor, ei: torch.Tensor, ej: torc
         ca = box_corners(xi[:, :2], xi[:, 3], ei)
         cb = box_corners(xj[:, :2], xj[:, 3], ej)
         d.append(_box_signed_distance(ca, cb) - config.d_min)
-        xi = xi + config.dt * torch.stack((xi[:, 2] * torch.cos(xi[:, 3]),
-                                           xi[:, 2] * torch.sin(xi[:, 3]),
-                                           torch.zeros_like(xi[:, 0]), torch.zeros_like(xi[:, 0])), -1)
-        xj = xj + config.dt * torch.stack((xj[:, 2] * torch.cos(xj[:, 3]),
-                                           xj[:, 2] * torch.sin(xj[:, 3]),
-                                           torch.zeros_like(xj[:, 0]), torch.zeros_like(xj[:, 0])), -1)
+        xi = xi + config.dt * torch.stack(
+            (
+                xi[:, 2] * torch.cos(xi[:, 3]),
+                xi[:, 2] * torch.sin(xi[:, 3]),
+                torch.zeros_like(xi[:, 0]),
+                torch.zeros_like(xi[:, 0]),
+            ),
+            -1,
+        )
+        xj = xj + config.dt * torch.stack(
+            (
+                xj[:, 2] * torch.cos(xj[:, 3]),
+                xj[:, 2] * torch.sin(xj[:, 3]),
+                torch.zeros_like(xj[:, 0]),
+                torch.zeros_like(xj[:, 0]),
+            ),
+            -1,
+        )
     d = torch.stack(d, -1)
     h_raw = -torch.logsumexp(-config.softmin_kappa * d, -1) / config.softmin_kappa
     s = config.saturation

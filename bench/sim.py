@@ -20,12 +20,12 @@ import time
 import numpy as np
 from highway_env.road.road import Road, RoadNetwork
 
-from racbf.control.nominal import follow_nominal
-from racbf.data.sources.sim import load_sim_scenes
+from racbf.agents.nominal import follow_nominal
 from racbf.sim.metrics import aggregate_metrics
 from racbf.sim.roads import PriorityRoad
 from racbf.sim.rollout import rollout
 from racbf.sim.scenarios import KINDS, ScenarioSpec, build_world, make_env, make_scenario_set
+from racbf.sim.source import load_sim_scenes
 
 
 def cpu(fn) -> float:
@@ -67,8 +67,10 @@ def timings(repeats: int) -> None:
         full = [cpu(lambda s=s: rollout(s, follow_nominal)) for s in specs]
         med = statistics.median
         note = "  (stock: highway-env's 2 Hz rules)" if regulated else ""
-        print(f"{kind:<13}{med(stock):>11.3f}{med(ours):>12.3f}{med(build):>8.3f}"
-              f"{med(full):>9.3f}{note}")
+        print(
+            f"{kind:<13}{med(stock):>11.3f}{med(ours):>12.3f}{med(build):>8.3f}"
+            f"{med(full):>9.3f}{note}"
+        )
 
 
 def collision_rates(n: int) -> None:
@@ -78,8 +80,10 @@ def collision_rates(n: int) -> None:
         per_kind = {k: np.mean([r.collided for r in results if r.kind == k]) for k in KINDS}
         m = aggregate_metrics(results)
         kinds = " ".join(f"{k} {v:.2f}" for k, v in per_kind.items())
-        print(f"{name:<16} collision_rate {m['collision_rate']:.3f} ({kinds}), "
-              f"distance {m['distance_covered']:.1f} m, off-road {m['off_road_fraction']:.3f}")
+        print(
+            f"{name:<16} collision_rate {m['collision_rate']:.3f} ({kinds}), "
+            f"distance {m['distance_covered']:.1f} m, off-road {m['off_road_fraction']:.3f}"
+        )
 
 
 def main() -> None:
@@ -92,8 +96,10 @@ def main() -> None:
     collision_rates(args.scenarios)
     t0, c0 = time.perf_counter(), time.process_time()
     scenes = load_sim_scenes()
-    print(f"\nsim source, {len(scenes)} demonstrations of 10 s: "
-          f"{time.process_time() - c0:.2f} s CPU, {time.perf_counter() - t0:.2f} s wall")
+    print(
+        f"\nsim source, {len(scenes)} demonstrations of 10 s: "
+        f"{time.process_time() - c0:.2f} s CPU, {time.perf_counter() - t0:.2f} s wall"
+    )
 
 
 if __name__ == "__main__":

@@ -47,8 +47,10 @@ def bench_preset(name: str, config: TrainConfig, scene, rows, args) -> None:
     data = StepDataset(samples, [scene], raster, cache_mb=0)
     generator = torch.Generator().manual_seed(0)
     order = torch.randperm(len(data), generator=generator).tolist()
-    groups = [order[k * args.steps_per_batch:(k + 1) * args.steps_per_batch]
-              for k in range(args.batches)]
+    groups = [
+        order[k * args.steps_per_batch : (k + 1) * args.steps_per_batch]
+        for k in range(args.batches)
+    ]
     started = time.perf_counter()
     batches = [data.collate([data[g] for g in group]) for group in groups]
     render_s = time.perf_counter() - started
@@ -56,15 +58,19 @@ def bench_preset(name: str, config: TrainConfig, scene, rows, args) -> None:
     pairs_n = sum(int(b["c_i"].shape[0]) for b in batches)
     net = GammaNet(config.model, len(config.raster.channels)).to(args.device).train()
     opt = torch.optim.Adam(net.parameters(), lr=config.learning_rate)
-    moved = [{k: (v.to(args.device) if isinstance(v, torch.Tensor) else v) for k, v in b.items()}
-             for b in batches]
+    moved = [
+        {k: (v.to(args.device) if isinstance(v, torch.Tensor) else v) for k, v in b.items()}
+        for b in batches
+    ]
 
     def step(b):
-        s_i, s_j = net.pair_scores(b["rasters"], b["raster_i"], b["raster_j"], b["features_i"],
-                                   b["features_j"])
+        s_i, s_j = net.pair_scores(
+            b["rasters"], b["raster_i"], b["raster_j"], b["features_i"], b["features_j"]
+        )
         g_i, g_j = net.allocate(s_i, s_j)
-        loss = responsibility_loss(g_i, g_j, b["c_i"], b["c_j"], config.loss,
-                                   penalised_sum=s_i + s_j).total
+        loss = responsibility_loss(
+            g_i, g_j, b["c_i"], b["c_j"], config.loss, penalised_sum=s_i + s_j
+        ).total
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -79,10 +85,12 @@ def bench_preset(name: str, config: TrainConfig, scene, rows, args) -> None:
         torch.cuda.synchronize()
     train_s = time.perf_counter() - started
     render = f"{rasters / render_s:8.1f} rasters/s" if rasters else "   (no rasters)   "
-    print(f"{name:26s} pairs {pairs_n:5d} rasters {rasters:5d} | render {render} | train "
-          f"{pairs_n / train_s:9.1f} pairs/s {rasters / train_s:8.1f} rasters/s "
-          f"| views per encoding {2 * pairs_n / rasters if rasters else float('nan'):.1f}",
-          flush=True)
+    print(
+        f"{name:26s} pairs {pairs_n:5d} rasters {rasters:5d} | render {render} | train "
+        f"{pairs_n / train_s:9.1f} pairs/s {rasters / train_s:8.1f} rasters/s "
+        f"| views per encoding {2 * pairs_n / rasters if rasters else float('nan'):.1f}",
+        flush=True,
+    )
 
 
 def main() -> None:
@@ -94,9 +102,11 @@ def main() -> None:
     args = parser.parse_args()
     scene, what = load_scene()
     rows = pairs(scene)
-    print(f"{what}: {scene.num_agents} agents, {scene.num_steps} steps, {len(rows)} pairs; "
-          f"device {args.device}, torch threads {torch.get_num_threads()}, "
-          f"{args.steps_per_batch} steps/batch, {args.batches} batches")
+    print(
+        f"{what}: {scene.num_agents} agents, {scene.num_steps} steps, {len(rows)} pairs; "
+        f"device {args.device}, torch threads {torch.get_num_threads()}, "
+        f"{args.steps_per_batch} steps/batch, {args.batches} batches"
+    )
     for name in args.presets:
         bench_preset(name, PRESETS[name], scene, rows, args)
 

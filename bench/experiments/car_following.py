@@ -31,8 +31,12 @@ def following_roles(scene, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     aligned = seen_i[:, 5] >= np.cos(np.deg2rad(30.0))
 
     def follows(seen):  # the other car is ahead in this car's lane and this car moves
-        return (seen[:, 1] > 0) & (seen[:, 1] <= 30.0) & (np.abs(seen[:, 2]) <= 2.0) & (
-            seen[:, 0] > 1.0)
+        return (
+            (seen[:, 1] > 0)
+            & (seen[:, 1] <= 30.0)
+            & (np.abs(seen[:, 2]) <= 2.0)
+            & (seen[:, 0] > 1.0)
+        )
 
     i_follows, j_follows = follows(seen_i), follows(seen_j)
     return aligned & (i_follows | j_follows), i_follows
@@ -50,8 +54,11 @@ def main() -> None:
     for scene in load_scenes(args.source, args.path):
         rows = pairs(scene)
         table = annotate(predictor, scene, rows)
-        for name, column in (("learned", "constraint"), ("even_split", "even_split"),
-                             ("worst_case", "worst_case")):
+        for name, column in (
+            ("learned", "constraint"),
+            ("even_split", "even_split"),
+            ("worst_case", "worst_case"),
+        ):
             counts[name] += int((table[f"{column}_i"] < 0).sum() + (table[f"{column}_j"] < 0).sum())
         counts["constraints"] += 2 * len(rows)
         is_following, i_follows = following_roles(scene, rows)

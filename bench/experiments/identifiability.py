@@ -51,20 +51,44 @@ def probe_scene(n: int = 4000, seed: int = 123) -> Scene:
     states[1, :, 1] = rng.uniform(-15, 15, n)
     states[:, :, 2] = rng.uniform(0, 30, (2, n))
     states[:, :, 3] = rng.uniform(-np.pi, np.pi, (2, n))
-    return Scene("probe", 0.1, np.arange(n) * 0.1, ["0", "1"], ["vehicle"] * 2,
-                 np.tile([4.5, 1.9], (2, 1)), states, np.zeros((2, n, 2)), np.ones((2, n), bool))
+    return Scene(
+        "probe",
+        0.1,
+        np.arange(n) * 0.1,
+        ["0", "1"],
+        ["vehicle"] * 2,
+        np.tile([4.5, 1.9], (2, 1)),
+        states,
+        np.zeros((2, n, 2)),
+        np.ones((2, n), bool),
+    )
 
 
-def run_variant(name: str, train: list[Scene], test: list[Scene], demo: DemoConfig,
-                epochs: int, seed: int, workdir: Path) -> dict:
+def run_variant(
+    name: str,
+    train: list[Scene],
+    test: list[Scene],
+    demo: DemoConfig,
+    epochs: int,
+    seed: int,
+    workdir: Path,
+) -> dict:
     from racbf.learn.train import fit
 
     pair_output, lambda0, c_slope, s_slope, lambda3 = VARIANTS[name]
     config = TrainConfig(
         model=ModelConfig(encoder="none", pair_output=pair_output),
-        loss=LossConfig(lambda0=lambda0, constraint_slope=c_slope, sum_slope=s_slope,
-                        lambda3=lambda3, alpha=demo.alpha),
-        epochs=epochs, steps_per_batch=64, seed=seed)
+        loss=LossConfig(
+            lambda0=lambda0,
+            constraint_slope=c_slope,
+            sum_slope=s_slope,
+            lambda3=lambda3,
+            alpha=demo.alpha,
+        ),
+        epochs=epochs,
+        steps_per_batch=64,
+        seed=seed,
+    )
     run = workdir / f"{abs(hash((name, seed)))}"
     started = time.perf_counter()
     metrics = fit(train, [pairs(s) for s in train], run, config, progress=False)
@@ -72,14 +96,21 @@ def run_variant(name: str, train: list[Scene], test: list[Scene], demo: DemoConf
     predictor = GammaPredictor.from_run(run)
     rec = evaluate_recovery(predictor, test, demo)
     probe = probe_scene()
-    g_i, g_j = predictor.predict(probe, np.arange(probe.num_steps), np.zeros(probe.num_steps),
-                                 np.ones(probe.num_steps))
-    return {"sign": rec.sign_agreement, "sign_both": rec.sign_agreement_both,
-            "r_diff": rec.difference_correlation, "r_gamma": rec.gamma_correlation,
-            "mae": rec.mean_abs_error, "pairs": rec.pairs,
-            "val_violation": metrics["validation_constraint_violation"]["learned"],
-            "even_split": metrics["validation_constraint_violation"]["even_split"],
-            "probe_sum_negative": float((g_i + g_j < 0).double().mean()), "seconds": seconds}
+    g_i, g_j = predictor.predict(
+        probe, np.arange(probe.num_steps), np.zeros(probe.num_steps), np.ones(probe.num_steps)
+    )
+    return {
+        "sign": rec.sign_agreement,
+        "sign_both": rec.sign_agreement_both,
+        "r_diff": rec.difference_correlation,
+        "r_gamma": rec.gamma_correlation,
+        "mae": rec.mean_abs_error,
+        "pairs": rec.pairs,
+        "val_violation": metrics["validation_constraint_violation"]["learned"],
+        "even_split": metrics["validation_constraint_violation"]["even_split"],
+        "probe_sum_negative": float((g_i + g_j < 0).double().mean()),
+        "seconds": seconds,
+    }
 
 
 def main() -> None:
@@ -92,8 +123,7 @@ def main() -> None:
     torch.set_num_threads(max(1, torch.get_num_threads()))
     names = list(VARIANTS)[:2] if args.quick else list(VARIANTS)
     seeds = args.seeds[:1] if args.quick else args.seeds
-    print(f"{'variant':30s} seed  sign  both  r_diff r_gamma  mae   val_viol even  "
-          f"probeΣ<0  s")
+    print(f"{'variant':30s} seed  sign  both  r_diff r_gamma  mae   val_viol even  probeΣ<0  s")
     with tempfile.TemporaryDirectory() as tmp:
         for seed in seeds:
             demo = DemoConfig(scenes=args.scenes, steps=500, seed=seed)
@@ -101,10 +131,13 @@ def main() -> None:
             test = demonstration_scenes(replace(demo, seed=1000 + seed, scenes=4))
             for name in names:
                 r = run_variant(name, train, test, demo, args.epochs, seed, Path(tmp))
-                print(f"{name:30s} {seed:4d} {r['sign']:.3f} {r['sign_both']:.3f} "
-                      f"{r['r_diff']:6.3f} {r['r_gamma']:7.3f} {r['mae']:.3f} "
-                      f"{r['val_violation']:7.3f} {r['even_split']:.3f} "
-                      f"{r['probe_sum_negative']:8.3f} {r['seconds']:5.1f}", flush=True)
+                print(
+                    f"{name:30s} {seed:4d} {r['sign']:.3f} {r['sign_both']:.3f} "
+                    f"{r['r_diff']:6.3f} {r['r_gamma']:7.3f} {r['mae']:.3f} "
+                    f"{r['val_violation']:7.3f} {r['even_split']:.3f} "
+                    f"{r['probe_sum_negative']:8.3f} {r['seconds']:5.1f}",
+                    flush=True,
+                )
 
 
 if __name__ == "__main__":

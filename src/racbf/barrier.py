@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from racbf.config import validate_finite
 from racbf.dynamics import drift
 from racbf.geometry import (
     Contact,
@@ -52,6 +53,9 @@ class BarrierConfig:
     backend: str = "auto"
 
     def __post_init__(self) -> None:
+        validate_finite(self)
+        if self.chunk_size < 1:
+            raise ValueError(f"chunk_size must be ≥ 1, got {self.chunk_size}")
         if self.backend not in ("auto", "torch", "numba"):
             raise ValueError(f"backend must be 'auto', 'torch' or 'numba', got {self.backend!r}")
         if self.horizon <= 0 or self.dt <= 0 or self.softmin_kappa <= 0 or self.saturation < 0:
@@ -89,8 +93,9 @@ class BarrierTerms:
         return BarrierTerms(self.h, self.grad_j, self.grad_i, self.lf_h, self.lg_j_h, self.lg_i_h)
 
 
-def _flatten_inputs(state_i: torch.Tensor, state_j: torch.Tensor, extent_i: torch.Tensor,
-                    extent_j: torch.Tensor) -> tuple[torch.Size, list[torch.Tensor]]:
+def _flatten_inputs(
+    state_i: torch.Tensor, state_j: torch.Tensor, extent_i: torch.Tensor, extent_j: torch.Tensor
+) -> tuple[torch.Size, list[torch.Tensor]]:
     """Check types and shapes, broadcast and flatten to ``[P, 4]`` / ``[P, 2]``.
 
     Values are checked by :func:`_check_values`, on whichever array the path computes with.
@@ -124,13 +129,25 @@ def _check_values(xi, xj, ei, ej, isfinite=torch.isfinite) -> None:
 
 def _octagon_with_sample_axis(octagon: Octagon) -> Octagon:
     """Insert the sample axis: fields ``[P, 8, ...] -> [P, 1, 8, ...]``."""
-    return Octagon(*(field.unsqueeze(1) for field in (
-        octagon.start, octagon.tangent, octagon.normal, octagon.support, octagon.length,
-        octagon.start_i, octagon.start_j)))
+    return Octagon(
+        *(
+            field.unsqueeze(1)
+            for field in (
+                octagon.start,
+                octagon.tangent,
+                octagon.normal,
+                octagon.support,
+                octagon.length,
+                octagon.start_i,
+                octagon.start_j,
+            )
+        )
+    )
 
 
-def _flow_distances(xi: torch.Tensor, xj: torch.Tensor, ei: torch.Tensor, ej: torch.Tensor,
-                    tau: torch.Tensor) -> Contact:
+def _flow_distances(
+    xi: torch.Tensor, xj: torch.Tensor, ei: torch.Tensor, ej: torch.Tensor, tau: torch.Tensor
+) -> Contact:
     """Box signed distances along the idle backup flow for ``[P]`` pairs, fields ``[P, K, ...]``."""
     heading_i, heading_j = xi[:, 3], xj[:, 3]
     octagon = minkowski_octagon(heading_i, heading_j, ei, ej)
@@ -149,8 +166,9 @@ def _flow_distances(xi: torch.Tensor, xj: torch.Tensor, ei: torch.Tensor, ej: to
     return signed_distance_from_edge_coordinates(offset, along, _octagon_with_sample_axis(octagon))
 
 
-def _soft_min_saturated(d: torch.Tensor, config: BarrierConfig) -> tuple[torch.Tensor, torch.Tensor,
-                                                                        torch.Tensor]:
+def _soft_min_saturated(
+    d: torch.Tensor, config: BarrierConfig
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """h ``[P]``, soft-min weights ``[P, K]`` (= ∂h_raw/∂d_k) and dh/dh_raw ``[P]``."""
     kappa = config.softmin_kappa
     h_raw = -torch.logsumexp(-kappa * d, dim=-1) / kappa
@@ -161,8 +179,13 @@ def _soft_min_saturated(d: torch.Tensor, config: BarrierConfig) -> tuple[torch.T
     return h_raw, weights, torch.ones_like(h_raw)
 
 
-def pairwise_barrier(state_i: torch.Tensor, state_j: torch.Tensor, extent_i: torch.Tensor,
-                     extent_j: torch.Tensor, config: BarrierConfig = BarrierConfig()) -> torch.Tensor:
+def pairwise_barrier(
+    state_i: torch.Tensor,
+    state_j: torch.Tensor,
+    extent_i: torch.Tensor,
+    extent_j: torch.Tensor,
+    config: BarrierConfig = BarrierConfig(),
+) -> torch.Tensor:
     """h_ij (eq. 15 with soft-min and saturation) for batched pairs.
 
     Args:
@@ -174,7 +197,8 @@ def pairwise_barrier(state_i: torch.Tensor, state_j: torch.Tensor, extent_i: tor
         ValueError: NaN/inf inputs, non-positive extents, wrong shapes or mixed dtypes.
     """
     needs_graph = torch.is_grad_enabled() and any(
-        t.requires_grad for t in (state_i, state_j, extent_i, extent_j))
+        t.requires_grad for t in (state_i, state_j, extent_i, extent_j)
+    )
     if not needs_graph and _use_kernel(state_i, config):
         return barrier_terms(state_i, state_j, extent_i, extent_j, config).h
     batch, (xi, xj, ei, ej) = _flatten_inputs(state_i, state_j, extent_i, extent_j)
@@ -189,8 +213,14 @@ def pairwise_barrier(state_i: torch.Tensor, state_j: torch.Tensor, extent_i: tor
     return h.reshape(batch)
 
 
-def _terms_chunk(xi: torch.Tensor, xj: torch.Tensor, ei: torch.Tensor, ej: torch.Tensor,
-                 tau: torch.Tensor, config: BarrierConfig) -> torch.Tensor:
+def _terms_chunk(
+    xi: torch.Tensor,
+    xj: torch.Tensor,
+    ei: torch.Tensor,
+    ej: torch.Tensor,
+    tau: torch.Tensor,
+    config: BarrierConfig,
+) -> torch.Tensor:
     """[h, grad_i (4), grad_j (4)] for one chunk, ``[P, 9]``."""
     contact = _flow_distances(xi, xj, ei, ej, tau)
     h, weights, dh = _soft_min_saturated(contact.sd - config.d_min, config)
@@ -205,13 +235,19 @@ def _terms_chunk(xi: torch.Tensor, xj: torch.Tensor, ei: torch.Tensor, ej: torch
     dth_i = xi[:, 2] * (-si * m_sum[:, 0] + ci * m_sum[:, 1]) + turn_i.sum(1)
     dv_j = -(cj * m_sum[:, 0] + sj * m_sum[:, 1])
     dth_j = -xj[:, 2] * (-sj * m_sum[:, 0] + cj * m_sum[:, 1]) + turn_j.sum(1)
-    grads = torch.stack((n_sum[:, 0], n_sum[:, 1], dv_i, dth_i,
-                         -n_sum[:, 0], -n_sum[:, 1], dv_j, dth_j), -1) * dh.unsqueeze(-1)
+    grads = torch.stack(
+        (n_sum[:, 0], n_sum[:, 1], dv_i, dth_i, -n_sum[:, 0], -n_sum[:, 1], dv_j, dth_j), -1
+    ) * dh.unsqueeze(-1)
     return torch.cat((h.unsqueeze(-1), grads), -1)
 
 
-def barrier_terms(state_i: torch.Tensor, state_j: torch.Tensor, extent_i: torch.Tensor,
-                  extent_j: torch.Tensor, config: BarrierConfig = BarrierConfig()) -> BarrierTerms:
+def barrier_terms(
+    state_i: torch.Tensor,
+    state_j: torch.Tensor,
+    extent_i: torch.Tensor,
+    extent_j: torch.Tensor,
+    config: BarrierConfig = BarrierConfig(),
+) -> BarrierTerms:
     """h, ∂h/∂x_i, ∂h/∂x_j and the Lie derivatives L_f h, L_{g_i}h, L_{g_j}h (eqs. 3, 8).
 
     Shapes as in :func:`pairwise_barrier`; gradients are analytic and computed without autograd.
@@ -223,9 +259,17 @@ def barrier_terms(state_i: torch.Tensor, state_j: torch.Tensor, extent_i: torch.
     _check_values(xi, xj, ei, ej)
     tau = config.sample_times(xi.dtype, xi.device)
     with torch.no_grad():
-        parts = [_terms_chunk(xi[s:s + config.chunk_size], xj[s:s + config.chunk_size],
-                              ei[s:s + config.chunk_size], ej[s:s + config.chunk_size], tau, config)
-                 for s in range(0, xi.shape[0], config.chunk_size)]
+        parts = [
+            _terms_chunk(
+                xi[s : s + config.chunk_size],
+                xj[s : s + config.chunk_size],
+                ei[s : s + config.chunk_size],
+                ej[s : s + config.chunk_size],
+                tau,
+                config,
+            )
+            for s in range(0, xi.shape[0], config.chunk_size)
+        ]
         packed = torch.cat(parts) if parts else xi.new_zeros(0, 9)
         lf_h = (packed[:, 1:5] * drift(xi)).sum(-1) + (packed[:, 5:9] * drift(xj)).sum(-1)
     return _unpack(torch.cat((packed, lf_h.unsqueeze(-1)), -1), batch)
@@ -254,13 +298,23 @@ def _use_kernel(like: torch.Tensor, config: BarrierConfig) -> bool:
     return True
 
 
-def _kernel_terms(xi: torch.Tensor, xj: torch.Tensor, ei: torch.Tensor, ej: torch.Tensor,
-                  config: BarrierConfig) -> torch.Tensor:
+def _kernel_terms(
+    xi: torch.Tensor, xj: torch.Tensor, ei: torch.Tensor, ej: torch.Tensor, config: BarrierConfig
+) -> torch.Tensor:
     """``[P, 10]`` packed terms from the compiled kernel, in the inputs' dtype."""
     from racbf.barrier_kernel import barrier_terms_packed
 
-    arrays = [t.detach().double().numpy() for t in (xi, xj, ei, ej)]
-    _check_values(*arrays, isfinite=np.isfinite)
-    packed = barrier_terms_packed(*arrays, config.num_samples - 1, config.dt, config.d_min,
-                                  config.softmin_kappa, config.saturation)
+    xi_np, xj_np, ei_np, ej_np = (t.detach().double().numpy() for t in (xi, xj, ei, ej))
+    _check_values(xi_np, xj_np, ei_np, ej_np, isfinite=np.isfinite)
+    packed = barrier_terms_packed(
+        xi_np,
+        xj_np,
+        ei_np,
+        ej_np,
+        config.num_samples - 1,
+        config.dt,
+        config.d_min,
+        config.softmin_kappa,
+        config.saturation,
+    )
     return torch.from_numpy(packed).to(xi.dtype)

@@ -45,8 +45,12 @@ def _octagon(ci, si, hi, hj, li, wi, lj, wj, geo):
     a2, b2 = (0.5 * wj, 0.5 * lj) if odd else (0.5 * lj, 0.5 * wj)
     # box-i and box-j parts of vertices U_0..U_3 (box-i frame); U_{k+4} = -U_k
     pa = ((a, b), (a, b), (-a, b), (-a, b))
-    pb = ((c * a2 + s * b2, s * a2 - c * b2), (c * a2 - s * b2, s * a2 + c * b2),
-          (c * a2 - s * b2, s * a2 + c * b2), (-c * a2 - s * b2, -s * a2 + c * b2))
+    pb = (
+        (c * a2 + s * b2, s * a2 - c * b2),
+        (c * a2 - s * b2, s * a2 + c * b2),
+        (c * a2 - s * b2, s * a2 + c * b2),
+        (-c * a2 - s * b2, -s * a2 + c * b2),
+    )
     nrm = ((1.0, 0.0), (c, s), (0.0, 1.0), (-s, c))
     for k in range(8):
         sign = 1.0 if k < 4 else -1.0
@@ -137,8 +141,11 @@ def _closest_from(tau, edge, kind, off0, offr, al0, alr, geo):
         al = al0[edge] + tau * alr[edge]
         al_other = al0[other] + tau * alr[other]
         cl = geo[edge, 4] if kind == _END else 0.0
-        inside_cone = (al >= cl and al_other <= 0.0) if kind == _END else (
-            al <= 0.0 and al_other >= geo[other, 4])
+        inside_cone = (
+            (al >= cl and al_other <= 0.0)
+            if kind == _END
+            else (al <= 0.0 and al_other >= geo[other, 4])
+        )
         if inside_cone:
             off = off0[edge] + tau * offr[edge]
             be = al - cl
@@ -216,8 +223,7 @@ def _pair_terms(p, xi, xj, ei, ej, horizon_steps, dt, d_min, kappa, saturation, 
             edge, kind = first_edge, first_kind
         for step in range(start, stop, stride):
             tau = step * dt
-            sd, edge, cl, nx, ny, kind = _closest_from(tau, edge, kind, off0, offr, al0, alr,
-                                                       geo)
+            sd, edge, cl, nx, ny, kind = _closest_from(tau, edge, kind, off0, offr, al0, alr, geo)
             if step == first:
                 first_edge, first_kind = edge, kind
             if prune and sd > lowest + reach:
@@ -267,8 +273,9 @@ def _terms_loop(xi, xj, ei, ej, horizon_steps, dt, d_min, kappa, saturation, out
         geo = np.empty((8, 11))
         kept = np.empty((horizon_steps + 1, 6))
         for p in range(chunk * _CHUNK, min(num_pairs, (chunk + 1) * _CHUNK)):
-            _pair_terms(p, xi, xj, ei, ej, horizon_steps, dt, d_min, kappa, saturation, geo,
-                        kept, out)
+            _pair_terms(
+                p, xi, xj, ei, ej, horizon_steps, dt, d_min, kappa, saturation, geo, kept, out
+            )
 
 
 # one compiled loop runs threaded for large batches; small batches (a filter step's handful of
@@ -283,17 +290,37 @@ def _renamed(func, name: str):
 
 
 _terms_parallel = numba.njit(cache=True, parallel=True, fastmath=_FAST)(
-    _renamed(_terms_loop, "_terms_loop_parallel"))
+    _renamed(_terms_loop, "_terms_loop_parallel")
+)
 _terms_serial = numba.njit(cache=True, fastmath=_FAST)(_terms_loop)
 PARALLEL_MIN_PAIRS = 512
 
 
-def barrier_terms_packed(xi: np.ndarray, xj: np.ndarray, ei: np.ndarray, ej: np.ndarray,
-                         horizon_steps: int, dt: float, d_min: float, kappa: float,
-                         saturation: float) -> np.ndarray:
+def barrier_terms_packed(
+    xi: np.ndarray,
+    xj: np.ndarray,
+    ei: np.ndarray,
+    ej: np.ndarray,
+    horizon_steps: int,
+    dt: float,
+    d_min: float,
+    kappa: float,
+    saturation: float,
+) -> np.ndarray:
     """``[P, 10]`` float64 rows (h, ∂h/∂x_i, ∂h/∂x_j, L_f h) from float64 ``[P, 4]``/``[P, 2]``."""
     out = np.empty((xi.shape[0], _OUT))
     kernel = _terms_parallel if xi.shape[0] >= PARALLEL_MIN_PAIRS else _terms_serial
-    kernel(*(np.ascontiguousarray(a, dtype=np.float64) for a in (xi, xj, ei, ej)),
-           horizon_steps, dt, d_min, kappa, saturation, out)
+    xi64, xj64, ei64, ej64 = (np.ascontiguousarray(a, dtype=np.float64) for a in (xi, xj, ei, ej))
+    kernel(
+        xi64,
+        xj64,
+        ei64,
+        ej64,
+        horizon_steps,
+        dt,
+        d_min,
+        kappa,
+        saturation,
+        out,
+    )
     return out

@@ -34,14 +34,16 @@ def _input_term(lg_h: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
     return (lg_h * u).sum(-1)
 
 
-def ra_cbf_offset(terms: BarrierTerms, gamma_i: torch.Tensor | float,
-                  alpha: float = 0.5) -> torch.Tensor:
+def ra_cbf_offset(
+    terms: BarrierTerms, gamma_i: torch.Tensor | float, alpha: float = 0.5
+) -> torch.Tensor:
     """½(α h + L_f h) − γ_i: the part of eq. 8 (N = 2) that does not depend on u_i. ``[...]``."""
     return 0.5 * (alpha * terms.h + terms.lf_h) - gamma_i
 
 
-def ra_cbf_constraint(terms: BarrierTerms, u_i: torch.Tensor, gamma_i: torch.Tensor | float,
-                      alpha: float = 0.5) -> torch.Tensor:
+def ra_cbf_constraint(
+    terms: BarrierTerms, u_i: torch.Tensor, gamma_i: torch.Tensor | float, alpha: float = 0.5
+) -> torch.Tensor:
     """RA-CBF constraint of eq. 8 for a pair (N = 2, the paper's Remark 1).
 
     c_i − γ_i = L_{g_i}h·u_i + ½(α h + L_f h) − γ_i; ≥ 0 means satisfied. γ_i = 0 is the even
@@ -50,8 +52,9 @@ def ra_cbf_constraint(terms: BarrierTerms, u_i: torch.Tensor, gamma_i: torch.Ten
     return _input_term(terms.lg_i_h, u_i) + ra_cbf_offset(terms, gamma_i, alpha)
 
 
-def worst_case_offset(terms: BarrierTerms, alpha: float = 0.5,
-                      other_bounds: InputBounds = InputBounds()) -> torch.Tensor:
+def worst_case_offset(
+    terms: BarrierTerms, alpha: float = 0.5, other_bounds: InputBounds = InputBounds()
+) -> torch.Tensor:
     """α h + L_f h + min_{u_j ∈ 𝒰_j} L_{g_j}h·u_j (the u_i-free part of eq. 6). ``[...]``.
 
     The minimum of a linear function over a box is taken coordinate-wise at a corner.
@@ -61,22 +64,37 @@ def worst_case_offset(terms: BarrierTerms, alpha: float = 0.5,
     return alpha * terms.h + terms.lf_h + adversary
 
 
-def worst_case_constraint(terms: BarrierTerms, u_i: torch.Tensor, alpha: float = 0.5,
-                          other_bounds: InputBounds = InputBounds()) -> torch.Tensor:
+def worst_case_constraint(
+    terms: BarrierTerms,
+    u_i: torch.Tensor,
+    alpha: float = 0.5,
+    other_bounds: InputBounds = InputBounds(),
+) -> torch.Tensor:
     """Worst-case decentralized CBF condition (eq. 6) for agent i of a pair. ``[...]``."""
     return _input_term(terms.lg_i_h, u_i) + worst_case_offset(terms, alpha, other_bounds)
 
 
-def centralized_constraint(terms: BarrierTerms, u_i: torch.Tensor, u_j: torch.Tensor,
-                           alpha: float = 0.5) -> torch.Tensor:
+def centralized_constraint(
+    terms: BarrierTerms, u_i: torch.Tensor, u_j: torch.Tensor, alpha: float = 0.5
+) -> torch.Tensor:
     """Centralized CBF condition (eq. 4) for a pair: L_f h + L_g h u + α h. ``[...]``."""
-    return (_input_term(terms.lg_i_h, u_i) + _input_term(terms.lg_j_h, u_j)
-            + alpha * terms.h + terms.lf_h)
+    return (
+        _input_term(terms.lg_i_h, u_i)
+        + _input_term(terms.lg_j_h, u_j)
+        + alpha * terms.h
+        + terms.lf_h
+    )
 
 
-def ra_cbf_constraint_n(lg_i_h: torch.Tensor, u_i: torch.Tensor, h: torch.Tensor,
-                        lf_h: torch.Tensor, gamma_i: torch.Tensor | float, num_agents: int,
-                        alpha: float = 0.5) -> torch.Tensor:
+def ra_cbf_constraint_n(
+    lg_i_h: torch.Tensor,
+    u_i: torch.Tensor,
+    h: torch.Tensor,
+    lf_h: torch.Tensor,
+    gamma_i: torch.Tensor | float,
+    num_agents: int,
+    alpha: float = 0.5,
+) -> torch.Tensor:
     """General N-agent RA-CBF constraint (eq. 8): L_{g_i}h·u_i + (α h + L_f h)/N − γ(i, x).
 
     For a barrier h of all N agents' states; ``lg_i_h [..., m_i]``, ``u_i [..., m_i]``,

@@ -20,20 +20,6 @@ def drift(state: torch.Tensor) -> torch.Tensor:
     return torch.stack((v * torch.cos(theta), v * torch.sin(theta), zero, zero), dim=-1)
 
 
-def actuation(state: torch.Tensor) -> torch.Tensor:
-    """g(x): ``[..., 4] -> [..., 4, 2]`` (constant: inputs drive v and θ directly)."""
-    g = torch.zeros(*state.shape[:-1], STATE_DIM, INPUT_DIM, dtype=state.dtype, device=state.device)
-    g[..., 2, 0] = 1.0
-    g[..., 3, 1] = 1.0
-    return g
-
-
-def state_derivative(state: torch.Tensor, control: torch.Tensor) -> torch.Tensor:
-    """ẋ = f(x) + g(x) u: states ``[..., 4]``, inputs ``[..., 2]`` -> ``[..., 4]``."""
-    dx = drift(state)
-    return dx + torch.cat((torch.zeros_like(control), control), dim=-1)
-
-
 def step(state: torch.Tensor, control: torch.Tensor, dt: float) -> torch.Tensor:
     """One exact step with u held constant over dt (zero-order hold).
 

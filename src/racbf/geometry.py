@@ -22,10 +22,33 @@ likewise ∂sd/∂θ_j = −n*·β⊥ (rigid-body derivative of the distance).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TypeVar
 
+import numpy as np
 import torch
 
 HALF_PI = torch.pi / 2
+_CORNER_SIGNS = ((1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0))  # CCW from front-left
+
+Angle = TypeVar("Angle", np.ndarray, torch.Tensor, float)
+
+
+def wrap_angle(angle: Angle) -> Angle:
+    """Wrap angles to [-π, π) (numpy arrays, torch tensors and floats alike)."""
+    return (angle + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def box_corners_np(states: np.ndarray, extent: np.ndarray) -> np.ndarray:
+    """Corners ``[..., 4, 2]`` of boxes at ``states [..., ≥4]`` (x, y, v, θ) with
+    ``extent [..., 2]`` (length, width), counter-clockwise from front-left (numpy twin of
+    :func:`box_corners`)."""
+    states = np.asarray(states, dtype=np.float64)
+    half = 0.5 * np.broadcast_to(np.asarray(extent, dtype=np.float64), states.shape[:-1] + (2,))
+    c, s = np.cos(states[..., 3]), np.sin(states[..., 3])
+    local = np.array(_CORNER_SIGNS) * half[..., None, :]  # [..., 4, 2]
+    x = states[..., None, 0] + c[..., None] * local[..., 0] - s[..., None] * local[..., 1]
+    y = states[..., None, 1] + s[..., None] * local[..., 0] + c[..., None] * local[..., 1]
+    return np.stack([x, y], -1)
 
 
 def rotation(theta: torch.Tensor) -> torch.Tensor:
@@ -43,8 +66,7 @@ def box_corners(center: torch.Tensor, heading: torch.Tensor, extent: torch.Tenso
         ``[..., 4, 2]``.
     """
     half = 0.5 * extent
-    signs = torch.tensor([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]], dtype=center.dtype,
-                         device=center.device)
+    signs = torch.tensor(_CORNER_SIGNS, dtype=center.dtype, device=center.device)
     local = signs * half.unsqueeze(-2)
     return center.unsqueeze(-2) + local @ rotation(heading).transpose(-1, -2)
 
@@ -68,8 +90,9 @@ class Octagon:
     start_j: torch.Tensor
 
 
-def minkowski_octagon(heading_i: torch.Tensor, heading_j: torch.Tensor, extent_i: torch.Tensor,
-                      extent_j: torch.Tensor) -> Octagon:
+def minkowski_octagon(
+    heading_i: torch.Tensor, heading_j: torch.Tensor, extent_i: torch.Tensor, extent_j: torch.Tensor
+) -> Octagon:
     """Build P = box_i ⊕ box_j (centred) for headings ``[...]`` and extents ``[..., 2]``.
 
     In box i's frame the edge normals are at angles 0, φ, 90°, 90°+φ, ... with
@@ -116,8 +139,15 @@ def minkowski_octagon(heading_i: torch.Tensor, heading_j: torch.Tensor, extent_i
     # tangent is the normal turned by +90° (counter-clockwise polygon), also for zero-length edges
     tangent = torch.stack((-normals[..., 1], normals[..., 0]), -1)
     support = (normals * verts).sum(-1)
-    return Octagon(start=start, tangent=tangent, normal=normals, support=support, length=length,
-                   start_i=start_i, start_j=start - start_i)
+    return Octagon(
+        start=start,
+        tangent=tangent,
+        normal=normals,
+        support=support,
+        length=length,
+        start_i=start_i,
+        start_j=start - start_i,
+    )
 
 
 @dataclass(frozen=True)
@@ -139,8 +169,10 @@ class Contact:
     def heading_derivatives(self) -> tuple[torch.Tensor, torch.Tensor]:
         """(∂sd/∂θ_i, ∂sd/∂θ_j) = (−n*·α⊥, −n*·β⊥) at fixed q, ``[...]`` each."""
         n, a, b = self.normal, self.witness_i, self.witness_j
-        return (n[..., 0] * a[..., 1] - n[..., 1] * a[..., 0],
-                n[..., 0] * b[..., 1] - n[..., 1] * b[..., 0])
+        return (
+            n[..., 0] * a[..., 1] - n[..., 1] * a[..., 0],
+            n[..., 0] * b[..., 1] - n[..., 1] * b[..., 0],
+        )
 
 
 def signed_distance_to_octagon(point: torch.Tensor, octagon: Octagon) -> Contact:
@@ -154,8 +186,9 @@ def signed_distance_to_octagon(point: torch.Tensor, octagon: Octagon) -> Contact
 _BOX_I_EDGE = (True, False) * 4  # even edges are faces of box i
 
 
-def signed_distance_from_edge_coordinates(offset: torch.Tensor, along: torch.Tensor,
-                                          octagon: Octagon) -> Contact:
+def signed_distance_from_edge_coordinates(
+    offset: torch.Tensor, along: torch.Tensor, octagon: Octagon
+) -> Contact:
     """Contact data from the edge coordinates ``offset``, ``along`` ``[..., K, 8]`` of K points.
 
     The octagon's fields broadcast against the sample axis K (they carry ``[..., 1, 8, ...]``).
@@ -190,9 +223,14 @@ def _gather_edges(field: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
     return expanded.gather(-2, idx).squeeze(-2)
 
 
-def box_signed_distance(center_i: torch.Tensor, heading_i: torch.Tensor, extent_i: torch.Tensor,
-                        center_j: torch.Tensor, heading_j: torch.Tensor,
-                        extent_j: torch.Tensor) -> torch.Tensor:
+def box_signed_distance(
+    center_i: torch.Tensor,
+    heading_i: torch.Tensor,
+    extent_i: torch.Tensor,
+    center_j: torch.Tensor,
+    heading_j: torch.Tensor,
+    extent_j: torch.Tensor,
+) -> torch.Tensor:
     """Signed distance between oriented boxes (negative = penetration depth). ``[...]``."""
     octagon = minkowski_octagon(heading_i, heading_j, extent_i, extent_j)
     return signed_distance_to_octagon(center_i - center_j, octagon).sd

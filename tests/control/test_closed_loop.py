@@ -26,8 +26,9 @@ def roll_out(config, gap=15.5, v_follow=15.0, v_lead=5.0, lateral=0.0, dt=0.1, h
         out = filt(x, EXTENTS, nb.states, nb.extents, nb.mask, U_DES)
         x = step(x, out.u, dt)
         hs.append(float(pairwise_barrier(x[0], x[1], EXTENTS[0], EXTENTS[1])))
-        gaps.append(float(box_signed_distance(x[0, :2], x[0, 3], EXTENTS[0], x[1, :2], x[1, 3],
-                                              EXTENTS[1])))
+        gaps.append(
+            float(box_signed_distance(x[0, :2], x[0, 3], EXTENTS[0], x[1, :2], x[1, 3], EXTENTS[1]))
+        )
         accel.append(float(out.u[0, 0]))
     return hs, gaps, accel
 
@@ -35,9 +36,14 @@ def roll_out(config, gap=15.5, v_follow=15.0, v_lead=5.0, lateral=0.0, dt=0.1, h
 # starts well inside the safe set (h ≥ 2). Near h = 0 one 10 Hz step can end slightly below 0,
 # the CBF condition being imposed at the samples only: gap 15.5 m, 15 m/s behind a stopped car
 # 0.5 m to the side starts at h = 0.05 and dips to −0.005 after the first step.
-@pytest.mark.parametrize("start", [
-    {}, {"gap": 30.0, "v_follow": 25.0, "v_lead": 0.0},
-    {"gap": 30.0, "v_lead": 0.0, "lateral": 0.5}])
+@pytest.mark.parametrize(
+    "start",
+    [
+        {},
+        {"gap": 30.0, "v_follow": 25.0, "v_lead": 0.0},
+        {"gap": 30.0, "v_lead": 0.0, "lateral": 0.5},
+    ],
+)
 def test_even_split_keeps_the_follower_safe_at_10hz(start):
     hs, gaps, accel = roll_out(FilterConfig(mode="even_split"), **start)
     assert min(hs) >= 0.0 and min(gaps) > 0.0
@@ -46,8 +52,9 @@ def test_even_split_keeps_the_follower_safe_at_10hz(start):
     assert min(free_gaps) < 0.0  # unfiltered, the same start ends in a collision
 
 
-@pytest.mark.parametrize(("mode", "dt"), [("even_split", 0.1), ("even_split", 0.02),
-                                          ("worst_case", 0.1)])
+@pytest.mark.parametrize(
+    ("mode", "dt"), [("even_split", 0.1), ("even_split", 0.02), ("worst_case", 0.1)]
+)
 def test_braking_only_keeps_h_nonnegative(mode, dt):
     """Steering disabled (yaw-rate box {0}): h is smooth along the reachable states."""
     cfg = FilterConfig(mode=mode, bounds=InputBounds(yaw_rate=(0.0, 0.0)))
@@ -60,9 +67,12 @@ def test_heading_margin_keeps_h_nonnegative_at_50hz():
     assert min(hs) >= 0.0 and min(gaps) > 0.0
 
 
-@pytest.mark.xfail(strict=True, reason="h has a concave kink in θ_i at parallel headings; the "
-                   "single-gradient filter chatters ω across it and h falls below 0 at 50 Hz "
-                   "(see racbf.control.filter; heading_margin > 0 fixes it)")
+@pytest.mark.xfail(
+    strict=True,
+    reason="h has a concave kink in θ_i at parallel headings; the "
+    "single-gradient filter chatters ω across it and h falls below 0 at 50 Hz "
+    "(see racbf.control.filter; heading_margin > 0 fixes it)",
+)
 def test_single_row_filter_at_50hz_with_steering():
     hs, gaps, _ = roll_out(FilterConfig(), dt=0.02)
     assert min(hs) >= 0.0 and min(gaps) > 0.0

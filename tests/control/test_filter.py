@@ -24,15 +24,18 @@ F64 = torch.float64
 def random_scene(seed, batch=6, num=5, spread=12.0):
     """Agents with neighbours around them (some overlapping flows), ~70 % of slots used."""
     g = torch.Generator().manual_seed(seed)
-    states = torch.randn(batch, 4, generator=g, dtype=F64) * torch.tensor([3.0, 3.0, 5.0, 0.3],
-                                                                          dtype=F64)
+    states = torch.randn(batch, 4, generator=g, dtype=F64) * torch.tensor(
+        [3.0, 3.0, 5.0, 0.3], dtype=F64
+    )
     states[:, 2] += 8.0
     offsets = torch.randn(batch, num, 4, generator=g, dtype=F64) * torch.tensor(
-        [spread, spread / 3, 5.0, 0.5], dtype=F64)
+        [spread, spread / 3, 5.0, 0.5], dtype=F64
+    )
     nbr = states.unsqueeze(1) + offsets
     ext = torch.tensor([4.5, 1.9], dtype=F64) + torch.rand(batch, 2, generator=g, dtype=F64)
-    nbr_ext = torch.tensor([4.0, 1.8], dtype=F64) + torch.rand(batch, num, 2, generator=g,
-                                                                dtype=F64)
+    nbr_ext = torch.tensor([4.0, 1.8], dtype=F64) + torch.rand(
+        batch, num, 2, generator=g, dtype=F64
+    )
     mask = torch.rand(batch, num, generator=g) < 0.7
     u_des = torch.randn(batch, 2, generator=g, dtype=F64) * torch.tensor([2.0, 0.2], dtype=F64)
     return states, ext, nbr, nbr_ext, mask, u_des + torch.tensor([1.0, 0.0], dtype=F64)
@@ -81,7 +84,9 @@ def test_learned_with_zero_gamma_is_even_split_and_gamma_shifts_the_offset():
     torch.testing.assert_close(same.u, even.u, atol=0, rtol=0)
     gamma = torch.rand(mask.shape, dtype=F64)
     shifted = learned(states, ext, nbr, nbr_ext, mask, u_des, gamma)
-    torch.testing.assert_close(shifted.rows.offset, torch.where(mask, even.rows.offset - gamma, 0.0))
+    torch.testing.assert_close(
+        shifted.rows.offset, torch.where(mask, even.rows.offset - gamma, 0.0)
+    )
 
 
 def test_none_returns_u_des_clipped():
@@ -104,7 +109,8 @@ def test_result_fields_and_constraints_at_the_filtered_input(mode):
         states, ext, nbr, nbr_ext, mask, u_des = random_scene(10 + seed, batch=16, spread=8.0)
         fast = SafetyFilter(FilterConfig(mode=mode))(states, ext, nbr, nbr_ext, mask, u_des)
         clar = SafetyFilter(FilterConfig(mode=mode, solver="clarabel"))(
-            states, ext, nbr, nbr_ext, mask, u_des)
+            states, ext, nbr, nbr_ext, mask, u_des
+        )
         torch.testing.assert_close(fast.u, clar.u, atol=1e-6, rtol=0)
         torch.testing.assert_close(fast.intervention, (fast.u - u_des).norm(dim=-1))
         for b, n in np.ndindex(*mask.shape):
@@ -112,8 +118,11 @@ def test_result_fields_and_constraints_at_the_filtered_input(mode):
                 assert fast.constraint[b, n] == torch.inf and fast.slack[b, n] == 0
                 continue
             terms = pair_terms(states, ext, nbr, nbr_ext, b, n)
-            value = (worst_case_constraint(terms, fast.u[b]) if mode == "worst_case"
-                     else ra_cbf_constraint(terms, fast.u[b], 0.0))
+            value = (
+                worst_case_constraint(terms, fast.u[b])
+                if mode == "worst_case"
+                else ra_cbf_constraint(terms, fast.u[b], 0.0)
+            )
             torch.testing.assert_close(fast.constraint[b, n], value, atol=1e-12, rtol=0)
             torch.testing.assert_close(fast.slack[b, n], torch.clamp(-value, min=0.0))
         ok = fast.slack.sum(-1) == 0
@@ -158,8 +167,10 @@ def test_worst_case_intervenes_at_least_as_much_when_its_set_is_a_subset():
     wc = SafetyFilter(FilterConfig(mode="worst_case"))(states, ext, nbr, nbr_ext, mask, u_des)
     es = SafetyFilter(FilterConfig(mode="even_split"))(states, ext, nbr, nbr_ext, mask, u_des)
     t = wc.rows.terms
-    helpful = torch.minimum(t.lg_j_h * -9.0, t.lg_j_h * 9.0)[..., 0] + torch.minimum(
-        t.lg_j_h * -np.pi / 4, t.lg_j_h * np.pi / 4)[..., 1]
+    helpful = (
+        torch.minimum(t.lg_j_h * -9.0, t.lg_j_h * 9.0)[..., 0]
+        + torch.minimum(t.lg_j_h * -np.pi / 4, t.lg_j_h * np.pi / 4)[..., 1]
+    )
     subset = torch.where(mask, 0.5 * (0.5 * t.h + t.lf_h) + helpful <= 0, True).all(-1)
     comparable = subset & mask.any(-1) & (wc.slack.sum(-1) == 0)
     assert comparable.sum() >= 10
@@ -169,8 +180,9 @@ def test_worst_case_intervenes_at_least_as_much_when_its_set_is_a_subset():
 
 def test_scene_filter_in_one_call_equals_agent_by_agent():
     g = torch.Generator().manual_seed(4)
-    states = torch.randn(7, 4, generator=g, dtype=F64) * torch.tensor([8.0, 4.0, 4.0, 0.5],
-                                                                      dtype=F64)
+    states = torch.randn(7, 4, generator=g, dtype=F64) * torch.tensor(
+        [8.0, 4.0, 4.0, 0.5], dtype=F64
+    )
     ext = torch.tensor([[4.5, 1.9]], dtype=F64).expand(7, 2)
     present = torch.tensor([True, True, False, True, True, True, True])
     nb = scene_neighbours(states, ext, present, max_distance=15.0)
@@ -184,8 +196,14 @@ def test_scene_filter_in_one_call_equals_agent_by_agent():
     filt = SafetyFilter(FilterConfig())
     batched = filt(states, ext, nb.states, nb.extents, nb.mask, u_des)
     for a in range(7):
-        alone = filt(states[a:a + 1], ext[a:a + 1], nb.states[a:a + 1], nb.extents[a:a + 1],
-                     nb.mask[a:a + 1], u_des[a:a + 1])
+        alone = filt(
+            states[a : a + 1],
+            ext[a : a + 1],
+            nb.states[a : a + 1],
+            nb.extents[a : a + 1],
+            nb.mask[a : a + 1],
+            u_des[a : a + 1],
+        )
         torch.testing.assert_close(alone.u[0], batched.u[a], atol=1e-12, rtol=0)
 
 
@@ -205,8 +223,9 @@ def test_heading_margin_rows_hold_at_both_shifted_headings():
 
 
 def test_float32_scene_and_bad_config():
-    states, ext, nbr, nbr_ext, mask, u_des = (x.float() if x.is_floating_point() else x
-                                              for x in random_scene(9))
+    states, ext, nbr, nbr_ext, mask, u_des = (
+        x.float() if x.is_floating_point() else x for x in random_scene(9)
+    )
     out = SafetyFilter()(states, ext, nbr, nbr_ext, mask, u_des)
     assert out.u.dtype == torch.float32 and out.slack.shape == mask.shape
     with pytest.raises(ValueError, match="mode"):

@@ -26,7 +26,7 @@ def random_problems(seed, batch, rows):
     u_des = rng.normal(size=(batch, 2)) * np.array([6.0, 1.0])
     scale = rng.choice([1e-3, 0.01, 0.1, 1.0, 3.0], size=(batch, rows, 1))
     a = rng.normal(size=(batch, rows, 2)) * scale
-    b = rng.normal(size=(batch, rows)) * 3.0 * rows ** 0.5 + 1.5
+    b = rng.normal(size=(batch, rows)) * 3.0 * rows**0.5 + 1.5
     mask = rng.random((batch, rows)) < 0.85
     return u_des, a, b, mask
 
@@ -40,9 +40,13 @@ def hard_infeasible(a, b, mask):
         if n == 0:
             out.append(False)
             continue
-        res = linprog(np.r_[0.0, 0.0, np.ones(n)], A_ub=-np.c_[ak, np.eye(n)], b_ub=bk,
-                      bounds=[tuple(BOX.accel), tuple(BOX.yaw_rate)] + [(0, None)] * n,
-                      method="highs")
+        res = linprog(
+            np.r_[0.0, 0.0, np.ones(n)],
+            A_ub=-np.c_[ak, np.eye(n)],
+            b_ub=bk,
+            bounds=[tuple(BOX.accel), tuple(BOX.yaw_rate)] + [(0, None)] * n,
+            method="highs",
+        )
         out.append(res.fun > 1e-7)
     return np.array(out)
 
@@ -61,12 +65,15 @@ def library_reference(u_des, a, b, mask, rho, fast_u):
     check = ~clar_ok | (np.abs(clar - fast_u).max(-1) > 1e-6)
     if check.any():
         idx = np.nonzero(check)[0]
-        osqp, osqp_ok, _ = solve(u_des[idx], a[idx], b[idx], mask[idx], "osqp", rho,
-                                 tolerance=1e-12)
-        f_clar = np.where(clar_ok[idx], objective(clar[idx], u_des[idx], a[idx], b[idx],
-                                                   mask[idx], rho), np.inf)
-        f_osqp = np.where(osqp_ok, objective(osqp, u_des[idx], a[idx], b[idx], mask[idx], rho),
-                          np.inf)
+        osqp, osqp_ok, _ = solve(
+            u_des[idx], a[idx], b[idx], mask[idx], "osqp", rho, tolerance=1e-12
+        )
+        f_clar = np.where(
+            clar_ok[idx], objective(clar[idx], u_des[idx], a[idx], b[idx], mask[idx], rho), np.inf
+        )
+        f_osqp = np.where(
+            osqp_ok, objective(osqp, u_des[idx], a[idx], b[idx], mask[idx], rho), np.inf
+        )
         use_osqp = f_osqp < f_clar
         ref[idx[use_osqp]] = osqp[use_osqp]
         has_ref[idx] = clar_ok[idx] | osqp_ok
@@ -75,8 +82,10 @@ def library_reference(u_des, a, b, mask, rho, fast_u):
 
 @pytest.fixture(scope="module")
 def problem_sets():
-    sets = [random_problems(seed, size, rows)
-            for seed, (size, rows) in enumerate(((1000, 1), (1000, 3), (1000, 8), (300, 24)))]
+    sets = [
+        random_problems(seed, size, rows)
+        for seed, (size, rows) in enumerate(((1000, 1), (1000, 3), (1000, 8), (300, 24)))
+    ]
     return [(*p, hard_infeasible(p[1], p[2], p[3])) for p in sets]
 
 
@@ -141,8 +150,9 @@ def test_feasible_problems_meet_every_row_brute_force(weights):
     """Where a grid over the box finds feasible points, the solution meets every row, uses no
     slack, and is at least as close to u_des as every feasible grid point."""
     rng = np.random.default_rng(7)
-    grid = np.stack(np.meshgrid(np.linspace(*BOX.accel, 241), np.linspace(*BOX.yaw_rate, 241)),
-                    -1).reshape(-1, 2)
+    grid = np.stack(
+        np.meshgrid(np.linspace(*BOX.accel, 241), np.linspace(*BOX.yaw_rate, 241)), -1
+    ).reshape(-1, 2)
     checked = 0
     for rows in (1, 2, 3):
         u_des = rng.normal(size=(100, 2)) * np.array([6.0, 1.0])
@@ -152,8 +162,9 @@ def test_feasible_problems_meet_every_row_brute_force(weights):
         b = rng.normal(size=(100, rows)) * 3.0
         mask = np.ones((100, rows), dtype=bool)
         for solver, tol in (("fast", 1e-9), ("clarabel", 1e-6)):
-            u, _, slack = solve(u_des, a, b, mask, solver, DEFAULT_SLACK_PENALTY,
-                                input_weights=weights)
+            u, _, slack = solve(
+                u_des, a, b, mask, solver, DEFAULT_SLACK_PENALTY, input_weights=weights
+            )
             for k in range(100):
                 ok = (grid @ a[k].T + b[k] >= 0).all(-1)
                 if not ok.any():
@@ -175,16 +186,16 @@ def test_masked_rows_are_ignored_even_nan():
     b_nan[:, 4] = np.inf
     for solver in ("fast", "clarabel"):
         masked, _, slack = solve(u_des, a_nan, b_nan, keep, solver, DEFAULT_SLACK_PENALTY)
-        trimmed, _, _ = solve(u_des, a[:, :3], b[:, :3], keep[:, :3], solver,
-                              DEFAULT_SLACK_PENALTY)
+        trimmed, _, _ = solve(u_des, a[:, :3], b[:, :3], keep[:, :3], solver, DEFAULT_SLACK_PENALTY)
         np.testing.assert_allclose(masked, trimmed, atol=1e-12)
         assert (slack[:, 3:] == 0).all()
 
 
 def test_no_rows_gives_the_clipped_desired_input():
     u_des = torch.tensor([[3.0, 0.2], [12.0, -2.0]], dtype=torch.float64)
-    sol = solve_filter_qp(u_des, torch.zeros(2, 0, 2, dtype=torch.float64),
-                          torch.zeros(2, 0, dtype=torch.float64))
+    sol = solve_filter_qp(
+        u_des, torch.zeros(2, 0, 2, dtype=torch.float64), torch.zeros(2, 0, dtype=torch.float64)
+    )
     assert torch.equal(sol.u, torch.tensor([[3.0, 0.2], [9.0, -np.pi / 4]], dtype=torch.float64))
 
 

@@ -33,15 +33,26 @@ def signed_distance(box_a: np.ndarray, box_b: np.ndarray) -> float:
     return -depth
 
 
-def barrier(state_i, state_j, extent_i, extent_j, horizon=1.0, dt=0.01, d_min=0.4, kappa=20.0,
-            saturation=5.0) -> float:
+def barrier(
+    state_i,
+    state_j,
+    extent_i,
+    extent_j,
+    horizon=1.0,
+    dt=0.01,
+    d_min=0.4,
+    kappa=20.0,
+    saturation=5.0,
+) -> float:
     """h by explicit rollout of the idle flow, one sample at a time."""
     steps = round(horizon / dt)
     xi, xj = np.array(state_i, dtype=float), np.array(state_j, dtype=float)
     d = []
     for _ in range(steps + 1):
-        d.append(signed_distance(corners(xi[:2], xi[3], extent_i),
-                                 corners(xj[:2], xj[3], extent_j)) - d_min)
+        d.append(
+            signed_distance(corners(xi[:2], xi[3], extent_i), corners(xj[:2], xj[3], extent_j))
+            - d_min
+        )
         for x in (xi, xj):  # Euler is exact for the idle flow (v, θ constant)
             x[:2] += dt * x[2] * np.array([math.cos(x[3]), math.sin(x[3])])
     d = np.array(d)

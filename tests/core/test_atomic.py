@@ -1,8 +1,15 @@
-"""Atomic outputs: nothing half-written when the block fails."""
+"""The output policy: nothing half-written, nothing of the user's deleted, one writer at a time."""
 
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
 import pytest
 
-from racbf.atomic import files_into, output_dir, write_text
+from racbf.atomic import check_output, json_safe, output_dir, write_json, write_text
+from racbf.errors import RacbfError
 
 
 def _listing(path):
@@ -18,39 +25,111 @@ def test_write_text_replaces_and_leaves_no_temporary(tmp_path):
     assert _listing(target) == ["a.txt"]
 
 
-def test_output_dir_replaces_the_whole_directory(tmp_path):
+def test_a_new_output_dir_appears_only_on_success(tmp_path):
     out = tmp_path / "out"
-    with output_dir(out) as tmp:
-        (tmp / "x").write_text("1")
-    with output_dir(out) as tmp:
-        (tmp / "y").write_text("2")
-    assert sorted(p.name for p in out.iterdir()) == ["y"]
     with pytest.raises(RuntimeError), output_dir(out) as tmp:
         (tmp / "z").write_text("3")
         raise RuntimeError("fail")
-    assert sorted(p.name for p in out.iterdir()) == ["y"]
-    assert _listing(out) == ["out"]
-
-
-def test_files_into_adds_files_and_keeps_the_others(tmp_path):
-    out = tmp_path / "out"
-    with files_into(out) as tmp:  # a new directory: one rename
-        (tmp / "a").write_text("1")
-        (tmp / "b").write_text("1")
-    with files_into(out) as tmp:
-        (tmp / "b").write_text("2")
-        (tmp / "c").write_text("2")
-    assert {p.name: p.read_text() for p in out.iterdir()} == {"a": "1", "b": "2", "c": "2"}
-    with pytest.raises(RuntimeError), files_into(out) as tmp:
-        (tmp / "a").write_text("3")
-        raise RuntimeError("fail")
-    assert (out / "a").read_text() == "1"
-    assert _listing(out) == ["out"]
-
-
-def test_files_into_a_failed_new_directory_leaves_nothing(tmp_path):
-    out = tmp_path / "new"
-    with pytest.raises(RuntimeError), files_into(out) as tmp:
-        (tmp / "a").write_text("1")
-        raise RuntimeError("fail")
     assert list(tmp_path.iterdir()) == []
+    with output_dir(out) as tmp:
+        (tmp / "x").write_text("1")
+    assert sorted(p.name for p in out.iterdir()) == ["x"]
+    assert _listing(out) == ["out"]  # no lock, staging or .old sibling left
+
+
+def test_a_non_empty_output_is_refused_before_the_block_runs(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "users_file.txt").write_text("keep me")
+    ran = []
+    with pytest.raises(RacbfError, match="exists and is not empty.*--overwrite"), output_dir(out):
+        ran.append(True)
+    assert ran == [] and (out / "users_file.txt").read_text() == "keep me"
+    assert _listing(out) == ["out"]
+
+
+def test_an_empty_folder_is_accepted_and_overwrite_replaces(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    with output_dir(out) as tmp:
+        (tmp / "a").write_text("1")
+    with output_dir(out, overwrite=True) as tmp:
+        (tmp / "b").write_text("2")
+    assert sorted(p.name for p in out.iterdir()) == ["b"]
+    with pytest.raises(RuntimeError), output_dir(out, overwrite=True) as tmp:
+        raise RuntimeError("fail")
+    assert sorted(p.name for p in out.iterdir()) == ["b"]  # a failed overwrite keeps the old
+
+
+def test_overwrite_never_deletes_an_input(tmp_path):
+    model = tmp_path / "run"
+    model.mkdir()
+    (model / "model.pt").write_bytes(b"weights")
+    with pytest.raises(RacbfError, match="input"):
+        check_output(model, overwrite=True, inputs=[model])
+    with pytest.raises(RacbfError, match="input"):  # a folder that holds an input
+        check_output(tmp_path, overwrite=True, inputs=[model / "model.pt"])
+    assert (model / "model.pt").read_bytes() == b"weights"
+    check_output(model / "eval", overwrite=True, inputs=[model])  # inside an input is fine
+
+
+def test_a_file_where_a_folder_belongs_is_refused(tmp_path):
+    target = tmp_path / "f"
+    target.write_text("x")
+    with pytest.raises(RacbfError, match="is a file"):
+        check_output(target)
+    with pytest.raises(RacbfError, match="is a folder"), write_text_into(tmp_path):
+        pass
+
+
+def write_text_into(folder):
+    from racbf.atomic import output_file
+
+    return output_file(folder)
+
+
+HOLDER = (
+    "import sys; from racbf.atomic import lock\n"
+    "with lock(sys.argv[1]):\n    print('ready', flush=True)\n    sys.stdin.read()\n"
+)
+
+
+def _holder(out):
+    proc = subprocess.Popen(
+        [sys.executable, "-c", HOLDER, str(out)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdout.readline().strip() == "ready"
+    return proc
+
+
+def test_a_second_writer_fails_while_the_first_holds_the_lock(tmp_path):
+    out = tmp_path / "out"
+    holder = _holder(out)
+    try:
+        with pytest.raises(RacbfError, match="another racbf run"), output_dir(out):
+            pass
+    finally:
+        holder.communicate("", timeout=30)
+    assert not out.exists()
+    with output_dir(out) as tmp:  # the lock is gone with its holder
+        (tmp / "a").write_text("1")
+
+
+def test_the_lock_dies_with_a_killed_process(tmp_path):
+    out = tmp_path / "out"
+    holder = _holder(out)
+    holder.kill()
+    holder.wait(30)
+    with output_dir(out) as tmp:
+        (tmp / "a").write_text("1")
+    assert (out / "a").read_text() == "1"
+
+
+def test_json_never_holds_nan(tmp_path):
+    obj = {"a": math.nan, "b": [np.float32(1.5), np.inf], "c": np.arange(2), 3: (np.int64(4),)}
+    assert json_safe(obj) == {"a": None, "b": [1.5, None], "c": [0, 1], "3": [4]}
+    write_json(tmp_path / "x.json", obj)
+    assert json.loads((tmp_path / "x.json").read_text())["a"] is None

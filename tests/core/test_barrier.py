@@ -28,8 +28,14 @@ def test_h_matches_explicit_rollout(saturation):
     xi, xj, ei, ej = _pairs(40, seed=3, spread=3.0)
     cfg = BarrierConfig(saturation=saturation)
     h = pairwise_barrier(xi, xj, ei, ej, cfg).numpy()
-    ref = np.array([reference_barrier(xi[k].numpy(), xj[k].numpy(), ei[k].numpy(), ej[k].numpy(),
-                                      saturation=saturation) for k in range(40)])
+    ref = np.array(
+        [
+            reference_barrier(
+                xi[k].numpy(), xj[k].numpy(), ei[k].numpy(), ej[k].numpy(), saturation=saturation
+            )
+            for k in range(40)
+        ]
+    )
     assert (ref < 0).sum() >= 5  # overlapping flows included
     np.testing.assert_allclose(h, ref, atol=1e-9)
 
@@ -59,8 +65,12 @@ def test_gradients_match_finite_differences():
     for d in range(4):
         dx = torch.zeros_like(xi)
         dx[:, d] = eps
-        fd_i = (pairwise_barrier(xi + dx, xj, ei, ej) - pairwise_barrier(xi - dx, xj, ei, ej)) / (2 * eps)
-        fd_j = (pairwise_barrier(xi, xj + dx, ei, ej) - pairwise_barrier(xi, xj - dx, ei, ej)) / (2 * eps)
+        fd_i = (pairwise_barrier(xi + dx, xj, ei, ej) - pairwise_barrier(xi - dx, xj, ei, ej)) / (
+            2 * eps
+        )
+        fd_j = (pairwise_barrier(xi, xj + dx, ei, ej) - pairwise_barrier(xi, xj - dx, ei, ej)) / (
+            2 * eps
+        )
         # kinks (a tie between two closest features) are measure-zero: allow a handful
         assert ((fd_i - terms.grad_i[:, d]).abs() > 1e-5).sum() <= 2
         assert ((fd_j - terms.grad_j[:, d]).abs() > 1e-5).sum() <= 2
@@ -123,8 +133,10 @@ def test_cuda_matches_cpu():
     torch.testing.assert_close(gpu.grad_i.cpu(), cpu.grad_i, atol=1e-9, rtol=0)
 
 
-@pytest.mark.parametrize("field,value", [("state_i", float("nan")), ("state_j", float("inf")),
-                                         ("extent_i", 0.0), ("extent_j", -1.0)])
+@pytest.mark.parametrize(
+    "field,value",
+    [("state_i", float("nan")), ("state_j", float("inf")), ("extent_i", 0.0), ("extent_j", -1.0)],
+)
 def test_bad_inputs_raise_a_clear_error(field, value):
     args = dict(zip(("state_i", "state_j", "extent_i", "extent_j"), _pairs(4)))
     args[field] = args[field].clone()
@@ -144,8 +156,9 @@ def test_compiled_kernel_and_torch_path_agree():
     kernel = barrier_terms(xi, xj, ei, ej, BarrierConfig(backend="numba"))
     torch_path = barrier_terms(xi, xj, ei, ej, BarrierConfig(backend="torch"))
     for field in ("h", "grad_i", "grad_j", "lf_h"):
-        torch.testing.assert_close(getattr(kernel, field), getattr(torch_path, field),
-                                   atol=1e-9, rtol=0)
+        torch.testing.assert_close(
+            getattr(kernel, field), getattr(torch_path, field), atol=1e-9, rtol=0
+        )
     k32 = barrier_terms(xi.float(), xj.float(), ei.float(), ej.float())
     assert k32.h.dtype == torch.float32
 
@@ -176,23 +189,41 @@ def _structured_traffic(n_per_scene=400, seed=21):
     return [torch.from_numpy(a) for a in (xi, xj, ei, ej)]
 
 
-@pytest.mark.parametrize("options", [
-    {}, {"softmin_kappa": 2.0}, {"softmin_kappa": 200.0, "saturation": 0.0},
-    {"horizon": 2.0, "dt": 0.05, "d_min": 0.0}])
+@pytest.mark.parametrize(
+    "options",
+    [
+        {},
+        {"softmin_kappa": 2.0},
+        {"softmin_kappa": 200.0, "saturation": 0.0},
+        {"horizon": 2.0, "dt": 0.05, "d_min": 0.0},
+    ],
+)
 def test_compiled_kernel_is_exact_on_structured_traffic(options):
     xi, xj, ei, ej = _structured_traffic()
     kernel = barrier_terms(xi, xj, ei, ej, BarrierConfig(backend="numba", **options))
     torch_path = barrier_terms(xi, xj, ei, ej, BarrierConfig(backend="torch", **options))
     for field in ("h", "grad_i", "grad_j", "lf_h"):
-        torch.testing.assert_close(getattr(kernel, field), getattr(torch_path, field),
-                                   atol=1e-9, rtol=0)
+        torch.testing.assert_close(
+            getattr(kernel, field), getattr(torch_path, field), atol=1e-9, rtol=0
+        )
     # the set really has close approaches, overlaps and far pairs
     assert (kernel.h < 0).sum() > 50 and (kernel.h > 4).sum() > 50
     rows = range(0, len(xi), 97)
     cfg = BarrierConfig(**options)
-    ref = [reference_barrier(xi[k].numpy(), xj[k].numpy(), ei[k].numpy(), ej[k].numpy(),
-                             horizon=cfg.horizon, dt=cfg.dt, d_min=cfg.d_min,
-                             kappa=cfg.softmin_kappa, saturation=cfg.saturation) for k in rows]
+    ref = [
+        reference_barrier(
+            xi[k].numpy(),
+            xj[k].numpy(),
+            ei[k].numpy(),
+            ej[k].numpy(),
+            horizon=cfg.horizon,
+            dt=cfg.dt,
+            d_min=cfg.d_min,
+            kappa=cfg.softmin_kappa,
+            saturation=cfg.saturation,
+        )
+        for k in rows
+    ]
     np.testing.assert_allclose(kernel.h[list(rows)].numpy(), ref, atol=1e-9)
 
 

@@ -45,8 +45,16 @@ def test_worst_case_takes_the_minimum_over_the_box_corners():
     u_i = torch.zeros(200, 2, dtype=torch.float64)
     got = worst_case_constraint(t, u_i, alpha=0.5, other_bounds=bounds)
     corners = list(itertools.product(bounds.accel, bounds.yaw_rate))
-    brute = torch.stack([centralized_constraint(t, u_i, torch.tensor(c, dtype=torch.float64)
-                                                .expand(200, 2)) for c in corners]).min(0).values
+    brute = (
+        torch.stack(
+            [
+                centralized_constraint(t, u_i, torch.tensor(c, dtype=torch.float64).expand(200, 2))
+                for c in corners
+            ]
+        )
+        .min(0)
+        .values
+    )
     torch.testing.assert_close(got, brute)
 
 
@@ -58,15 +66,17 @@ def test_theorem_2_agents_meeting_their_shares_meet_the_centralized_condition():
     gamma_i = torch.randn(4000, generator=gen, dtype=torch.float64)
     gamma_j = -gamma_i + torch.rand(4000, generator=gen, dtype=torch.float64)  # sum ≥ 0
     u_i, u_j = _uniform_inputs(4000, bounds, gen), _uniform_inputs(4000, bounds, gen)
-    ok = (ra_cbf_constraint(t, u_i, gamma_i) >= 0) & (ra_cbf_constraint(t.swapped(), u_j,
-                                                                          gamma_j) >= 0)
+    ok = (ra_cbf_constraint(t, u_i, gamma_i) >= 0) & (
+        ra_cbf_constraint(t.swapped(), u_j, gamma_j) >= 0
+    )
     assert ok.sum() > 500  # enough cases where both agents comply
     central = centralized_constraint(t, u_i, u_j)
     assert bool((central[ok] >= -1e-12).all())
     # and the converse fails without the Σγ ≥ 0 property: some violations appear
     gamma_j_bad = -gamma_i - 2.0
-    ok_bad = (ra_cbf_constraint(t, u_i, gamma_i) >= 0) & (ra_cbf_constraint(t.swapped(), u_j,
-                                                                              gamma_j_bad) >= 0)
+    ok_bad = (ra_cbf_constraint(t, u_i, gamma_i) >= 0) & (
+        ra_cbf_constraint(t.swapped(), u_j, gamma_j_bad) >= 0
+    )
     assert bool((central[ok_bad] < 0).any())
 
 
@@ -84,7 +94,8 @@ def test_n_agent_form_reduces_to_the_pairwise_one():
     t = _terms(100, seed=4)
     u = torch.randn(100, 2, dtype=torch.float64)
     g = torch.randn(100, dtype=torch.float64)
-    torch.testing.assert_close(ra_cbf_constraint_n(t.lg_i_h, u, t.h, t.lf_h, g, num_agents=2),
-                               ra_cbf_constraint(t, u, g))
+    torch.testing.assert_close(
+        ra_cbf_constraint_n(t.lg_i_h, u, t.h, t.lf_h, g, num_agents=2), ra_cbf_constraint(t, u, g)
+    )
     with pytest.raises(ValueError):
         ra_cbf_constraint_n(t.lg_i_h, u, t.h, t.lf_h, g, num_agents=0)

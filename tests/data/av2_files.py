@@ -3,8 +3,10 @@
 Sensor log: the ego (rear-axle pose, pitched by 0.02 rad) drives a circle arc at v = 6 m/s,
 ω = 0.2 rad/s; poses at 100 Hz, sweeps at 10 Hz with ±0.3 ms jitter. Cuboids are written in
 the ego frame of their sweep, computed from city truth: ``parked`` at (30, 12) yaw 0.5,
-``mover`` along y = 20 at 4 m/s, a pedestrian and a bollard. Scenario: tracks ``AV``, ``101``
-(vehicle, 5 m/s), ``102`` (pedestrian) and ``103`` (static) over 110 steps.
+``mover`` along y = 20 at 4 m/s, a pedestrian and a bollard. Scenario-mining log: the same,
+in ``annotations_with_ego.feather`` with the ego as an ``EGO_VEHICLE`` track at the ego-frame
+origin and the rows shuffled. Scenario: tracks ``AV``, ``101`` (vehicle, 5 m/s), ``102``
+(pedestrian) and ``103`` (static) over 110 steps.
 """
 
 from __future__ import annotations
@@ -104,6 +106,36 @@ def write_sensor_log(log_dir: Path) -> Path:
             )
     pd.DataFrame(rows).to_feather(log_dir / "annotations.feather")
     write_map(log_dir / "map" / f"log_map_archive_{log_dir.name}____PIT_city_1.json")
+    return log_dir
+
+
+MINING_EGO_BOX = (4.877, 2.0, 1.473)  # m, the box of the real scenario-mining files
+MINING_EGO_UUID = "uuid-ego-vehicle"
+
+
+def write_mining_log(log_dir: Path, seed: int = 5) -> Path:
+    """The sensor log of :func:`write_sensor_log` in the scenario-mining layout."""
+    write_sensor_log(log_dir)
+    sensor = log_dir / "annotations.feather"
+    ann = pd.read_feather(sensor)
+    sensor.unlink()
+    stamps = np.unique(ann["timestamp_ns"])
+    ego = pd.DataFrame(
+        {
+            "timestamp_ns": stamps,
+            "track_uuid": MINING_EGO_UUID,
+            "category": "EGO_VEHICLE",
+            "length_m": MINING_EGO_BOX[0],
+            "width_m": MINING_EGO_BOX[1],
+            "height_m": MINING_EGO_BOX[2],
+            **dict.fromkeys(("qx", "qy", "qz", "tx_m", "ty_m", "tz_m"), 0.0),
+            "qw": 1.0,
+            "num_interior_pts": 1,
+        }
+    )[list(ann.columns)]
+    rows = pd.concat([ann, ego], ignore_index=True)
+    order = np.random.default_rng(seed).permutation(len(rows))
+    rows.iloc[order].reset_index(drop=True).to_feather(log_dir / "annotations_with_ego.feather")
     return log_dir
 
 

@@ -14,7 +14,21 @@ from shapely.ops import unary_union
 from racbf.data import load_scenes
 from racbf.data.sources.av2 import EGO_EXTENT, EGO_REAR_AXLE_TO_CENTER_M
 from racbf.errors import RacbfError
-from tests.data.av2_files import EGO_V, EGO_W, city_truth, write_scenario, write_sensor_log
+from tests.data.av2_files import (
+    EGO_V,
+    EGO_W,
+    MINING_EGO_BOX,
+    MINING_EGO_UUID,
+    city_truth,
+    write_mining_log,
+    write_scenario,
+    write_sensor_log,
+)
+
+MINING_LOG = "3b3570b4-7b0b-3268-a571-b0889dbf40b6"
+MINING_STATIC = ("BOLLARD", "CONSTRUCTION_CONE")
+# degree 4 over 5-sample windows interpolates: fitted x, y, θ equal the raw samples
+INTERPOLATING_FIT = {"degree": 4, "window_s": 0.01, "fold_yaw_flips": False}
 
 pytest.importorskip("av2")
 
@@ -24,12 +38,13 @@ def synthetic(tmp_path_factory):
     root = tmp_path_factory.mktemp("av2")
     write_sensor_log(root / "log-a")
     write_scenario(root / "scen")
+    write_mining_log(root / "mine")
     return root
 
 
 @pytest.fixture(scope="module")
 def scenes(synthetic):
-    return {s.scene_id: s for s in load_scenes("av2", str(synthetic))}
+    return {s.scene_id: s for s in load_scenes("av2", str(synthetic), window_s=0)}
 
 
 def track(scene, name):
@@ -52,14 +67,19 @@ def test_cuboids_are_composed_into_the_city_frame(scenes):
     assert tuple(log.extents[k]) == (4.4, 1.8) and log.agent_types[k] == "vehicle"
 
 
+def ego_centre(t: np.ndarray) -> np.ndarray:
+    """Box centre ``[T, 2]`` of the synthetic ego: rear axle on the arc, 1.4 m ahead."""
+    yaw = EGO_W * t
+    rear = np.stack([EGO_V / EGO_W * np.sin(yaw), EGO_V / EGO_W * (1 - np.cos(yaw))], -1)
+    return rear + EGO_REAR_AXLE_TO_CENTER_M * np.stack([np.cos(yaw), np.sin(yaw)], -1)
+
+
 def test_recording_car_is_agent_ego(scenes):
     log = scenes["log-a"]
+    assert log.ego_id == "ego" and log.agent_ids.count("ego") == 1
     states, inputs, valid = track(log, "ego")
     assert valid.all() and log.agent_types[log.agent_ids.index("ego")] == "vehicle"
-    yaw = EGO_W * log.timestamps
-    rear = np.stack([EGO_V / EGO_W * np.sin(yaw), EGO_V / EGO_W * (1 - np.cos(yaw))], -1)
-    centre = rear + EGO_REAR_AXLE_TO_CENTER_M * np.stack([np.cos(yaw), np.sin(yaw)], -1)
-    assert np.abs(states[:, :2] - centre).max() < 0.01
+    assert np.abs(states[:, :2] - ego_centre(log.timestamps)).max() < 0.01
     assert np.allclose(
         states[:, 2], math.hypot(EGO_V, EGO_W * EGO_REAR_AXLE_TO_CENTER_M), atol=0.01
     )
@@ -71,12 +91,29 @@ def test_map_and_static_option(synthetic, scenes):
     m = scenes["log-a"].map
     assert len(m.drivable_areas) == 1 and len(m.crossings) == 1 and len(m.lanes) == 1
     assert np.allclose(m.lanes[0].centerline[:, 1], 20.0) and m.lanes[0].left_boundary is not None
-    (log,) = load_scenes("av2", str(synthetic / "log-a"), include_static=True)
+    (log,) = load_scenes("av2", str(synthetic / "log-a"), include_static=True, window_s=0)
     assert log.agent_types[log.agent_ids.index("uuid-bollard")] == "other"
+
+
+def test_mining_layout_shuffled_rows_and_ego_once(scenes):
+    mine = scenes["mine"]  # scene id: the log folder's name
+    assert mine.ego_id == "ego" and mine.agent_ids.count("ego") == 1
+    assert MINING_EGO_UUID not in mine.agent_ids  # the EGO_VEHICLE track is the ego, once
+    assert set(mine.agent_ids) == {"ego", "uuid-parked", "uuid-mover", "uuid-ped"}
+    assert mine.dt == pytest.approx(0.1) and mine.num_steps == 60
+    states, _, valid = track(mine, "uuid-mover")
+    truth = np.array([city_truth("mover", t)[:2] for t in mine.timestamps])
+    assert valid.all() and np.abs(states[:, :2] - truth).max() < 0.01
+    states, _, valid = track(mine, "uuid-ped")
+    assert np.allclose(states[:, 3], math.pi / 2, atol=1e-6)
+    states, _, valid = track(mine, "ego")
+    assert valid.all() and np.abs(states[:, :2] - ego_centre(mine.timestamps)).max() < 0.01
+    assert tuple(mine.extents[mine.agent_ids.index("ego")]) == MINING_EGO_BOX[:2]
 
 
 def test_scenario_defaults(synthetic, scenes):
     scen = scenes["scen-1"]
+    assert scen.ego_id == "ego"
     assert set(scen.agent_ids) == {"ego", "101", "102"}  # AV renamed, static dropped
     assert scen.dt == pytest.approx(0.1) and scen.num_steps == 110
     k = scen.agent_ids.index("101")
@@ -84,12 +121,12 @@ def test_scenario_defaults(synthetic, scenes):
     assert np.allclose(scen.states[k, :, 2], 5.0, atol=1e-6)
     assert tuple(scen.extents[scen.agent_ids.index("102")]) == (0.7, 0.7)
     file = next((synthetic / "scen").glob("*.parquet"))
-    assert [s.scene_id for s in load_scenes("av2", str(file))] == ["scen-1"]
+    assert [s.scene_id for s in load_scenes("av2", str(file), window_s=0)] == ["scen-1"]
 
 
 def test_real_sensor_log(shared_data):
     log_dir = shared_data / "av2" / "sensor"
-    (log,) = load_scenes("av2", str(log_dir))
+    (log,) = load_scenes("av2", str(log_dir), window_s=0)
     assert log.num_steps == 156 and log.dt == pytest.approx(0.1)
     assert "ego" in log.agent_ids and log.agent_types.count("vehicle") == 55  # 54 + ego
     vehicles = np.array(log.agent_types) == "vehicle"
@@ -108,10 +145,128 @@ def test_real_sensor_log(shared_data):
 
 
 def test_real_scenario(shared_data):
-    (scen,) = load_scenes("av2", str(shared_data / "av2" / "motion_forecasting"))
-    assert scen.num_steps == 110 and "ego" in scen.agent_ids and scen.map is not None
+    (file,) = (shared_data / "av2" / "motion_forecasting").rglob("scenario_*.parquet")
+    (scen,) = load_scenes("av2", str(file.parent), fit=INTERPOLATING_FIT, window_s=0)
+    raw = pd.read_parquet(file)
+    assert scen.scene_id == raw["scenario_id"].iloc[0] == file.parent.name
+    moving = raw[
+        raw["object_type"].isin(["vehicle", "bus", "pedestrian", "cyclist", "motorcyclist"])
+    ]
+    ids = {"ego" if t == "AV" else t for t in moving["track_id"]}
+    assert set(scen.agent_ids) == ids and scen.ego_id == "ego" and scen.map is not None
+    assert scen.num_steps == 110
     k = scen.agent_ids.index("ego")
     assert scen.valid[k].all() and np.abs(scen.states[k, :, 2]).max() < 40.0
+    other = moving[moving["track_id"] != "AV"]
+    agent = [scen.agent_ids.index(t) for t in other["track_id"]]
+    step = other["timestep"].to_numpy()
+    assert (
+        np.abs(scen.states[agent, step, :2] - other[["position_x", "position_y"]].to_numpy()).max()
+        < 1e-6
+    )
+    turn = np.angle(np.exp(1j * (scen.states[agent, step, 3] - other["heading"].to_numpy())))
+    assert np.abs(turn).max() < 1e-6
+
+
+def test_real_scenario_headings_in_degrees(shared_data, tmp_path):
+    (file,) = (shared_data / "av2" / "motion_forecasting").rglob("scenario_*.parquet")
+    table = pd.read_parquet(file)
+    table["heading"] = np.degrees(table["heading"])
+    copy = tmp_path / file.name
+    table.to_parquet(copy)
+    with pytest.raises(RacbfError, match="headings disagree with the direction of motion") as err:
+        load_scenes("av2", str(copy), window_s=0)
+    assert str(copy) in str(err.value) and "\n" not in str(err.value)
+
+
+@pytest.fixture(scope="module")
+def mining(shared_data):
+    """(scene with the interpolating fit, raw annotations, raw poses) of the Miami log."""
+    log_dir = shared_data / "av2" / "scenario_mining" / MINING_LOG
+    (scene,) = load_scenes("av2", str(log_dir), fit=INTERPOLATING_FIT, window_s=0)
+    raw = pd.read_feather(log_dir / "annotations_with_ego.feather")
+    return scene, raw, pd.read_feather(log_dir / "city_SE3_egovehicle.feather")
+
+
+def city_frame(raw: pd.DataFrame, poses: pd.DataFrame):
+    """Each cuboid composed with the nearest ego pose: (city centre ``[R, 3]``, yaw ``[R]``,
+    ego rear-axle position ``[R, 2]`` and forward axis ``[R, 2]``), with scipy."""
+    from scipy.spatial.transform import Rotation
+
+    pose_ns = poses["timestamp_ns"].to_numpy()
+    near = np.abs(pose_ns[None, :] - raw["timestamp_ns"].to_numpy()[:, None]).argmin(axis=1)
+    ego = Rotation.from_quat(poses[["qx", "qy", "qz", "qw"]].to_numpy()[near])
+    box = Rotation.from_quat(raw[["qx", "qy", "qz", "qw"]].to_numpy())
+    ego_t = poses[["tx_m", "ty_m", "tz_m"]].to_numpy()[near]
+    centre = ego.apply(np.array(raw[["tx_m", "ty_m", "tz_m"]], dtype=float)) + ego_t
+    rot = (ego * box).as_matrix()
+    return centre, np.arctan2(rot[:, 1, 0], rot[:, 0, 0]), ego_t[:, :2], ego.as_matrix()[:, :2, 0]
+
+
+def test_real_scenario_mining_states_match_raw_cuboids(mining):
+    scene, raw, poses = mining
+    stamps = raw["timestamp_ns"].to_numpy()
+    assert (np.diff(stamps) < 0).any()  # the file's rows are not in time order
+    assert scene.scene_id == MINING_LOG and scene.dt == pytest.approx(0.1)
+    assert scene.num_steps == len(np.unique(stamps)) == 157
+    step = np.round((stamps - stamps.min()) / 1e8).astype(int)
+    centre, yaw, _, _ = city_frame(raw, poses)
+    objects = (~raw["category"].isin([*MINING_STATIC, "EGO_VEHICLE"])).to_numpy()
+    agent = np.array([scene.agent_ids.index(u) for u in raw["track_uuid"][objects]])
+    got = scene.states[agent, step[objects]]
+    assert np.abs(got[:, :2] - centre[objects, :2]).max() < 1e-6
+    assert np.abs(np.angle(np.exp(1j * (got[:, 3] - yaw[objects])))).max() < 1e-6
+    valid = np.zeros_like(scene.valid)
+    valid[agent, step[objects]] = True
+    ego = scene.agent_ids.index("ego")
+    valid[ego] = scene.valid[ego]
+    assert (valid == scene.valid).all()
+    for uuid, rows in raw[objects].groupby("track_uuid"):
+        k = scene.agent_ids.index(uuid)
+        assert tuple(scene.extents[k]) == (rows["length_m"].median(), rows["width_m"].median())
+
+
+def test_real_scenario_mining_ego_is_present_once(mining):
+    scene, raw, poses = mining
+    is_ego = (raw["category"] == "EGO_VEHICLE").to_numpy()
+    (uuid,) = raw["track_uuid"][is_ego].unique()
+    assert scene.ego_id == "ego" and scene.agent_ids.count("ego") == 1
+    assert uuid not in scene.agent_ids
+    assert len(scene.agent_ids) == raw["track_uuid"][~raw["category"].isin(MINING_STATIC)].nunique()
+    stamps = raw["timestamp_ns"].to_numpy()
+    step = np.round((stamps[is_ego] - stamps.min()) / 1e8).astype(int)
+    _, _, rear, forward = city_frame(raw[is_ego], poses)
+    k = scene.agent_ids.index("ego")
+    assert scene.valid[k].sum() == is_ego.sum() == 157
+    expected = rear + EGO_REAR_AXLE_TO_CENTER_M * forward
+    assert np.abs(scene.states[k, step, :2] - expected).max() < 1e-6
+    assert tuple(scene.extents[k]) == (4.877, 2.0)
+    assert scene.agent_types[k] == "vehicle"
+    assert scene.agent_types.count("vehicle") == 89  # 88 annotated vehicles + the ego
+
+
+def test_real_scenario_mining_on_its_map(shared_data):
+    """Default fit; moving vehicles lie on the log's drivable area (checks the city frame)."""
+    (scene,) = load_scenes("av2", str(shared_data / "av2" / "scenario_mining"), window_s=0)
+    assert scene.map is not None and len(scene.map.lanes) > 0
+    road = unary_union([Polygon(p).buffer(0) for p in scene.map.drivable_areas]).buffer(1.0)
+    vehicles = np.array(scene.agent_types) == "vehicle"
+    moving = scene.valid & (np.abs(scene.states[..., 2]) > 2.0) & vehicles[:, None]
+    points = [Point(p) for p in scene.states[moving][::3, :2]]
+    assert len(points) > 100
+    assert np.mean([road.contains(p) for p in points]) > 0.95
+
+
+def test_real_folder_of_all_layouts(shared_data):
+    scenes = load_scenes("av2", str(shared_data / "av2"), window_s=0)
+    assert sorted(s.scene_id for s in scenes) == sorted(
+        [MINING_LOG, "adcf7d18-0510-35b0-a2fa-b4cea13a6d76", "0a1e6f0a-1817-4a98-b02e-db8c9327d151"]
+    )
+    for scene in scenes:
+        assert (
+            scene.agent_ids.count(scene.ego_id) == 1
+            and len(set(scene.agent_ids)) == scene.num_agents
+        )
 
 
 def rewrite(log_dir, name, edit):
@@ -177,7 +332,7 @@ def test_bad_sensor_files(tmp_path, name, edit, message):
     log_dir = write_sensor_log(tmp_path / "log-bad")
     file = rewrite(log_dir, name, edit)
     with pytest.raises(RacbfError, match=message) as err:
-        load_scenes("av2", str(log_dir))
+        load_scenes("av2", str(log_dir), window_s=0)
     assert str(file) in str(err.value) and "\n" not in str(err.value)
 
 
@@ -186,13 +341,13 @@ def test_bad_map_and_missing_pose_file(tmp_path):
     (map_file,) = (log_dir / "map").glob("*.json")
     map_file.write_text("{not json")
     with pytest.raises(RacbfError, match="not valid JSON"):
-        load_scenes("av2", str(log_dir))
+        load_scenes("av2", str(log_dir), window_s=0)
     map_file.write_text(json.dumps({"drivable_areas": {}}))
     with pytest.raises(RacbfError, match="not an AV2 vector map"):
-        load_scenes("av2", str(log_dir))
+        load_scenes("av2", str(log_dir), window_s=0)
     (log_dir / "city_SE3_egovehicle.feather").unlink()
     with pytest.raises(RacbfError, match="city_SE3_egovehicle.feather: missing file"):
-        load_scenes("av2", str(log_dir))
+        load_scenes("av2", str(log_dir), window_s=0)
 
 
 @pytest.mark.parametrize(
@@ -214,12 +369,12 @@ def test_bad_scenario(tmp_path, edit, message):
     file = write_scenario(tmp_path / "scen")
     edit(pd.read_parquet(file)).to_parquet(file)
     with pytest.raises(RacbfError, match=message) as err:
-        load_scenes("av2", str(file))
+        load_scenes("av2", str(file), window_s=0)
     assert str(file) in str(err.value)
 
 
 def test_paths_without_av2_data(tmp_path):
     with pytest.raises(RacbfError, match="no AV2 sensor logs"):
-        load_scenes("av2", str(tmp_path))
+        load_scenes("av2", str(tmp_path), window_s=0)
     with pytest.raises(RacbfError, match="no such file"):
-        load_scenes("av2", str(tmp_path / "nope"))
+        load_scenes("av2", str(tmp_path / "nope"), window_s=0)

@@ -49,7 +49,7 @@ def test_prepare_writes_a_loadable_dataset(tmp_path, tracks):
     assert summary["options"]["scene_length_s"] == 10 and summary["options"]["fit"]["degree"] == 3
     assert f"prepared {out}: 2 scenes" in done.stdout
     again = run("data", "prepare", "--source", "csv", "--path", str(tracks), "--out", str(out))
-    assert again.returncode == 1 and "already exists" in again.stderr
+    assert again.returncode == 1 and "exists and is not empty" in again.stderr
 
 
 @pytest.mark.parametrize(
@@ -88,4 +88,5 @@ def test_show_draws_a_png(tmp_path, tracks):
     missing = run(
         "data", "show", "--source", "csv", "--path", str(tracks), "--out", str(png), "--scene", "5"
     )
-    assert missing.returncode == 1 and "--scene 5: the source has 1 scene(s)" in missing.stderr
+    # frames 1-199 at 10 Hz span 19.8 s: 10 s windows start at 0, 5 and 9.8 s
+    assert missing.returncode == 1 and "--scene 5: the source has 3 scene(s)" in missing.stderr

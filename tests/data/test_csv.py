@@ -42,7 +42,7 @@ def good_rows() -> list[str]:
 def test_tracks_become_scenes(tmp_path):
     write(tmp_path, good_rows())
     write(tmp_path, track_rows(7, range(1, 40), 0.0, 5.0), "vehicle_tracks_001.csv")
-    scenes = load_scenes("csv", str(tmp_path), scene_length_s=10.0)
+    scenes = load_scenes("csv", str(tmp_path), scene_length_s=10.0, window_s=0)
     assert [s.scene_id for s in scenes] == [
         "vehicle_tracks_000_0",
         "vehicle_tracks_000_1",
@@ -57,7 +57,9 @@ def test_tracks_become_scenes(tmp_path):
     assert np.allclose(first.states[k, first.valid[k], 3], 0.3, atol=1e-9)
     assert tuple(first.extents[k]) == (4.5, 1.8)
     assert first.valid[first.agent_ids.index("2")].sum() == 100 - 29
-    (whole,) = load_scenes("csv", str(tmp_path / "vehicle_tracks_000.csv"), scene_length_s=None)
+    (whole,) = load_scenes(
+        "csv", str(tmp_path / "vehicle_tracks_000.csv"), scene_length_s=None, window_s=0
+    )
     assert whole.num_steps == 199 and whole.map is None
 
 
@@ -98,7 +100,7 @@ def replace_row(rows, k, column, value):
 def test_bad_rows_name_file_row_and_column(tmp_path, edit, message):
     file = write(tmp_path, edit(good_rows()))
     with pytest.raises(RacbfError, match=message) as err:
-        load_scenes("csv", str(file))
+        load_scenes("csv", str(file), window_s=0)
     assert str(err.value).startswith(str(file)) and "\n" not in str(err.value)
 
 
@@ -113,29 +115,31 @@ def test_bad_header(tmp_path, header, message):
     rows = [r + ",1" if "speed" in header else r.rsplit(",", 1)[0] for r in good_rows()]
     file = write(tmp_path, rows, header=header)
     with pytest.raises(RacbfError, match=message):
-        load_scenes("csv", str(file))
+        load_scenes("csv", str(file), window_s=0)
 
 
 def test_empty_binary_and_missing_files(tmp_path):
     empty = tmp_path / "empty.csv"
     empty.write_text("")
     with pytest.raises(RacbfError, match="empty file"):
-        load_scenes("csv", str(empty))
+        load_scenes("csv", str(empty), window_s=0)
     header_only = write(tmp_path, [], "header.csv")
     with pytest.raises(RacbfError, match="no data rows"):
-        load_scenes("csv", str(header_only))
+        load_scenes("csv", str(header_only), window_s=0)
     binary = tmp_path / "binary.csv"
     binary.write_bytes(bytes(range(256)) * 4)
     with pytest.raises(RacbfError, match="binary file"):
-        load_scenes("csv", str(binary))
+        load_scenes("csv", str(binary), window_s=0)
     latin = tmp_path / "latin.csv"
     latin.write_bytes(HEADER.encode() + b"\n1,1,100,caf\xe9,1,2,0,0,0,4,2\n")
     with pytest.raises(RacbfError, match="not a valid CSV file"):
-        load_scenes("csv", str(latin))
+        load_scenes("csv", str(latin), window_s=0)
     with pytest.raises(RacbfError, match="no such file"):
-        load_scenes("csv", str(tmp_path / "nope"))
+        load_scenes("csv", str(tmp_path / "nope"), window_s=0)
     with pytest.raises(RacbfError, match="no vehicle_tracks"):
-        load_scenes("csv", str(tmp_path / "sub" if (tmp_path / "sub").mkdir() is None else ""))
+        load_scenes(
+            "csv", str(tmp_path / "sub" if (tmp_path / "sub").mkdir() is None else ""), window_s=0
+        )
 
 
 def test_unknown_source_and_option(tmp_path):
@@ -143,4 +147,4 @@ def test_unknown_source_and_option(tmp_path):
         load_scenes("kitti", str(tmp_path))
     write(tmp_path, good_rows())
     with pytest.raises(RacbfError, match="unexpected keyword argument .colour.*options: "):
-        load_scenes("csv", str(tmp_path), colour="red")
+        load_scenes("csv", str(tmp_path), colour="red", window_s=0)

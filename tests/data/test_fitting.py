@@ -142,3 +142,29 @@ def test_window_samples_is_odd_and_covers_the_degree():
     assert FitConfig().window_samples(0.1) == 21
     assert FitConfig(window_s=0.5).window_samples(0.5) == 5
     assert FitConfig(degree=5, window_s=0.1).window_samples(0.1) % 2 == 1
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"degree": 0}, "FitConfig: degree must be ≥ 1, got 0"),
+        ({"degree": -2}, "FitConfig: degree must be ≥ 1, got -2"),
+        ({"window_s": 0.0}, "FitConfig: window_s must be > 0 s, got 0.0"),
+        ({"window_s": float("nan")}, "FitConfig: 'window_s': must be a finite number, got nan"),
+        ({"window_s": float("inf")}, "FitConfig: 'window_s': must be a finite number, got inf"),
+    ],
+)
+def test_bad_fit_configs_are_refused(kwargs, message):
+    from racbf.errors import RacbfError
+
+    with pytest.raises(RacbfError) as err:
+        FitConfig(**kwargs)
+    assert str(err.value) == message
+
+
+def test_degree_one_is_the_smallest_fit_that_moves():
+    # degree 0 would fit a constant per window: v ≡ 0 for this car at 5 m/s; degree 1 fits it
+    t = np.arange(30) * DT
+    pos = np.stack([5.0 * t, np.zeros_like(t)], -1)[None]
+    fit = fit_tracks(pos, np.zeros((1, 30)), np.ones((1, 30), bool), DT, FitConfig(degree=1))
+    assert np.allclose(fit.states[0, :, 2], 5.0)

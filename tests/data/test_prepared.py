@@ -87,7 +87,7 @@ def test_round_trip_and_summary(tmp_path):
 
 def test_existing_directory_and_overwrite(tmp_path):
     save_prepared([scene(0)], tmp_path / "d")
-    with pytest.raises(RacbfError, match="already exists"):
+    with pytest.raises(RacbfError, match="exists and is not empty"):
         save_prepared([scene(1)], tmp_path / "d")
     assert load_prepared(tmp_path / "d")[0].scene_id == "scene/0"
     save_prepared([scene(1), scene(2)], tmp_path / "d", overwrite=True)

@@ -10,6 +10,7 @@ from shapely.geometry import LineString, Point, Polygon, box
 
 from racbf.data.raster import CHANNELS, RasterConfig, SceneRasterizer
 from racbf.data.scene import Lane, Scene, SceneMap
+from racbf.errors import RacbfError
 
 DRIVE = Polygon([(60, 20), (160, 30), (150, 90), (70, 80)])
 CROSS = Polygon([(100, 40), (106, 40), (106, 60), (100, 60)])
@@ -172,3 +173,61 @@ def test_cuda_matches_cpu():
     gpu = SceneRasterizer(scene, device="cuda").render(*q)
     assert gpu.device.type == "cuda"
     assert (gpu.cpu() - cpu).abs().max() < 1e-4
+
+
+def far_map_scene(scale: float) -> Scene:
+    """Agent 0 of :data:`POSES` on a map whose drivable strip, crossing and slanted lane line
+    reach out to ``scale`` metres (not shifted or rotated)."""
+    drive = np.array([[60.0, 20.0], [scale, 20.0], [scale, 90.0], [60.0, 90.0]])
+    cross = np.array([[95.0, -scale], [101.0, -scale], [101.0, scale], [95.0, scale]])
+    line = np.array([[60.0, 40.0], [scale, 40.0 + 0.2 * (scale - 60.0)]])
+    scene = make_scene(POSES[:1], EXTENTS[:1])
+    states = scene.states.copy()
+    states[0, :, :2], states[0, :, 3] = POSES[0, :2], POSES[0, 2]
+    return Scene(
+        scene.scene_id,
+        scene.dt,
+        scene.timestamps,
+        scene.agent_ids,
+        scene.agent_types,
+        scene.extents,
+        states,
+        scene.inputs,
+        scene.valid,
+        SceneMap([drive], [Lane(line)], [cross]),
+    )
+
+
+@pytest.mark.parametrize("scale", [1e7, 1e12, 1e14])
+def test_far_away_map_coordinates_do_not_wrap_around(scale):
+    """An int32 cast of 1e12 m in pixels wraps around: the layers must still match shapely."""
+    config = RasterConfig(size_px=64, resolution_m_per_px=1.0)
+    out = SceneRasterizer(far_map_scene(scale), config).render([0], [0])[0].numpy()
+    world = pixel_centres_world(config, POSES[0]).reshape(-1, 2)
+    x, y = world[:, 0], world[:, 1]
+    drive_depth = np.minimum.reduce([x - 60.0, y - 20.0, 90.0 - y])  # the far edge is off-image
+    cross_depth = np.minimum(x - 95.0, 101.0 - x)
+    drivable = out[CHANNELS.index("drivable")].reshape(-1)
+    crossing = out[CHANNELS.index("crossings")].reshape(-1)
+    assert (drivable[drive_depth > 1.5] > 0.99).all() and (
+        drivable[drive_depth < -1.5] < 0.01
+    ).all()
+    assert (crossing[cross_depth > 1.5] > 0.99).all() and (
+        crossing[cross_depth < -1.5] < 0.01
+    ).all()
+    assert (drive_depth > 1.5).any() and (drive_depth < -1.5).any() and (cross_depth > 1.5).any()
+    line_dist = np.abs(0.2 * (x - 60.0) - (y - 40.0)) / np.hypot(0.2, 1.0)  # x > 60 here
+    lines = out[CHANNELS.index("lane_lines")].reshape(-1)
+    assert (lines[line_dist > 2.0] == 0).all() and (lines[line_dist < 0.3] > 0.05).all()
+    assert (line_dist < 0.3).any()
+
+
+def test_non_finite_and_absurd_map_coordinates_are_refused():
+    scene = far_map_scene(200.0)
+    scene.map.drivable_areas[0][1, 0] = np.nan
+    with pytest.raises(
+        RacbfError, match="scene 'raster': map polygon or polyline has non-finite coordinates"
+    ):
+        SceneRasterizer(scene, RasterConfig(size_px=16))
+    with pytest.raises(RacbfError, match="map coordinates lie 2e\\+300 px from the scene's agents"):
+        SceneRasterizer(far_map_scene(1e300), RasterConfig(size_px=16))

@@ -7,9 +7,9 @@ import pytest
 
 from racbf.data import load_scenes
 from racbf.data.scene import AGENT_TYPES
-from racbf.data.sources.sim import load_sim_scenes, recording
 from racbf.errors import RacbfError
 from racbf.sim.scenarios import KINDS, make_scenario_set
+from racbf.sim.source import load_sim_scenes, recording
 
 
 @pytest.fixture(scope="module")

@@ -28,28 +28,44 @@ def integrate(x0: np.ndarray, inputs: np.ndarray) -> np.ndarray:
 def make_scene(scene_id: str, ids: list[str], x0, inputs, scene_map: SceneMap | None = None):
     inputs = np.asarray(inputs, dtype=float)
     a, t = inputs.shape[:2]
-    return Scene(scene_id=scene_id, dt=DT, timestamps=np.arange(t) * DT, agent_ids=ids,
-                 agent_types=["vehicle"] * a, extents=np.tile(CAR, (a, 1)),
-                 states=integrate(np.asarray(x0, dtype=float), inputs), inputs=inputs,
-                 valid=np.ones((a, t), dtype=bool), map=scene_map)
+    return Scene(
+        scene_id=scene_id,
+        dt=DT,
+        timestamps=np.arange(t) * DT,
+        agent_ids=ids,
+        agent_types=["vehicle"] * a,
+        extents=np.tile(CAR, (a, 1)),
+        states=integrate(np.asarray(x0, dtype=float), inputs),
+        inputs=inputs,
+        valid=np.ones((a, t), dtype=bool),
+        map=scene_map,
+    )
 
 
 def straight_map(length: float = 120.0, lanes: int = 1, width: float = 3.7) -> SceneMap:
     """A straight road along +x from x = −20, ``lanes`` lanes of ``width`` above y = −width/2."""
     y0 = -width / 2
-    area = np.array([[-20, y0], [length, y0], [length, y0 + lanes * width], [-20, y0 + lanes * width]])
+    area = np.array(
+        [[-20, y0], [length, y0], [length, y0 + lanes * width], [-20, y0 + lanes * width]]
+    )
     lane_list = []
     for k in range(lanes):
         lo, hi = y0 + k * width, y0 + (k + 1) * width
         xs = np.array([-20.0, length])
-        lane_list.append(Lane(centerline=np.stack([xs, np.full(2, (lo + hi) / 2)], 1),
-                              left_boundary=np.stack([xs, np.full(2, hi)], 1),
-                              right_boundary=np.stack([xs, np.full(2, lo)], 1), lane_id=str(k)))
+        lane_list.append(
+            Lane(
+                centerline=np.stack([xs, np.full(2, (lo + hi) / 2)], 1),
+                left_boundary=np.stack([xs, np.full(2, hi)], 1),
+                right_boundary=np.stack([xs, np.full(2, lo)], 1),
+                lane_id=str(k),
+            )
+        )
     return SceneMap(drivable_areas=[area], lanes=lane_list)
 
 
-def rear_end(steps: int = 50, follower_accel: float = 2.0, gap: float = 22.0,
-             leader_speed: float = 8.0) -> Scene:
+def rear_end(
+    steps: int = 50, follower_accel: float = 2.0, gap: float = 22.0, leader_speed: float = 8.0
+) -> Scene:
     """Leader at 8 m/s, constant speed; the follower (10 m/s, 22 m behind) accelerates into it."""
     u = np.zeros((2, steps, 2))
     u[1, :, 0] = follower_accel
@@ -65,8 +81,13 @@ def pull_out(steps: int = 60, go_step: int = 15, accel: float = 3.0) -> Scene:
     x0 = [[-34.0, 0.0, 10.0, 0.0], [0.0, -8.0, 0.0, np.pi / 2]]
     road = straight_map(length=60.0)
     cross = np.array([[-1.85, -30.0], [1.85, -30.0], [1.85, 30.0], [-1.85, 30.0]])
-    return make_scene("pull_out", ["crossing", "puller"], x0, u,
-                      SceneMap(drivable_areas=[*road.drivable_areas, cross], lanes=road.lanes))
+    return make_scene(
+        "pull_out",
+        ["crossing", "puller"],
+        x0,
+        u,
+        SceneMap(drivable_areas=[*road.drivable_areas, cross], lanes=road.lanes),
+    )
 
 
 def no_crash(steps: int = 50) -> Scene:
@@ -80,6 +101,7 @@ def no_crash(steps: int = 50) -> Scene:
 def ahead_gamma(scene: Scene, t_idx, i_idx, j_idx, cone_deg: float = 30.0, value: float = 1.0):
     """The intuitive allocation of car following: the car that has the other within ±cone_deg
     ahead of it takes +value, the other −value (even split when neither or both)."""
+
     def sees(k, m):
         xk, xm = scene.states[k, t_idx], scene.states[m, t_idx]
         d = xm[:, :2] - xk[:, :2]
@@ -93,10 +115,13 @@ def ahead_gamma(scene: Scene, t_idx, i_idx, j_idx, cone_deg: float = 30.0, value
 
 def role_gamma(roles: dict[str, float]):
     """γ by agent id (e.g. the car that must yield +1, the one with right of way −1)."""
+
     def gamma(scene: Scene, t_idx, i_idx, j_idx):
         ids = np.asarray(scene.agent_ids)
-        return (np.array([roles[a] for a in ids[np.asarray(i_idx)]], dtype=float),
-                np.array([roles[a] for a in ids[np.asarray(j_idx)]], dtype=float))
+        return (
+            np.array([roles[a] for a in ids[np.asarray(i_idx)]], dtype=float),
+            np.array([roles[a] for a in ids[np.asarray(j_idx)]], dtype=float),
+        )
 
     return gamma
 
@@ -107,13 +132,38 @@ def write_interaction_csv(scene: Scene, path) -> None:
 
     with open(path, "w", newline="") as handle:
         writer = csv.writer(handle)
-        writer.writerow(["track_id", "frame_id", "timestamp_ms", "agent_type", "x", "y", "vx",
-                         "vy", "psi_rad", "length", "width"])
+        writer.writerow(
+            [
+                "track_id",
+                "frame_id",
+                "timestamp_ms",
+                "agent_type",
+                "x",
+                "y",
+                "vx",
+                "vy",
+                "psi_rad",
+                "length",
+                "width",
+            ]
+        )
         for k in range(scene.num_agents):
             for t in range(scene.num_steps):
                 x, y, v, th = scene.states[k, t]
-                writer.writerow([k + 1, t + 1, round(1000 * float(scene.timestamps[t])), "car", x, y,
-                                 v * np.cos(th), v * np.sin(th), th, *scene.extents[k]])
+                writer.writerow(
+                    [
+                        k + 1,
+                        t + 1,
+                        round(1000 * float(scene.timestamps[t])),
+                        "car",
+                        x,
+                        y,
+                        v * np.cos(th),
+                        v * np.sin(th),
+                        th,
+                        *scene.extents[k],
+                    ]
+                )
 
 
 def head_on(steps: int = 50, brake: float = -3.5) -> Scene:
@@ -125,5 +175,6 @@ def head_on(steps: int = 50, brake: float = -3.5) -> Scene:
     x0 = [[0.0, -1.85, 8.0, 0.0], [70.0, 1.85, 10.0, np.pi]]
     road = straight_map(lanes=2)
     shifted = [area - [0.0, 1.85] for area in road.drivable_areas]
-    return make_scene("head_on", ["own_lane", "drifter"], x0, u,
-                      SceneMap(drivable_areas=shifted, lanes=[]))
+    return make_scene(
+        "head_on", ["own_lane", "drifter"], x0, u, SceneMap(drivable_areas=shifted, lanes=[])
+    )

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from racbf.commands.forensics import run_forensics
-from racbf.forensics import VerdictConfig, even_split
+from racbf.atomic import output_dir
+from racbf.forensics import even_split
+from racbf.pipelines.forensics import ForensicsConfig, run_forensics
 from tests.forensics.scenes import no_crash, pull_out, rear_end, write_interaction_csv
 
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -46,8 +47,20 @@ def test_forensics_command_on_a_csv_log(tmp_path, monkeypatch, state_only_run, c
     write_interaction_csv(pull_out(), log)
     out = tmp_path / "F"
     for model in ("even-split", str(state_only_run)):
-        code = run_cli(monkeypatch, "forensics", "--model", model, "--source", "csv",
-                       "--path", str(log), "--out", str(out), "--no-progress")
+        code = run_cli(
+            monkeypatch,
+            "forensics",
+            "--model",
+            model,
+            "--source",
+            "csv",
+            "--path",
+            str(log),
+            "--out",
+            str(out),
+            "--no-progress",
+            *(["--overwrite"] if out.exists() else []),
+        )
         assert code == 0
         result = json.loads((out / "forensics.json").read_text())
         assert len(result["crashes"]) == 1
@@ -61,14 +74,24 @@ def test_forensics_command_on_a_csv_log(tmp_path, monkeypatch, state_only_run, c
         assert crash["rss"]["applicable"] and crash["rss"]["responsible"] == "2"
         assert (out / crash["figure"]).read_bytes()[:8] == PNG
     assert "1 crash(es)" in capsys.readouterr().out
-    assert not list(tmp_path.glob(".F.tmp-*"))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["F", "pull_out.csv"]  # no debris
 
 
 def test_bad_model_is_a_one_line_error(tmp_path, monkeypatch, capsys):
     log = tmp_path / "log.csv"
     write_interaction_csv(no_crash(), log)
-    code = run_cli(monkeypatch, "forensics", "--model", str(tmp_path / "missing"), "--source",
-                   "csv", "--path", str(log), "--out", str(tmp_path / "F"))
+    code = run_cli(
+        monkeypatch,
+        "forensics",
+        "--model",
+        str(tmp_path / "missing"),
+        "--source",
+        "csv",
+        "--path",
+        str(log),
+        "--out",
+        str(tmp_path / "F"),
+    )
     err = capsys.readouterr().err
     assert code == 1 and err.count("\n") == 1 and "not a training run directory" in err
     assert not (tmp_path / "F").exists()
@@ -81,14 +104,14 @@ def test_failed_run_leaves_nothing_behind(tmp_path):
         return even_split(scene, t_idx, i_idx, j_idx)
 
     out = tmp_path / "F"
-    with pytest.raises(RuntimeError):
-        run_forensics([rear_end(), pull_out()], failing, out, VerdictConfig(), progress=False)
+    with pytest.raises(RuntimeError), output_dir(out) as staging:
+        run_forensics([rear_end(), pull_out()], failing, ForensicsConfig(), staging, progress=False)
     assert not out.exists() and list(tmp_path.iterdir()) == []
 
 
 def test_no_crash_writes_an_empty_list(tmp_path):
-    result = run_forensics([no_crash()], even_split, tmp_path / "F", VerdictConfig(),
-                           progress=False)
+    with output_dir(tmp_path / "F") as staging:
+        result = run_forensics([no_crash()], even_split, ForensicsConfig(), staging, progress=False)
     assert result["crashes"] == []
     assert json.loads((tmp_path / "F" / "forensics.json").read_text())["crashes"] == []
     assert np.isclose(result["window_s"], 3.0)

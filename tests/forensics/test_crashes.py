@@ -36,11 +36,17 @@ def _random_scene(seed: int, agents: int = 9, steps: int = 12) -> Scene:
     states = np.zeros((agents, steps, 4))
     states[..., :2] = rng.uniform(-9, 9, (agents, steps, 2))
     states[..., 3] = rng.uniform(-np.pi, np.pi, (agents, steps))
-    return Scene(scene_id=f"random{seed}", dt=0.1, timestamps=np.arange(steps) * 0.1,
-                 agent_ids=[f"a{k}" for k in range(agents)],
-                 agent_types=list(rng.choice(["vehicle", "vehicle", "pedestrian"], agents)),
-                 extents=rng.uniform([2.0, 0.8], [5.5, 2.2], (agents, 2)), states=states,
-                 inputs=np.zeros((agents, steps, 2)), valid=rng.random((agents, steps)) < 0.85)
+    return Scene(
+        scene_id=f"random{seed}",
+        dt=0.1,
+        timestamps=np.arange(steps) * 0.1,
+        agent_ids=[f"a{k}" for k in range(agents)],
+        agent_types=list(rng.choice(["vehicle", "vehicle", "pedestrian"], agents)),
+        extents=rng.uniform([2.0, 0.8], [5.5, 2.2], (agents, 2)),
+        states=states,
+        inputs=np.zeros((agents, steps, 2)),
+        valid=rng.random((agents, steps)) < 0.85,
+    )
 
 
 def _polygon(state, extent):
@@ -48,9 +54,15 @@ def _polygon(state, extent):
 
     c, s = math.cos(state[3]), math.sin(state[3])
     half = 0.5 * np.asarray(extent)
-    corners = [state[:2] + np.array([c * dx - s * dy, s * dx + c * dy])
-               for dx, dy in ((half[0], half[1]), (-half[0], half[1]),
-                              (-half[0], -half[1]), (half[0], -half[1]))]
+    corners = [
+        state[:2] + np.array([c * dx - s * dy, s * dx + c * dy])
+        for dx, dy in (
+            (half[0], half[1]),
+            (-half[0], half[1]),
+            (-half[0], -half[1]),
+            (half[0], -half[1]),
+        )
+    ]
     return Polygon(corners)
 
 
@@ -67,14 +79,18 @@ def test_against_shapely_brute_force(seed, vehicles_only):
                     continue
                 if vehicles_only and "pedestrian" in (scene.agent_types[i], scene.agent_types[j]):
                     continue
-                overlap = _polygon(scene.states[i, t], scene.extents[i]).intersection(
-                    _polygon(scene.states[j, t], scene.extents[j])).area
+                overlap = (
+                    _polygon(scene.states[i, t], scene.extents[i])
+                    .intersection(_polygon(scene.states[j, t], scene.extents[j]))
+                    .area
+                )
                 if overlap > 1e-9:
                     expected.setdefault((i, j), []).append(t)
     found = find_crashes(scene, vehicles_only=vehicles_only)
     assert expected, "the random scene should contain overlaps"
     assert {(c.agent_a, c.agent_b): c.step for c in found} == {
-        k: min(v) for k, v in expected.items()}
+        k: min(v) for k, v in expected.items()
+    }
     assert all(c.contact_steps == len(expected[(c.agent_a, c.agent_b)]) for c in found)
     assert [c.time for c in found] == sorted(c.time for c in found)
 
@@ -96,6 +112,6 @@ def test_overlap_at_first_joint_observation_is_preexisting():
     scene = rear_end()
     crash = find_crashes(scene)[0]
     valid = scene.valid.copy()
-    valid[0, :crash.step + 2] = False  # the leader's track starts inside the follower
+    valid[0, : crash.step + 2] = False  # the leader's track starts inside the follower
     late = find_crashes(Scene(**{**scene.__dict__, "valid": valid}))[0]
     assert late.step == crash.step + 2 and late.preexisting

@@ -51,8 +51,10 @@ def test_dangerous_steps_match_the_rss_safe_distance():
     assert steps[0] > 0
     leader, follower = scene.states[0, steps], scene.states[1, steps]
     gaps = leader[:, 0] - follower[:, 0] - CAR[0]
-    unsafe = [g <= _rss_safe_distance(vr, vf, cfg)
-              for g, vr, vf in zip(gaps, follower[:, 2], leader[:, 2], strict=True)]
+    unsafe = [
+        g <= _rss_safe_distance(vr, vf, cfg)
+        for g, vr, vf in zip(gaps, follower[:, 2], leader[:, 2], strict=True)
+    ]
     assert 0 < sum(unsafe) < len(steps)
     assert verdict.dangerous_steps == (0, sum(unsafe))
     assert verdict.responsible == "follower"

@@ -36,8 +36,9 @@ def test_intuitive_gamma_makes_the_rear_end_clear_cut():
     assert "evenly" in even.reasoning
 
 
-@pytest.mark.parametrize("gamma_fn", [role_gamma(PULL_OUT_ROLES), even_split],
-                         ids=["intuitive", "even"])
+@pytest.mark.parametrize(
+    "gamma_fn", [role_gamma(PULL_OUT_ROLES), even_split], ids=["intuitive", "even"]
+)
 def test_pull_out_puller_is_culpable(gamma_fn):
     analysis = _analysis(pull_out(), gamma_fn)
     assert analysis.culpable == "puller"
@@ -70,8 +71,9 @@ def _constraint_by_autograd(scene, a, b, t, gamma_a, gamma_b, alpha):
     h = pairwise_barrier(x[0], x[1], ext[0], ext[1], BarrierConfig(backend="torch"))
     grad = torch.autograd.grad(h, x)[0].numpy()
     xs = scene.states[[a, b], t]
-    f = np.stack([xs[:, 2] * np.cos(xs[:, 3]), xs[:, 2] * np.sin(xs[:, 3]),
-                  np.zeros(2), np.zeros(2)], -1)
+    f = np.stack(
+        [xs[:, 2] * np.cos(xs[:, 3]), xs[:, 2] * np.sin(xs[:, 3]), np.zeros(2), np.zeros(2)], -1
+    )
     lf_h = float((grad * f).sum())
     u = scene.inputs[[a, b], t]
     lg_u = (grad[:, 2:] * u).sum(-1)
@@ -82,9 +84,12 @@ def test_constraint_values_and_violation_against_autograd():
     scene = pull_out()
     analysis = _analysis(scene, role_gamma(PULL_OUT_ROLES), alpha=0.7)
     crash = analysis.crash
-    expected = np.stack([
-        _constraint_by_autograd(scene, crash.agent_a, crash.agent_b, t, -1.0, 1.0, 0.7)
-        for t in analysis.steps])
+    expected = np.stack(
+        [
+            _constraint_by_autograd(scene, crash.agent_a, crash.agent_b, t, -1.0, 1.0, 0.7)
+            for t in analysis.steps
+        ]
+    )
     assert np.allclose(analysis.constraint, expected, atol=1e-6)
     violation = np.clip(-expected, 0, None).sum(0) * 0.1
     assert np.allclose(analysis.violation, violation, atol=1e-6)
@@ -106,7 +111,7 @@ def test_crash_without_history_is_unclear():
     crash = find_crashes(scene)[0]
     late = analyze_crash(scene, crash, even_split, VerdictConfig(window=3.0))
     valid = scene.valid.copy()
-    valid[0, :crash.step] = False  # the leader appears only at contact
+    valid[0, : crash.step] = False  # the leader appears only at contact
     from racbf.data.scene import Scene
 
     hidden = Scene(**{**scene.__dict__, "valid": valid})

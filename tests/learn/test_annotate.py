@@ -18,9 +18,22 @@ from racbf.learn.train import fit
 from tests.learn.scenes import traffic_scene
 from tests.learn.test_train import cli, rates_of
 
-EXPECTED_COLUMNS = ["scene_id", "t", "agent_i", "agent_j", "gamma_i", "gamma_j", "h",
-                    "constraint_i", "constraint_j", "even_split_i", "even_split_j",
-                    "worst_case_i", "worst_case_j"]
+EXPECTED_COLUMNS = [
+    "scene_id",
+    "t",
+    "step",
+    "agent_i",
+    "agent_j",
+    "gamma_i",
+    "gamma_j",
+    "h",
+    "constraint_i",
+    "constraint_j",
+    "even_split_i",
+    "even_split_j",
+    "worst_case_i",
+    "worst_case_j",
+]
 
 
 @pytest.fixture(scope="module")
@@ -28,10 +41,18 @@ def runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("runs")
     scenes = [traffic_scene(k, agents=4, steps=10) for k in range(3)]
     rows = [pairs(s) for s in scenes]
-    fit(scenes, rows, root / "mlp", TrainConfig(model=ModelConfig(encoder="none"), epochs=2),
-        progress=False)
-    cnn = TrainConfig(model=ModelConfig(encoder="small_cnn", feature_dim=32),
-                      raster=RasterConfig(size_px=32, resolution_m_per_px=2.0), epochs=1)
+    fit(
+        scenes,
+        rows,
+        root / "mlp",
+        TrainConfig(model=ModelConfig(encoder="none"), epochs=2),
+        progress=False,
+    )
+    cnn = TrainConfig(
+        model=ModelConfig(encoder="small_cnn", feature_dim=32),
+        raster=RasterConfig(size_px=32, resolution_m_per_px=2.0),
+        epochs=1,
+    )
     fit(scenes, rows, root / "cnn", cnn, progress=False)
     return root
 
@@ -77,12 +98,18 @@ def test_annotation_table(runs, tmp_path):
     assert read[0] == EXPECTED_COLUMNS == list(CSV_COLUMNS) and n == 2 * len(rows) == len(read) - 1
     first = dict(zip(read[0], read[1], strict=True))
     i, j, t = rows[0]
-    assert (first["scene_id"], first["t"], first["agent_i"], first["agent_j"]) == (
-        scene.scene_id, str(t), scene.agent_ids[i], scene.agent_ids[j])
+    assert (first["scene_id"], first["step"], first["agent_i"], first["agent_j"]) == (
+        scene.scene_id,
+        str(t),
+        scene.agent_ids[i],
+        scene.agent_ids[j],
+    )
+    assert float(first["t"]) == 0.1 * t == pytest.approx(scene.timestamps[t])
     x = torch.as_tensor(scene.states)
     e = torch.as_tensor(scene.extents)
-    h = pairwise_barrier(x[rows[:, 0], rows[:, 2]], x[rows[:, 1], rows[:, 2]], e[rows[:, 0]],
-                         e[rows[:, 1]])
+    h = pairwise_barrier(
+        x[rows[:, 0], rows[:, 2]], x[rows[:, 1], rows[:, 2]], e[rows[:, 0]], e[rows[:, 1]]
+    )
     assert np.allclose(table["h"], h.numpy())
     assert np.allclose(table["constraint_i"], table["even_split_i"] - table["gamma_i"])
     assert np.allclose(table["constraint_j"], table["even_split_j"] - table["gamma_j"])
@@ -93,15 +120,29 @@ def test_annotation_table(runs, tmp_path):
 
 def test_cli_on_the_shared_av2_scenario(runs, tmp_path, shared_data):
     scenario = shared_data / "av2" / "motion_forecasting"
-    done = cli("responsibility", "--model", str(runs / "mlp"), "--source", "av2", "--path",
-               str(scenario), "--out", str(tmp_path / "r.csv"))
+    done = cli(
+        "responsibility",
+        "--model",
+        str(runs / "mlp"),
+        "--source",
+        "av2",
+        "--path",
+        str(scenario),
+        "--out",
+        str(tmp_path / "r.csv"),
+    )
     assert done.returncode == 0, done.stderr
     from racbf.data import load_scenes
 
-    (scene,) = load_scenes("av2", str(scenario))
+    scenes = {s.scene_id: s for s in load_scenes("av2", str(scenario))}
     with (tmp_path / "r.csv").open() as handle:
         read = list(csv.reader(handle))
-    assert read[0] == EXPECTED_COLUMNS and len(read) - 1 == len(pairs(scene))
+    assert read[0] == EXPECTED_COLUMNS
+    assert len(read) - 1 == sum(len(pairs(s)) for s in scenes.values())
+    for row in read[1:]:
+        record = dict(zip(EXPECTED_COLUMNS, row, strict=True))
+        scene = scenes[record["scene_id"]]
+        assert float(record["t"]) == float(scene.timestamps[int(record["step"])])
 
 
 def test_cli_refuses_a_model_file_that_is_not_tensors(runs, tmp_path):
@@ -109,7 +150,48 @@ def test_cli_refuses_a_model_file_that_is_not_tensors(runs, tmp_path):
 
     shutil.copytree(runs / "mlp", tmp_path / "run")
     torch.save({"net": torch.nn.Linear(2, 2)}, tmp_path / "run" / "model.pt")
-    done = cli("responsibility", "--model", str(tmp_path / "run"), "--source", "csv", "--path",
-               str(tmp_path), "--out", str(tmp_path / "r.csv"))
+    done = cli(
+        "responsibility",
+        "--model",
+        str(tmp_path / "run"),
+        "--source",
+        "csv",
+        "--path",
+        str(tmp_path),
+        "--out",
+        str(tmp_path / "r.csv"),
+    )
     assert done.returncode == 1 and "refused" in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1 and not (tmp_path / "r.csv").exists()
+
+
+def test_t_is_the_recording_time_of_the_step(runs, tmp_path):
+    """A window cut from a longer log: t = seconds since the recording's first timestamp."""
+    from dataclasses import replace
+
+    scene = traffic_scene(10, agents=3, steps=6)
+    stamps = 42.0 + 0.1 * np.arange(6)  # the window starts 42 s into the recording
+    scene = replace(scene, timestamps=stamps)
+    rows = pairs(scene)
+    write_csv([annotate(GammaPredictor.from_run(runs / "mlp"), scene, rows)], tmp_path / "w.csv")
+    with (tmp_path / "w.csv").open() as handle:
+        read = list(csv.DictReader(handle))
+    assert [int(r["step"]) for r in read] == rows[:, 2].tolist()
+    assert [float(r["t"]) for r in read] == [float(stamps[k]) for k in rows[:, 2]]
+    assert min(float(r["t"]) for r in read) >= 42.0
+
+
+def test_a_model_with_non_finite_weights_is_refused(runs, tmp_path):
+    import shutil
+
+    from racbf.errors import RacbfError
+
+    shutil.copytree(runs / "mlp", tmp_path / "run")
+    state = torch.load(tmp_path / "run" / "model.pt", weights_only=True)
+    state["head.0.bias"][5] = float("nan")
+    torch.save(state, tmp_path / "run" / "model.pt")
+    with pytest.raises(RacbfError) as err:
+        GammaPredictor.from_run(tmp_path / "run")
+    assert str(err.value) == (
+        f"{tmp_path / 'run' / 'model.pt'}: model has non-finite weights (nan) in head.0.bias"
+    )

@@ -28,8 +28,10 @@ def test_round_trip(tmp_path):
     other = load_state_dict(GammaNet(ModelConfig(encoder="small_cnn"), 6), tmp_path / "model.pt")
     other.eval()
     x = torch.rand(2, 6, 64, 64), torch.zeros(3, dtype=torch.long), torch.randn(3, 6)
-    assert torch.equal(net.pair_scores(x[0], x[1], x[1], x[2], x[2])[0],
-                       other.pair_scores(x[0], x[1], x[1], x[2], x[2])[0])
+    assert torch.equal(
+        net.pair_scores(x[0], x[1], x[1], x[2], x[2])[0],
+        other.pair_scores(x[0], x[1], x[1], x[2], x[2])[0],
+    )
     assert list(tmp_path.iterdir()) == [tmp_path / "model.pt"]  # no temp file left
 
 
@@ -56,7 +58,77 @@ def test_garbage_and_mismatch(tmp_path):
     with pytest.raises(RacbfError, match="does not match"):
         load_state_dict(GammaNet(ModelConfig(encoder="small_cnn"), 6), tmp_path / "mlp.pt")
     with pytest.raises(RacbfError, match="shape"):
-        load_state_dict(GammaNet(ModelConfig(encoder="none", hidden=(64, 128)), 6),
-                        tmp_path / "mlp.pt")
+        load_state_dict(
+            GammaNet(ModelConfig(encoder="none", hidden=(64, 128)), 6), tmp_path / "mlp.pt"
+        )
     with pytest.raises(RacbfError, match="not found"):
         read_state_dict(tmp_path / "missing.pt")
+
+
+def test_identical_weights_give_identical_bytes(tmp_path):
+    torch.manual_seed(0)
+    net = GammaNet(ModelConfig(encoder="none"), 6)
+    save_state_dict(net, tmp_path / "a.pt")
+    save_state_dict(net, tmp_path / "sub_dir_other_name.pt")
+    save_state_dict(net, tmp_path / "a.pt")  # over an existing file
+    assert (tmp_path / "a.pt").read_bytes() == (tmp_path / "sub_dir_other_name.pt").read_bytes()
+    import zipfile
+
+    names = zipfile.ZipFile(tmp_path / "a.pt").namelist()
+    assert all(not n.startswith((".a.pt", "a/")) for n in names)  # no file-derived folder
+
+
+@pytest.mark.parametrize(
+    ("value", "kind"), [(float("nan"), "nan"), (float("inf"), "inf"), (float("-inf"), "inf")]
+)
+def test_non_finite_weights_are_refused(tmp_path, value, kind):
+    net = GammaNet(ModelConfig(encoder="none"), 6)
+    state = {k: v.clone() for k, v in net.state_dict().items()}
+    state["head.2.weight"][3, 1] = value
+    torch.save(state, tmp_path / "model.pt")
+    with pytest.raises(RacbfError) as err:
+        load_state_dict(GammaNet(ModelConfig(encoder="none"), 6), tmp_path / "model.pt")
+    assert str(err.value) == (
+        f"{tmp_path / 'model.pt'}: model has non-finite weights ({kind}) in head.2.weight"
+    )
+    with torch.no_grad():
+        net.head[2].weight[0, 0] = value
+    with pytest.raises(RacbfError, match="not written, the model has non-finite weights"):
+        save_state_dict(net, tmp_path / "new.pt")
+    assert not (tmp_path / "new.pt").exists()
+
+
+FULL_DISK = """
+import resource, signal, sys
+import torch
+from racbf.errors import RacbfError
+from racbf.learn.checkpoint import save_state_dict
+from racbf.learn.model import GammaNet, ModelConfig
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit then fails with EFBIG
+resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))
+try:
+    save_state_dict(GammaNet(ModelConfig(encoder="small_cnn"), 6), sys.argv[1])
+except RacbfError as err:
+    print(err)
+    sys.exit(3)
+"""
+
+
+def test_a_full_disk_leaves_the_previous_file_intact(tmp_path):
+    import subprocess
+    import sys
+
+    target = tmp_path / "model.pt"
+    save_state_dict(GammaNet(ModelConfig(encoder="none"), 6), target)
+    before = target.read_bytes()
+    done = subprocess.run(
+        [sys.executable, "-c", FULL_DISK, str(target)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert done.returncode == 3, done.stderr
+    assert done.stdout.startswith(f"{target}: could not be written (File too large)")
+    assert target.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model.pt"]  # no temp file left

@@ -100,17 +100,87 @@ def test_collate_renders_each_agent_step_once_and_indexes_it():
     data = StepDataset(samples, scenes, config)
     batch = data.collate([data[k] for k in (0, 3, 7)])
     chosen = PairSamples.subset(samples, torch.cat([data[k] for k in (0, 3, 7)]))
-    keys = {(int(s), int(a), int(t)) for s, a, t in zip(
-        torch.cat((chosen.scene, chosen.scene)), torch.cat((chosen.agent_i, chosen.agent_j)),
-        torch.cat((chosen.t, chosen.t)), strict=True)}
+    keys = {
+        (int(s), int(a), int(t))
+        for s, a, t in zip(
+            torch.cat((chosen.scene, chosen.scene)),
+            torch.cat((chosen.agent_i, chosen.agent_j)),
+            torch.cat((chosen.t, chosen.t)),
+            strict=True,
+        )
+    }
     assert batch["rasters"].shape == (len(keys), 6, 64, 64)
     for p in range(len(chosen)):
         s, t = int(chosen.scene[p]), int(chosen.t[p])
-        for agent, idx in ((chosen.agent_i[p], batch["raster_i"][p]),
-                           (chosen.agent_j[p], batch["raster_j"][p])):
+        for agent, idx in (
+            (chosen.agent_i[p], batch["raster_i"][p]),
+            (chosen.agent_j[p], batch["raster_j"][p]),
+        ):
             direct = SceneRasterizer(scenes[s], config).render([int(agent)], [t])[0]
             expected = quantize_raster(direct).float() / 255
             assert torch.equal(batch["rasters"][idx], expected)
     again = data.collate([data[k] for k in (0, 3, 7)])  # from the cache, identical
     assert torch.equal(again["rasters"], batch["rasters"])
     assert torch.equal(batch["c_i"], chosen.c_i)
+
+
+def test_data_fingerprint_sees_every_input_training_reads():
+    from dataclasses import replace
+
+    from racbf.data.scene import SceneMap
+    from racbf.learn.dataset import data_fingerprint
+
+    scenes = [traffic_scene(k, agents=3, steps=6) for k in range(2)]
+    rows = [pairs(s) for s in scenes]
+    base = data_fingerprint(scenes, rows)
+    copies = [traffic_scene(k, agents=3, steps=6) for k in range(2)]
+    assert data_fingerprint(copies, [pairs(s) for s in copies]) == base  # content, not identity
+    s0 = scenes[0]
+    moved_map = SceneMap([a + 0.5 for a in s0.map.drivable_areas], s0.map.lanes, s0.map.crossings)
+    variants = {
+        "states": replace(s0, states=s0.states + np.where(np.arange(4) == 1, 1e-9, 0.0)),
+        "inputs": replace(s0, inputs=-s0.inputs),
+        "valid": replace(s0, valid=np.where(np.arange(6) == 5, False, s0.valid)),
+        "ids": replace(s0, agent_ids=["a", "b", "c"]),
+        "map": replace(s0, map=moved_map),
+        "no map": replace(s0, map=None),
+        "timestamps": replace(s0, timestamps=s0.timestamps + 10.0),
+    }
+    for name, scene in variants.items():
+        assert data_fingerprint([scene, scenes[1]], rows) != base, name
+    assert data_fingerprint(scenes, [rows[0][:-1], rows[1]]) != base
+    assert data_fingerprint(scenes[::-1], rows[::-1]) != base
+
+
+def test_non_finite_samples_name_scene_step_and_agents():
+    from dataclasses import replace
+
+    import pytest
+
+    from racbf.errors import RacbfError
+    from racbf.learn.dataset import check_finite_samples
+
+    scenes = [traffic_scene(k, agents=3, steps=6) for k in range(2)]
+    inputs = scenes[1].inputs.copy()
+    inputs[2, 3, 1] = np.inf  # agent car2's yaw rate at step 3
+    scenes[1] = replace(scenes[1], inputs=inputs)
+    rows = [pairs(s) for s in scenes]
+    samples = build_samples(scenes, rows, ModelConfig(encoder="none"))
+    check_finite_samples(
+        build_samples(scenes[:1], rows[:1], ModelConfig(encoder="none")), scenes[:1]
+    )
+    with pytest.raises(RacbfError) as err:
+        check_finite_samples(samples, scenes)
+    first = next(
+        k
+        for k in range(len(samples))
+        if int(samples.scene[k]) == 1
+        and int(samples.t[k]) == 3
+        and 2 in (int(samples.agent_i[k]), int(samples.agent_j[k]))
+    )
+    i, j = int(samples.agent_i[first]), int(samples.agent_j[first])
+    field = "c_i" if i == 2 else "c_j"
+    assert str(err.value) == (
+        f"scene 'road1' step 3 agents car{i}/car{j}: {field} is not a "
+        "finite number (the data hold NaN or inf states or inputs)"
+    )

@@ -48,8 +48,9 @@ def test_demonstrators_solve_the_ra_cbf_qp():
     base = 0.5 * (0.5 * terms.h + terms.lf_h) - true_gamma(x[0], x[1], DEMO)
     lg = terms.lg_i_h
     constraint = (lg * u).sum(-1) + base
-    corners = torch.tensor([[a, w] for a in (-9.0, 9.0) for w in (-np.pi / 4, np.pi / 4)],
-                           dtype=torch.float64)
+    corners = torch.tensor(
+        [[a, w] for a in (-9.0, 9.0) for w in (-np.pi / 4, np.pi / 4)], dtype=torch.float64
+    )
     feasible = (lg @ corners.T).amax(-1) + base >= 0  # the box can satisfy the constraint
     assert float(feasible.double().mean()) > 0.95
     assert float(constraint[feasible].min()) > -1e-6

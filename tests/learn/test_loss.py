@@ -12,13 +12,19 @@ from racbf.learn.loss import LossConfig, hinge, responsibility_loss, violation_c
 
 def loop_loss(g_i, g_j, c_i, c_j, cfg: LossConfig) -> float:
     """ℒ written out sample by sample (mean over pairs, RMS norm)."""
+
     def h(z, slope):
         return z if z > 0 else slope * z
 
     n = len(g_i)
     norm = math.sqrt(sum(g * g for g in list(g_i) + list(g_j)) / (2 * n))
-    cons = sum(h(g_i[k] - c_i[k], cfg.constraint_slope) + h(g_j[k] - c_j[k], cfg.constraint_slope)
-               for k in range(n)) / n
+    cons = (
+        sum(
+            h(g_i[k] - c_i[k], cfg.constraint_slope) + h(g_j[k] - c_j[k], cfg.constraint_slope)
+            for k in range(n)
+        )
+        / n
+    )
     sums = sum(h(-(g_i[k] + g_j[k]), cfg.sum_slope) for k in range(n)) / n
     like = -sum(g_i[k] + g_j[k] for k in range(n)) / n
     return cfg.lambda0 * norm + cfg.lambda1 * cons + cfg.lambda2 * sums + cfg.lambda3 * like
@@ -29,8 +35,14 @@ def test_paper_defaults():
     assert (cfg.lambda1, cfg.lambda2, cfg.lambda3, cfg.alpha) == (1.0, 10.0, 0.01, 0.5)
 
 
-@pytest.mark.parametrize("cfg", [LossConfig(), LossConfig(lambda0=1.0),
-                                 LossConfig(lambda0=0.3, constraint_slope=0.1, sum_slope=0.01)])
+@pytest.mark.parametrize(
+    "cfg",
+    [
+        LossConfig(),
+        LossConfig(lambda0=1.0),
+        LossConfig(lambda0=0.3, constraint_slope=0.1, sum_slope=0.01),
+    ],
+)
 def test_loss_matches_loop(cfg):
     gen = torch.Generator().manual_seed(3)
     g_i, g_j, c_i, c_j = (torch.randn(17, generator=gen, dtype=torch.float64) for _ in range(4))
@@ -61,11 +73,21 @@ def test_hinge_and_counts():
     z = torch.tensor([-2.0, 0.0, 3.0])
     assert torch.equal(hinge(z, 0.0), torch.tensor([0.0, 0.0, 3.0]))
     assert torch.allclose(hinge(z, 0.1), torch.tensor([-0.2, 0.0, 3.0]))
-    counts = violation_counts(torch.tensor([0.5, -1.0]), torch.tensor([0.0, 2.0]),
-                              torch.tensor([0.4, -0.5]), torch.tensor([1.0, 1.0]),
-                              torch.tensor([-1.0, 1.0]), torch.tensor([-1.0, -2.0]))
+    counts = violation_counts(
+        torch.tensor([0.5, -1.0]),
+        torch.tensor([0.0, 2.0]),
+        torch.tensor([0.4, -0.5]),
+        torch.tensor([1.0, 1.0]),
+        torch.tensor([-1.0, 1.0]),
+        torch.tensor([-1.0, -2.0]),
+    )
     assert {k: int(v) for k, v in counts.items()} == {
-        "learned": 2, "even_split": 1, "worst_case": 3, "sum_negative": 0, "constraints": 4}
+        "learned": 2,
+        "even_split": 1,
+        "worst_case": 3,
+        "sum_negative": 0,
+        "constraints": 4,
+    }
 
 
 def test_bad_loss_config():
@@ -73,3 +95,33 @@ def test_bad_loss_config():
         LossConfig(lambda2=-1.0)
     with pytest.raises(ValueError):
         LossConfig(constraint_slope=1.5)
+
+
+def test_nan_is_never_counted_as_satisfied():
+    nan = float("nan")
+    # pair 0: γ_i NaN (learned c_i − γ_i is NaN); pair 1: c_j NaN; pair 2: all fine and ≥ 0
+    counts = violation_counts(
+        torch.tensor([nan, 0.0, 0.1]),
+        torch.tensor([0.0, 0.0, 0.1]),
+        torch.tensor([1.0, 1.0, 1.0]),
+        torch.tensor([1.0, nan, 1.0]),
+        torch.tensor([nan, 1.0, 1.0]),
+        torch.tensor([1.0, 1.0, nan]),
+    )
+    assert {k: int(v) for k, v in counts.items()} == {
+        "learned": 2,
+        "even_split": 1,
+        "worst_case": 2,
+        "sum_negative": 1,
+        "constraints": 6,
+    }
+    # -0.0 and 0.0 satisfy c ≥ 0; only values known to be ≥ 0 do
+    zero = violation_counts(
+        torch.tensor([-0.0]),
+        torch.tensor([0.0]),
+        torch.tensor([0.0]),
+        torch.tensor([-0.0]),
+        torch.tensor([0.0]),
+        torch.tensor([-0.0]),
+    )
+    assert sum(int(v) for k, v in zero.items() if k != "constraints") == 0

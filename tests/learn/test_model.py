@@ -57,8 +57,9 @@ def test_encoders_take_raster_channels_and_give_feature_dim(encoder):
         assert net.encoder.fc.out_features == 256
     torch.manual_seed(1)
     other = GammaNet(ModelConfig(encoder=encoder), in_channels=6)
-    assert not torch.equal(first.weight, next(
-        m for m in other.encoder.modules() if isinstance(m, nn.Conv2d)).weight)  # random init
+    assert not torch.equal(
+        first.weight, next(m for m in other.encoder.modules() if isinstance(m, nn.Conv2d)).weight
+    )  # random init
 
 
 def test_mlp_layout_matches_the_paper():

@@ -37,10 +37,12 @@ def rates_of(scene, rows):
     e = torch.as_tensor(scene.extents)
     i, j, t = (torch.as_tensor(rows[:, c]) for c in range(3))
     terms = barrier_terms(x[i, t], x[j, t], e[i], e[j])
-    even = torch.cat([ra_cbf_constraint(terms, u[i, t], 0.0),
-                      ra_cbf_constraint(terms.swapped(), u[j, t], 0.0)])
-    worst = torch.cat([worst_case_constraint(terms, u[i, t]),
-                       worst_case_constraint(terms.swapped(), u[j, t])])
+    even = torch.cat(
+        [ra_cbf_constraint(terms, u[i, t], 0.0), ra_cbf_constraint(terms.swapped(), u[j, t], 0.0)]
+    )
+    worst = torch.cat(
+        [worst_case_constraint(terms, u[i, t]), worst_case_constraint(terms.swapped(), u[j, t])]
+    )
     return float((even < 0).double().mean()), float((worst < 0).double().mean())
 
 
@@ -55,8 +57,11 @@ def straight(tmp_path_factory):
 def test_run_directory_and_metrics(straight):
     scenes, rows = scenes_and_rows()
     run, metrics = straight
-    for name in ("model.pt", "config.yaml", "metrics.json", "checkpoints/last.ckpt"):
+    for name in ("model.pt", "config.yaml", "data.json", "metrics.json", "checkpoints/last.ckpt"):
         assert (run / name).is_file(), name
+    record = json.loads((run / "data.json").read_text())
+    assert record["scenes"] == 3 and record["pair_samples"] == sum(len(r) for r in rows)
+    assert record["fingerprint"].startswith("blake2b:")
     assert list((run / "logs" / "csv").glob("*/metrics.csv"))
     assert list((run / "logs" / "tensorboard").glob("*/events.out.tfevents.*"))
     state = torch.load(run / "model.pt", weights_only=True)
@@ -66,9 +71,12 @@ def test_run_directory_and_metrics(straight):
     rates = metrics["validation_constraint_violation"]
     assert set(rates) == {"learned", "even_split", "worst_case"}
     per_scene = [rates_of(s, r) for s, r in zip(scenes, rows, strict=True)]
-    held = [k for k, (even, worst) in enumerate(per_scene)
-            if even == pytest.approx(rates["even_split"]) and
-            worst == pytest.approx(rates["worst_case"])]
+    held = [
+        k
+        for k, (even, worst) in enumerate(per_scene)
+        if even == pytest.approx(rates["even_split"])
+        and worst == pytest.approx(rates["worst_case"])
+    ]
     assert len(held) == 1 and metrics["split"] == "scene"
     assert metrics["validation_constraints"] == 2 * len(rows[held[0]])
 
@@ -81,6 +89,8 @@ def test_fixed_seed_gives_identical_metrics_and_weights(straight, tmp_path):
     wa = torch.load(run_a / "model.pt", weights_only=True)
     wb = torch.load(tmp_path / "b" / "model.pt", weights_only=True)
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    # byte for byte: nothing in the file depends on its name or the time it was written
+    assert (run_a / "model.pt").read_bytes() == (tmp_path / "b" / "model.pt").read_bytes()
     c = fit(scenes, rows, tmp_path / "c", replace(STATE_ONLY, seed=1), progress=False)
     assert c["losses"] != a["losses"]
 
@@ -124,34 +134,62 @@ def test_refusals(tmp_path):
 
 def test_raster_model_trains_on_one_scene_with_a_time_split(tmp_path):
     scenes, rows = scenes_and_rows(count=1, steps=12)
-    config = TrainConfig(model=ModelConfig(encoder="small_cnn", feature_dim=32),
-                         raster=RasterConfig(size_px=32, resolution_m_per_px=2.0), epochs=1)
+    config = TrainConfig(
+        model=ModelConfig(encoder="small_cnn", feature_dim=32),
+        raster=RasterConfig(size_px=32, resolution_m_per_px=2.0),
+        epochs=1,
+    )
     metrics = fit(scenes, rows, tmp_path / "run", config, progress=False)
     assert metrics["split"] == "time" and metrics["validation_sum_gamma_negative"] == 0.0
 
 
 def cli(*args):
-    return subprocess.run([sys.executable, "-c", "from racbf.cli import main; main()", *args],
-                          check=False, capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "racbf.cli", *args],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
 def test_cli_train(tmp_path):
     scenes, _ = scenes_and_rows()
     save_prepared(scenes, tmp_path / "prep")
     (tmp_path / "cfg.yaml").write_text("model: {encoder: none}\nsteps_per_batch: 4\n")
-    done = cli("train", "--data", str(tmp_path / "prep"), "--out", str(tmp_path / "run"),
-               "--epochs", "1", "--config", str(tmp_path / "cfg.yaml"), "--no-progress")
+    done = cli(
+        "train",
+        "--data",
+        str(tmp_path / "prep"),
+        "--out",
+        str(tmp_path / "run"),
+        "--epochs",
+        "1",
+        "--config",
+        str(tmp_path / "cfg.yaml"),
+        "--no-progress",
+    )
     assert done.returncode == 0, done.stderr
     assert "held-out constraint violation" in done.stdout
     metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert metrics["epochs"] == 1
     (tmp_path / "bad.yaml").write_text("model: {encoder: none}\nlr: 3\n")
-    bad = cli("train", "--data", str(tmp_path / "prep"), "--out", str(tmp_path / "run2"),
-              "--config", str(tmp_path / "bad.yaml"))
+    bad = cli(
+        "train",
+        "--data",
+        str(tmp_path / "prep"),
+        "--out",
+        str(tmp_path / "run2"),
+        "--config",
+        str(tmp_path / "bad.yaml"),
+    )
     assert bad.returncode == 1
     assert bad.stderr.strip().splitlines() == [
         f"racbf: error: {tmp_path / 'bad.yaml'}: unknown key 'lr' (known: "
-        + ", ".join(sorted(TrainConfig.__dataclass_fields__)) + ")"]
+        + ", ".join(sorted(TrainConfig.__dataclass_fields__))
+        + ")"
+    ]
     assert not (tmp_path / "run2").exists()
-    np.testing.assert_equal(cli("train", "--data", str(tmp_path / "nope"), "--out",
-                                str(tmp_path / "r3")).returncode, 1)
+    np.testing.assert_equal(
+        cli("train", "--data", str(tmp_path / "nope"), "--out", str(tmp_path / "r3")).returncode, 1
+    )

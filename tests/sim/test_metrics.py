@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 import shapely
 
+from racbf.agents.base import PolicyOutput
 from racbf.data.scene import Scene, SceneMap
+from racbf.geometry import box_corners_np as box_corners
 from racbf.sim.metrics import (
     METRIC_KEYS,
     aggregate_metrics,
-    box_corners,
     drivable_area,
     off_road_flags,
     path_length,
@@ -30,20 +31,26 @@ def test_box_corners_by_hand():
 def test_off_road_box_hanging_off_the_road():
     area = drivable_area(SQUARE)
     extent = np.array([4.0, 2.0])
-    states = np.array([
-        [5.0, 5.0, 0.0, 0.0],        # well inside
-        [8.0, 5.0, 0.0, 0.0],        # front edge exactly on the boundary x = 10: on the road
-        [9.5, 5.0, 0.0, 0.0],        # front 1.5 m beyond x = 10
-        [9.5, 5.0, 0.0, np.pi / 2],  # turned: x spans 8.5..10.5
-        [5.0, 9.5, 0.0, 0.0],        # y spans 8.5..10.5
-        [5.0, 8.0, 0.0, 0.0],        # y spans 7..9
-    ])
+    states = np.array(
+        [
+            [5.0, 5.0, 0.0, 0.0],  # well inside
+            [8.0, 5.0, 0.0, 0.0],  # front edge exactly on the boundary x = 10: on the road
+            [9.5, 5.0, 0.0, 0.0],  # front 1.5 m beyond x = 10
+            [9.5, 5.0, 0.0, np.pi / 2],  # turned: x spans 8.5..10.5
+            [5.0, 9.5, 0.0, 0.0],  # y spans 8.5..10.5
+            [5.0, 8.0, 0.0, 0.0],  # y spans 7..9
+        ]
+    )
     assert off_road_flags(states, extent, area).tolist() == [False, False, True, True, True, False]
 
 
 def test_off_road_union_of_two_lanes_has_no_seam():
-    lanes = SceneMap(drivable_areas=[np.array([[0, 0], [50, 0], [50, 4], [0, 4]], float),
-                                     np.array([[0, 4], [50, 4], [50, 8], [0, 8]], float)])
+    lanes = SceneMap(
+        drivable_areas=[
+            np.array([[0, 0], [50, 0], [50, 4], [0, 4]], float),
+            np.array([[0, 4], [50, 4], [50, 8], [0, 8]], float),
+        ]
+    )
     # a car straddling the shared boundary is on the road; one beyond y = 8 is not
     states = np.array([[25.0, 4.0, 0.0, 0.0], [25.0, 7.5, 0.0, 0.0]])
     flags = off_road_flags(states, np.array([4.5, 2.0]), drivable_area(lanes))
@@ -63,8 +70,14 @@ def test_first_overlap_agrees_with_shapely():
     agree = 0
     for _ in range(300):
         ego = np.array([0.0, 0.0, 0.0, rng.uniform(-np.pi, np.pi)])
-        others = np.column_stack([rng.uniform(-6, 6, 4), rng.uniform(-6, 6, 4), np.zeros(4),
-                                  rng.uniform(-np.pi, np.pi, 4)])
+        others = np.column_stack(
+            [
+                rng.uniform(-6, 6, 4),
+                rng.uniform(-6, 6, 4),
+                np.zeros(4),
+                rng.uniform(-np.pi, np.pi, 4),
+            ]
+        )
         extents = rng.uniform(1.0, 5.0, (4, 2))
         ego_box = shapely.Polygon(box_corners(ego, ego_extent))
         boxes = [shapely.Polygon(c) for c in box_corners(others, extents)]
@@ -78,42 +91,89 @@ def test_first_overlap_agrees_with_shapely():
     assert agree > 250
 
 
-def _result(collided: bool, off_road: list[bool], xy: np.ndarray, slack: list[float],
-            intervention: list[float], has_map: bool = True) -> RolloutResult:
+def _result(
+    collided: bool,
+    off_road: list[bool],
+    xy: np.ndarray,
+    slack: list[float],
+    intervention: list[float],
+    has_map: bool = True,
+) -> RolloutResult:
     t = len(xy)
     states = np.column_stack([xy, np.zeros((t, 2))])
-    scene = Scene("s", 0.1, np.arange(t) * 0.1, ["ego"], ["vehicle"], np.array([[4.0, 2.0]]),
-                  states[None], np.zeros((1, t, 2)), np.ones((1, t), bool))
+    scene = Scene(
+        "s",
+        0.1,
+        np.arange(t) * 0.1,
+        ["ego"],
+        ["vehicle"],
+        np.array([[4.0, 2.0]]),
+        states[None],
+        np.zeros((1, t, 2)),
+        np.ones((1, t), bool),
+    )
     return RolloutResult(
-        scenario_id="s", kind="toy", dt=0.1, times=np.arange(t) * 0.1, ego_states=states,
-        ego_extent=np.array([4.0, 2.0]), ego_inputs=np.zeros((t - 1, 2)),
-        desired_inputs=np.zeros((t - 1, 2)), neighbour_ids=((),) * (t - 1),
+        scenario_id="s",
+        kind="toy",
+        dt=0.1,
+        times=np.arange(t) * 0.1,
+        ego_states=states,
+        ego_extent=np.array([4.0, 2.0]),
+        ego_inputs=np.zeros((t - 1, 2)),
+        desired_inputs=np.zeros((t - 1, 2)),
+        neighbour_ids=((),) * (t - 1),
         neighbour_states=(np.zeros((0, 4)),) * (t - 1),
-        neighbour_extents=(np.zeros((0, 2)),) * (t - 1), collided=collided,
-        collision_time=0.1 if collided else None, collision_with="x" if collided else None,
-        off_road=np.array(off_road), has_map=has_map, slack=np.array(slack),
-        intervention=np.array(intervention), infos=({},) * (t - 1), scene=scene)
+        neighbour_extents=(np.zeros((0, 2)),) * (t - 1),
+        collided=collided,
+        collision_time=0.1 if collided else None,
+        collision_with="x" if collided else None,
+        off_road=np.array(off_road),
+        has_map=has_map,
+        slack=np.array(slack),
+        intervention=np.array(intervention),
+        outputs=(PolicyOutput(np.zeros(2)),) * (t - 1),
+        scene=scene,
+    )
 
 
 def test_rollout_and_aggregate_metrics_by_hand():
-    a = _result(True, [False, True, True], np.array([[0, 0], [3, 4], [6, 8]], float),
-                [0.0, 1.0], [2.0, 4.0])
-    b = _result(False, [False, False, False], np.array([[0, 0], [0, 1], [0, 2]], float),
-                [0.0, 0.0], [1.0, 1.0])
+    a = _result(
+        True, [False, True, True], np.array([[0, 0], [3, 4], [6, 8]], float), [0.0, 1.0], [2.0, 4.0]
+    )
+    b = _result(
+        False,
+        [False, False, False],
+        np.array([[0, 0], [0, 1], [0, 2]], float),
+        [0.0, 0.0],
+        [1.0, 1.0],
+    )
     ma = rollout_metrics(a)
     assert tuple(ma) == METRIC_KEYS
-    assert ma == pytest.approx({"collision_rate": 1.0, "off_road_fraction": 2 / 3,
-                                "distance_covered": 10.0, "mean_slack": 0.5,
-                                "mean_intervention": 3.0})
+    assert ma == pytest.approx(
+        {
+            "collision_rate": 1.0,
+            "off_road_fraction": 2 / 3,
+            "distance_covered": 10.0,
+            "mean_slack": 0.5,
+            "mean_intervention": 3.0,
+        }
+    )
     agg = aggregate_metrics([a, b])
     assert tuple(agg) == METRIC_KEYS
-    assert agg == pytest.approx({"collision_rate": 0.5, "off_road_fraction": 2 / 6,
-                                 "distance_covered": 6.0, "mean_slack": 0.25,
-                                 "mean_intervention": 2.0})
+    assert agg == pytest.approx(
+        {
+            "collision_rate": 0.5,
+            "off_road_fraction": 2 / 6,
+            "distance_covered": 6.0,
+            "mean_slack": 0.25,
+            "mean_intervention": 2.0,
+        }
+    )
 
 
 def test_off_road_is_nan_without_a_map():
-    r = _result(False, [False, False], np.array([[0, 0], [1, 0]], float), [0.0], [0.0],
-                has_map=False)
+    r = _result(
+        False, [False, False], np.array([[0, 0], [1, 0]], float), [0.0], [0.0], has_map=False
+    )
     assert np.isnan(rollout_metrics(r)["off_road_fraction"])
     assert np.isnan(aggregate_metrics([r])["off_road_fraction"])

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from racbf.control.nominal import (
+from racbf.agents.nominal import (
     NominalConfig,
     Route,
     desired_speed,
@@ -39,15 +39,17 @@ def test_route_projection_of_an_l_shape():
 def test_pure_pursuit_on_a_circle_gives_v_over_r():
     # the look-ahead point lies on the circle, so κ = 2 sin α / ℓ is exactly 1 / R
     for radius, v in [(20.0, 8.0), (50.0, 15.0)]:
-        omega = pure_pursuit_yaw_rate(np.array([0.0, 0.0, v, 0.0]), circle(radius), 0.0,
-                                      NominalConfig())
+        omega = pure_pursuit_yaw_rate(
+            np.array([0.0, 0.0, v, 0.0]), circle(radius), 0.0, NominalConfig()
+        )
         assert omega == pytest.approx(v / radius, rel=0.01)
 
 
 def test_pure_pursuit_steers_back_to_the_route():
     config = NominalConfig()
-    left_of_route = pure_pursuit_yaw_rate(np.array([10.0, 1.0, 10.0, 0.0]), straight(), 10.0,
-                                          config)
+    left_of_route = pure_pursuit_yaw_rate(
+        np.array([10.0, 1.0, 10.0, 0.0]), straight(), 10.0, config
+    )
     assert left_of_route < 0.0  # +y is left: turn right, toward the route
 
 
@@ -84,13 +86,15 @@ def test_agents_outside_the_corridor_are_not_leaders():
 def test_braking_is_clipped_and_never_reverses():
     cfg = NominalConfig()
     stopped = np.array([[10.0 + CAR[0], 0.0, 0.0, 0.0]])
-    u = nominal_input(np.array([0.0, 0.0, 15.0, 0.0]), CAR, stopped, CAR[None], straight(), 0.1,
-                      cfg)
+    u = nominal_input(
+        np.array([0.0, 0.0, 15.0, 0.0]), CAR, stopped, CAR[None], straight(), 0.1, cfg
+    )
     assert u[0] == pytest.approx(cfg.bounds.accel[0])
     # creeping at 0.5 m/s against a car 0.5 m ahead: the driver stops (a = −v/dt), plus 1
     touching = np.array([[0.5 + CAR[0], 0.0, 0.0, 0.0]])
-    u = nominal_input(np.array([0.0, 0.0, 0.5, 0.0]), CAR, touching, CAR[None], straight(), 0.1,
-                      cfg)
+    u = nominal_input(
+        np.array([0.0, 0.0, 0.5, 0.0]), CAR, touching, CAR[None], straight(), 0.1, cfg
+    )
     assert u[0] == pytest.approx(-0.5 / 0.1 + 1.0)
 
 
@@ -105,5 +109,6 @@ def test_curve_speed_limit():
     x = np.arange(0.0, 41.0, 1.0)
     before = np.column_stack([x - 40.0, np.zeros_like(x)])
     joined = Route(np.vstack([before[:-1], route.points]), np.full(len(x) - 1 + 800, 30.0))
-    assert desired_speed(joined, 0.0, cfg) == pytest.approx(np.sqrt(30.0 + 2 * 3.0 * 40.0),
-                                                            rel=0.05)
+    assert desired_speed(joined, 0.0, cfg) == pytest.approx(
+        np.sqrt(30.0 + 2 * 3.0 * 40.0), rel=0.05
+    )

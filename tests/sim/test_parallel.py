@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from racbf.control.nominal import NominalControllerFactory
+from racbf.agents.nominal import NominalPolicyFactory
 from racbf.sim.rollout import run_scenarios
 from racbf.sim.scenarios import ScenarioSpec, make_scenario_set
 
@@ -13,9 +13,9 @@ from racbf.sim.scenarios import ScenarioSpec, make_scenario_set
 def test_ray_matches_serial():
     ray = pytest.importorskip("ray")
     specs = [ScenarioSpec(s.kind, s.seed, duration_s=2.0) for s in make_scenario_set(3, 1)]
-    serial = run_scenarios(specs, NominalControllerFactory(), workers=1, progress=False)
+    serial = run_scenarios(specs, NominalPolicyFactory(), workers=1, progress=False)
     try:
-        parallel = run_scenarios(specs, NominalControllerFactory(), workers=2, progress=False)
+        parallel = run_scenarios(specs, NominalPolicyFactory(), workers=2, progress=False)
     finally:
         ray.shutdown()
     assert [r.scenario_id for r in parallel] == [s.scenario_id for s in specs]

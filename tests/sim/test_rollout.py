@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from racbf.control.nominal import NominalControllerFactory, follow_nominal
+from racbf.agents.base import PolicyOutput
+from racbf.agents.nominal import NominalPolicyFactory, follow_nominal
 from racbf.data.scene import Scene
 from racbf.sim.rollout import EGO_ID, RolloutConfig, rollout
 from racbf.sim.scenarios import ScenarioSpec, make_scenario_set
@@ -13,7 +14,7 @@ from racbf.sim.scenarios import ScenarioSpec, make_scenario_set
 
 def brake_to_stop(obs):
     """Brakes as hard as allowed, down to standstill (no reversing)."""
-    return np.array([max(-9.0, -obs.ego_state[2] / obs.dt), 0.0])
+    return PolicyOutput(np.array([max(-9.0, -obs.ego_state[2] / obs.dt), 0.0]))
 
 
 def test_same_seed_same_rollout():
@@ -28,11 +29,19 @@ def test_same_seed_same_rollout():
 
 def test_ego_follows_the_unicycle_model_and_is_recorded():
     spec = ScenarioSpec("highway", 4, duration_s=2.0)
-    r = rollout(spec, lambda obs: np.zeros(2))  # coast: straight line at constant speed
+    r = rollout(
+        spec, lambda obs: PolicyOutput(np.zeros(2))
+    )  # coast: straight line at constant speed
     x0, y0, v0, th0 = r.ego_states[0]
     k = np.arange(len(r.times))
-    expected = np.column_stack([x0 + v0 * 0.1 * k * np.cos(th0), y0 + v0 * 0.1 * k * np.sin(th0),
-                                np.full(len(k), v0), np.full(len(k), th0)])
+    expected = np.column_stack(
+        [
+            x0 + v0 * 0.1 * k * np.cos(th0),
+            y0 + v0 * 0.1 * k * np.sin(th0),
+            np.full(len(k), v0),
+            np.full(len(k), th0),
+        ]
+    )
     np.testing.assert_allclose(r.ego_states, expected, atol=1e-9)
     assert r.times.shape == (21,) and r.ego_inputs.shape == (20, 2)
     ego = r.scene.agent_ids.index(EGO_ID)
@@ -42,15 +51,18 @@ def test_ego_follows_the_unicycle_model_and_is_recorded():
     assert r.scene.map is not None and r.has_map
 
 
-def test_observation_and_controller_info():
+def test_observation_and_policy_output():
     seen = []
 
     def controller(obs):
         seen.append(obs)
-        return obs.desired_input + np.array([0.5, 0.0]), {"slack": np.array([0.25, 0.0])}
+        return PolicyOutput(obs.desired_input + np.array([0.5, 0.0]), slack=0.25)
 
-    r = rollout(ScenarioSpec("merge", 8, duration_s=1.0), controller,
-                config=RolloutConfig(neighbour_radius=40.0))
+    r = rollout(
+        ScenarioSpec("merge", 8, duration_s=1.0),
+        controller,
+        config=RolloutConfig(neighbour_radius=40.0),
+    )
     np.testing.assert_allclose(r.intervention, 0.5)
     np.testing.assert_allclose(r.slack, 0.25)
     np.testing.assert_allclose(r.ego_inputs - r.desired_inputs, [[0.5, 0.0]] * 10, atol=1e-12)
@@ -64,13 +76,19 @@ def test_observation_and_controller_info():
     for n, state in zip(obs.neighbour_ids, obs.neighbour_states, strict=True):
         np.testing.assert_array_equal(hist.states[hist.agent_ids.index(n), -1], state)
     assert obs.neighbour_extents.shape == (len(obs.neighbour_ids), 2)
+    assert r.outputs[4].slack == 0.25 and len(r.outputs) == 10
     with pytest.raises(ValueError, match="finite input"):
-        rollout(ScenarioSpec("merge", 8, duration_s=0.3), lambda o: np.array([np.nan, 0.0]))
+        rollout(
+            ScenarioSpec("merge", 8, duration_s=0.3),
+            lambda o: PolicyOutput(np.array([np.nan, 0.0])),
+        )
+    with pytest.raises(TypeError, match="PolicyOutput"):  # no guessing "u or (u, info)"
+        rollout(ScenarioSpec("merge", 8, duration_s=0.3), lambda o: np.zeros(2))
 
 
 def test_nominal_collides_and_hard_braking_far_less():
     specs = [ScenarioSpec(s.kind, s.seed, duration_s=5.0) for s in make_scenario_set(4, 0)]
-    nominal = [rollout(s, NominalControllerFactory()()) for s in specs]
+    nominal = [rollout(s, NominalPolicyFactory()()) for s in specs]
     braking = [rollout(s, brake_to_stop) for s in specs]
     hits = sum(r.collided for r in nominal)
     assert hits >= 2
@@ -88,9 +106,17 @@ def _toy_log() -> Scene:
     ego = np.column_stack([10 * t, zero, zero + 10, zero])
     car = np.column_stack([-30 + 15 * t, zero, zero + 15, zero])
     walker = np.column_stack([zero + 20, zero + 5, zero, zero])
-    return Scene("toy", 0.1, t, ["ego", "car", "walker"], ["vehicle", "vehicle", "pedestrian"],
-                 np.array([[4.5, 2.0], [4.5, 2.0], [0.5, 0.5]]), np.stack([ego, car, walker]),
-                 np.zeros((3, 101, 2)), np.ones((3, 101), bool))
+    return Scene(
+        "toy",
+        0.1,
+        t,
+        ["ego", "car", "walker"],
+        ["vehicle", "vehicle", "pedestrian"],
+        np.array([[4.5, 2.0], [4.5, 2.0], [0.5, 0.5]]),
+        np.stack([ego, car, walker]),
+        np.zeros((3, 101, 2)),
+        np.ones((3, 101), bool),
+    )
 
 
 def test_log_scene_replay_versus_reactive_idm():
@@ -101,8 +127,9 @@ def test_log_scene_replay_versus_reactive_idm():
     assert replay.collided and replay.collision_with == "car"
     assert not replay.has_map
     k = round(replay.collision_time / 0.1)
-    stopped = rollout(scene, brake_to_stop, others="replay",
-                      config=RolloutConfig(stop_on_collision=True))
+    stopped = rollout(
+        scene, brake_to_stop, others="replay", config=RolloutConfig(stop_on_collision=True)
+    )
     assert stopped.collision_time == replay.collision_time and len(stopped.times) == k + 1
     assert len(stopped.ego_inputs) == k and stopped.scene.num_steps == k + 1
     reactive = rollout(scene, brake_to_stop, others="idm")

@@ -7,8 +7,9 @@ import pytest
 import shapely
 from highway_env.road.road import Road, RoadNetwork
 
+from racbf.geometry import box_corners_np as box_corners
 from racbf.sim.agents import HumanDriver
-from racbf.sim.metrics import box_corners, drivable_area
+from racbf.sim.metrics import drivable_area
 from racbf.sim.roads import TrafficRoad
 from racbf.sim.scenarios import KINDS, ScenarioSpec, build_world, make_env, make_scenario_set
 
@@ -66,8 +67,9 @@ def test_traffic_road_moves_exactly_like_highway_env(kind):
         a = np.array([[*v.position, v.speed, v.heading] for v in ours.road.vehicles])
         b = np.array([[*v.position, v.speed, v.heading] for v in stock.road.vehicles])
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
-        assert [v.lane_index for v in ours.road.vehicles] == \
-            [v.lane_index for v in stock.road.vehicles]
+        assert [v.lane_index for v in ours.road.vehicles] == [
+            v.lane_index for v in stock.road.vehicles
+        ]
 
 
 @pytest.mark.parametrize("kind", ["roundabout", "intersection", "merge"])
@@ -85,8 +87,9 @@ def test_closest_lane_and_neighbours_match_highway_env(kind):
         assert road.network.get_closest_lane_index(p) == stock_net.get_closest_lane_index(p)
     for v in road.vehicles:
         for lane_index in [v.lane_index, *road.network.side_lanes(v.lane_index)]:
-            assert road.neighbour_vehicles(v, lane_index) == \
-                Road.neighbour_vehicles(road, v, lane_index)
+            assert road.neighbour_vehicles(v, lane_index) == Road.neighbour_vehicles(
+                road, v, lane_index
+            )
 
 
 def test_human_driver_neither_reverses_nor_rocks_when_told_to_stop():
@@ -108,8 +111,9 @@ def test_highway_env_drivers_see_the_ego():
     ego = world.traffic.ego
     lane = ego.lane
     s = lane.local_coordinates(ego.position)[0]
-    follower = HumanDriver(env.road, lane.position(s - 20.0, 0.0), lane.heading_at(s - 20.0),
-                           speed=25.0)
+    follower = HumanDriver(
+        env.road, lane.position(s - 20.0, 0.0), lane.heading_at(s - 20.0), speed=25.0
+    )
     env.road.vehicles.append(follower)
     front, _ = env.road.neighbour_vehicles(follower)
     assert front is ego

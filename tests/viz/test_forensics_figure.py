@@ -6,7 +6,8 @@ import numpy as np
 from PIL import Image
 
 from racbf.forensics import analyze_crash, even_split, find_crashes, rss_verdict
-from racbf.viz.forensics_figure import box_outline, forensics_figure, save_figure
+from racbf.geometry import box_corners_np as box_outline
+from racbf.viz.forensics_figure import forensics_figure, save_figure
 from tests.forensics.scenes import ahead_gamma, rear_end
 
 
@@ -21,7 +22,9 @@ def test_four_panels_with_the_analysis_series(tmp_path):
     ends = {tuple(np.round(line.get_xydata()[-1], 6)) for line in scene_ax.lines[-2:]}
     assert ends == {tuple(np.round(scene.states[k, crash.step, :2], 6)) for k in (0, 1)}
     gammas = [line.get_ydata() for line in gamma_ax.lines]
-    assert np.allclose(gammas[0], analysis.gamma[:, 0]) and np.allclose(gammas[1], analysis.gamma[:, 1])
+    assert np.allclose(gammas[0], analysis.gamma[:, 0]) and np.allclose(
+        gammas[1], analysis.gamma[:, 1]
+    )
     values = [line.get_ydata() for line in constraint_ax.lines if len(line.get_ydata()) > 2]
     assert np.allclose(values[0], analysis.constraint[:, 0])
     assert np.allclose(inputs_ax.lines[1].get_ydata(), 2.0)  # the follower's acceleration

@@ -11,17 +11,39 @@ from PIL import Image
 from racbf.viz.report import ReportContent, table1_markdown, write_report
 
 CLOSED_LOOP = {
-    "scenarios": 12, "dt": 0.1, "horizon_s": 10,
-    "methods": {m: {"validation_constraint_violation": v, "collision_rate": c,
-                    "off_road_fraction": 0.01, "distance_covered": d, "mean_slack": 0.0,
-                    "mean_intervention": 0.5}
-                for m, v, c, d in (("none", None, 0.5, 120.0), ("worst_case", 0.4, 0.0, 80.0),
-                                   ("even_split", 0.08, 1 / 12, 110.0),
-                                   ("learned", 0.1, 0.0, 108.5))},
+    "scenarios": 12,
+    "dt": 0.1,
+    "horizon_s": 10,
+    "methods": {
+        m: {
+            "validation_constraint_violation": v,
+            "collision_rate": c,
+            "off_road_fraction": 0.01,
+            "distance_covered": d,
+            "mean_slack": 0.0,
+            "mean_intervention": 0.5,
+        }
+        for m, v, c, d in (
+            ("none", None, 0.5, 120.0),
+            ("worst_case", 0.4, 0.0, 80.0),
+            ("even_split", 0.08, 1 / 12, 110.0),
+            ("learned", 0.1, 0.0, 108.5),
+        )
+    },
 }
-FORENSICS = {"crashes": [{"scene": "merge-3", "agents": ["ego", "7"], "time": 4.2,
-                          "culpable": "ego", "margin": 0.8, "rss": {"responsible": "ego"},
-                          "reasoning": "ego violated its RA-CBF constraint most"}]}
+FORENSICS = {
+    "crashes": [
+        {
+            "scene": "merge-3",
+            "agents": ["ego", "7"],
+            "time": 4.2,
+            "culpable": "ego",
+            "margin": 0.8,
+            "rss": {"responsible": "ego"},
+            "reasoning": "ego violated its RA-CBF constraint most",
+        }
+    ]
+}
 
 
 def _content(tmp_path):
@@ -29,9 +51,14 @@ def _content(tmp_path):
     red = np.zeros((60, 200, 3), np.uint8)
     red[..., 0] = 255
     Image.fromarray(red).save(tmp_path / "figures" / "red.png")
-    return ReportContent(title="racbf demo", closed_loop=CLOSED_LOOP, forensics=FORENSICS,
-                         figures=[("a red test figure", "figures/red.png")],
-                         steps=[("train", 12.5, "3 epochs")], config={"seed": 0})
+    return ReportContent(
+        title="racbf demo",
+        closed_loop=CLOSED_LOOP,
+        forensics=FORENSICS,
+        figures=[("a red test figure", "figures/red.png")],
+        steps=[("train", 12.5, "3 epochs")],
+        config={"seed": 0},
+    )
 
 
 def test_table1_markdown_has_ours_beside_the_papers():
@@ -48,9 +75,17 @@ def _chromium():
     pytest.skip("Chromium is not installed (Debian package 'chromium')")
 
 
-_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-          "--disable-background-networking", "--disable-component-update", "--disable-sync",
-          "--hide-scrollbars"]
+_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--hide-scrollbars",
+]
 
 
 def test_report_renders_in_a_real_browser(tmp_path):
@@ -58,14 +93,30 @@ def test_report_renders_in_a_real_browser(tmp_path):
     write_report(_content(tmp_path), tmp_path)
     page = (tmp_path / "report.html").as_uri()
     profile = tmp_path / "profile"
-    dom = subprocess.run([browser, *_FLAGS, f"--user-data-dir={profile}", "--dump-dom", page],
-                         capture_output=True, text=True, timeout=120, check=False).stdout
+    dom = subprocess.run(
+        [browser, *_FLAGS, f"--user-data-dir={profile}", "--dump-dom", page],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    ).stdout
     assert dom.count("<table") == 3
     cells = re.findall(r"<td>(.*?)</td>", dom)
     assert "8.00 % (paper 8.13 %)" in cells and "ego" in cells
     shot = tmp_path / "shot.png"
-    subprocess.run([browser, *_FLAGS, f"--user-data-dir={profile}", f"--screenshot={shot}",
-                    "--window-size=1200,3000", page], capture_output=True, timeout=120, check=False)
+    subprocess.run(
+        [
+            browser,
+            *_FLAGS,
+            f"--user-data-dir={profile}",
+            f"--screenshot={shot}",
+            "--window-size=1200,3000",
+            page,
+        ],
+        capture_output=True,
+        timeout=120,
+        check=False,
+    )
     pixels = np.asarray(Image.open(shot).convert("RGB")).reshape(-1, 3).astype(int)
     pure_red = (pixels[:, 0] > 240) & (pixels[:, 1] < 20) & (pixels[:, 2] < 20)
     assert pure_red.sum() > 5000  # the figure was loaded and drawn, not a broken-image icon

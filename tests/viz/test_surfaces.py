@@ -9,7 +9,9 @@ import pytest
 import torch
 from PIL import Image
 
-from racbf.commands.forensics import plot_surfaces
+from racbf.atomic import output_dir
+from racbf.config import load_config
+from racbf.pipelines.surfaces import plot_surfaces
 from racbf.viz.surfaces import (
     SURFACE_SCENES,
     SurfaceConfig,
@@ -32,8 +34,12 @@ def _box(state, extent):
 
     c, s = math.cos(state[3]), math.sin(state[3])
     hl, hw = 0.5 * extent[0], 0.5 * extent[1]
-    return Polygon([(state[0] + c * dx - s * dy, state[1] + s * dx + c * dy)
-                    for dx, dy in ((hl, hw), (-hl, hw), (-hl, -hw), (hl, -hw))])
+    return Polygon(
+        [
+            (state[0] + c * dx - s * dy, state[1] + s * dx + c * dy)
+            for dx, dy in ((hl, hw), (-hl, hw), (-hl, -hw), (hl, -hw))
+        ]
+    )
 
 
 @pytest.mark.parametrize("name", SURFACE_SCENES)
@@ -83,9 +89,12 @@ def test_plot_surfaces_with_a_trained_run_layout(tmp_path):
     (run / "config.yaml").write_text(config_to_yaml(config))
     gamma_fn = predictor_gamma(GammaPredictor.from_run(run))
     out = tmp_path / "S"
-    written = plot_surfaces(gamma_fn, out, COARSE, progress=False)
+    with output_dir(out) as staging:
+        written = plot_surfaces(gamma_fn, staging, COARSE, progress=False)
     assert sorted(p.name for p in written) == sorted(
-        [f"surface_{n}.png" for n in SURFACE_SCENES] + ["surfaces.npz"])
+        [f"surface_{n}.png" for n in SURFACE_SCENES] + ["surfaces.npz", "config.yaml"]
+    )
+    assert load_config(SurfaceConfig, out / "config.yaml") == COARSE
     data = np.load(out / "surfaces.npz")
     for name in SURFACE_SCENES:
         grid = data[f"{name}_gamma"]

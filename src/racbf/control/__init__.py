@@ -13,6 +13,15 @@ from racbf.control.filter import (
 from racbf.control.qp import SOLVERS, QPSolution, solve_filter_qp
 
 __all__ = [
-    "MODES", "SOLVERS", "ConstraintRows", "FilterConfig", "FilterResult", "Neighbours",
-    "QPSolution", "SafetyFilter", "constraint_rows", "scene_neighbours", "solve_filter_qp",
+    "MODES",
+    "SOLVERS",
+    "ConstraintRows",
+    "FilterConfig",
+    "FilterResult",
+    "Neighbours",
+    "QPSolution",
+    "SafetyFilter",
+    "constraint_rows",
+    "scene_neighbours",
+    "solve_filter_qp",
 ]

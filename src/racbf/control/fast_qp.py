@@ -30,8 +30,15 @@ import numpy as np
 _ON_LINE_RTOL = 1e-10
 
 
-def solve_batch(u_des: np.ndarray, a: np.ndarray, b: np.ndarray, mask: np.ndarray,
-                lower: np.ndarray, upper: np.ndarray, rho: float) -> np.ndarray:
+def solve_batch(
+    u_des: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    mask: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    rho: float,
+) -> np.ndarray:
     """Minimise F (module docstring) over the box for each of B problems.
 
     Args:
@@ -41,9 +48,16 @@ def solve_batch(u_des: np.ndarray, a: np.ndarray, b: np.ndarray, mask: np.ndarra
         u* ``[B, 2]`` (float64).
     """
     out = np.empty((u_des.shape[0], 2))
-    _solve_all(np.ascontiguousarray(u_des, np.float64), np.ascontiguousarray(a, np.float64),
-               np.ascontiguousarray(b, np.float64), np.ascontiguousarray(mask, np.bool_),
-               np.asarray(lower, np.float64), np.asarray(upper, np.float64), float(rho), out)
+    _solve_all(
+        np.ascontiguousarray(u_des, np.float64),
+        np.ascontiguousarray(a, np.float64),
+        np.ascontiguousarray(b, np.float64),
+        np.ascontiguousarray(mask, np.bool_),
+        np.asarray(lower, np.float64),
+        np.asarray(upper, np.float64),
+        float(rho),
+        out,
+    )
     return out
 
 
@@ -62,10 +76,16 @@ def _solve_one(u_des, a, b, mask, lower, upper, rho, out):
     for k in range(a.shape[0]):
         if not mask[k]:
             continue
-        low = b[k] + min(a[k, 0] * lower[0], a[k, 0] * upper[0]) + min(
-            a[k, 1] * lower[1], a[k, 1] * upper[1])
-        high = b[k] + max(a[k, 0] * lower[0], a[k, 0] * upper[0]) + max(
-            a[k, 1] * lower[1], a[k, 1] * upper[1])
+        low = (
+            b[k]
+            + min(a[k, 0] * lower[0], a[k, 0] * upper[0])
+            + min(a[k, 1] * lower[1], a[k, 1] * upper[1])
+        )
+        high = (
+            b[k]
+            + max(a[k, 0] * lower[0], a[k, 0] * upper[0])
+            + max(a[k, 1] * lower[1], a[k, 1] * upper[1])
+        )
         if high <= 0.0:  # violated on the whole box: a constant pull on the target
             t[0] += 0.5 * rho * a[k, 0]
             t[1] += 0.5 * rho * a[k, 1]
@@ -131,8 +151,21 @@ def _candidates(t, a, b, lower, upper, rho):
     cross = np.empty(num)
     rows = np.empty(num, np.int64)
     for line in range(lines.shape[0]):
-        count = _walk_line(lines[line], line if line < num else -1, t, a, b, tol, lower, upper,
-                           rho, points, count, cross, rows)
+        count = _walk_line(
+            lines[line],
+            line if line < num else -1,
+            t,
+            a,
+            b,
+            tol,
+            lower,
+            upper,
+            rho,
+            points,
+            count,
+            cross,
+            rows,
+        )
     return points[:count]
 
 

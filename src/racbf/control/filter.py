@@ -27,6 +27,7 @@ from typing import NamedTuple
 import torch
 
 from racbf.barrier import BarrierConfig, BarrierTerms, barrier_terms
+from racbf.config import validate_finite
 from racbf.constraints import InputBounds, ra_cbf_offset, worst_case_offset
 from racbf.control.qp import DEFAULT_SLACK_PENALTY, SOLVERS, solve_filter_qp
 
@@ -60,6 +61,7 @@ class FilterConfig:
     heading_margin: float = 0.0
 
     def __post_init__(self) -> None:
+        validate_finite(self)
         if self.mode not in MODES:
             raise ValueError(f"unknown filter mode {self.mode!r}; choose one of {MODES}")
         if self.solver not in SOLVERS:
@@ -84,9 +86,15 @@ class ConstraintRows(NamedTuple):
     terms: BarrierTerms
 
 
-def constraint_rows(states: torch.Tensor, extents: torch.Tensor, nbr_states: torch.Tensor,
-                    nbr_extents: torch.Tensor, mask: torch.Tensor, config: FilterConfig,
-                    gamma: torch.Tensor | None = None) -> ConstraintRows:
+def constraint_rows(
+    states: torch.Tensor,
+    extents: torch.Tensor,
+    nbr_states: torch.Tensor,
+    nbr_extents: torch.Tensor,
+    mask: torch.Tensor,
+    config: FilterConfig,
+    gamma: torch.Tensor | None = None,
+) -> ConstraintRows:
     """Barrier terms and constraint rows of the mode for B agents against N neighbours each.
 
     Args:
@@ -111,18 +119,29 @@ def constraint_rows(states: torch.Tensor, extents: torch.Tensor, nbr_states: tor
     return ConstraintRows(lg=terms.lg_i_h, offset=torch.where(mask, offset, 0.0), terms=terms)
 
 
-def _masked_terms(states: torch.Tensor, extents: torch.Tensor, nbr_states: torch.Tensor,
-                  nbr_extents: torch.Tensor, mask: torch.Tensor,
-                  config: BarrierConfig) -> BarrierTerms:
+def _masked_terms(
+    states: torch.Tensor,
+    extents: torch.Tensor,
+    nbr_states: torch.Tensor,
+    nbr_extents: torch.Tensor,
+    mask: torch.Tensor,
+    config: BarrierConfig,
+) -> BarrierTerms:
     """Barrier terms ``[B, N]`` of the used pairs only; zeros where the mask is False."""
     if bool(mask.all()):  # no padding: broadcast, nothing to gather or scatter
-        return barrier_terms(states.unsqueeze(1), nbr_states, extents.unsqueeze(1), nbr_extents,
-                             config)
+        return barrier_terms(
+            states.unsqueeze(1), nbr_states, extents.unsqueeze(1), nbr_extents, config
+        )
     b_idx, n_idx = mask.nonzero(as_tuple=True)
-    flat = barrier_terms(states[b_idx], nbr_states[b_idx, n_idx], extents[b_idx],
-                         nbr_extents[b_idx, n_idx], config)
-    return BarrierTerms(*(_scatter(value, mask) for value in (
-        flat.h, flat.grad_i, flat.grad_j, flat.lf_h, flat.lg_i_h, flat.lg_j_h)))
+    flat = barrier_terms(
+        states[b_idx], nbr_states[b_idx, n_idx], extents[b_idx], nbr_extents[b_idx, n_idx], config
+    )
+    return BarrierTerms(
+        *(
+            _scatter(value, mask)
+            for value in (flat.h, flat.grad_i, flat.grad_j, flat.lf_h, flat.lg_i_h, flat.lg_j_h)
+        )
+    )
 
 
 def _scatter(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -132,12 +151,20 @@ def _scatter(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return out
 
 
-def _check_shapes(states: torch.Tensor, extents: torch.Tensor, nbr_states: torch.Tensor,
-                  nbr_extents: torch.Tensor, mask: torch.Tensor) -> None:
+def _check_shapes(
+    states: torch.Tensor,
+    extents: torch.Tensor,
+    nbr_states: torch.Tensor,
+    nbr_extents: torch.Tensor,
+    mask: torch.Tensor,
+) -> None:
     batch, num = tuple(mask.shape) if mask.ndim == 2 else (-1, -1)
-    expected = {"states": (states, (batch, 4)), "extents": (extents, (batch, 2)),
-                "nbr_states": (nbr_states, (batch, num, 4)),
-                "nbr_extents": (nbr_extents, (batch, num, 2))}
+    expected = {
+        "states": (states, (batch, 4)),
+        "extents": (extents, (batch, 2)),
+        "nbr_states": (nbr_states, (batch, num, 4)),
+        "nbr_extents": (nbr_extents, (batch, num, 2)),
+    }
     if mask.ndim != 2 or mask.dtype != torch.bool:
         raise ValueError(f"mask must be a bool [B, N] tensor, got {tuple(mask.shape)}")
     for name, (tensor, shape) in expected.items():
@@ -173,9 +200,16 @@ class SafetyFilter:
     def __init__(self, config: FilterConfig = FilterConfig()) -> None:
         self.config = config
 
-    def __call__(self, states: torch.Tensor, extents: torch.Tensor, nbr_states: torch.Tensor,
-                 nbr_extents: torch.Tensor, mask: torch.Tensor, u_des: torch.Tensor,
-                 gamma: torch.Tensor | None = None) -> FilterResult:
+    def __call__(
+        self,
+        states: torch.Tensor,
+        extents: torch.Tensor,
+        nbr_states: torch.Tensor,
+        nbr_extents: torch.Tensor,
+        mask: torch.Tensor,
+        u_des: torch.Tensor,
+        gamma: torch.Tensor | None = None,
+    ) -> FilterResult:
         """Filter ``u_des [B, 2]``; shapes as in :func:`constraint_rows`.
 
         With ``heading_margin`` > 0, ``slack`` and ``constraint`` are the worst over the three
@@ -187,8 +221,12 @@ class SafetyFilter:
         if cfg.heading_margin > 0:
             turn = torch.zeros_like(states)
             turn[:, 3] = cfg.heading_margin
-            extra = [constraint_rows(states + sign * turn, extents, nbr_states, nbr_extents, mask,
-                                     cfg, gamma) for sign in (1.0, -1.0)]
+            extra = [
+                constraint_rows(
+                    states + sign * turn, extents, nbr_states, nbr_extents, mask, cfg, gamma
+                )
+                for sign in (1.0, -1.0)
+            ]
             lg = torch.stack([rows.lg] + [r.lg for r in extra], 2)  # [B, N, 3, 2]
             offset = torch.stack([rows.offset] + [r.offset for r in extra], 2)
         if cfg.mode == "none":
@@ -197,19 +235,30 @@ class SafetyFilter:
             converged = torch.ones(u.shape[0], dtype=torch.bool, device=u.device)
         else:
             copies = offset.shape[2] if offset.ndim == 3 else 1
-            sol = solve_filter_qp(u_des, lg.reshape(lg.shape[0], -1, 2),
-                                  offset.reshape(offset.shape[0], -1),
-                                  mask.repeat_interleave(copies, 1), bounds=cfg.bounds,
-                                  slack_penalty=cfg.slack_penalty, solver=cfg.solver,
-                                  input_weights=cfg.input_weights)
+            sol = solve_filter_qp(
+                u_des,
+                lg.reshape(lg.shape[0], -1, 2),
+                offset.reshape(offset.shape[0], -1),
+                mask.repeat_interleave(copies, 1),
+                bounds=cfg.bounds,
+                slack_penalty=cfg.slack_penalty,
+                solver=cfg.solver,
+                input_weights=cfg.input_weights,
+            )
             u, converged = sol.u, sol.converged
         value = (lg * u.to(lg).reshape(-1, *([1] * (lg.ndim - 2)), 2)).sum(-1) + offset
         if value.ndim == 3:
             value = value.min(-1).values
         constraint = torch.where(mask, value, torch.inf)
         slack = torch.where(mask, torch.clamp(-value, min=0.0), 0.0)
-        return FilterResult(u=u, slack=slack.to(u), intervention=torch.linalg.vector_norm(
-            u - u_des, dim=-1), constraint=constraint, converged=converged, rows=rows)
+        return FilterResult(
+            u=u,
+            slack=slack.to(u),
+            intervention=torch.linalg.vector_norm(u - u_des, dim=-1),
+            constraint=constraint,
+            converged=converged,
+            rows=rows,
+        )
 
 
 class Neighbours(NamedTuple):
@@ -222,12 +271,16 @@ class Neighbours(NamedTuple):
     states: torch.Tensor
     extents: torch.Tensor
     mask: torch.Tensor
-    index: torch.Tensor
+    # a field named like tuple.index, which it shadows by design (attribute access gives it)
+    index: torch.Tensor  # type: ignore[assignment]
 
 
-def scene_neighbours(states: torch.Tensor, extents: torch.Tensor,
-                     present: torch.Tensor | None = None,
-                     max_distance: float | None = None) -> Neighbours:
+def scene_neighbours(
+    states: torch.Tensor,
+    extents: torch.Tensor,
+    present: torch.Tensor | None = None,
+    max_distance: float | None = None,
+) -> Neighbours:
     """All other agents as neighbours of each agent, for filtering a whole scene in one call.
 
     Args:

@@ -27,9 +27,9 @@ that, on thousands of random problems, see tests/control/test_qp.py).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 import torch
 
 from racbf.constraints import InputBounds
@@ -57,11 +57,18 @@ class QPSolution:
     solver: str
 
 
-def solve_filter_qp(u_des: torch.Tensor, lg: torch.Tensor, offset: torch.Tensor,
-                    mask: torch.Tensor | None = None, *, bounds: InputBounds = _DEFAULT_BOUNDS,
-                    slack_penalty: float = DEFAULT_SLACK_PENALTY, solver: str = "fast",
-                    input_weights: tuple[float, float] = (1.0, 1.0),
-                    tolerance: float = 1e-8) -> QPSolution:
+def solve_filter_qp(
+    u_des: torch.Tensor,
+    lg: torch.Tensor,
+    offset: torch.Tensor,
+    mask: torch.Tensor | None = None,
+    *,
+    bounds: InputBounds = _DEFAULT_BOUNDS,
+    slack_penalty: float = DEFAULT_SLACK_PENALTY,
+    solver: str = "fast",
+    input_weights: tuple[float, float] = (1.0, 1.0),
+    tolerance: float = 1e-8,
+) -> QPSolution:
     """Solve the slack QP of the module docstring for B agents at once.
 
     Args:
@@ -88,31 +95,54 @@ def solve_filter_qp(u_des: torch.Tensor, lg: torch.Tensor, offset: torch.Tensor,
         raise ValueError(f"input_weights must be two numbers > 0, got {input_weights}")
     lower = np.array((bounds.accel[0], bounds.yaw_rate[0]), dtype=np.float64)
     upper = np.array((bounds.accel[1], bounds.yaw_rate[1]), dtype=np.float64)
-    u_scaled, ok = _solve_scaled(u_np * root_w, a_np / root_w, b_np, m_np, lower * root_w,
-                                 upper * root_w, slack_penalty, solver, tolerance)
+    u_scaled, ok = _solve_scaled(
+        u_np * root_w,
+        a_np / root_w,
+        b_np,
+        m_np,
+        lower * root_w,
+        upper * root_w,
+        slack_penalty,
+        solver,
+        tolerance,
+    )
     u = np.clip(u_scaled / root_w, lower, upper)  # undo the scaling; clip its rounding
     slack = np.where(m_np, np.maximum(-(np.einsum("bkx,bx->bk", a_np, u) + b_np), 0.0), 0.0)
-    like = {"dtype": u_des.dtype, "device": u_des.device}
-    return QPSolution(u=torch.as_tensor(u, **like), slack=torch.as_tensor(slack, **like),
-                      converged=torch.as_tensor(ok, device=u_des.device), solver=solver)
+    return QPSolution(
+        u=torch.as_tensor(u, dtype=u_des.dtype, device=u_des.device),
+        slack=torch.as_tensor(slack, dtype=u_des.dtype, device=u_des.device),
+        converged=torch.as_tensor(ok, device=u_des.device),
+        solver=solver,
+    )
 
 
-def _solve_scaled(u_des: np.ndarray, a: np.ndarray, b: np.ndarray, mask: np.ndarray,
-                  lower: np.ndarray, upper: np.ndarray, rho: float, solver: str,
-                  tol: float) -> tuple[np.ndarray, np.ndarray]:
+def _solve_scaled(
+    u_des: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    mask: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    rho: float,
+    solver: str,
+    tol: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """The isotropic problem (W = I) with the chosen solver: u ``[B, 2]``, solved ``[B]``."""
     if solver == "fast":
         u = fast_qp.solve_batch(u_des, a, b, mask, lower, upper, rho)
         return u, np.ones(u.shape[0], dtype=bool)
     solve_one = _solve_clarabel if solver == "clarabel" else _solve_osqp
-    results = [solve_one(u_des[k], a[k][mask[k]], b[k][mask[k]], lower, upper, rho, tol)
-               for k in range(u_des.shape[0])]
+    results = [
+        solve_one(u_des[k], a[k][mask[k]], b[k][mask[k]], lower, upper, rho, tol)
+        for k in range(u_des.shape[0])
+    ]
     u = np.array([r[0] for r in results]).reshape(-1, 2)
     return u, np.array([r[1] for r in results], dtype=bool)
 
 
-def _as_numpy(u_des: torch.Tensor, lg: torch.Tensor, offset: torch.Tensor,
-              mask: torch.Tensor | None) -> tuple[np.ndarray, ...]:
+def _as_numpy(
+    u_des: torch.Tensor, lg: torch.Tensor, offset: torch.Tensor, mask: torch.Tensor | None
+) -> tuple[np.ndarray, ...]:
     """Validate shapes, zero the padding rows, convert to float64 numpy."""
     if u_des.ndim != 2 or u_des.shape[-1] != 2:
         raise ValueError(f"u_des must be [B, 2], got {tuple(u_des.shape)}")
@@ -135,19 +165,30 @@ def _as_numpy(u_des: torch.Tensor, lg: torch.Tensor, offset: torch.Tensor,
     return u_np, a_np, b_np, m_np
 
 
-def _qp_matrices(u_des: np.ndarray, a: np.ndarray, b: np.ndarray,
-                 rho: float) -> tuple[sp.csc_matrix, np.ndarray, np.ndarray]:
+def _qp_matrices(
+    u_des: np.ndarray, a: np.ndarray, b: np.ndarray, rho: float
+) -> tuple[Any, np.ndarray, np.ndarray]:
     """x = [u, s]: P (upper triangle), q, and the rows [a_k, e_k] of a_k·u + s_k (n = len(b))."""
     n = b.shape[0]
-    p = sp.csc_matrix((np.array([2.0, 2.0]), (np.array([0, 1]), np.array([0, 1]))),
-                      shape=(n + 2, n + 2))
+    import scipy.sparse as sp  # only the library solvers need scipy (the [qp] extra)
+
+    p = sp.csc_matrix(
+        (np.array([2.0, 2.0]), (np.array([0, 1]), np.array([0, 1]))), shape=(n + 2, n + 2)
+    )
     q = np.concatenate((-2.0 * u_des, np.full(n, rho)))
     rows = np.concatenate((a, np.eye(n)), 1)
     return p, q, rows
 
 
-def _solve_clarabel(u_des: np.ndarray, a: np.ndarray, b: np.ndarray, lower: np.ndarray,
-                    upper: np.ndarray, rho: float, tol: float) -> tuple[np.ndarray, bool]:
+def _solve_clarabel(
+    u_des: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    rho: float,
+    tol: float,
+) -> tuple[np.ndarray, bool]:
     """One problem with Clarabel (A x + z = h, z ≥ 0)."""
     import clarabel
 
@@ -155,6 +196,8 @@ def _solve_clarabel(u_des: np.ndarray, a: np.ndarray, b: np.ndarray, lower: np.n
     p, q, rows = _qp_matrices(u_des, a, b, rho)
     eye_u = np.concatenate((np.eye(2), np.zeros((2, n))), 1)
     slack_only = np.concatenate((np.zeros((n, 2)), np.eye(n)), 1)
+    import scipy.sparse as sp
+
     a_mat = sp.csc_matrix(np.concatenate((-rows, -slack_only, eye_u, -eye_u), 0))
     h = np.concatenate((b, np.zeros(n), upper, -lower))
     settings = clarabel.DefaultSettings()
@@ -165,13 +208,21 @@ def _solve_clarabel(u_des: np.ndarray, a: np.ndarray, b: np.ndarray, lower: np.n
     # the ρ-sized linear costs of the slacks upset Clarabel's equilibration: with it, simple
     # problems end in MaxIterations (tests/control/test_qp.py has examples); without, all solve
     settings.equilibrate_enable = False
-    result = clarabel.DefaultSolver(p, q, a_mat, h, [clarabel.NonnegativeConeT(h.shape[0])],
-                                    settings).solve()
+    result = clarabel.DefaultSolver(
+        p, q, a_mat, h, [clarabel.NonnegativeConeT(h.shape[0])], settings
+    ).solve()
     return np.asarray(result.x[:2]), str(result.status) == "Solved"
 
 
-def _solve_osqp(u_des: np.ndarray, a: np.ndarray, b: np.ndarray, lower: np.ndarray,
-                upper: np.ndarray, rho: float, tol: float) -> tuple[np.ndarray, bool]:
+def _solve_osqp(
+    u_des: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    rho: float,
+    tol: float,
+) -> tuple[np.ndarray, bool]:
     """One problem with OSQP (l ≤ A x ≤ u); no polishing (it prints to stdout)."""
     import osqp
 
@@ -179,11 +230,23 @@ def _solve_osqp(u_des: np.ndarray, a: np.ndarray, b: np.ndarray, lower: np.ndarr
     p, q, rows = _qp_matrices(u_des, a, b, rho)
     slack_only = np.concatenate((np.zeros((n, 2)), np.eye(n)), 1)
     eye_u = np.concatenate((np.eye(2), np.zeros((2, n))), 1)
+    import scipy.sparse as sp
+
     a_mat = sp.csc_matrix(np.concatenate((rows, slack_only, eye_u), 0))
     low = np.concatenate((-b, np.zeros(n), lower))
     high = np.concatenate((np.full(2 * n, np.inf), upper))
     model = osqp.OSQP()
-    model.setup(p, q, a_mat, low, high, verbose=False, eps_abs=tol, eps_rel=tol, polishing=False,
-                max_iter=100_000)
+    model.setup(
+        p,
+        q,
+        a_mat,
+        low,
+        high,
+        verbose=False,
+        eps_abs=tol,
+        eps_rel=tol,
+        polishing=False,
+        max_iter=100_000,
+    )
     result = model.solve(raise_error=False)  # the status is reported instead
     return np.asarray(result.x[:2]), result.info.status == "solved"

@@ -29,6 +29,10 @@ from math import comb
 
 import numpy as np
 
+from racbf.config import validate_finite
+from racbf.errors import RacbfError
+from racbf.geometry import wrap_angle
+
 
 @dataclass(frozen=True)
 class FitConfig:
@@ -44,6 +48,15 @@ class FitConfig:
     window_s: float = 2.0
     fold_yaw_flips: bool = True
 
+    def __post_init__(self) -> None:
+        validate_finite(self)
+        # degree 0 fits a constant per window: its derivatives, hence v, a and ω, are all 0
+        # (RacbfError: the CLI builds this from its options and prints the one line)
+        if isinstance(self.degree, bool) or self.degree < 1:
+            raise RacbfError(f"FitConfig: degree must be ≥ 1, got {self.degree!r}")
+        if not self.window_s > 0:
+            raise RacbfError(f"FitConfig: window_s must be > 0 s, got {self.window_s!r}")
+
     def window_samples(self, dt: float) -> int:
         """Window length W in samples for step ``dt`` (odd, ≥ degree + 1)."""
         w = round(self.window_s / dt) + 1
@@ -58,11 +71,6 @@ class FittedTracks:
 
     states: np.ndarray
     inputs: np.ndarray
-
-
-def wrap_angle(angle: np.ndarray) -> np.ndarray:
-    """Wrap angles to [-π, π)."""
-    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def bernstein(n: int, s: np.ndarray, deriv: int = 0) -> np.ndarray:

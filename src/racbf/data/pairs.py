@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from racbf.data.fitting import wrap_angle
 from racbf.data.scene import Scene
+from racbf.geometry import wrap_angle
 
 _CHUNK_ELEMENTS = 4_000_000  # bound on the [pairs, steps] work arrays
 

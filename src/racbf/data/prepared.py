@@ -1,13 +1,14 @@
-"""The prepared dataset on disk (written by ``racbf data prepare``), format version 1.
+"""The prepared dataset on disk (written by ``racbf data prepare``), format version 2.
 
 Layout of a prepared directory ``D``::
 
-    D/summary.json         {"format": "racbf-prepared", "version": 1, "source", "path",
+    D/summary.json         {"format": "racbf-prepared", "version": 2, "source", "path",
                             "options", "pairs_options", "scenes", "agents", "vehicles",
-                            "pairs", "seconds", "files": [{"file", "scene_id", "agents",
-                            "steps", "pairs"}, ...]}
+                            "pairs", "seconds", "per_source": {source: {"scenes",
+                            "agents": {type: count}, "pairs", "seconds"}},
+                            "files": [{"file", "scene_id", "agents", "steps", "pairs"}, ...]}
     D/scenes/00000.npz     one scene per file, numpy .npz (no pickles), arrays:
-        scene_id ()  str      dt ()  float64      timestamps [T]  float64
+        scene_id ()  str      ego_id () str       dt ()  float64      timestamps [T]  float64
         agent_ids [A] str     agent_types [A] str  extents [A, 2]  float64
         states [A, T, 4]      inputs [A, T, 2]     valid [A, T]  bool
         pairs [P, 3] int64    (i, j, t) from :func:`racbf.data.pairs`
@@ -16,14 +17,32 @@ Layout of a prepared directory ``D``::
         map_lane_center, map_lane_left, map_lane_right (an empty left/right polyline: unknown
         boundary), plus map_lane_ids [L] str.
 
-``seconds`` is the summed span ``(T − 1)·dt`` of the scenes. The directory is written next to
-its final place under a temporary name and renamed at the end, so a failed run leaves no
-partial ``D``.
+Version 1 files (no ``ego_id``) still load, with the ego ``"ego"``.
+``seconds`` is the summed span ``(T − 1)·dt`` of the scenes. Scene files are stored zip
+members with a fixed date (:func:`npz_bytes`), so the same scene gives the same bytes whoever
+writes it and whenever. The directory is written next to its final place under a temporary
+name and renamed at the end, so a failed run leaves no partial ``D``.
+
+A resumable run (:class:`PrepareRun`, used by ``racbf data prepare``) builds its scenes in the
+hidden folder ``.<name>.resume`` beside ``D``, one recording ``i`` of the source at a time::
+
+    .D.resume/manifest.json      the run: source, path, options, recordings, input fingerprint
+    .D.resume/00007/0000.npz     the scene files of recording 7, in order
+    .D.resume/00007.json         its record ({"recording", "skipped", "scenes": [{"file",
+                                 "bytes", "scene_id", "agents", "steps", "pairs", "types",
+                                 "seconds"}]}), written after all its files
+
+A recording counts as done only when its record reads back and every file it lists has the
+listed size (each file and record is written atomically), so an interrupted run loses at most
+the recordings it was preparing. A rerun whose manifest differs starts afresh.
 """
 
 from __future__ import annotations
 
+import io
 import json
+import os
+import shutil
 import zipfile
 from collections.abc import Callable, Sequence
 from itertools import pairwise
@@ -31,12 +50,15 @@ from pathlib import Path
 
 import numpy as np
 
-from racbf.atomic import output_dir
+from racbf.atomic import json_safe, output_dir, write_bytes, write_json
 from racbf.data.pairs import pairs as find_pairs
 from racbf.data.scene import Lane, Scene, SceneMap
 from racbf.errors import RacbfError
 
-FORMAT, VERSION = "racbf-prepared", 1
+FORMAT, VERSION = "racbf-prepared", 2
+READABLE_VERSIONS = (1, 2)
+RUN_FORMAT = "racbf-prepare-run"  # the manifest of a resumable run's staging folder
+ZIP_DATE = (1980, 1, 1, 0, 0, 0)  # the earliest date a zip member can carry
 SCENE_ARRAYS = (
     "scene_id",
     "dt",
@@ -78,63 +100,104 @@ def save_prepared(
         on_scene: called after each scene is written (progress bars).
     """
     out = Path(out_dir)
-    if out.exists() and not overwrite:
-        raise RacbfError(f"{out}: already exists (choose another --out or overwrite it)")
-    with output_dir(out) as tmp:
+    with output_dir(out, overwrite=overwrite, inputs=[path]) as tmp:
         (tmp / "scenes").mkdir()
-        files = []
+        records = []
         for k, scene in enumerate(scenes):
-            scene_pairs = find_pairs(scene, **(pairs_options or {}))
-            name = f"scenes/{k:05d}.npz"
-            np.savez(tmp / name, **scene_arrays(scene, scene_pairs))
-            files.append(
-                {
-                    "file": name,
-                    "scene_id": scene.scene_id,
-                    "agents": scene.num_agents,
-                    "steps": scene.num_steps,
-                    "pairs": len(scene_pairs),
-                }
-            )
+            data, record = scene_file(scene, pairs_options)
+            record["file"] = f"scenes/{k:05d}.npz"
+            (tmp / record["file"]).write_bytes(data)
+            records.append(record)
             if on_scene is not None:
                 on_scene(scene)
-        summary = _summary(scenes, files, source, path, options, pairs_options)
-        (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        summary = make_summary(records, source, path, options, pairs_options)
+        write_json(tmp / "summary.json", summary)
     return summary
 
 
-def _summary(scenes, files, source, path, options, pairs_options) -> dict:
+def scene_file(scene: Scene, pairs_options: dict | None = None) -> tuple[bytes, dict]:
+    """The npz bytes of ``scene`` with its pairs, and its record (the figures the summary
+    sums: ``scene_id, agents, steps, pairs, types {type: count}, seconds``)."""
+    scene_pairs = find_pairs(scene, **(pairs_options or {}))
+    types: dict[str, int] = {}
+    for t in scene.agent_types:
+        types[t] = types.get(t, 0) + 1
+    record = {
+        "scene_id": scene.scene_id,
+        "agents": scene.num_agents,
+        "steps": scene.num_steps,
+        "pairs": len(scene_pairs),
+        "types": types,
+        "seconds": max(scene.num_steps - 1, 0) * scene.dt,
+    }
+    return npz_bytes(scene_arrays(scene, scene_pairs)), record
+
+
+def npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
+    """What ``np.savez`` writes (stored ``<name>.npy`` members), but with a fixed member date
+    instead of the clock's, so that equal arrays always give equal bytes."""
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_STORED, allowZip64=True) as archive:
+        for name, array in arrays.items():
+            member = zipfile.ZipInfo(f"{name}.npy", date_time=ZIP_DATE)
+            with archive.open(member, "w", force_zip64=True) as handle:
+                np.lib.format.write_array(handle, np.asanyarray(array), allow_pickle=False)
+    return buffer.getvalue()
+
+
+def make_summary(
+    records: Sequence[dict],
+    source: str,
+    path: str | None,
+    options: dict | None,
+    pairs_options: dict | None,
+) -> dict:
+    """``summary.json`` of the scenes of ``records`` (:func:`scene_file`'s, plus ``file``)."""
+    types: dict[str, int] = {}
+    for record in records:
+        for t, n in record["types"].items():
+            types[t] = types.get(t, 0) + n
+    pairs = int(sum(r["pairs"] for r in records))
+    seconds = float(sum(r["seconds"] for r in records))
     return {
         "format": FORMAT,
         "version": VERSION,
         "source": source,
         "path": None if path is None else str(path),
         "options": {k: _jsonable(v) for k, v in (options or {}).items()},
+        "per_source": {
+            source: {
+                "scenes": len(records),
+                "agents": dict(sorted(types.items())),
+                "pairs": pairs,
+                "seconds": seconds,
+            }
+        },
         "pairs_options": dict(pairs_options or {}),
-        "scenes": len(files),
-        "agents": int(sum(s.num_agents for s in scenes)),
-        "vehicles": int(sum(t == "vehicle" for s in scenes for t in s.agent_types)),
-        "pairs": int(sum(f["pairs"] for f in files)),
-        "seconds": float(sum(max(s.num_steps - 1, 0) * s.dt for s in scenes)),
-        "files": files,
+        "scenes": len(records),
+        "agents": int(sum(r["agents"] for r in records)),
+        "vehicles": types.get("vehicle", 0),
+        "pairs": pairs,
+        "seconds": seconds,
+        "files": [
+            {k: r[k] for k in ("file", "scene_id", "agents", "steps", "pairs")} for r in records
+        ],
     }
 
 
-def _jsonable(value):
-    """Options as JSON (dataclass configs and paths become their repr/str)."""
-    if isinstance(value, str | int | float | bool | type(None)):
-        return value
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    return repr(value) if not isinstance(value, Path) else str(value)
+def _jsonable(value: object) -> object:
+    """Options as JSON (dataclass configs become their repr, paths their str)."""
+    plain = json_safe(value)
+    if isinstance(plain, str | int | float | bool | type(None) | list | dict):
+        return plain
+    return repr(value)
 
 
 def scene_arrays(scene: Scene, scene_pairs: np.ndarray) -> dict[str, np.ndarray]:
     """The npz arrays of one scene (see the module docstring)."""
     arrays = {
         "scene_id": np.array(scene.scene_id),
+        "ego_id": np.array(scene.ego_id),
         "dt": np.array(float(scene.dt)),
         "timestamps": np.asarray(scene.timestamps, dtype=np.float64),
         "agent_ids": np.array(scene.agent_ids, dtype=str).reshape(-1),
@@ -148,7 +211,7 @@ def scene_arrays(scene: Scene, scene_pairs: np.ndarray) -> dict[str, np.ndarray]
     }
     m = scene.map or SceneMap()
     lanes = m.lanes
-    sets = {
+    sets: dict[str, Sequence[np.ndarray | None]] = {
         "map_drivable": m.drivable_areas,
         "map_crossings": m.crossings,
         "map_lane_center": [lane.centerline for lane in lanes],
@@ -188,7 +251,7 @@ def read_summary(prepared_dir: str | Path) -> dict:
         raise RacbfError(f"{file}: not valid JSON ({err})") from err
     if not isinstance(summary, dict) or summary.get("format") != FORMAT:
         raise RacbfError(f"{file}: not a {FORMAT} summary")
-    if summary.get("version") != VERSION:
+    if summary.get("version") not in READABLE_VERSIONS:
         raise RacbfError(f"{file}: format version {summary.get('version')}, expected {VERSION}")
     files = summary.get("files")
     if not isinstance(files, list) or not all(isinstance(f, dict) and "file" in f for f in files):
@@ -224,6 +287,9 @@ def load_scene_file(file: Path) -> tuple[Scene, np.ndarray]:
     missing = [k for k in needed + ("map_lane_ids",) if k not in arrays]
     if missing:
         raise RacbfError(f"{file}: missing array(s) {', '.join(missing)}")
+    for name in POLYLINE_SETS:
+        if not np.isfinite(arrays[f"{name}_xy"]).all():
+            raise RacbfError(f"{file}: {name} holds NaN or infinite coordinates")
     try:
         scene = Scene(
             scene_id=str(arrays["scene_id"]),
@@ -236,6 +302,7 @@ def load_scene_file(file: Path) -> tuple[Scene, np.ndarray]:
             inputs=arrays["inputs"].astype(np.float64),
             valid=arrays["valid"].astype(bool),
             map=_map_of(arrays) if bool(arrays["has_map"]) else None,
+            ego_id=str(arrays["ego_id"]) if "ego_id" in arrays else "ego",
         )
     except (ValueError, TypeError, IndexError) as err:
         raise RacbfError(f"{file}: {err}") from err
@@ -272,3 +339,78 @@ def _check_scene(file: Path, scene: Scene, scene_pairs: np.ndarray) -> None:
     limits = np.array([scene.num_agents, scene.num_agents, scene.num_steps])
     if len(scene_pairs) and ((scene_pairs < 0) | (scene_pairs >= limits)).any():
         raise RacbfError(f"{file}: pairs index agents or steps out of range")
+
+
+class PrepareRun:
+    """The staging folder of a resumable prepare into ``out`` (module docstring): recordings
+    ``0 .. n − 1`` of the manifest are written one by one, then :meth:`assemble` makes the
+    prepared directory of them. The caller holds ``out``'s lock (:func:`racbf.atomic.lock`)."""
+
+    def __init__(self, out: str | Path, manifest: dict):
+        out = Path(out)
+        self.root = out.with_name(f".{out.name}.resume")
+        # as it reads back from disk (tuples as lists, ...), so that the two compare equal
+        plain = json_safe({"format": RUN_FORMAT, **manifest})
+        self.manifest = json.loads(json.dumps(plain, default=repr))
+        self.recordings: list[str | None] = list(self.manifest["recordings"])
+        if self._stored_manifest() != self.manifest:
+            shutil.rmtree(self.root, ignore_errors=True)
+            self.root.mkdir(parents=True)
+            write_json(self.root / "manifest.json", self.manifest)
+
+    def _stored_manifest(self) -> object:
+        try:
+            return json.loads((self.root / "manifest.json").read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+            return None
+
+    def done(self, i: int) -> dict | None:
+        """The record of recording ``i`` if it is completely written, else None."""
+        try:
+            record = json.loads((self.root / f"{i:05d}.json").read_text())
+            complete = record["recording"] == self.recordings[i] and all(
+                (self.root / s["file"]).stat().st_size == s["bytes"] for s in record["scenes"]
+            )
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError):
+            return None
+        return record if complete else None
+
+    def write(self, i: int, scenes: Sequence[tuple[bytes, dict]], skipped: str | None) -> None:
+        """Store recording ``i``: its scene files (``scene_file`` pairs), then its record."""
+        folder = self.root / f"{i:05d}"
+        shutil.rmtree(folder, ignore_errors=True)  # what an interrupted attempt left
+        folder.mkdir()
+        listed = []
+        for j, (data, record) in enumerate(scenes):
+            name = f"{folder.name}/{j:04d}.npz"
+            write_bytes(self.root / name, data)
+            listed.append({"file": name, "bytes": len(data), **record})
+        entry = {"recording": self.recordings[i], "skipped": skipped, "scenes": listed}
+        write_json(self.root / f"{i:05d}.json", entry)
+
+    def assemble(
+        self,
+        into: Path,
+        source: str,
+        path: str | None,
+        options: dict | None,
+        pairs_options: dict | None,
+    ) -> dict:
+        """Move every recording's scene files, in order, into ``into/scenes/`` and write
+        ``into/summary.json`` (:func:`make_summary`): ``into`` becomes the prepared directory."""
+        records: list[dict] = []
+        (into / "scenes").mkdir()
+        for i in range(len(self.recordings)):
+            record = self.done(i)
+            if record is None:
+                raise RacbfError(f"{self.root}: recording {i} was not prepared")
+            for scene in record["scenes"]:
+                name = f"scenes/{len(records):05d}.npz"
+                os.replace(self.root / scene["file"], into / name)
+                records.append({**scene, "file": name})
+        summary = make_summary(records, source, path, options, pairs_options)
+        write_json(into / "summary.json", summary)
+        return summary
+
+    def remove(self) -> None:
+        shutil.rmtree(self.root, ignore_errors=True)

@@ -18,11 +18,16 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from racbf.config import validate_finite
 from racbf.data.scene import Scene, SceneMap
+from racbf.errors import RacbfError
 
 CHANNELS = ("drivable", "lane_lines", "crossings", "agent_i", "agent_j", "others")
 MAP_CHANNELS = CHANNELS[:3]
 _CHUNK_ELEMENTS = 2_000_000  # bound on the [boxes, P, P] box-test arrays
+_SHIFT = 4  # sub-pixel precision of cv2 drawing (1/16 px)
+_SAFE_PX = 2.0**24  # |pixel coordinate| below which the int32 cast with _SHIFT bits is safe
+_CLIP_PX = 1e15  # beyond, shapely's clip_by_rect loses the geometry (products overflow)
 
 
 @dataclass(frozen=True)
@@ -57,11 +62,20 @@ class RasterConfig:
         return cls(size_px=224, resolution_m_per_px=0.5)
 
     def __post_init__(self) -> None:
+        validate_finite(self)
         unknown = sorted(set(self.channels) - set(CHANNELS))
         if unknown:
             raise ValueError(f"unknown raster channels {unknown}; known: {list(CHANNELS)}")
+        if not self.channels or len(set(self.channels)) != len(self.channels):
+            raise ValueError(
+                f"raster channels must be distinct and at least one, got {list(self.channels)}"
+            )
         if self.size_px < 1 or self.resolution_m_per_px <= 0:
             raise ValueError("raster size_px must be ≥ 1 and resolution_m_per_px > 0")
+        if self.map_supersample < 1 or self.max_map_px < 1 or self.lane_line_width_m < 0:
+            raise ValueError("map_supersample and max_map_px must be ≥ 1, lane_line_width_m ≥ 0")
+        if not all(0.0 <= f <= 1.0 for f in self.agent_offset):
+            raise ValueError(f"agent_offset fractions must lie in [0, 1], got {self.agent_offset}")
 
     def pixel_centres(self) -> np.ndarray:
         """Pixel centres in agent i's frame, ``[H, W, 2]`` (x forward, y left), m."""
@@ -88,32 +102,71 @@ def draw_map(
     """Draw ``scene_map`` inside ``bounds [2, 2]`` ((x_min, y_min), (x_max, y_max))."""
     import cv2
 
-    shift = 4  # sub-pixel precision of cv2 drawing (1/16 px)
     size = np.ceil((bounds[1] - bounds[0]) / resolution).astype(int) + 1
     layers = np.zeros((3, size[1], size[0]), dtype=np.uint8)
+    width = max(1, round(line_m / resolution))
 
-    def to_px(points: np.ndarray) -> np.ndarray:
+    def to_px(points: np.ndarray, closed: bool) -> list[np.ndarray]:
         px = (np.asarray(points, dtype=np.float64)[:, :2] - bounds[0]) / resolution - 0.5
-        return np.round(px * (1 << shift)).astype(np.int32)
+        return [
+            np.round(p * (1 << _SHIFT)).astype(np.int32)
+            for p in _fit_int32(px, size, closed, width)
+        ]
 
-    areas = [to_px(p) for p in scene_map.drivable_areas if len(p) >= 3]
-    crossings = [to_px(p) for p in scene_map.crossings if len(p) >= 3]
+    areas = [q for p in scene_map.drivable_areas if len(p) >= 3 for q in to_px(p, True)]
+    crossings = [q for p in scene_map.crossings if len(p) >= 3 for q in to_px(p, True)]
     lines = []
     for lane in scene_map.lanes:
         bounds_known = [b for b in (lane.left_boundary, lane.right_boundary) if b is not None]
-        lines += [to_px(b) for b in (bounds_known or [lane.centerline]) if len(b) >= 2]
+        lines += [
+            q for b in (bounds_known or [lane.centerline]) if len(b) >= 2 for q in to_px(b, False)
+        ]
     # one polygon per call: a multi-polygon fillPoly uses the even-odd rule, so overlapping
     # drivable areas would cancel out
+    on = (255,)  # a cv2 Scalar; on one-channel layers the same as a bare 255
     for polygon in areas:
-        cv2.fillPoly(layers[0], [polygon], 255, cv2.LINE_AA, shift)
+        cv2.fillPoly(layers[0], [polygon], on, cv2.LINE_AA, _SHIFT)
     for polygon in crossings:
-        cv2.fillPoly(layers[2], [polygon], 255, cv2.LINE_AA, shift)
+        cv2.fillPoly(layers[2], [polygon], on, cv2.LINE_AA, _SHIFT)
     if lines:
-        width = max(1, round(line_m / resolution))
-        cv2.polylines(layers[1], lines, False, 255, width, cv2.LINE_AA, shift)
+        cv2.polylines(layers[1], lines, False, on, width, cv2.LINE_AA, _SHIFT)
     return MapBitmap(
         layers.astype(np.float32) / 255.0, (float(bounds[0, 0]), float(bounds[0, 1])), resolution
     )
+
+
+def _fit_int32(px: np.ndarray, size: np.ndarray, closed: bool, width: int) -> list[np.ndarray]:
+    """Pixel coordinates ``px [P, 2]`` (float) as parts that survive cv2's int32 cast.
+
+    cv2 draws int32 points with :data:`_SHIFT` fractional bits, so a vertex more than
+    2³¹ / 2^shift ≈ 1.3e8 px away (1e12 m in a projected frame) would wrap around and land
+    anywhere in the bitmap. A polygon or polyline reaching beyond :data:`_SAFE_PX` is clipped
+    (shapely, exactly) to the bitmap plus a margin first; what lies inside is unchanged.
+    Non-finite coordinates, and ones beyond :data:`_CLIP_PX` (where GEOS's clipping overflows),
+    are refused.
+    """
+    if not np.isfinite(px).all():
+        raise ValueError("map polygon or polyline has non-finite coordinates")
+    reach = np.abs(px).max()
+    if reach < _SAFE_PX:
+        return [px]
+    if reach > _CLIP_PX:
+        raise ValueError(
+            f"map coordinates lie {reach:.3g} px from the scene's agents, beyond "
+            f"{_CLIP_PX:.0e} px: not a map in the scene's frame"
+        )
+    import shapely
+
+    margin = 16.0 + width
+    geometry = shapely.Polygon(px) if closed else shapely.LineString(px)
+    clipped = shapely.clip_by_rect(geometry, -margin, -margin, size[0] + margin, size[1] + margin)
+    parts = []
+    for part in shapely.get_parts(clipped):
+        if closed and isinstance(part, shapely.Polygon) and not part.is_empty:
+            parts.append(np.asarray(part.exterior.coords)[:-1])
+        elif not closed and isinstance(part, shapely.LineString) and not part.is_empty:
+            parts.append(np.asarray(part.coords))
+    return parts
 
 
 class SceneRasterizer:
@@ -127,14 +180,15 @@ class SceneRasterizer:
 
     def __init__(self, scene: Scene, config: RasterConfig = RasterConfig(), device: str = "cpu"):
         self.scene, self.config, self.device = scene, config, torch.device(device)
-        on = {"device": self.device}
-        self._states = torch.as_tensor(scene.states, dtype=torch.float64).to(**on)
-        self._half = torch.as_tensor(scene.extents, dtype=torch.float64).to(**on) / 2.0
-        self._valid = torch.as_tensor(scene.valid, dtype=torch.bool).to(**on)
+        self._states = torch.as_tensor(scene.states, dtype=torch.float64).to(device=self.device)
+        self._half = (
+            torch.as_tensor(scene.extents, dtype=torch.float64).to(device=self.device) / 2.0
+        )
+        self._valid = torch.as_tensor(scene.valid, dtype=torch.bool).to(device=self.device)
         # odd side of the pixel patch around a box's centre pixel that holds it at any heading
         diagonal = np.hypot(*np.asarray(scene.extents, dtype=np.float64).reshape(-1, 2).T)
         patch = 2 * np.ceil((diagonal / config.resolution_m_per_px + 1) / 2) + 1
-        self._patch = torch.as_tensor(patch, dtype=torch.long).to(**on)
+        self._patch = torch.as_tensor(patch, dtype=torch.long).to(device=self.device)
         corner = np.abs(config.pixel_centres()).max(axis=(0, 1))
         self._reach = float(np.hypot(*corner)) + config.resolution_m_per_px
         self._map = self._draw_map()
@@ -149,7 +203,10 @@ class SceneRasterizer:
         bounds = np.stack([xy.min(0) - self._reach, xy.max(0) + self._reach])
         res = self.config.resolution_m_per_px / self.config.map_supersample
         res = max(res, float((bounds[1] - bounds[0]).max()) / self.config.max_map_px)
-        bitmap = draw_map(self.scene.map, bounds, res, self.config.lane_line_width_m)
+        try:
+            bitmap = draw_map(self.scene.map, bounds, res, self.config.lane_line_width_m)
+        except ValueError as err:  # a map that cannot be drawn is bad input: name its scene
+            raise RacbfError(f"scene {self.scene.scene_id!r}: {err}") from err
         self._map_image = torch.as_tensor(bitmap.image, device=self.device)[None]
         return bitmap
 
@@ -192,6 +249,7 @@ class SceneRasterizer:
         tensor is sampled without per-query copies.
         """
         bitmap, n, size = self._map, i.shape[0], self.config.size_px
+        assert bitmap is not None  # only called when the scene has a map bitmap
         res, (ox, oy) = self.config.resolution_m_per_px, self.config.agent_offset
         pose = self._states[i, t]  # [N, 4]
         c, s = torch.cos(pose[:, 3]), torch.sin(pose[:, 3])

@@ -45,14 +45,18 @@ class Scene:
     Attributes:
         scene_id: unique name of the scene.
         dt: time step, s.
-        timestamps: ``[T]`` seconds from the scene's start.
-        agent_ids: ``A`` ids (the dataset's own track ids; the recording car is ``"ego"``).
+        timestamps: ``[T]`` seconds since the first timestamp of the recording (for a window
+            cut from a longer recording, of that recording: :mod:`racbf.data.windows`).
+        agent_ids: ``A`` ids (the dataset's own track / obstacle ids, as strings).
         agent_types: ``A`` entries of :data:`AGENT_TYPES`.
         extents: ``[A, 2]`` (length, width), m.
         states: ``[A, T, 4]`` fitted (x, y, v, θ) in one fixed scene frame (eq. 10 state).
         inputs: ``[A, T, 2]`` fitted (a, ω) (eq. 10 input).
         valid: ``[A, T]`` bool, True where the agent is observed.
         map: the static map, or None when the source has none.
+        ego_id: the id (in ``agent_ids``) of the scene's ego: the recording car (AV2, nuScenes,
+            ScenarioNet's ``sdc_id``), the documented pick for sources without one (CommonRoad),
+            the controlled car in simulation.
     """
 
     scene_id: str
@@ -65,6 +69,7 @@ class Scene:
     inputs: np.ndarray
     valid: np.ndarray
     map: SceneMap | None = None
+    ego_id: str = "ego"
 
     @property
     def num_agents(self) -> int:
@@ -87,7 +92,9 @@ class Scene:
             if got != shape:
                 raise ValueError(f"scene {self.scene_id}: {name} has shape {got}, expected {shape}")
         if len(self.agent_types) != a:
-            raise ValueError(f"scene {self.scene_id}: {len(self.agent_types)} agent_types for {a} agents")
+            raise ValueError(
+                f"scene {self.scene_id}: {len(self.agent_types)} agent_types for {a} agents"
+            )
         bad = sorted(set(self.agent_types) - set(AGENT_TYPES))
         if bad:
             raise ValueError(f"scene {self.scene_id}: unknown agent types {bad}")

@@ -46,14 +46,13 @@ class Crash:
     preexisting: bool = False
 
 
-def pair_signed_distances(scene: Scene, a: np.ndarray, b: np.ndarray,
-                          t: np.ndarray) -> np.ndarray:
+def pair_signed_distances(scene: Scene, a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Exact box signed distances of agents ``a [P]`` and ``b [P]`` at steps ``t [P]`` -> ``[P]``."""
     states = torch.as_tensor(scene.states, dtype=torch.float64)
     extents = torch.as_tensor(scene.extents, dtype=torch.float64)
-    a, b, t = (torch.as_tensor(np.asarray(x), dtype=torch.long) for x in (a, b, t))
-    x_a, x_b = states[a, t], states[b, t]
-    sd = box_signed_distance(x_a[:, :2], x_a[:, 3], extents[a], x_b[:, :2], x_b[:, 3], extents[b])
+    ia, ib, it = (torch.as_tensor(np.asarray(x), dtype=torch.long) for x in (a, b, t))
+    x_a, x_b = states[ia, it], states[ib, it]
+    sd = box_signed_distance(x_a[:, :2], x_a[:, 3], extents[ia], x_b[:, :2], x_b[:, 3], extents[ib])
     return sd.numpy()
 
 
@@ -70,15 +69,15 @@ def find_crashes(scene: Scene, vehicles_only: bool = True, min_depth: float = 0.
         keep = keep & (np.asarray(scene.agent_types) == "vehicle")[:, None]
     first, second = np.triu_indices(scene.num_agents, k=1)
     reach = 0.5 * np.linalg.norm(scene.extents, axis=-1)  # half-diagonals [A]
-    rows = []
+    parts: list[np.ndarray] = []
     chunk = max(1, _CHUNK_ELEMENTS // max(1, scene.num_steps))
     for lo in range(0, first.shape[0], chunk):
-        a, b = first[lo:lo + chunk], second[lo:lo + chunk]
+        a, b = first[lo : lo + chunk], second[lo : lo + chunk]
         gap = np.linalg.norm(scene.states[a, :, :2] - scene.states[b, :, :2], axis=-1)
         near = keep[a] & keep[b] & (gap <= (reach[a] + reach[b])[:, None] + 1e-9)
         q, t = np.nonzero(near)
-        rows.append(np.stack([a[q], b[q], t], 1))
-    rows = np.concatenate(rows) if rows else np.zeros((0, 3), dtype=np.int64)
+        parts.append(np.stack([a[q], b[q], t], 1))
+    rows = np.concatenate(parts) if parts else np.zeros((0, 3), dtype=np.int64)
     if rows.shape[0] == 0:
         return []
     sd = pair_signed_distances(scene, rows[:, 0], rows[:, 1], rows[:, 2])
@@ -86,18 +85,27 @@ def find_crashes(scene: Scene, vehicles_only: bool = True, min_depth: float = 0.
     return _first_contacts(scene, rows[hit, 0], rows[hit, 1], rows[hit, 2], -sd[hit])
 
 
-def _first_contacts(scene: Scene, a: np.ndarray, b: np.ndarray, t: np.ndarray,
-                    depth: np.ndarray) -> list[Crash]:
+def _first_contacts(
+    scene: Scene, a: np.ndarray, b: np.ndarray, t: np.ndarray, depth: np.ndarray
+) -> list[Crash]:
     """One :class:`Crash` per distinct (a, b) among contact rows ``[K]``."""
     crashes = []
     for pa, pb in sorted(set(zip(a.tolist(), b.tolist(), strict=True))):
         mine = (a == pa) & (b == pb)
         steps, depths = t[mine], depth[mine]
         k = int(np.argmin(steps))
-        seen_before = bool((scene.valid[pa, :steps[k]] & scene.valid[pb, :steps[k]]).any())
-        crashes.append(Crash(
-            scene_id=scene.scene_id, agent_a=pa, agent_b=pb, step=int(steps[k]),
-            time=float(scene.timestamps[steps[k]]), depth=float(depths[k]),
-            max_depth=float(depths.max()), contact_steps=int(steps.size),
-            preexisting=not seen_before))
+        seen_before = bool((scene.valid[pa, : steps[k]] & scene.valid[pb, : steps[k]]).any())
+        crashes.append(
+            Crash(
+                scene_id=scene.scene_id,
+                agent_a=pa,
+                agent_b=pb,
+                step=int(steps[k]),
+                time=float(scene.timestamps[steps[k]]),
+                depth=float(depths[k]),
+                max_depth=float(depths.max()),
+                contact_steps=int(steps.size),
+                preexisting=not seen_before,
+            )
+        )
     return sorted(crashes, key=lambda c: (c.time, c.agent_a, c.agent_b))

@@ -32,9 +32,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from racbf.config import validate_finite
 from racbf.data.scene import Scene
 from racbf.forensics.crashes import Crash
 from racbf.forensics.verdict import hold_durations, window_steps
+from racbf.geometry import box_corners_np
 
 SAME, OPPOSITE, INTERSECTION = "same_direction", "opposite_direction", "intersection"
 NOT_APPLICABLE = "not applicable"
@@ -68,6 +70,9 @@ class RssConfig:
     accel_tolerance: float = 0.1
     min_improper: float = 0.05
 
+    def __post_init__(self) -> None:
+        validate_finite(self)
+
 
 @dataclass(frozen=True)
 class RssVerdict:
@@ -92,10 +97,15 @@ class RssVerdict:
     reason: str
 
     def to_json(self) -> dict:
-        return {"applicable": self.applicable, "responsible": self.responsible,
-                "situation": self.situation, "priority": self.priority,
-                "improper": list(self.improper), "dangerous_steps": list(self.dangerous_steps),
-                "reason": self.reason}
+        return {
+            "applicable": self.applicable,
+            "responsible": self.responsible,
+            "situation": self.situation,
+            "priority": self.priority,
+            "improper": list(self.improper),
+            "dangerous_steps": list(self.dangerous_steps),
+            "reason": self.reason,
+        }
 
 
 def not_applicable(reason: str) -> RssVerdict:
@@ -121,15 +131,22 @@ def classify(x_a: np.ndarray, x_b: np.ndarray, config: RssConfig) -> str:
 
 def infer_priority(scene: Scene, crash: Crash, steps: np.ndarray, config: RssConfig) -> str | None:
     """The agent with right of way: the other one stopped in the window and it did not."""
-    stopped = [bool((np.abs(scene.states[k, steps, 2]) < config.stop_speed).any())
-               for k in (crash.agent_a, crash.agent_b)]
+    stopped = [
+        bool((np.abs(scene.states[k, steps, 2]) < config.stop_speed).any())
+        for k in (crash.agent_a, crash.agent_b)
+    ]
     if stopped[0] == stopped[1]:
         return None
     return scene.agent_ids[crash.agent_b if stopped[0] else crash.agent_a]
 
 
-def rss_verdict(scene: Scene, crash: Crash, window: float = 3.0, priority: str | None = "infer",
-                config: RssConfig = RssConfig()) -> RssVerdict:
+def rss_verdict(
+    scene: Scene,
+    crash: Crash,
+    window: float = 3.0,
+    priority: str | None = "infer",
+    config: RssConfig = RssConfig(),
+) -> RssVerdict:
     """RSS's verdict on ``crash`` over the ``window`` s before first contact.
 
     Args:
@@ -157,16 +174,29 @@ def rss_verdict(scene: Scene, crash: Crash, window: float = 3.0, priority: str |
     return _verdict(scene, crash, priority, situations[-1], improper, demanded, config)
 
 
-def _verdict(scene: Scene, crash: Crash, priority: str | None, situation: str,
-             improper: np.ndarray, demanded: np.ndarray, config: RssConfig) -> RssVerdict:
+def _verdict(
+    scene: Scene,
+    crash: Crash,
+    priority: str | None,
+    situation: str,
+    improper: np.ndarray,
+    demanded: np.ndarray,
+    config: RssConfig,
+) -> RssVerdict:
     ids = (scene.agent_ids[crash.agent_a], scene.agent_ids[crash.agent_b])
     failed = [bool(e > config.min_improper) for e in improper]
     where = situation.replace("_", " ") + (
-        f" situation ({priority} with right of way)" if situation == INTERSECTION and priority
-        else " situation (same priority)" if situation == INTERSECTION else " situation")
-    facts = (f"In the {where}, RSS demanded a proper response from {ids[0]} at {demanded[0]} and "
-             f"from {ids[1]} at {demanded[1]} steps; acceleration beyond its limits: {ids[0]} "
-             f"{improper[0]:.2f} m/s, {ids[1]} {improper[1]:.2f} m/s.")
+        f" situation ({priority} with right of way)"
+        if situation == INTERSECTION and priority
+        else " situation (same priority)"
+        if situation == INTERSECTION
+        else " situation"
+    )
+    facts = (
+        f"In the {where}, RSS demanded a proper response from {ids[0]} at {demanded[0]} and "
+        f"from {ids[1]} at {demanded[1]} steps; acceleration beyond its limits: {ids[0]} "
+        f"{improper[0]:.2f} m/s, {ids[1]} {improper[1]:.2f} m/s."
+    )
     if failed[0] != failed[1]:
         k = int(failed[1])
         responsible = ids[k]
@@ -175,9 +205,15 @@ def _verdict(scene: Scene, crash: Crash, priority: str | None, situation: str,
         responsible, words = "both", "both failed their proper responses"
     else:
         responsible, words = "neither", "both complied with their proper responses"
-    return RssVerdict(True, responsible, situation, priority,
-                      (float(improper[0]), float(improper[1])),
-                      (int(demanded[0]), int(demanded[1])), f"{facts} RSS: {words}.")
+    return RssVerdict(
+        True,
+        responsible,
+        situation,
+        priority,
+        (float(improper[0]), float(improper[1])),
+        (int(demanded[0]), int(demanded[1])),
+        f"{facts} RSS: {words}.",
+    )
 
 
 class _Judge:
@@ -197,11 +233,11 @@ class _Judge:
             x = self.scene.states[list(self.agents), t]
             situation = classify(x[0], x[1], self.config)
             situations.append(situation)
-            results = [self._respond(k, int(t), situation) for k in (0, 1)]
-            if any(r is None for r in results):
+            first, second = (self._respond(k, int(t), situation) for k in (0, 1))
+            if first is None or second is None:
                 continue
             judged += 1
-            for k, (excess, asked) in enumerate(results):
+            for k, (excess, asked) in enumerate((first, second)):
                 improper[k] += excess * dt
                 demanded[k] += asked
         return improper, demanded, judged, situations
@@ -219,8 +255,9 @@ class _Judge:
         if not self.checks[k].calculateProperResponse(world, response):
             return None
         x, other_x = self.scene.states[ego, t], self.scene.states[other, t]
-        motion = road_frame_motion(x, self.scene.inputs[ego, t],
-                                   road_heading(x, other_x, situation))
+        motion = road_frame_motion(
+            x, self.scene.inputs[ego, t], road_heading(x, other_x, situation)
+        )
         return _excess(ad, response, motion, self.config)
 
     def _constellation(self, ego: int, other: int, t: int, situation: str):
@@ -231,10 +268,13 @@ class _Judge:
         geometry = _PairGeometry(self.scene, ego, other, t, situation)
         if situation == INTERSECTION:
             ids = self.scene.agent_ids
-            kind = (world.ConstellationType.IntersectionSamePriority if self.priority is None
-                    else world.ConstellationType.IntersectionEgoHasPriority
-                    if self.priority == ids[ego]
-                    else world.ConstellationType.IntersectionObjectHasPriority)
+            kind = (
+                world.ConstellationType.IntersectionSamePriority
+                if self.priority is None
+                else world.ConstellationType.IntersectionEgoHasPriority
+                if self.priority == ids[ego]
+                else world.ConstellationType.IntersectionObjectHasPriority
+            )
             geometry.intersection(self.ad, con, kind)
         else:
             geometry.straight(self.ad, con, situation == OPPOSITE)
@@ -250,21 +290,26 @@ def road_heading(x_ego: np.ndarray, x_other: np.ndarray, situation: str) -> floa
     return math.atan2(math.sin(x_ego[3]) + math.sin(other), math.cos(x_ego[3]) + math.cos(other))
 
 
-def road_frame_motion(state: np.ndarray, control: np.ndarray,
-                      heading: float) -> tuple[float, float, float]:
+def road_frame_motion(
+    state: np.ndarray, control: np.ndarray, heading: float
+) -> tuple[float, float, float]:
     """(longitudinal acceleration, lateral acceleration, lateral velocity), left > 0, of a
     unicycle (eq. 10) in a road frame of direction ``heading``."""
     v, delta = float(state[2]), float(state[3]) - heading
     a, w = float(control[0]), float(control[1])
-    return (a * math.cos(delta) - v * w * math.sin(delta),
-            a * math.sin(delta) + v * w * math.cos(delta), v * math.sin(delta))
+    return (
+        a * math.cos(delta) - v * w * math.sin(delta),
+        a * math.sin(delta) + v * w * math.cos(delta),
+        v * math.sin(delta),
+    )
 
 
 _LATERAL_AT_REST = 0.05  # m/s: slower lateral motion counts as lateral velocity 0
 
 
-def _excess(ad, response, motion: tuple[float, float, float],
-            config: RssConfig) -> tuple[float, bool]:
+def _excess(
+    ad, response, motion: tuple[float, float, float], config: RssConfig
+) -> tuple[float, bool]:
     """Acceleration beyond the restrictions of one ProperResponse, and whether any applied.
 
     Lateral: while moving toward the side RSS protects, the lateral acceleration must stay below
@@ -279,9 +324,10 @@ def _excess(ad, response, motion: tuple[float, float, float],
     if response.longitudinal_response != none_lon:
         asked = True
         excess += max(0.0, lon_acc - limits.longitudinal_range.maximum.mAcceleration - tol)
-    for side, sign, lateral in ((response.lateral_response_left, 1.0, limits.lateral_left_range),
-                                (response.lateral_response_right, -1.0,
-                                 limits.lateral_right_range)):
+    for side, sign, lateral in (
+        (response.lateral_response_left, 1.0, limits.lateral_left_range),
+        (response.lateral_response_right, -1.0, limits.lateral_right_range),
+    ):
         if side != none_lat:
             asked = True
             toward = sign * lat_vel > _LATERAL_AT_REST
@@ -295,11 +341,16 @@ def _dynamics(ad, config: RssConfig):
     p = ad.physics
     dyn = ad.rss.world.RssDynamics()
     lon, lat = dyn.alpha_lon, dyn.alpha_lat
-    lon.accel_max, lon.brake_max = p.Acceleration(config.accel_max), p.Acceleration(config.brake_max)
+    lon.accel_max, lon.brake_max = (
+        p.Acceleration(config.accel_max),
+        p.Acceleration(config.brake_max),
+    )
     lon.brake_min = p.Acceleration(config.brake_min)
     lon.brake_min_correct = p.Acceleration(config.brake_min_correct)
-    lat.accel_max, lat.brake_min = (p.Acceleration(config.lat_accel_max),
-                                    p.Acceleration(config.lat_brake_min))
+    lat.accel_max, lat.brake_min = (
+        p.Acceleration(config.lat_accel_max),
+        p.Acceleration(config.lat_brake_min),
+    )
     dyn.lateral_fluctuation_margin = p.Distance(config.lateral_fluctuation_margin)
     dyn.response_time = p.Duration(config.response_time)
     dyn.max_speed_on_acceleration = p.Speed(100.0)
@@ -328,18 +379,15 @@ class _PairGeometry:
 
     def box_in_frame(self, state: np.ndarray, extent: np.ndarray) -> np.ndarray:
         """Corners ``[4, 2]`` (s, l) of a box in the ego frame."""
-        c, s = math.cos(state[3]), math.sin(state[3])
-        half = 0.5 * np.asarray(extent)
-        local = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]]) * half
-        world = state[:2] + local @ np.array([[c, s], [-s, c]])
-        return (world - self.x_e[:2]) @ self.axes.T
+        return (box_corners_np(state, extent) - self.x_e[:2]) @ self.axes.T
 
     def straight(self, ad, con, opposite: bool) -> None:
         """One straight road segment along the road heading (same or opposite direction);
         velocities are road-frame components, the oncoming car's along its own direction."""
         w = ad.rss.world
-        con.constellation_type = (w.ConstellationType.OppositeDirection if opposite
-                                  else w.ConstellationType.SameDirection)
+        con.constellation_type = (
+            w.ConstellationType.OppositeDirection if opposite else w.ConstellationType.SameDirection
+        )
         boxes = [self.box_in_frame(self.x_e, self.ext_e), self.box_in_frame(self.x_o, self.ext_o)]
         pts = np.concatenate(boxes)
         s0, s1 = pts[:, 0].min() - _MARGIN, pts[:, 0].max() + _MARGIN
@@ -348,16 +396,34 @@ class _PairGeometry:
         if opposite:
             mid = 0.5 * float(boxes[1][:, 1].mean())  # midline between the two centres
             ego_dir, obj_dir = w.LaneDrivingDirection.Positive, w.LaneDrivingDirection.Negative
-            lanes = ([(l0, mid, ego_dir), (mid, l1, obj_dir)] if mid >= 0
-                     else [(l0, mid, obj_dir), (mid, l1, ego_dir)])
+            lanes = (
+                [(l0, mid, ego_dir), (mid, l1, obj_dir)]
+                if mid >= 0
+                else [(l0, mid, obj_dir), (mid, l1, ego_dir)]
+            )
         segment = _road_segment(ad, [(s0, s1, w.RoadSegmentType.Normal)], lanes, first_id=0)
         con.ego_vehicle_road.append(segment[0])
         (lon_e, lat_e), (lon_o, lat_o) = (self.road_velocity(x) for x in (self.x_e, self.x_o))
-        con.ego_vehicle = _object(ad, self.ids[0], True, self.x_e, self.ext_e, lon_e, lat_e,
-                                  _regions(ad, boxes[0], [(s0, s1)], lanes, 0))
-        con.object = _object(ad, self.ids[1], False, self.x_o, self.ext_o,
-                             -lon_o if opposite else lon_o, lat_o,
-                             _regions(ad, boxes[1], [(s0, s1)], lanes, 0))
+        con.ego_vehicle = _object(
+            ad,
+            self.ids[0],
+            True,
+            self.x_e,
+            self.ext_e,
+            lon_e,
+            lat_e,
+            _regions(ad, boxes[0], [(s0, s1)], lanes, 0),
+        )
+        con.object = _object(
+            ad,
+            self.ids[1],
+            False,
+            self.x_o,
+            self.ext_o,
+            -lon_o if opposite else lon_o,
+            lat_o,
+            _regions(ad, boxes[1], [(s0, s1)], lanes, 0),
+        )
 
     def road_velocity(self, state: np.ndarray) -> tuple[float, float]:
         """(along, left) velocity components of a car in the road frame."""
@@ -368,22 +434,32 @@ class _PairGeometry:
         """Each car on its own straight road; the intersecting area is where their swept paths
         (as wide as the cars) cross."""
         con.constellation_type = kind
-        ego_road, ego_regions = self._crossing_road(ad, self.x_e, self.ext_e, self.x_o,
-                                                    self.ext_o, first_id=0)
-        obj_road, obj_regions = self._crossing_road(ad, self.x_o, self.ext_o, self.x_e,
-                                                    self.ext_e, first_id=10)
+        ego_road, ego_regions = self._crossing_road(
+            ad, self.x_e, self.ext_e, self.x_o, self.ext_o, first_id=0
+        )
+        obj_road, obj_regions = self._crossing_road(
+            ad, self.x_o, self.ext_o, self.x_e, self.ext_e, first_id=10
+        )
         for segment in ego_road:
             con.ego_vehicle_road.append(segment)
         for segment in obj_road:
             con.intersecting_road.append(segment)
-        con.ego_vehicle = _object(ad, self.ids[0], True, self.x_e, self.ext_e, self.x_e[2], 0.0,
-                                  ego_regions)
-        con.object = _object(ad, self.ids[1], False, self.x_o, self.ext_o, self.x_o[2], 0.0,
-                             obj_regions)
+        con.ego_vehicle = _object(
+            ad, self.ids[0], True, self.x_e, self.ext_e, self.x_e[2], 0.0, ego_regions
+        )
+        con.object = _object(
+            ad, self.ids[1], False, self.x_o, self.ext_o, self.x_o[2], 0.0, obj_regions
+        )
 
     @staticmethod
-    def _crossing_road(ad, x: np.ndarray, ext: np.ndarray, x_other: np.ndarray,
-                       ext_other: np.ndarray, first_id: int):
+    def _crossing_road(
+        ad,
+        x: np.ndarray,
+        ext: np.ndarray,
+        x_other: np.ndarray,
+        ext_other: np.ndarray,
+        first_id: int,
+    ):
         """Road (before, intersection, after) along ``x``'s heading and the car's regions."""
         w = ad.rss.world
         e = np.array([math.cos(x[3]), math.sin(x[3])])
@@ -394,13 +470,18 @@ class _PairGeometry:
         c_in, c_out = sorted(((-half - d0) / k, (half - d0) / k))
         rear, front = -0.5 * ext[0], 0.5 * ext[0]
         s0, s1 = min(rear, c_in) - _MARGIN, max(front, c_out) + _MARGIN
-        rows = [(s0, c_in, w.RoadSegmentType.Normal), (c_in, c_out, w.RoadSegmentType.Intersection),
-                (c_out, s1, w.RoadSegmentType.Normal)]
+        rows = [
+            (s0, c_in, w.RoadSegmentType.Normal),
+            (c_in, c_out, w.RoadSegmentType.Intersection),
+            (c_out, s1, w.RoadSegmentType.Normal),
+        ]
         width = float(ext[1]) + 2 * _MARGIN
         lanes = [(-0.5 * width, 0.5 * width, w.LaneDrivingDirection.Positive)]
         box = np.array([[front, 0.5 * ext[1]], [rear, -0.5 * ext[1]]])
-        return (_road_segment(ad, rows, lanes, first_id),
-                _regions(ad, box, [(r[0], r[1]) for r in rows], lanes, first_id))
+        return (
+            _road_segment(ad, rows, lanes, first_id),
+            _regions(ad, box, [(r[0], r[1]) for r in rows], lanes, first_id),
+        )
 
 
 def _road_segment(ad, rows: list[tuple], lanes: list[tuple], first_id: int) -> list:
@@ -444,8 +525,16 @@ def _regions(ad, box: np.ndarray, rows: list[tuple], lanes: list[tuple], first_i
     return out
 
 
-def _object(ad, object_id: int, is_ego: bool, state: np.ndarray, extent: np.ndarray,
-            lon_speed: float, lat_speed: float, regions: list):
+def _object(
+    ad,
+    object_id: int,
+    is_ego: bool,
+    state: np.ndarray,
+    extent: np.ndarray,
+    lon_speed: float,
+    lat_speed: float,
+    regions: list,
+):
     """An ad-rss ``Object``: structured velocity (lon ≥ 0) and its unstructured state."""
     w, p = ad.rss.world, ad.physics
     obj = w.Object()
@@ -460,7 +549,10 @@ def _object(ad, object_id: int, is_ego: bool, state: np.ndarray, extent: np.ndar
     st.yaw = p.Angle(float(math.remainder(float(state[3]), 2 * math.pi)))
     st.steering_angle = p.Angle(0.0)
     st.yaw_rate = p.AngularVelocity(0.0)
-    st.dimension.length, st.dimension.width = p.Distance(float(extent[0])), p.Distance(float(extent[1]))
+    st.dimension.length, st.dimension.width = (
+        p.Distance(float(extent[0])),
+        p.Distance(float(extent[1])),
+    )
     st.center_point.x, st.center_point.y = p.Distance(float(state[0])), p.Distance(float(state[1]))
     speed = abs(float(state[2]))
     st.speed_range.minimum = st.speed_range.maximum = p.Speed(speed)

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from racbf.barrier import BarrierConfig, barrier_terms
+from racbf.config import validate_finite
 from racbf.constraints import ra_cbf_constraint
 from racbf.data.scene import Scene
 from racbf.forensics.crashes import Crash
@@ -35,8 +36,9 @@ GammaFn = Callable[[Scene, np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray
 UNCLEAR = "unclear"
 
 
-def even_split(scene: Scene, t_idx: np.ndarray, i_idx: np.ndarray,
-               j_idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def even_split(
+    scene: Scene, t_idx: np.ndarray, i_idx: np.ndarray, j_idx: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """γ ≡ 0: the even split of the burden (the paper's "Even-Sharing" baseline)."""
     zeros = np.zeros(np.asarray(t_idx).shape[0])
     return zeros, zeros.copy()
@@ -47,8 +49,10 @@ def predictor_gamma(predictor) -> GammaFn:
 
     def gamma(scene: Scene, t_idx, i_idx, j_idx) -> tuple[np.ndarray, np.ndarray]:
         gamma_i, gamma_j = predictor.predict(scene, t_idx, i_idx, j_idx)
-        return (np.asarray(torch.as_tensor(gamma_i).double().cpu()),
-                np.asarray(torch.as_tensor(gamma_j).double().cpu()))
+        return (
+            np.asarray(torch.as_tensor(gamma_i).double().cpu()),
+            np.asarray(torch.as_tensor(gamma_j).double().cpu()),
+        )
 
     return gamma
 
@@ -72,6 +76,7 @@ class VerdictConfig:
     min_violation: float = 1e-3
 
     def __post_init__(self) -> None:
+        validate_finite(self)
         if self.window <= 0 or not 0.0 <= self.unclear_margin <= 1.0 or self.min_violation < 0:
             raise ValueError("window must be > 0, unclear_margin in [0, 1], min_violation ≥ 0")
 
@@ -112,16 +117,24 @@ class CrashAnalysis:
     def to_json(self) -> dict:
         """The verdict and the per-step series as plain JSON values."""
         return {
-            "scene": self.crash.scene_id, "agents": list(self.agents), "time": self.crash.time,
-            "step": self.crash.step, "depth": self.crash.depth,
-            "preexisting": self.crash.preexisting, "culpable": self.culpable,
-            "margin": self.margin, "violation": dict(zip(self.agents, self.violation, strict=True)),
+            "scene": self.crash.scene_id,
+            "agents": list(self.agents),
+            "time": self.crash.time,
+            "step": self.crash.step,
+            "depth": self.crash.depth,
+            "preexisting": self.crash.preexisting,
+            "culpable": self.culpable,
+            "margin": self.margin,
+            "violation": dict(zip(self.agents, self.violation, strict=True)),
             "reasoning": self.reasoning,
             "gamma": {k: self.gamma[:, n].tolist() for n, k in enumerate(self.agents)},
             "constraint": {k: self.constraint[:, n].tolist() for n, k in enumerate(self.agents)},
-            "series": {"steps": self.steps.tolist(), "times": self.times.tolist(),
-                       "h": self.h.tolist(),
-                       "inputs": {k: self.inputs[:, n].tolist() for n, k in enumerate(self.agents)}},
+            "series": {
+                "steps": self.steps.tolist(),
+                "times": self.times.tolist(),
+                "h": self.h.tolist(),
+                "inputs": {k: self.inputs[:, n].tolist() for n, k in enumerate(self.agents)},
+            },
         }
 
 
@@ -129,8 +142,8 @@ def window_steps(scene: Scene, crash: Crash, window: float) -> np.ndarray:
     """Steps within ``window`` s before first contact where both agents are valid, ``[W]``."""
     t_c = scene.timestamps[crash.step]
     steps = np.arange(crash.step)
-    inside = scene.timestamps[:crash.step] >= t_c - window - 1e-9
-    both = scene.valid[crash.agent_a, :crash.step] & scene.valid[crash.agent_b, :crash.step]
+    inside = scene.timestamps[: crash.step] >= t_c - window - 1e-9
+    both = scene.valid[crash.agent_a, : crash.step] & scene.valid[crash.agent_b, : crash.step]
     return steps[inside & both]
 
 
@@ -141,27 +154,49 @@ def hold_durations(scene: Scene, steps: np.ndarray) -> np.ndarray:
     return np.where(nxt > steps, dt, scene.dt)
 
 
-def constraint_series(scene: Scene, crash: Crash, steps: np.ndarray, gamma_a: np.ndarray,
-                      gamma_b: np.ndarray, config: VerdictConfig) -> dict[str, np.ndarray]:
+def constraint_series(
+    scene: Scene,
+    crash: Crash,
+    steps: np.ndarray,
+    gamma_a: np.ndarray,
+    gamma_b: np.ndarray,
+    config: VerdictConfig,
+) -> dict[str, np.ndarray]:
     """h ``[W]``, the RA-CBF constraints ``[W, 2]`` with γ and with γ ≡ 0 (eq. 8)."""
     a, b = crash.agent_a, crash.agent_b
     states = torch.as_tensor(scene.states, dtype=torch.float64)
     inputs = torch.as_tensor(scene.inputs, dtype=torch.float64)
     extents = torch.as_tensor(scene.extents, dtype=torch.float64)
     t = torch.as_tensor(steps, dtype=torch.long)
-    terms = barrier_terms(states[a, t], states[b, t], extents[a].expand(len(t), 2),
-                          extents[b].expand(len(t), 2), config.barrier)
+    terms = barrier_terms(
+        states[a, t],
+        states[b, t],
+        extents[a].expand(len(t), 2),
+        extents[b].expand(len(t), 2),
+        config.barrier,
+    )
     u_a, u_b = inputs[a, t], inputs[b, t]
     g_a, g_b = (torch.as_tensor(g, dtype=torch.float64) for g in (gamma_a, gamma_b))
-    with_gamma = torch.stack((ra_cbf_constraint(terms, u_a, g_a, config.alpha),
-                              ra_cbf_constraint(terms.swapped(), u_b, g_b, config.alpha)), -1)
-    even = torch.stack((ra_cbf_constraint(terms, u_a, 0.0, config.alpha),
-                        ra_cbf_constraint(terms.swapped(), u_b, 0.0, config.alpha)), -1)
+    with_gamma = torch.stack(
+        (
+            ra_cbf_constraint(terms, u_a, g_a, config.alpha),
+            ra_cbf_constraint(terms.swapped(), u_b, g_b, config.alpha),
+        ),
+        -1,
+    )
+    even = torch.stack(
+        (
+            ra_cbf_constraint(terms, u_a, 0.0, config.alpha),
+            ra_cbf_constraint(terms.swapped(), u_b, 0.0, config.alpha),
+        ),
+        -1,
+    )
     return {"h": terms.h.numpy(), "constraint": with_gamma.numpy(), "even_split": even.numpy()}
 
 
-def decide(violation: tuple[float, float], agents: tuple[str, str],
-           config: VerdictConfig) -> tuple[str, float]:
+def decide(
+    violation: tuple[float, float], agents: tuple[str, str], config: VerdictConfig
+) -> tuple[str, float]:
     """(culpable id or "unclear", margin) from (V_a, V_b) by the module's rule."""
     largest = max(violation)
     margin = abs(violation[0] - violation[1]) / largest if largest > 0 else 0.0
@@ -170,8 +205,9 @@ def decide(violation: tuple[float, float], agents: tuple[str, str],
     return agents[int(violation[1] > violation[0])], margin
 
 
-def analyze_crash(scene: Scene, crash: Crash, gamma_fn: GammaFn,
-                  config: VerdictConfig = VerdictConfig()) -> CrashAnalysis:
+def analyze_crash(
+    scene: Scene, crash: Crash, gamma_fn: GammaFn, config: VerdictConfig = VerdictConfig()
+) -> CrashAnalysis:
     """γ, constraint values, inputs and the verdict for ``crash`` (see the module docstring)."""
     a, b = crash.agent_a, crash.agent_b
     agents = (scene.agent_ids[a], scene.agent_ids[b])
@@ -185,15 +221,26 @@ def analyze_crash(scene: Scene, crash: Crash, gamma_fn: GammaFn,
         gamma = np.zeros((0, 2))
         series = {"h": np.zeros(0), "constraint": np.zeros((0, 2)), "even_split": np.zeros((0, 2))}
     weights = hold_durations(scene, steps) if n else np.zeros(0)
-    violation = tuple(float(v) for v in (np.clip(-series["constraint"], 0, None)
-                                         * weights[:, None]).sum(0)) if n else (0.0, 0.0)
+    violation = (0.0, 0.0)
+    if n:
+        totals = (np.clip(-series["constraint"], 0, None) * weights[:, None]).sum(0)  # [2]
+        violation = (float(totals[0]), float(totals[1]))
     culpable, margin = decide(violation, agents, config)
     analysis = CrashAnalysis(
-        crash=crash, agents=agents, steps=steps,
-        times=scene.timestamps[steps] - scene.timestamps[crash.step], gamma=gamma,
-        constraint=series["constraint"], even_split=series["even_split"], h=series["h"],
+        crash=crash,
+        agents=agents,
+        steps=steps,
+        times=scene.timestamps[steps] - scene.timestamps[crash.step],
+        gamma=gamma,
+        constraint=series["constraint"],
+        even_split=series["even_split"],
+        h=series["h"],
         inputs=np.stack((scene.inputs[a, steps], scene.inputs[b, steps]), 1),
-        violation=violation, culpable=culpable, margin=margin, reasoning="")
+        violation=violation,
+        culpable=culpable,
+        margin=margin,
+        reasoning="",
+    )
     return replace(analysis, reasoning=explain(analysis, config))
 
 
@@ -201,30 +248,47 @@ def explain(analysis: CrashAnalysis, config: VerdictConfig) -> str:
     """The verdict in words, in the manner of the paper's Sec. V-D."""
     (a, b), n = analysis.agents, len(analysis.steps)
     if n == 0:
-        why = (" (their boxes already overlapped when both were first observed: a track "
-               "artefact or a spawn overlap)" if analysis.crash.preexisting else "")
-        return (f"{a} and {b} were not both observed in the {config.window:g} s before first "
-                f"contact{why}, so there is nothing to judge: unclear.")
+        why = (
+            " (their boxes already overlapped when both were first observed: a track "
+            "artefact or a spawn overlap)"
+            if analysis.crash.preexisting
+            else ""
+        )
+        return (
+            f"{a} and {b} were not both observed in the {config.window:g} s before first "
+            f"contact{why}, so there is nothing to judge: unclear."
+        )
     span = float(-analysis.times[0])
     bad = (analysis.constraint < 0).sum(0)
     v_a, v_b = analysis.violation
     share = _burden(analysis)
-    means = f"mean γ: {a} {analysis.gamma[:, 0].mean():+.2f}, {b} {analysis.gamma[:, 1].mean():+.2f}"
-    parts = [f"{share[1]} ({means}, over the {span:.1f} s before first contact).",
-             (f"{a} violated its RA-CBF constraint at {bad[0]} of {n} steps (integrated violation "
-              f"{v_a:.3f}), {b} at {bad[1]} (integrated violation {v_b:.3f}).")]
+    means = (
+        f"mean γ: {a} {analysis.gamma[:, 0].mean():+.2f}, {b} {analysis.gamma[:, 1].mean():+.2f}"
+    )
+    parts = [
+        f"{share[1]} ({means}, over the {span:.1f} s before first contact).",
+        (
+            f"{a} violated its RA-CBF constraint at {bad[0]} of {n} steps (integrated violation "
+            f"{v_a:.3f}), {b} at {bad[1]} (integrated violation {v_b:.3f})."
+        ),
+    ]
     culprit = analysis.culpable
     if culprit == UNCLEAR:
-        why = ("neither violated its constraint noticeably" if max(v_a, v_b) < config.min_violation
-               else f"their violations are comparable (margin {analysis.margin:.2f} < "
-                    f"{config.unclear_margin:g})")
+        why = (
+            "neither violated its constraint noticeably"
+            if max(v_a, v_b) < config.min_violation
+            else f"their violations are comparable (margin {analysis.margin:.2f} < "
+            f"{config.unclear_margin:g})"
+        )
         parts.append(f"The verdict is unclear: {why}.")
     else:
         other = b if culprit == a else a
         parts.append(f"We interpret that {culprit} is culpable (margin {analysis.margin:.2f}).")
         if share[0] == other:
-            parts.append(f"Although γ put more of the burden on {other}, {culprit}'s violations "
-                         f"were the larger, so {culprit} is ultimately culpable.")
+            parts.append(
+                f"Although γ put more of the burden on {other}, {culprit}'s violations "
+                f"were the larger, so {culprit} is ultimately culpable."
+            )
     return " ".join(parts)
 
 
@@ -235,6 +299,8 @@ def _burden(analysis: CrashAnalysis, tol: float = 1e-6) -> tuple[str | None, str
     frac = {a: float(np.mean(diff < -tol)), b: float(np.mean(diff > tol))}
     if max(frac.values()) == 0.0:
         return None, "γ split the burden evenly"
-    share = max(frac, key=frac.get)
-    return share, (f"For {100 * frac[share]:.0f}% of the window γ({share}) was the larger, so "
-                   f"{share} was expected to take the greater share of the responsibility")
+    share = max(frac, key=frac.__getitem__)
+    return share, (
+        f"For {100 * frac[share]:.0f}% of the window γ({share}) was the larger, so "
+        f"{share} was expected to take the greater share of the responsibility"
+    )

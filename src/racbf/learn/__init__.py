@@ -21,12 +21,25 @@ from __future__ import annotations
 from importlib import import_module
 
 _EXPORTS = {
-    "GammaNet": "model", "ModelConfig": "model", "LossConfig": "loss",
-    "responsibility_loss": "loss", "TrainConfig": "config", "load_train_config": "config",
-    "fit": "train", "GammaPredictor": "annotate",
+    "GammaNet": "model",
+    "ModelConfig": "model",
+    "LossConfig": "loss",
+    "responsibility_loss": "loss",
+    "TrainConfig": "config",
+    "load_train_config": "config",
+    "fit": "train",
+    "GammaPredictor": "annotate",
 }
-__all__ = ["GammaNet", "GammaPredictor", "LossConfig", "ModelConfig", "TrainConfig", "fit",
-           "load_train_config", "responsibility_loss"]
+__all__ = [
+    "GammaNet",
+    "GammaPredictor",
+    "LossConfig",
+    "ModelConfig",
+    "TrainConfig",
+    "fit",
+    "load_train_config",
+    "responsibility_loss",
+]
 
 
 def __getattr__(name: str):

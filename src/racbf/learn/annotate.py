@@ -23,9 +23,22 @@ from racbf.learn.config import TrainConfig, load_train_config
 from racbf.learn.dataset import quantize_raster, scene_samples
 from racbf.learn.model import GammaNet, relative_features
 
-CSV_COLUMNS = ("scene_id", "t", "agent_i", "agent_j", "gamma_i", "gamma_j", "h",
-               "constraint_i", "constraint_j", "even_split_i", "even_split_j",
-               "worst_case_i", "worst_case_j")
+CSV_COLUMNS = (
+    "scene_id",
+    "t",
+    "step",
+    "agent_i",
+    "agent_j",
+    "gamma_i",
+    "gamma_j",
+    "h",
+    "constraint_i",
+    "constraint_j",
+    "even_split_i",
+    "even_split_j",
+    "worst_case_i",
+    "worst_case_j",
+)
 
 
 class GammaPredictor:
@@ -38,14 +51,16 @@ class GammaPredictor:
         chunk_pairs: pairs scored per forward pass (bounds memory).
     """
 
-    def __init__(self, net: GammaNet, config: TrainConfig, device: str = "cpu",
-                 chunk_pairs: int = 1024):
+    def __init__(
+        self, net: GammaNet, config: TrainConfig, device: str = "cpu", chunk_pairs: int = 1024
+    ):
         self.net = net.to(device).eval()
         self.config, self.device, self.chunk_pairs = config, torch.device(device), chunk_pairs
 
     @classmethod
     def from_run(cls, run: str | Path, device: str = "cpu") -> GammaPredictor:
-        """Load ``run/config.yaml`` and the tensors-only ``run/model.pt``."""
+        """Load ``run/config.yaml`` and the tensors-only ``run/model.pt`` (RacbfError for a
+        model file that is not tensors only, does not match the config or holds NaN / inf)."""
         run = Path(run)
         if not run.is_dir():
             raise RacbfError(f"{run}: not a training run directory (run `racbf train`)")
@@ -58,8 +73,10 @@ class GammaPredictor:
         """(γ_i, γ_j) for pairs (i_idx[p], j_idx[p]) at steps t_idx[p]; each ``[P]`` int
         arrays or tensors -> two ``[P]`` float64 CPU tensors. States of the pair agents must
         be valid at those steps."""
-        t, i, j = (torch.as_tensor(np.asarray(a), dtype=torch.long).reshape(-1)
-                   for a in (t_idx, i_idx, j_idx))
+        t, i, j = (
+            torch.as_tensor(np.asarray(a), dtype=torch.long).reshape(-1)
+            for a in (t_idx, i_idx, j_idx)
+        )
         if not t.shape == i.shape == j.shape:
             raise ValueError("t_idx, i_idx and j_idx must have the same length")
         states = torch.as_tensor(scene.states, dtype=torch.float64)
@@ -87,8 +104,9 @@ class GammaPredictor:
         rasters, idx = None, torch.zeros(2 * t.shape[0], dtype=torch.long)
         if rasterizer is not None:
             steps = int(t.max()) + 1
-            keys, idx = torch.unique(torch.cat((i, j)) * steps + torch.cat((t, t)),
-                                     return_inverse=True)
+            keys, idx = torch.unique(
+                torch.cat((i, j)) * steps + torch.cat((t, t)), return_inverse=True
+            )
             rasters = rasterizer.render((keys // steps).numpy(), (keys % steps).numpy())
             rasters = (quantize_raster(rasters).to(torch.float32) / 255.0).to(self.device)
         idx = idx.to(self.device)
@@ -100,23 +118,35 @@ class GammaPredictor:
 def annotate(predictor: GammaPredictor, scene: Scene, rows: np.ndarray) -> dict[str, np.ndarray]:
     """The :data:`CSV_COLUMNS` for pair rows ``[P, 3]`` (i, j, t) of ``scene``, each ``[P]``.
 
-    ``t`` is the step index, ``agent_i``/``agent_j`` the scene's agent ids; constraint_k =
-    c_k − γ_k (eq. 8 with the learned γ), even_split_k = c_k, worst_case_k = eq. 6.
+    ``t`` is the time of the step, s since the recording's first timestamp
+    (``scene.timestamps[step]``: a window cut from a longer log does not start at 0), ``step``
+    the step index within the scene, ``agent_i``/``agent_j`` the scene's agent ids;
+    constraint_k = c_k − γ_k (eq. 8 with the learned γ), even_split_k = c_k, worst_case_k =
+    eq. 6.
     """
     rows = np.asarray(rows, dtype=np.int64).reshape(-1, 3)
     cfg = predictor.config
-    samples = scene_samples(scene, 0, rows, cfg.model, cfg.barrier, cfg.loss.alpha,
-                            dtype=torch.float64)
+    samples = scene_samples(
+        scene, 0, rows, cfg.model, cfg.barrier, cfg.loss.alpha, dtype=torch.float64
+    )
     gamma_i, gamma_j = predictor.predict(scene, rows[:, 2], rows[:, 0], rows[:, 1])
     ids = np.asarray(scene.agent_ids, dtype=object)
     c_i, c_j = samples.c_i, samples.c_j
     return {
         "scene_id": np.full(len(rows), scene.scene_id, dtype=object),
-        "t": rows[:, 2], "agent_i": ids[rows[:, 0]], "agent_j": ids[rows[:, 1]],
-        "gamma_i": gamma_i.numpy(), "gamma_j": gamma_j.numpy(), "h": samples.h.numpy(),
-        "constraint_i": (c_i - gamma_i).numpy(), "constraint_j": (c_j - gamma_j).numpy(),
-        "even_split_i": c_i.numpy(), "even_split_j": c_j.numpy(),
-        "worst_case_i": samples.worst_i.numpy(), "worst_case_j": samples.worst_j.numpy(),
+        "t": np.asarray(scene.timestamps, dtype=np.float64)[rows[:, 2]],
+        "step": rows[:, 2],
+        "agent_i": ids[rows[:, 0]],
+        "agent_j": ids[rows[:, 1]],
+        "gamma_i": gamma_i.numpy(),
+        "gamma_j": gamma_j.numpy(),
+        "h": samples.h.numpy(),
+        "constraint_i": (c_i - gamma_i).numpy(),
+        "constraint_j": (c_j - gamma_j).numpy(),
+        "even_split_i": c_i.numpy(),
+        "even_split_j": c_j.numpy(),
+        "worst_case_i": samples.worst_i.numpy(),
+        "worst_case_j": samples.worst_j.numpy(),
     }
 
 

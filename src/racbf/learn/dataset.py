@@ -13,6 +13,7 @@ groups, so an agent's raster at a step is rendered and encoded once for all of i
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 
@@ -22,6 +23,7 @@ import torch
 from racbf.barrier import BarrierConfig, barrier_terms
 from racbf.constraints import InputBounds, ra_cbf_constraint, worst_case_constraint
 from racbf.data.scene import Scene
+from racbf.errors import RacbfError
 from racbf.learn.model import ModelConfig, relative_features
 
 DEFAULT_BARRIER, DEFAULT_BOUNDS = BarrierConfig(), InputBounds()
@@ -61,14 +63,21 @@ class PairSamples:
 
     @staticmethod
     def concat(parts: Sequence[PairSamples]) -> PairSamples:
-        return PairSamples(*(torch.cat([getattr(p, f.name) for p in parts])
-                             for f in fields(PairSamples)))
+        return PairSamples(
+            *(torch.cat([getattr(p, f.name) for p in parts]) for f in fields(PairSamples))
+        )
 
 
-def scene_samples(scene: Scene, scene_index: int, rows: np.ndarray, model: ModelConfig,
-                  barrier: BarrierConfig = DEFAULT_BARRIER, alpha: float = 0.5,
-                  bounds: InputBounds = DEFAULT_BOUNDS,
-                  dtype: torch.dtype = torch.float32) -> PairSamples:
+def scene_samples(
+    scene: Scene,
+    scene_index: int,
+    rows: np.ndarray,
+    model: ModelConfig,
+    barrier: BarrierConfig = DEFAULT_BARRIER,
+    alpha: float = 0.5,
+    bounds: InputBounds = DEFAULT_BOUNDS,
+    dtype: torch.dtype = torch.float32,
+) -> PairSamples:
     """Samples of ``scene`` for pair rows ``[P, 3]`` (i, j, t), e.g. from :func:`racbf.data.pairs`.
 
     Barrier terms are computed in float64; the float fields are returned as ``dtype``.
@@ -85,7 +94,9 @@ def scene_samples(scene: Scene, scene_index: int, rows: np.ndarray, model: Model
     f32 = dtype
     return PairSamples(
         scene=torch.full((rows.shape[0],), scene_index, dtype=torch.long),
-        t=t, agent_i=i, agent_j=j,
+        t=t,
+        agent_i=i,
+        agent_j=j,
         features_i=relative_features(x_i, x_j, model).to(f32),
         features_j=relative_features(x_j, x_i, model).to(f32),
         c_i=ra_cbf_constraint(terms, u_i, 0.0, alpha).to(f32),
@@ -96,14 +107,79 @@ def scene_samples(scene: Scene, scene_index: int, rows: np.ndarray, model: Model
     )
 
 
-def build_samples(scenes: Sequence[Scene], rows: Sequence[np.ndarray], model: ModelConfig,
-                  barrier: BarrierConfig = DEFAULT_BARRIER, alpha: float = 0.5) -> PairSamples:
+def build_samples(
+    scenes: Sequence[Scene],
+    rows: Sequence[np.ndarray],
+    model: ModelConfig,
+    barrier: BarrierConfig = DEFAULT_BARRIER,
+    alpha: float = 0.5,
+) -> PairSamples:
     """Samples of every scene; ``rows[k]`` are scene k's ``[P_k, 3]`` pairs."""
-    parts = [scene_samples(s, k, r, model, barrier, alpha)
-             for k, (s, r) in enumerate(zip(scenes, rows, strict=True)) if len(r)]
+    parts = [
+        scene_samples(s, k, r, model, barrier, alpha)
+        for k, (s, r) in enumerate(zip(scenes, rows, strict=True))
+        if len(r)
+    ]
     if not parts:
         return scene_samples(scenes[0], 0, np.zeros((0, 3)), model, barrier, alpha)
     return PairSamples.concat(parts)
+
+
+def check_finite_samples(samples: PairSamples, scenes: Sequence[Scene]) -> None:
+    """RacbfError naming the scene, step and agents of the first sample with a NaN / inf
+    value (non-finite states or inputs in the data): the loss would turn NaN at its batch."""
+    for f in fields(PairSamples):
+        values = getattr(samples, f.name)
+        if not values.is_floating_point():
+            continue
+        bad = ~torch.isfinite(values.reshape(len(samples), -1)).all(dim=1)
+        if bool(bad.any()):
+            k = int(torch.nonzero(bad)[0])
+            scene = scenes[int(samples.scene[k])]
+            i, j = int(samples.agent_i[k]), int(samples.agent_j[k])
+            raise RacbfError(
+                f"scene {scene.scene_id!r} step {int(samples.t[k])} agents "
+                f"{scene.agent_ids[i]}/{scene.agent_ids[j]}: {f.name} is not a "
+                "finite number (the data hold NaN or inf states or inputs)"
+            )
+
+
+def data_fingerprint(scenes: Sequence[Scene], rows: Sequence[np.ndarray]) -> str:
+    """BLAKE2b digest of everything training reads from the data (every scene's arrays, ids,
+    map and pair rows): equal digests mean the same training data. ``"blake2b:<hex>"``."""
+    digest = hashlib.blake2b(digest_size=16)
+
+    def feed(value) -> None:
+        array = np.ascontiguousarray(value)
+        if array.dtype == object or array.dtype.kind == "U":
+            array = np.ascontiguousarray(array.astype(str).astype(np.str_))
+        digest.update(f"{array.dtype.str}{array.shape};".encode())
+        digest.update(array.tobytes())
+
+    for scene, scene_rows in zip(scenes, rows, strict=True):
+        for value in (
+            scene.scene_id,
+            scene.dt,
+            scene.timestamps,
+            list(scene.agent_ids),
+            list(scene.agent_types),
+            scene.extents,
+            scene.states,
+            scene.inputs,
+            scene.valid,
+            np.asarray(scene_rows, dtype=np.int64),
+        ):
+            feed(value)
+        scene_map = scene.map
+        feed(scene_map is not None)
+        if scene_map is not None:
+            for polygon in (*scene_map.drivable_areas, *scene_map.crossings):
+                feed(polygon)
+            for lane in scene_map.lanes:
+                for line in (lane.centerline, lane.left_boundary, lane.right_boundary):
+                    feed(np.zeros((0, 2)) if line is None else line)
+            feed([len(scene_map.drivable_areas), len(scene_map.crossings), len(scene_map.lanes)])
+    return f"blake2b:{digest.hexdigest()}"
 
 
 def step_groups(samples: PairSamples) -> list[torch.Tensor]:
@@ -134,8 +210,9 @@ class StepDataset(torch.utils.data.Dataset):
             process; 0 renders every batch anew.
     """
 
-    def __init__(self, samples: PairSamples, scenes: Sequence[Scene], raster=None,
-                 cache_mb: float = 2048.0):
+    def __init__(
+        self, samples: PairSamples, scenes: Sequence[Scene], raster=None, cache_mb: float = 2048.0
+    ):
         self.samples, self.scenes, self.raster = samples, list(scenes), raster
         self.groups = step_groups(samples)
         self.cache_bytes = int(cache_mb * 2**20)
@@ -154,12 +231,16 @@ class StepDataset(torch.utils.data.Dataset):
         ``[K, C, H, W]`` of the K unique (scene, agent, step) keys (None without raster) and
         ``raster_i``, ``raster_j`` ``[B]`` indices into them."""
         batch = self.samples.subset(torch.cat(groups))
-        out: dict[str, torch.Tensor | None] = {f.name: getattr(batch, f.name)
-                                               for f in fields(PairSamples)}
+        out: dict[str, torch.Tensor | None] = {
+            f.name: getattr(batch, f.name) for f in fields(PairSamples)
+        }
         if self.raster is None:
             n = len(batch)
-            out.update(rasters=None, raster_i=torch.zeros(n, dtype=torch.long),
-                       raster_j=torch.zeros(n, dtype=torch.long))
+            out.update(
+                rasters=None,
+                raster_i=torch.zeros(n, dtype=torch.long),
+                raster_j=torch.zeros(n, dtype=torch.long),
+            )
             return out
         rasters, raster_i, raster_j = self.render(batch)
         out.update(rasters=rasters, raster_i=raster_i, raster_j=raster_j)
@@ -170,9 +251,14 @@ class StepDataset(torch.utils.data.Dataset):
         :meth:`racbf.data.raster.SceneRasterizer.render`), float in [0, 1] after
         :func:`quantize_raster`, and each pair's two indices into them."""
         n = len(batch)
-        keys = torch.stack((torch.cat((batch.scene, batch.scene)),
-                            torch.cat((batch.agent_i, batch.agent_j)),
-                            torch.cat((batch.t, batch.t))), dim=1)
+        keys = torch.stack(
+            (
+                torch.cat((batch.scene, batch.scene)),
+                torch.cat((batch.agent_i, batch.agent_j)),
+                torch.cat((batch.t, batch.t)),
+            ),
+            dim=1,
+        )
         unique, inverse = torch.unique(keys, dim=0, return_inverse=True)
         wanted = [tuple(k) for k in unique.tolist()]
         fresh = self._render_missing([k for k in wanted if k not in self._cache])
@@ -222,8 +308,9 @@ class EpochSampler(torch.utils.data.Sampler[int]):
         return iter(torch.randperm(self.n, generator=generator).tolist())
 
 
-def validation_split(samples: PairSamples, val_fraction: float,
-                     seed: int) -> tuple[torch.Tensor, torch.Tensor, str]:
+def validation_split(
+    samples: PairSamples, val_fraction: float, seed: int
+) -> tuple[torch.Tensor, torch.Tensor, str]:
     """Hold out whole scenes (``"scene"``), or the last part of the time span when the samples
     come from one scene (``"time"``), so that no validation step neighbours a training step of
     the same scene. Returns (train indices, validation indices, kind)."""

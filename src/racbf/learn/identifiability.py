@@ -70,21 +70,24 @@ def forward_offset(state_i: torch.Tensor, state_j: torch.Tensor) -> torch.Tensor
     return torch.cos(state_i[..., 3]) * gap[..., 0] + torch.sin(state_i[..., 3]) * gap[..., 1]
 
 
-def true_gamma(state_i: torch.Tensor, state_j: torch.Tensor,
-               config: DemoConfig = DemoConfig()) -> torch.Tensor:
+def true_gamma(
+    state_i: torch.Tensor, state_j: torch.Tensor, config: DemoConfig = DemoConfig()
+) -> torch.Tensor:
     """γ*(i, x) of the module docstring, ``[...]``; swap the arguments for γ*(j, x)."""
     d = 0.5 * (forward_offset(state_i, state_j) - forward_offset(state_j, state_i))
     return config.g0 + config.amplitude * torch.tanh(d / config.length)
 
 
-def _snapshots(rng: np.random.Generator, n: int,
-               config: DemoConfig) -> tuple[np.ndarray, np.ndarray]:
+def _snapshots(
+    rng: np.random.Generator, n: int, config: DemoConfig
+) -> tuple[np.ndarray, np.ndarray]:
     """Random pair states ``[n, 4]`` x2 in random world poses."""
     lo, hi = config.speed
     v = rng.uniform(lo, hi, (2, n))
     gap = rng.uniform(*config.gap, n) * rng.choice([-1.0, 1.0], n)
-    lane = np.where(rng.random(n) < config.same_lane, 0.0,
-                    rng.choice([-1.0, 1.0], n) * config.lane_width)
+    lane = np.where(
+        rng.random(n) < config.same_lane, 0.0, rng.choice([-1.0, 1.0], n) * config.lane_width
+    )
     lateral = lane + rng.normal(0.0, config.lateral_noise, n)
     heading = rng.normal(0.0, config.heading_noise, (2, n))
     rot = rng.uniform(-np.pi, np.pi, n)
@@ -93,15 +96,21 @@ def _snapshots(rng: np.random.Generator, n: int,
     c, s = np.cos(rot), np.sin(rot)
     states = []
     for k in range(2):
-        xy = origin + np.stack([c * local[k][:, 0] - s * local[k][:, 1],
-                                s * local[k][:, 0] + c * local[k][:, 1]], -1)
+        xy = origin + np.stack(
+            [c * local[k][:, 0] - s * local[k][:, 1], s * local[k][:, 0] + c * local[k][:, 1]], -1
+        )
         states.append(np.concatenate([xy, v[k][:, None], (rot + heading[k])[:, None]], -1))
     return states[0], states[1]
 
 
-def demonstrate(state_i: torch.Tensor, state_j: torch.Tensor, u_des: torch.Tensor,
-                extent: torch.Tensor, config: DemoConfig,
-                bounds: InputBounds = DEFAULT_BOUNDS) -> torch.Tensor:
+def demonstrate(
+    state_i: torch.Tensor,
+    state_j: torch.Tensor,
+    u_des: torch.Tensor,
+    extent: torch.Tensor,
+    config: DemoConfig,
+    bounds: InputBounds = DEFAULT_BOUNDS,
+) -> torch.Tensor:
     """Agent i's RA-CBF QP input (eq. 9) under γ*: states ``[n, 4]``, ``u_des [n, 2]`` ->
     ``[n, 2]``."""
     from racbf.control.filter import solve_filter_qp
@@ -118,17 +127,33 @@ def demonstration_scenes(config: DemoConfig = DemoConfig()) -> list[Scene]:
     scenes = []
     for k in range(config.scenes):
         x_i, x_j = (torch.as_tensor(x) for x in _snapshots(rng, config.steps, config))
-        u_des = [torch.as_tensor(np.stack([rng.uniform(*config.accel_des, config.steps),
-                                           rng.uniform(*config.yaw_rate_des, config.steps)], -1))
-                 for _ in range(2)]
+        u_des = [
+            torch.as_tensor(
+                np.stack(
+                    [
+                        rng.uniform(*config.accel_des, config.steps),
+                        rng.uniform(*config.yaw_rate_des, config.steps),
+                    ],
+                    -1,
+                )
+            )
+            for _ in range(2)
+        ]
         u_i = demonstrate(x_i, x_j, u_des[0], extent, config)
         u_j = demonstrate(x_j, x_i, u_des[1], extent, config)
-        scenes.append(Scene(
-            scene_id=f"demo-{config.seed}-{k}", dt=0.1,
-            timestamps=np.arange(config.steps) * 0.1, agent_ids=["0", "1"],
-            agent_types=["vehicle", "vehicle"], extents=np.tile(config.extent, (2, 1)),
-            states=torch.stack([x_i, x_j]).numpy(), inputs=torch.stack([u_i, u_j]).numpy(),
-            valid=np.ones((2, config.steps), dtype=bool)))
+        scenes.append(
+            Scene(
+                scene_id=f"demo-{config.seed}-{k}",
+                dt=0.1,
+                timestamps=np.arange(config.steps) * 0.1,
+                agent_ids=["0", "1"],
+                agent_types=["vehicle", "vehicle"],
+                extents=np.tile(config.extent, (2, 1)),
+                states=torch.stack([x_i, x_j]).numpy(),
+                inputs=torch.stack([u_i, u_j]).numpy(),
+                valid=np.ones((2, config.steps), dtype=bool),
+            )
+        )
     return scenes
 
 
@@ -161,8 +186,11 @@ def _pearson(a: torch.Tensor, b: torch.Tensor) -> float:
     return float(torch.corrcoef(torch.stack([a, b]))[0, 1])
 
 
-def recovery(gamma: tuple[torch.Tensor, torch.Tensor], star: tuple[torch.Tensor, torch.Tensor],
-             active: tuple[torch.Tensor, torch.Tensor]) -> Recovery:
+def recovery(
+    gamma: tuple[torch.Tensor, torch.Tensor],
+    star: tuple[torch.Tensor, torch.Tensor],
+    active: tuple[torch.Tensor, torch.Tensor],
+) -> Recovery:
     """:class:`Recovery` from (γ_i, γ_j), (γ*_i, γ*_j) and active flags, each ``[P]``."""
     diff, diff_star = gamma[0] - gamma[1], star[0] - star[1]
     any_active, both = active[0] | active[1], active[0] & active[1]
@@ -175,11 +203,15 @@ def recovery(gamma: tuple[torch.Tensor, torch.Tensor], star: tuple[torch.Tensor,
         difference_correlation=_pearson(diff[any_active].double(), diff_star[any_active].double()),
         gamma_correlation=_pearson(g, g_star),
         mean_abs_error=float((g - g_star).abs().mean()),
-        pairs=int(any_active.sum()), pairs_both=int(both.sum()), active=int(g.numel()))
+        pairs=int(any_active.sum()),
+        pairs_both=int(both.sum()),
+        active=int(g.numel()),
+    )
 
 
-def active_constraints(scene: Scene, rows: np.ndarray, config: DemoConfig,
-                       tolerance: float = 1e-4) -> tuple[torch.Tensor, ...]:
+def active_constraints(
+    scene: Scene, rows: np.ndarray, config: DemoConfig, tolerance: float = 1e-4
+) -> tuple[torch.Tensor, ...]:
     """(γ*_i, γ*_j, active_i, active_j) ``[P]`` for pair rows (i, j, t) of a demonstration
     scene; active: the demonstrator's constraint c_k − γ*_k is 0 within ``tolerance``."""
     from racbf.learn.dataset import scene_samples
@@ -190,8 +222,12 @@ def active_constraints(scene: Scene, rows: np.ndarray, config: DemoConfig,
     x_i, x_j = states[rows[:, 0], rows[:, 2]], states[rows[:, 1], rows[:, 2]]
     star_i, star_j = true_gamma(x_i, x_j, config), true_gamma(x_j, x_i, config)
     samples = scene_samples(scene, 0, rows, ModelConfig(), alpha=config.alpha, dtype=torch.float64)
-    return (star_i, star_j, (samples.c_i - star_i).abs() < tolerance,
-            (samples.c_j - star_j).abs() < tolerance)
+    return (
+        star_i,
+        star_j,
+        (samples.c_i - star_i).abs() < tolerance,
+        (samples.c_j - star_j).abs() < tolerance,
+    )
 
 
 def evaluate_recovery(predictor, scenes: list[Scene], config: DemoConfig) -> Recovery:

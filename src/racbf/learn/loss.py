@@ -19,6 +19,8 @@ from dataclasses import dataclass
 
 import torch
 
+from racbf.config import validate_finite
+
 
 @dataclass(frozen=True)
 class LossConfig:
@@ -41,6 +43,7 @@ class LossConfig:
     sum_slope: float = 0.0
 
     def __post_init__(self) -> None:
+        validate_finite(self)
         weights = (self.lambda0, self.lambda1, self.lambda2, self.lambda3, self.alpha)
         if any(w < 0 for w in weights):
             raise ValueError("loss weights and alpha must be ≥ 0")
@@ -65,9 +68,14 @@ def hinge(z: torch.Tensor, slope: float) -> torch.Tensor:
     return torch.maximum(z, slope * z)
 
 
-def responsibility_loss(gamma_i: torch.Tensor, gamma_j: torch.Tensor, c_i: torch.Tensor,
-                        c_j: torch.Tensor, config: LossConfig = LossConfig(),
-                        penalised_sum: torch.Tensor | None = None) -> LossTerms:
+def responsibility_loss(
+    gamma_i: torch.Tensor,
+    gamma_j: torch.Tensor,
+    c_i: torch.Tensor,
+    c_j: torch.Tensor,
+    config: LossConfig = LossConfig(),
+    penalised_sum: torch.Tensor | None = None,
+) -> LossTerms:
     """ℒ of the module docstring for ``[B]`` pairs (γ and c of agents i and j).
 
     ``penalised_sum [B]`` is what the λ2 term penalises below 0 (default γ_i + γ_j); the
@@ -78,30 +86,48 @@ def responsibility_loss(gamma_i: torch.Tensor, gamma_j: torch.Tensor, c_i: torch
     total_gamma = gamma_i + gamma_j
     penalised_sum = total_gamma if penalised_sum is None else penalised_sum
     norm = gamma.square().mean().add(1e-12).sqrt()
-    constraint = (hinge(gamma_i - c_i, config.constraint_slope)
-                  + hinge(gamma_j - c_j, config.constraint_slope)).mean()
+    constraint = (
+        hinge(gamma_i - c_i, config.constraint_slope)
+        + hinge(gamma_j - c_j, config.constraint_slope)
+    ).mean()
     sum_term = hinge(-penalised_sum, config.sum_slope).mean()
     likelihood = -total_gamma.mean()
-    total = (config.lambda0 * norm + config.lambda1 * constraint + config.lambda2 * sum_term
-             + config.lambda3 * likelihood)
+    total = (
+        config.lambda0 * norm
+        + config.lambda1 * constraint
+        + config.lambda2 * sum_term
+        + config.lambda3 * likelihood
+    )
     return LossTerms(total, norm, constraint, sum_term, likelihood)
 
 
-def violation_counts(gamma_i: torch.Tensor, gamma_j: torch.Tensor, c_i: torch.Tensor,
-                     c_j: torch.Tensor, worst_i: torch.Tensor,
-                     worst_j: torch.Tensor) -> dict[str, torch.Tensor]:
+def violation_counts(
+    gamma_i: torch.Tensor,
+    gamma_j: torch.Tensor,
+    c_i: torch.Tensor,
+    c_j: torch.Tensor,
+    worst_i: torch.Tensor,
+    worst_j: torch.Tensor,
+) -> dict[str, torch.Tensor]:
     """Agent-constraints < 0 among the 2B of a batch (Table 1, row 1), as counts.
 
     ``learned``: c_k − γ_k < 0 (eq. 8); ``even_split``: c_k < 0 (γ ≡ 0); ``worst_case``: eq. 6
     values ``worst_k`` < 0; ``sum_negative``: pairs with γ_i + γ_j < 0; ``constraints``: 2B.
+
+    A NaN value counts as a violation (and a NaN Σγ as negative): a constraint is satisfied
+    only when it is known to be ≥ 0, so a diverged γ can never make a rate look better.
     """
+
+    def violated(value: torch.Tensor) -> torch.Tensor:
+        return ~(value >= 0)  # NaN >= 0 is False
+
     def count(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-        return (a < 0).sum() + (b < 0).sum()
+        return violated(a).sum() + violated(b).sum()
 
     return {
         "learned": count(c_i - gamma_i, c_j - gamma_j),
         "even_split": count(c_i, c_j),
         "worst_case": count(worst_i, worst_j),
-        "sum_negative": (gamma_i + gamma_j < 0).sum(),
+        "sum_negative": violated(gamma_i + gamma_j).sum(),
         "constraints": torch.tensor(2 * c_i.shape[0], device=c_i.device),
     }

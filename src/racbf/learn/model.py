@@ -27,6 +27,8 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from racbf.config import validate_finite
+
 ENCODERS = ("resnet18", "small_cnn", "none")
 PAIR_OUTPUTS = ("projected", "penalty")
 #: relative-state features, in i's frame (x forward, y left): i's speed, j's position, j's speed,
@@ -58,6 +60,7 @@ class ModelConfig:
     speed_scale: float = 10.0
 
     def __post_init__(self) -> None:
+        validate_finite(self)
         if self.encoder not in ENCODERS:
             raise ValueError(f"encoder must be one of {ENCODERS}, got {self.encoder!r}")
         if self.pair_output not in PAIR_OUTPUTS:
@@ -70,8 +73,9 @@ class ModelConfig:
             raise ValueError("position_scale and speed_scale must be > 0")
 
 
-def relative_features(state_i: torch.Tensor, state_j: torch.Tensor,
-                      config: ModelConfig) -> torch.Tensor:
+def relative_features(
+    state_i: torch.Tensor, state_j: torch.Tensor, config: ModelConfig
+) -> torch.Tensor:
     """:data:`STATE_FEATURES` of j relative to i: states ``[..., 4]`` (x, y, v, θ) -> ``[..., 6]``.
 
     Positions are divided by ``position_scale``, speeds by ``speed_scale``.
@@ -81,9 +85,17 @@ def relative_features(state_i: torch.Tensor, state_j: torch.Tensor,
     x = (c * gap[..., 0] + s * gap[..., 1]) / config.position_scale
     y = (-s * gap[..., 0] + c * gap[..., 1]) / config.position_scale
     dtheta = state_j[..., 3] - state_i[..., 3]
-    return torch.stack((state_i[..., 2] / config.speed_scale, x, y,
-                        state_j[..., 2] / config.speed_scale, torch.sin(dtheta),
-                        torch.cos(dtheta)), dim=-1)
+    return torch.stack(
+        (
+            state_i[..., 2] / config.speed_scale,
+            x,
+            y,
+            state_j[..., 2] / config.speed_scale,
+            torch.sin(dtheta),
+            torch.cos(dtheta),
+        ),
+        dim=-1,
+    )
 
 
 def resnet18_encoder(in_channels: int, feature_dim: int) -> nn.Module:
@@ -101,8 +113,11 @@ def small_cnn_encoder(in_channels: int, feature_dim: int) -> nn.Module:
     layers: list[nn.Module] = []
     prev = in_channels
     for k, width in enumerate(widths):
-        layers += [nn.Conv2d(prev, width, 5 if k == 0 else 3, stride=2, padding=2 if k == 0 else 1),
-                   nn.BatchNorm2d(width), nn.ReLU(inplace=True)]
+        layers += [
+            nn.Conv2d(prev, width, 5 if k == 0 else 3, stride=2, padding=2 if k == 0 else 1),
+            nn.BatchNorm2d(width),
+            nn.ReLU(inplace=True),
+        ]
         prev = width
     layers += [nn.AdaptiveAvgPool2d(1), nn.Flatten(), nn.Linear(prev, feature_dim)]
     return nn.Sequential(*layers)
@@ -137,8 +152,11 @@ class GammaNet(nn.Module):
         super().__init__()
         self.config = config
         builders = {"resnet18": resnet18_encoder, "small_cnn": small_cnn_encoder}
-        self.encoder = (builders[config.encoder](in_channels, config.feature_dim)
-                        if config.encoder in builders else None)
+        self.encoder = (
+            builders[config.encoder](in_channels, config.feature_dim)
+            if config.encoder in builders
+            else None
+        )
         image_dim = 0 if self.encoder is None else config.feature_dim
         self.head = mlp_head(image_dim + len(STATE_FEATURES), config)
 
@@ -146,8 +164,9 @@ class GammaNet(nn.Module):
     def uses_rasters(self) -> bool:
         return self.encoder is not None
 
-    def scores(self, rasters: torch.Tensor | None, raster_idx: torch.Tensor,
-               features: torch.Tensor) -> torch.Tensor:
+    def scores(
+        self, rasters: torch.Tensor | None, raster_idx: torch.Tensor, features: torch.Tensor
+    ) -> torch.Tensor:
         """s(i, x) for ``[P]`` perspectives: ``rasters [K, C, H, W]`` (unique agent-steps, or
         None without encoder), ``raster_idx [P]`` into them, ``features [P, 6]`` -> ``[P]``."""
         if self.encoder is None:
@@ -155,14 +174,20 @@ class GammaNet(nn.Module):
         encoded = self.encoder(rasters)  # once per unique (agent, step)
         return self.head(torch.cat((encoded[raster_idx], features), dim=-1))
 
-    def pair_scores(self, rasters: torch.Tensor | None, raster_i: torch.Tensor,
-                    raster_j: torch.Tensor, features_i: torch.Tensor,
-                    features_j: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def pair_scores(
+        self,
+        rasters: torch.Tensor | None,
+        raster_i: torch.Tensor,
+        raster_j: torch.Tensor,
+        features_i: torch.Tensor,
+        features_j: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Raw scores (s_i, s_j) ``[P]`` each, for pairs seen from i (``raster_i``,
         ``features_i [P, 6]``) and from j; one encoder pass over ``rasters`` serves both."""
         n = features_i.shape[0]
-        s = self.scores(rasters, torch.cat((raster_i, raster_j)),
-                        torch.cat((features_i, features_j)))
+        s = self.scores(
+            rasters, torch.cat((raster_i, raster_j)), torch.cat((features_i, features_j))
+        )
         return s[:n], s[n:]
 
     def allocate(self, s_i: torch.Tensor, s_j: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -171,9 +196,13 @@ class GammaNet(nn.Module):
             return project_pair(s_i, s_j)
         return s_i, s_j
 
-    def forward(self, rasters: torch.Tensor | None, raster_i: torch.Tensor,
-                raster_j: torch.Tensor, features_i: torch.Tensor,
-                features_j: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(
+        self,
+        rasters: torch.Tensor | None,
+        raster_i: torch.Tensor,
+        raster_j: torch.Tensor,
+        features_i: torch.Tensor,
+        features_j: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """(γ_i, γ_j) ``[P]`` each (arguments as in :meth:`pair_scores`)."""
-        return self.allocate(*self.pair_scores(rasters, raster_i, raster_j, features_i,
-                                               features_j))
+        return self.allocate(*self.pair_scores(rasters, raster_i, raster_j, features_i, features_j))

@@ -15,29 +15,18 @@ its roads, vectorised, are in :mod:`racbf.sim.roads`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from highway_env.envs.common.abstract import AbstractEnv
 from highway_env.road.road import Road
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.controller import ControlledVehicle
 from highway_env.vehicle.kinematics import Vehicle
+from highway_env.vehicle.objects import RoadObject
 
-from racbf.control.nominal import Route
+from racbf.data.recording import AgentStates
+from racbf.data.route import Route
 
 EGO_ID = "ego"  # the ego's agent id in every recorded scene
-
-
-@dataclass(frozen=True)
-class AgentStates:
-    """Agents present at one instant: ``ids``/``types`` (N), ``extents [N, 2]``,
-    ``states [N, 4]``."""
-
-    ids: tuple[str, ...]
-    types: tuple[str, ...]
-    extents: np.ndarray
-    states: np.ndarray
 
 
 class UnicycleEgo(Vehicle):
@@ -99,8 +88,12 @@ class HumanDriver(IDMVehicle):
     COMFORT_ACC_MAX = 3.0
     COMFORT_ACC_MIN = -5.0
 
-    def acceleration(self, ego_vehicle: ControlledVehicle, front_vehicle: Vehicle = None,
-                     rear_vehicle: Vehicle = None) -> float:
+    def acceleration(
+        self,
+        ego_vehicle: ControlledVehicle,
+        front_vehicle: Vehicle = None,
+        rear_vehicle: Vehicle = None,
+    ) -> float:
         acc = super().acceleration(ego_vehicle, front_vehicle, rear_vehicle)
         if ego_vehicle is self and self.target_speed <= 0.1:
             acc = min(acc, 0.0)
@@ -117,7 +110,7 @@ class IntersectionDriver(HumanDriver):
     (jam distance 7 m, comfortable accelerations +6 / −3 m/s²), here on this class only."""
 
 
-def vehicle_id(vehicle: object, counter: list[int]) -> str:
+def vehicle_id(vehicle: RoadObject, counter: list[int]) -> str:
     """A stable id for a highway-env object, stored on it (object ids can be reused)."""
     tag = getattr(vehicle, "_racbf_id", None)
     if tag is None:
@@ -138,9 +131,15 @@ class HighwayTraffic:
         spawn_every: steps between highway-env's vehicle spawns/clears (intersection only).
     """
 
-    def __init__(self, env: AbstractEnv, dt: float, ego: UnicycleEgo | None = None,
-                 human_ego: Vehicle | None = None, spawn_every: int = 0,
-                 spawn_probability: float = 0.0):
+    def __init__(
+        self,
+        env: AbstractEnv,
+        dt: float,
+        ego: UnicycleEgo | None = None,
+        human_ego: Vehicle | None = None,
+        spawn_every: int = 0,
+        spawn_probability: float = 0.0,
+    ):
         self.env, self.dt, self.ego = env, dt, ego
         self.spawn_every, self.spawn_probability = spawn_every, spawn_probability
         self._counter = [0]
@@ -155,13 +154,15 @@ class HighwayTraffic:
         ids = tuple(vehicle_id(v, self._counter) for v in objects)
         types = tuple("vehicle" if isinstance(v, Vehicle) else "other" for v in objects)
         extents = np.array([[v.LENGTH, v.WIDTH] for v in objects], dtype=float).reshape(-1, 2)
-        states = np.array([[v.position[0], v.position[1], v.speed, v.heading] for v in objects],
-                          dtype=float).reshape(-1, 4)
+        states = np.array(
+            [[v.position[0], v.position[1], v.speed, v.heading] for v in objects], dtype=float
+        ).reshape(-1, 4)
         return AgentStates(ids, types, extents, states)
 
     def step(self, ego_next: np.ndarray | None = None) -> None:
         """Everyone decides on the current state (the ego's included), then all move by dt."""
         if self.ego is not None:
+            assert ego_next is not None  # a closed-loop ego is always given its next state
             self.ego.set_next_state(ego_next)
         road = self.env.road
         road.act()

@@ -12,9 +12,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from racbf.control.nominal import NominalConfig, Route, idm_acceleration, leader_gap
+from racbf.agents.nominal import NominalConfig, idm_acceleration, leader_gap
+from racbf.data.recording import AgentStates
+from racbf.data.route import Route
 from racbf.data.scene import Scene
-from racbf.sim.agents import EGO_ID, AgentStates
+from racbf.geometry import wrap_angle
+from racbf.sim.agents import EGO_ID
 
 OTHERS_MODES = ("replay", "idm")
 
@@ -39,7 +42,7 @@ def interpolate_states(scene: Scene, t: float) -> tuple[np.ndarray, np.ndarray]:
         return scene.states[:, i].copy(), scene.valid[:, i].copy()
     w = (t - stamps[i]) / (stamps[i + 1] - stamps[i])
     s0, s1 = scene.states[:, i], scene.states[:, i + 1]
-    dtheta = np.angle(np.exp(1j * (s1[:, 3] - s0[:, 3])))
+    dtheta = wrap_angle(s1[:, 3] - s0[:, 3])
     out = s0 + w * (s1 - s0)
     out[:, 3] = s0[:, 3] + w * dtheta
     return out, scene.valid[:, i] & scene.valid[:, i + 1]
@@ -72,8 +75,15 @@ class LogTraffic:
     vehicles, pedestrians and other agents replay the log in both modes.
     """
 
-    def __init__(self, scene: Scene, ego_index: int, mode: str, dt: float, start_time: float,
-                 config: NominalConfig | None = None):
+    def __init__(
+        self,
+        scene: Scene,
+        ego_index: int,
+        mode: str,
+        dt: float,
+        start_time: float,
+        config: NominalConfig | None = None,
+    ):
         if mode not in OTHERS_MODES:
             raise ValueError(f"others must be one of {OTHERS_MODES}, got {mode!r}")
         self.scene, self.ego_index, self.mode, self.dt = scene, ego_index, mode, dt
@@ -82,8 +92,10 @@ class LogTraffic:
         self.ego_state: np.ndarray | None = None
         self.drivers = self._make_drivers() if mode == "idm" else {}
         # a logged agent called "ego" that is not the rollout's ego keeps its track as "log-ego"
-        self.names = [f"log-{a}" if a == EGO_ID and i != ego_index else a
-                      for i, a in enumerate(scene.agent_ids)]
+        self.names = [
+            f"log-{a}" if a == EGO_ID and i != ego_index else a
+            for i, a in enumerate(scene.agent_ids)
+        ]
 
     def _make_drivers(self) -> dict[int, _PathDriver]:
         drivers = {}
@@ -100,8 +112,9 @@ class LogTraffic:
             limit = max(float(np.abs(sc.states[a, valid, 2]).max()), 0.5)
             route = Route(path, np.full(len(path), limit))
             first = int(np.flatnonzero(valid)[0])
-            drivers[a] = _PathDriver(a, route, float(sc.timestamps[first]),
-                                     v=max(float(sc.states[a, first, 2]), 0.0))
+            drivers[a] = _PathDriver(
+                a, route, float(sc.timestamps[first]), v=max(float(sc.states[a, first, 2]), 0.0)
+            )
         return drivers
 
     def agents(self) -> AgentStates:
@@ -113,9 +126,12 @@ class LogTraffic:
         valid[self.ego_index] = False
         idx = np.flatnonzero(valid)
         sc = self.scene
-        return AgentStates(tuple(self.names[i] for i in idx),
-                           tuple(sc.agent_types[i] for i in idx),
-                           sc.extents[idx].astype(float), states[idx].astype(float))
+        return AgentStates(
+            tuple(self.names[i] for i in idx),
+            tuple(sc.agent_types[i] for i in idx),
+            sc.extents[idx].astype(float),
+            states[idx].astype(float),
+        )
 
     def step(self, ego_next: np.ndarray | None = None) -> None:
         """Drivers decide on the current state (ego included), then everyone moves by dt."""

@@ -1,4 +1,6 @@
-"""Closed-loop metrics (paper Table 1), per rollout and over a set of rollouts.
+"""Closed-loop metrics (paper Table 1), per rollout and over a set of rollouts, and the metric
+registry :data:`TABLE1` (one definition per row: key, title, unit, the paper's values) that the
+evaluator, the CSV/Markdown/JSON writers and the report all read.
 
 Keys (exactly): ``collision_rate`` (share of scenarios where the ego's box overlapped another
 box), ``off_road_fraction`` (share of ego steps whose box is not inside the drivable area),
@@ -10,39 +12,81 @@ distance); the drivable area is the shapely union of the map's drivable polygons
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
 import shapely
 
 from racbf.data.scene import SceneMap
+from racbf.geometry import box_corners_np
 
 if TYPE_CHECKING:
     from racbf.sim.rollout import RolloutResult
 
-METRIC_KEYS = ("collision_rate", "off_road_fraction", "distance_covered", "mean_slack",
-               "mean_intervention")
+
+@dataclass(frozen=True)
+class Metric:
+    """One row of Table 1.
+
+    Attributes:
+        key: the key in ``closed_loop.json``, ``scenarios.csv`` and :func:`rollout_metrics`.
+        title: the row's title in the tables and the report.
+        unit: ``"fraction"`` (shown as %), ``"m"`` or ``""``.
+        paper: the paper's Table 1 value per method (120 nuScenes scenes, BITS traffic; the
+            paper has no unfiltered column), empty where the paper has no such row.
+        closed_loop: measured from rollouts (False: from the trained model's validation).
+    """
+
+    key: str
+    title: str
+    unit: str
+    paper: Mapping[str, float] = field(default_factory=dict)
+    closed_loop: bool = True
+
+
+TABLE1: tuple[Metric, ...] = (
+    Metric(
+        "validation_constraint_violation",
+        "Validation constraint violation",
+        "fraction",
+        {"worst_case": 0.4399, "even_split": 0.0813, "learned": 0.0951},
+        closed_loop=False,
+    ),
+    Metric(
+        "collision_rate",
+        "Closed-loop safety violation (collision rate)",
+        "fraction",
+        {"worst_case": 0.00833, "even_split": 0.0250, "learned": 0.00833},
+    ),
+    Metric(
+        "off_road_fraction",
+        "Time spent off road",
+        "fraction",
+        {"worst_case": 0.0148, "even_split": 0.0059, "learned": 0.0054},
+    ),
+    Metric(
+        "distance_covered",
+        "Distance covered (m per scenario)",
+        "m",
+        {"worst_case": 290.21, "even_split": 309.21, "learned": 307.84},
+    ),
+    Metric("mean_slack", "Mean slack", ""),
+    Metric("mean_intervention", "Mean intervention ‖u − u_des‖", ""),
+)
+METRICS: dict[str, Metric] = {m.key: m for m in TABLE1}
+METRIC_KEYS = tuple(m.key for m in TABLE1 if m.closed_loop)
 AREA_TOLERANCE_M = 0.02  # closes float slivers between lane polygons that share a boundary
-
-
-def box_corners(states: np.ndarray, extent: np.ndarray) -> np.ndarray:
-    """Corners ``[..., 4, 2]`` of boxes at ``states [..., 4]`` with ``extent [..., 2]``."""
-    half = 0.5 * np.broadcast_to(extent, states.shape[:-1] + (2,))
-    c, s = np.cos(states[..., 3]), np.sin(states[..., 3])
-    signs = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
-    local = signs * half[..., None, :]  # [..., 4, 2]
-    x = states[..., None, 0] + c[..., None] * local[..., 0] - s[..., None] * local[..., 1]
-    y = states[..., None, 1] + s[..., None] * local[..., 0] + c[..., None] * local[..., 1]
-    return np.stack([x, y], -1)
 
 
 def drivable_area(scene_map: SceneMap | None) -> shapely.Geometry | None:
     """Union of the drivable polygons (prepared for fast queries), None without any."""
     if scene_map is None or not scene_map.drivable_areas:
         return None
-    polygons = [shapely.make_valid(shapely.Polygon(p)) for p in scene_map.drivable_areas
-                if len(p) >= 3]
+    polygons = [
+        shapely.make_valid(shapely.Polygon(p)) for p in scene_map.drivable_areas if len(p) >= 3
+    ]
     area = shapely.union_all(polygons).buffer(AREA_TOLERANCE_M)
     shapely.prepare(area)
     return area
@@ -50,7 +94,7 @@ def drivable_area(scene_map: SceneMap | None) -> shapely.Geometry | None:
 
 def off_road_flags(states: np.ndarray, extent: np.ndarray, area: shapely.Geometry) -> np.ndarray:
     """``[T]`` True where the box at ``states [T, 4]`` is not inside ``area``."""
-    boxes = shapely.polygons(box_corners(states, extent))
+    boxes = shapely.polygons(box_corners_np(states, extent))
     return ~shapely.covers(area, boxes)
 
 

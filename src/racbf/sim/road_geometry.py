@@ -3,7 +3,7 @@
 - :func:`scene_map_from_road`: a network's lanes (centerline and boundaries) and drivable
   polygons as a :class:`~racbf.data.scene.SceneMap`, for rasters and the off-road metric;
 - :func:`route_from_lanes`, :func:`merge_route`, :func:`overtake_route`: the ego's planned
-  route as a :class:`~racbf.control.nominal.Route` (a polyline with speed limits).
+  route as a :class:`~racbf.agents.nominal.Route` (a polyline with speed limits).
 """
 
 from __future__ import annotations
@@ -13,15 +13,16 @@ import shapely
 from highway_env.road.lane import AbstractLane, StraightLane
 from highway_env.road.road import RoadNetwork
 
-from racbf.control.nominal import Route
+from racbf.data.route import Route
 from racbf.data.scene import Lane, SceneMap
 
 ROUTE_AHEAD_M = 450.0  # more than the ego can cover in 10 s
 JOIN_OVERLAP_M = 3.0  # drivable polygons go on this far along a lane where it joins the next
 
 
-def lane_points(lane: AbstractLane, s0: float, s1: float, lateral: float = 0.0,
-                spacing: float = 1.0) -> np.ndarray:
+def lane_points(
+    lane: AbstractLane, s0: float, s1: float, lateral: float = 0.0, spacing: float = 1.0
+) -> np.ndarray:
     """``[P, 2]`` points of a lane between arc lengths s0 < s1 at a lateral offset."""
     if type(lane) is StraightLane:
         s = np.array([s0, s1])
@@ -34,8 +35,14 @@ def _crop(lane: AbstractLane, window: np.ndarray) -> tuple[float, float] | None:
     """Arc-length range of a lane inside the box ``window = [xmin, ymin, xmax, ymax]``."""
     if type(lane) is not StraightLane:
         return 0.0, float(lane.length)
-    corners = np.array([[window[0], window[1]], [window[0], window[3]], [window[2], window[1]],
-                        [window[2], window[3]]])
+    corners = np.array(
+        [
+            [window[0], window[1]],
+            [window[0], window[3]],
+            [window[2], window[1]],
+            [window[2], window[3]],
+        ]
+    )
     s = (corners - lane.start) @ lane.direction
     s0, s1 = max(0.0, float(s.min())), min(float(lane.length), float(s.max()))
     return (s0, s1) if s1 - s0 > 1.0 else None
@@ -78,8 +85,9 @@ def junction_patches(network: RoadNetwork, max_gap: float = 12.0) -> list[np.nda
                 tail = [lane_in.position(lane_in.length, d) for d in (half, -half)]
                 for lanes_out in network.graph.get(end, {}).values():
                     for lane_out in lanes_out:
-                        gap = np.linalg.norm(lane_out.position(0.0, 0.0)
-                                             - lane_in.position(lane_in.length, 0.0))
+                        gap = np.linalg.norm(
+                            lane_out.position(0.0, 0.0) - lane_in.position(lane_in.length, 0.0)
+                        )
                         if not 0.5 < gap < max_gap:
                             continue
                         w = 0.5 * lane_out.width_at(0.0)
@@ -118,8 +126,11 @@ def route_from_lanes(network: RoadNetwork, lanes: list[tuple], s_start: float) -
         lane = network.get_lane((a, b, k))
         s0 = s_start if n == 0 else 0.0
         s1 = min(float(lane.length), s0 + ROUTE_AHEAD_M)
-        pts = lane_points(lane, s0, s1) if type(lane) is not StraightLane else \
-            np.array([lane.position(s, 0.0) for s in np.append(np.arange(s0, s1, 1.0), s1)])
+        pts = (
+            lane_points(lane, s0, s1)
+            if type(lane) is not StraightLane
+            else np.array([lane.position(s, 0.0) for s in np.append(np.arange(s0, s1, 1.0), s1)])
+        )
         pieces.append(pts)
         limits.append(np.full(len(pts), lane.speed_limit or 20.0))
         end = pts[-1]
@@ -139,15 +150,20 @@ def finish_route(points: np.ndarray, speed: np.ndarray) -> Route:
     return Route(points, speed)
 
 
-def lane_change(lane_a: AbstractLane, lane_b: AbstractLane, s0: float, s1: float,
-                begin: float, end: float) -> np.ndarray:
+def lane_change(
+    lane_a: AbstractLane, lane_b: AbstractLane, s0: float, s1: float, begin: float, end: float
+) -> np.ndarray:
     """``[P, 2]`` path over arc lengths [s0, s1] of two parallel lanes that moves from lane a to
     lane b between ``begin`` and ``end`` (smoothstep blend of the two centerlines)."""
     s = np.append(np.arange(s0, s1, 1.0), s1)
     w = np.clip((s - begin) / (end - begin), 0.0, 1.0)
     w = w * w * (3.0 - 2.0 * w)
-    return np.array([(1 - wi) * lane_a.position(si, 0.0) + wi * lane_b.position(si, 0.0)
-                     for si, wi in zip(s, w, strict=True)])
+    return np.array(
+        [
+            (1 - wi) * lane_a.position(si, 0.0) + wi * lane_b.position(si, 0.0)
+            for si, wi in zip(s, w, strict=True)
+        ]
+    )
 
 
 def merge_route(network: RoadNetwork, s_start: float) -> Route:
@@ -162,10 +178,12 @@ def merge_route(network: RoadNetwork, s_start: float) -> Route:
     return finish_route(points, np.full(len(points), float(target.speed_limit)))
 
 
-def overtake_route(network: RoadNetwork, lane_index: tuple, target_index: tuple,
-                   s_start: float, change_at: float) -> Route:
+def overtake_route(
+    network: RoadNetwork, lane_index: tuple, target_index: tuple, s_start: float, change_at: float
+) -> Route:
     """Straight lane, then a 35 m lane change to an adjacent lane at ``change_at``."""
     lane, target = network.get_lane(lane_index), network.get_lane(target_index)
-    points = lane_change(lane, target, s_start, s_start + ROUTE_AHEAD_M, change_at,
-                         change_at + 35.0)
+    points = lane_change(
+        lane, target, s_start, s_start + ROUTE_AHEAD_M, change_at, change_at + 35.0
+    )
     return finish_route(points, np.full(len(points), float(target.speed_limit)))

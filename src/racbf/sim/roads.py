@@ -34,8 +34,10 @@ def lane_coordinates(lane: AbstractLane, xy: np.ndarray) -> tuple[np.ndarray, np
         rel = xy - lane.center
         phi = np.arctan2(rel[:, 1], rel[:, 0]) - lane.start_phase
         phi = np.remainder(phi + np.pi, 2 * np.pi) - np.pi
-        return (lane.direction * phi * lane.radius,
-                lane.direction * (lane.radius - np.hypot(rel[:, 0], rel[:, 1])))
+        return (
+            lane.direction * phi * lane.radius,
+            lane.direction * (lane.radius - np.hypot(rel[:, 0], rel[:, 1])),
+        )
     coords = np.array([lane.local_coordinates(p) for p in xy]).reshape(-1, 2)
     return coords[:, 0], coords[:, 1]
 
@@ -66,8 +68,9 @@ class TrafficNetwork(RoadNetwork):
             boxes.append(np.concatenate([pts.min(0) - self.MARGIN_M, pts.max(0) + self.MARGIN_M]))
         self._boxes = np.array(boxes)
 
-    def get_closest_lane_index(self, position: np.ndarray, heading: float | None = None
-                               ) -> LaneIndex:
+    def get_closest_lane_index(
+        self, position: np.ndarray, heading: float | None = None
+    ) -> LaneIndex:
         if len(self._lanes) <= 6:  # fewer lanes than the pre-check costs
             return super().get_closest_lane_index(position, heading)
         x, y = float(position[0]), float(position[1])
@@ -92,8 +95,14 @@ class TrafficRoad(Road):
     highway-env) for every pair whose bounding circles can touch within the step.
     """
 
-    def __init__(self, network: TrafficNetwork, vehicles: list, road_objects: list,
-                 np_random: np.random.Generator, record_history: bool = False):
+    def __init__(
+        self,
+        network: TrafficNetwork,
+        vehicles: list,
+        road_objects: list,
+        np_random: np.random.Generator,
+        record_history: bool = False,
+    ):
         super().__init__(network, vehicles, road_objects, np_random, record_history)
         self._positions: tuple | None = None  # everyone's positions until someone moves
 
@@ -134,14 +143,17 @@ class TrafficRoad(Road):
         if row not in cache:
             lane = self.network._lanes[row]
             s, lat = lane_coordinates(lane, xy)
-            on = ((np.abs(lat) <= lane.width_at(0.0) / 2 + 1)
-                  & (-AbstractLane.VEHICLE_LENGTH <= s)
-                  & (s < lane.length + AbstractLane.VEHICLE_LENGTH))
+            on = (
+                (np.abs(lat) <= lane.width_at(0.0) / 2 + 1)
+                & (-AbstractLane.VEHICLE_LENGTH <= s)
+                & (s < lane.length + AbstractLane.VEHICLE_LENGTH)
+            )
             cache[row] = (s, on)
         return cache[row]
 
-    def neighbour_vehicles(self, vehicle: Vehicle, lane_index: LaneIndex = None
-                           ) -> tuple[Vehicle | None, Vehicle | None]:
+    def neighbour_vehicles(
+        self, vehicle: Vehicle, lane_index: LaneIndex = None
+    ) -> tuple[Vehicle | None, Vehicle | None]:
         lane_index = lane_index or vehicle.lane_index
         if not lane_index:
             return None, None
@@ -239,8 +251,9 @@ def _predict(vehicle: Vehicle, times: np.ndarray) -> tuple[list, list]:
         return vehicle.predict_trajectory_constant_speed(times)
     except IndexError:
         d = vehicle.direction
-        return [vehicle.position + vehicle.speed * t * d for t in times], \
-            [vehicle.heading] * len(times)
+        return [vehicle.position + vehicle.speed * t * d for t in times], [vehicle.heading] * len(
+            times
+        )
 
 
 def _conflict(v1: Vehicle, v2: Vehicle, path1: tuple, path2: tuple, times: np.ndarray) -> bool:
@@ -256,5 +269,10 @@ def _conflict(v1: Vehicle, v2: Vehicle, path1: tuple, path2: tuple, times: np.nd
 
 def traffic_road(road: Road, kind: type[TrafficRoad] = TrafficRoad) -> TrafficRoad:
     """The same road (network, vehicles, objects, random generator) as a ``kind`` road."""
-    return kind(TrafficNetwork(road.network.graph), road.vehicles, road.objects, road.np_random,
-                road.record_history)
+    return kind(
+        TrafficNetwork(road.network.graph),
+        road.vehicles,
+        road.objects,
+        road.np_random,
+        road.record_history,
+    )

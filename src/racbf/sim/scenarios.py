@@ -17,7 +17,7 @@ The other drivers are highway-env's IDM/MOBIL vehicles (``density`` scales their
 highway-env's right-of-way rules at the intersection and roundabout (:mod:`racbf.sim.agents`,
 :mod:`racbf.sim.roads`). The ego's route (its lane, its destination through the junction, its
 merge or lane change; :mod:`racbf.sim.road_geometry`) is planned at the start; the human-like
-driver of :mod:`racbf.control.nominal` follows it without yielding, which is what makes it
+driver of :mod:`racbf.agents.nominal` follows it without yielding, which is what makes it
 collide.
 :func:`build_world` turns a :class:`ScenarioSpec` (or a logged :class:`Scene`) into a
 :class:`World`: the traffic, the ego's initial state, its planned route and the scene map.
@@ -26,6 +26,7 @@ collide.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from highway_env import utils
@@ -34,9 +35,10 @@ from highway_env.envs.highway_env import HighwayEnv
 from highway_env.envs.intersection_env import IntersectionEnv
 from highway_env.envs.merge_env import MergeEnv
 from highway_env.envs.roundabout_env import RoundaboutEnv
+from highway_env.road.road import Road
 from highway_env.vehicle.kinematics import Vehicle
 
-from racbf.control.nominal import Route
+from racbf.data.route import Route
 from racbf.data.scene import Scene, SceneMap
 from racbf.sim.agents import HighwayTraffic, HumanDriver, IntersectionDriver, UnicycleEgo
 from racbf.sim.log_traffic import LogTraffic, resample_path
@@ -87,23 +89,37 @@ class ScenarioSpec:
         return round(self.duration_s / self.dt)
 
 
-def make_scenario_set(n: int, seed: int = 0, *, kinds: tuple[str, ...] = KINDS,
-                      duration_s: float = 10.0, density: float = 1.0,
-                      purpose: str = "evaluation") -> list[ScenarioSpec]:
+def make_scenario_set(
+    n: int,
+    seed: int = 0,
+    *,
+    kinds: tuple[str, ...] = KINDS,
+    duration_s: float = 10.0,
+    density: float = 1.0,
+    purpose: str = "evaluation",
+) -> list[ScenarioSpec]:
     """``n`` scenarios cycling ``kinds``, seeds drawn from ``seed`` (the same set every time).
 
     ``purpose="evaluation"`` gives even seeds and ``"demonstration"`` odd ones, so that
-    training demonstrations (:mod:`racbf.data.sources.sim`) never replay an evaluation scene.
+    training demonstrations (:mod:`racbf.sim.source`) never replay an evaluation scene.
     """
     if purpose not in ("evaluation", "demonstration"):
         raise ValueError(f"purpose must be 'evaluation' or 'demonstration', got {purpose!r}")
     draws = np.random.default_rng(seed).integers(0, 2**30, size=n)
     parity = 0 if purpose == "evaluation" else 1
-    return [ScenarioSpec(kinds[i % len(kinds)], int(2 * d + parity), duration_s, 0.1, density)
-            for i, d in enumerate(draws)]
+    return [
+        ScenarioSpec(kinds[i % len(kinds)], int(2 * d + parity), duration_s, 0.1, density)
+        for i, d in enumerate(draws)
+    ]
 
 
-class _DeferredReset:
+if TYPE_CHECKING:  # the mixins below extend a highway-env environment (untyped: Any here)
+    from highway_env.envs.common.abstract import AbstractEnv as _EnvHost
+else:
+    _EnvHost = object
+
+
+class _DeferredReset(_EnvHost):
     """highway-env resets in ``__init__``; skip that unseeded reset (we reset with a seed)."""
 
     def __init__(self, config: dict | None = None) -> None:
@@ -120,6 +136,8 @@ class _DeferredReset:
 class IntersectionScenario(_DeferredReset, IntersectionEnv):
     """``intersection-v0`` with denser traffic, the ego first on its approach."""
 
+    road: Road  # highway-env's, replaced by a TrafficRoad once built
+
     def _make_road(self) -> None:
         super()._make_road()
         self.road = traffic_road(self.road, IntersectionRoad)
@@ -128,12 +146,20 @@ class IntersectionScenario(_DeferredReset, IntersectionEnv):
         super()._make_vehicles(n_vehicles)
         ego = self.vehicle
         s_ego = ego.lane.local_coordinates(ego.position)[0]
-        self.road.vehicles = [v for v in self.road.vehicles if v is ego or not (
-            v.lane_index == ego.lane_index and ego.lane.local_coordinates(v.position)[0] > s_ego)]
+        self.road.vehicles = [
+            v
+            for v in self.road.vehicles
+            if v is ego
+            or not (
+                v.lane_index == ego.lane_index and ego.lane.local_coordinates(v.position)[0] > s_ego
+            )
+        ]
 
 
-class _TrafficRoadMixin:
+class _TrafficRoadMixin(_EnvHost):
     """Build the environment's road as a :class:`TrafficRoad` (vectorised, same rules)."""
+
+    road: Road  # highway-env's, replaced by a TrafficRoad once built
 
     def _make_road(self) -> None:
         super()._make_road()
@@ -152,9 +178,12 @@ class MergeScenario(_DeferredReset, _TrafficRoadMixin, MergeEnv):
         density = self.config["racbf_density"]
         ramp = road.network.get_lane(("j", "k", 0))
         s_ego = rng.uniform(100.0, 130.0)
-        ego = self.action_type.vehicle_class(road, ramp.position(s_ego, 0.0),
-                                             heading=ramp.heading_at(s_ego),
-                                             speed=rng.uniform(18.0, 22.0))
+        ego = self.action_type.vehicle_class(
+            road,
+            ramp.position(s_ego, 0.0),
+            heading=ramp.heading_at(s_ego),
+            speed=rng.uniform(18.0, 22.0),
+        )
         road.vehicles.append(ego)
         self.vehicle = ego
         other = utils.class_from_path(self.config["other_vehicles_type"])
@@ -163,8 +192,12 @@ class MergeScenario(_DeferredReset, _TrafficRoadMixin, MergeEnv):
             while x < 300.0:
                 edge, s = (("a", "b"), x) if x < 230.0 else (("b", "c"), x - 230.0)
                 lane = road.network.get_lane((*edge, lane_id))
-                v = other(road, lane.position(s, 0.0), heading=lane.heading_at(s),
-                          speed=rng.uniform(18.0, 22.0))
+                v = other(
+                    road,
+                    lane.position(s, 0.0),
+                    heading=lane.heading_at(s),
+                    speed=rng.uniform(18.0, 22.0),
+                )
                 v.randomize_behavior()
                 road.vehicles.append(v)
                 x += rng.uniform(25.0, 40.0) / density
@@ -173,8 +206,18 @@ class MergeScenario(_DeferredReset, _TrafficRoadMixin, MergeEnv):
 class RoundaboutScenario(_DeferredReset, RoundaboutEnv):
     """``roundabout-v0`` with extra circulating and entering cars and a random ego exit."""
 
-    RING = (("se", "ex"), ("ex", "ee"), ("ee", "nx"), ("nx", "ne"), ("ne", "wx"), ("wx", "we"),
-            ("we", "sx"), ("sx", "se"))
+    road: Road  # highway-env's, replaced by a TrafficRoad once built
+
+    RING = (
+        ("se", "ex"),
+        ("ex", "ee"),
+        ("ee", "nx"),
+        ("nx", "ne"),
+        ("ne", "wx"),
+        ("wx", "we"),
+        ("we", "sx"),
+        ("sx", "se"),
+    )
     ENTRIES = (("eer", "ees"), ("ner", "nes"), ("wer", "wes"))
     EXITS = ("exr", "nxr", "wxr")
 
@@ -195,8 +238,11 @@ class RoundaboutScenario(_DeferredReset, RoundaboutEnv):
         for _ in range(20 * count):
             if placed >= count:
                 break
-            edge = self.RING[rng.integers(len(self.RING))] if rng.uniform() < 0.6 else \
-                self.ENTRIES[rng.integers(len(self.ENTRIES))]
+            edge = (
+                self.RING[rng.integers(len(self.RING))]
+                if rng.uniform() < 0.6
+                else self.ENTRIES[rng.integers(len(self.ENTRIES))]
+            )
             lane_id = int(rng.integers(len(road.network.graph[edge[0]][edge[1]])))
             lane = road.network.get_lane((*edge, lane_id))
             s = rng.uniform(0.0, lane.length if edge in self.RING else 60.0)
@@ -226,8 +272,13 @@ class HighwayScenario(_DeferredReset, _TrafficRoadMixin, HighwayEnv):
         ego, rng = self.vehicle, self.np_random
         lane = ego.lane
         s_ego = lane.local_coordinates(ego.position)[0]
-        ahead = [v for v in self.road.vehicles if v is not ego and v.lane_index == ego.lane_index
-                 and lane.local_coordinates(v.position)[0] > s_ego]
+        ahead = [
+            v
+            for v in self.road.vehicles
+            if v is not ego
+            and v.lane_index == ego.lane_index
+            and lane.local_coordinates(v.position)[0] > s_ego
+        ]
         if ahead:
             slow = min(ahead, key=lambda v: lane.local_coordinates(v.position)[0])
             slow.target_speed = rng.uniform(14.0, 19.0)
@@ -247,24 +298,39 @@ class HighwayScenario(_DeferredReset, _TrafficRoadMixin, HighwayEnv):
             behind -= rng.uniform(25.0, 45.0)
 
 
-_ENVS = {"intersection": IntersectionScenario, "merge": MergeScenario,
-         "roundabout": RoundaboutScenario, "highway": HighwayScenario}
+_ENVS = {
+    "intersection": IntersectionScenario,
+    "merge": MergeScenario,
+    "roundabout": RoundaboutScenario,
+    "highway": HighwayScenario,
+}
 
 
 def env_config(spec: ScenarioSpec) -> dict:
     """highway-env config: one simulation step per control step, nothing rendered."""
     hz = round(1.0 / spec.dt)
     driver = IntersectionDriver if spec.kind == "intersection" else HumanDriver
-    config = {"other_vehicles_type": f"{driver.__module__}.{driver.__qualname__}",
-              "simulation_frequency": hz, "policy_frequency": hz, "duration": spec.duration_s,
-              "offscreen_rendering": True, "render_agent": False, "show_trajectories": False,
-              "racbf_density": spec.density}
+    config = {
+        "other_vehicles_type": f"{driver.__module__}.{driver.__qualname__}",
+        "simulation_frequency": hz,
+        "policy_frequency": hz,
+        "duration": spec.duration_s,
+        "offscreen_rendering": True,
+        "render_agent": False,
+        "show_trajectories": False,
+        "racbf_density": spec.density,
+    }
     if spec.kind == "intersection":
-        config.update(initial_vehicle_count=round(16 * spec.density),
-                      spawn_probability=0.8, destination=None)
+        config.update(
+            initial_vehicle_count=round(16 * spec.density), spawn_probability=0.8, destination=None
+        )
     elif spec.kind == "highway":
-        config.update(lanes_count=3, vehicles_count=round(14 * spec.density),
-                      vehicles_density=1.5, ego_spacing=1.5)
+        config.update(
+            lanes_count=3,
+            vehicles_count=round(14 * spec.density),
+            vehicles_density=1.5,
+            ego_spacing=1.5,
+        )
     return config
 
 
@@ -283,8 +349,9 @@ def ego_route(env: AbstractEnv, kind: str) -> Route:
     if kind == "merge":
         return merge_route(network, start)
     if kind == "highway":
-        return overtake_route(network, ego.lane_index, env.ego_target_lane, start,
-                              env.ego_change_at)
+        return overtake_route(
+            network, ego.lane_index, env.ego_target_lane, start, env.ego_change_at
+        )
     if kind == "roundabout":
         ego.plan_route_to(env.ego_destination)
     if kind in ("intersection", "roundabout") and ego.route:
@@ -334,10 +401,24 @@ def sim_world(spec: ScenarioSpec) -> World:
     vehicles[vehicles.index(placeholder)] = ego
     env.controlled_vehicles = [ego]
     spawn = spec.kind == "intersection"
-    traffic = HighwayTraffic(env, spec.dt, ego=ego, spawn_every=round(1 / spec.dt) * spawn,
-                             spawn_probability=env.config.get("spawn_probability", 0.0))
-    return World(spec.scenario_id, spec.kind, spec.dt, spec.num_steps, traffic, state,
-                 EGO_EXTENT.copy(), route, scene_map_from_road(env.road.network, _map_window(env)))
+    traffic = HighwayTraffic(
+        env,
+        spec.dt,
+        ego=ego,
+        spawn_every=round(1 / spec.dt) * spawn,
+        spawn_probability=env.config.get("spawn_probability", 0.0),
+    )
+    return World(
+        spec.scenario_id,
+        spec.kind,
+        spec.dt,
+        spec.num_steps,
+        traffic,
+        state,
+        EGO_EXTENT.copy(),
+        route,
+        scene_map_from_road(env.road.network, _map_window(env)),
+    )
 
 
 def human_world(spec: ScenarioSpec) -> tuple[HighwayTraffic, SceneMap]:
@@ -354,14 +435,24 @@ def human_world(spec: ScenarioSpec) -> tuple[HighwayTraffic, SceneMap]:
     vehicles[vehicles.index(placeholder)] = human
     env.controlled_vehicles = [human]
     spawn = spec.kind == "intersection"
-    traffic = HighwayTraffic(env, spec.dt, human_ego=human,
-                             spawn_every=round(1 / spec.dt) * spawn,
-                             spawn_probability=env.config.get("spawn_probability", 0.0))
+    traffic = HighwayTraffic(
+        env,
+        spec.dt,
+        human_ego=human,
+        spawn_every=round(1 / spec.dt) * spawn,
+        spawn_probability=env.config.get("spawn_probability", 0.0),
+    )
     return traffic, scene_map_from_road(env.road.network, _map_window(env))
 
 
-def log_world(scene: Scene, others: str = "idm", ego_id: str = "ego", duration_s: float = 10.0,
-              dt: float = 0.1, speed_limit: float | None = None) -> World:
+def log_world(
+    scene: Scene,
+    others: str = "idm",
+    ego_id: str = "ego",
+    duration_s: float = 10.0,
+    dt: float = 0.1,
+    speed_limit: float | None = None,
+) -> World:
     """Closed-loop world of a logged scene: the ego starts from its logged state.
 
     The ego's route is its logged path (extended straight beyond the log); its speed limit is
@@ -385,13 +476,29 @@ def log_world(scene: Scene, others: str = "idm", ego_id: str = "ego", duration_s
     span = float(scene.timestamps[-1]) - start
     steps = max(1, int(np.floor(min(duration_s, span) / dt + 1e-9)))
     traffic = LogTraffic(scene, e, others, dt, start)
-    return World(scene.scene_id, "log", dt, steps, traffic, state, scene.extents[e].astype(float),
-                 route, scene.map, start)
+    return World(
+        scene.scene_id,
+        "log",
+        dt,
+        steps,
+        traffic,
+        state,
+        scene.extents[e].astype(float),
+        route,
+        scene.map,
+        start,
+    )
 
 
-def build_world(scenario: ScenarioSpec | Scene, *, others: str = "idm", ego_id: str = "ego",
-                duration_s: float = 10.0, dt: float = 0.1,
-                speed_limit: float | None = None) -> World:
+def build_world(
+    scenario: ScenarioSpec | Scene,
+    *,
+    others: str = "idm",
+    ego_id: str = "ego",
+    duration_s: float = 10.0,
+    dt: float = 0.1,
+    speed_limit: float | None = None,
+) -> World:
     """:func:`sim_world` for a spec, :func:`log_world` for a logged scene."""
     if isinstance(scenario, ScenarioSpec):
         return sim_world(scenario)

@@ -5,22 +5,25 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 
 from racbf.data.scene import Scene
+from racbf.geometry import box_corners_np
+from racbf.viz.drawing import ANIMATION_STYLE, draw_map
 
 EGO_COLOR, OTHER_COLOR, CRASH_COLOR = "#f2b01e", "#3b6fb6", "#d62728"
 
 
-def _corners(state: np.ndarray, extent: np.ndarray) -> np.ndarray:
-    """``[4, 2]`` corners of one box (x, y, v, θ) with (length, width)."""
-    c, s = np.cos(state[3]), np.sin(state[3])
-    local = 0.5 * np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]]) * extent
-    return state[:2] + local @ np.array([[c, s], [-s, c]])
-
-
-def animate_rollout(scene: Scene, path: Path, *, title: str = "", ego_id: str = "ego",
-                    collision_time: float | None = None, view_m: float = 60.0,
-                    fps: int = 10) -> Path:
+def animate_rollout(
+    scene: Scene,
+    path: Path,
+    *,
+    title: str = "",
+    ego_id: str = "ego",
+    collision_time: float | None = None,
+    view_m: float = 60.0,
+    fps: int = 10,
+) -> Path:
     """Write a GIF following the ego through ``scene`` (one frame per step)."""
     import imageio.v2 as imageio
     import matplotlib
@@ -31,11 +34,7 @@ def animate_rollout(scene: Scene, path: Path, *, title: str = "", ego_id: str = 
 
     ego = scene.agent_ids.index(ego_id)
     fig, ax = plt.subplots(figsize=(4.2, 4.2), dpi=72)
-    if scene.map is not None:
-        for area in scene.map.drivable_areas:
-            ax.add_patch(Polygon(area, closed=True, facecolor="#dddddd", edgecolor="none"))
-        for lane in scene.map.lanes:
-            ax.plot(*lane.centerline.T, color="#bbbbbb", lw=0.5, ls="--")
+    draw_map(ax, scene.map, ANIMATION_STYLE)
     patches = []
     for a in range(scene.num_agents):
         color = EGO_COLOR if a == ego else OTHER_COLOR
@@ -45,25 +44,27 @@ def animate_rollout(scene: Scene, path: Path, *, title: str = "", ego_id: str = 
     ax.set_aspect("equal")
     ax.set_xticks([])
     ax.set_yticks([])
-    trail, = ax.plot([], [], color=EGO_COLOR, lw=1.5)
+    (trail,) = ax.plot([], [], color=EGO_COLOR, lw=1.5)
     label = ax.set_title(title, fontsize=8)
-    frames = []
+    frames: list[npt.ArrayLike] = []  # the element type imageio.mimsave declares
     for t in range(scene.num_steps):
         for a, patch in enumerate(patches):
             visible = bool(scene.valid[a, t])
             patch.set_visible(visible)
             if visible:
-                patch.set_xy(_corners(scene.states[a, t], scene.extents[a]))
+                patch.set_xy(box_corners_np(scene.states[a, t], scene.extents[a]))
         crashed = collision_time is not None and scene.timestamps[t] >= collision_time - 1e-9
         patches[ego].set_facecolor(CRASH_COLOR if crashed else EGO_COLOR)
         trail.set_data(scene.states[ego, : t + 1, 0], scene.states[ego, : t + 1, 1])
         cx, cy = scene.states[ego, t, :2]
         ax.set_xlim(cx - view_m / 2, cx + view_m / 2)
         ax.set_ylim(cy - view_m / 2, cy + view_m / 2)
-        label.set_text(f"{title}  t = {scene.timestamps[t]:.1f} s" + ("  collision" if crashed
-                                                                       else ""))
+        label.set_text(
+            f"{title}  t = {scene.timestamps[t]:.1f} s" + ("  collision" if crashed else "")
+        )
         fig.canvas.draw()
-        frames.append(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy())
+        # the Agg canvas (matplotlib.use above) has buffer_rgba; FigureCanvasBase's stub lacks it
+        frames.append(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy())  # type: ignore[attr-defined]
     plt.close(fig)
     imageio.mimsave(path, frames, duration=1000 / fps, loop=0)
     return path

@@ -7,8 +7,6 @@ Matplotlib's object API with the Agg canvas, so no display is needed.
 
 from __future__ import annotations
 
-import os
-import uuid
 from pathlib import Path
 
 import numpy as np
@@ -16,52 +14,54 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Polygon
 
-from racbf.data.scene import Scene, SceneMap
+from racbf import atomic
+from racbf.data.scene import Scene
 from racbf.forensics.rss import RssVerdict
 from racbf.forensics.verdict import CrashAnalysis
+from racbf.geometry import box_corners_np
+from racbf.viz.drawing import FIGURE_STYLE, draw_map
 
 COLORS = ("tab:blue", "tab:red")
 _VIEW_MARGIN = 8.0  # m around the trajectories
 
 
-def box_outline(state: np.ndarray, extent: np.ndarray) -> np.ndarray:
-    """Corners ``[4, 2]`` of a box with state (x, y, v, θ) and extent (length, width)."""
-    c, s = np.cos(state[3]), np.sin(state[3])
-    local = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]]) * (0.5 * np.asarray(extent))
-    return state[:2] + local @ np.array([[c, s], [-s, c]])
-
-
-def draw_map(ax, scene_map: SceneMap | None) -> None:
-    """Drivable areas (filled) and lane lines of a scene map, if any."""
-    if scene_map is None:
-        return
-    for area in scene_map.drivable_areas:
-        ax.add_patch(Polygon(area, closed=True, facecolor="0.92", edgecolor="0.8", lw=0.5))
-    for lane in scene_map.lanes:
-        for line in (lane.left_boundary, lane.right_boundary):
-            if line is not None and len(line) >= 2:
-                ax.plot(line[:, 0], line[:, 1], color="0.65", lw=0.6, ls="--")
-
-
 def _scene_panel(ax, scene: Scene, analysis: CrashAnalysis) -> None:
     crash = analysis.crash
     agents = (crash.agent_a, crash.agent_b)
-    draw_map(ax, scene.map)
+    draw_map(ax, scene.map, FIGURE_STYLE)
     t_c = crash.step
     for k in range(scene.num_agents):
         if k not in agents and scene.valid[k, t_c]:
-            ax.add_patch(Polygon(box_outline(scene.states[k, t_c], scene.extents[k]),
-                                 facecolor="0.6", edgecolor="0.4", lw=0.5))
+            ax.add_patch(
+                Polygon(
+                    box_corners_np(scene.states[k, t_c], scene.extents[k]),
+                    facecolor="0.6",
+                    edgecolor="0.4",
+                    lw=0.5,
+                )
+            )
     steps = np.append(analysis.steps, t_c)
     points = []
     for k, agent, color in zip((0, 1), agents, COLORS, strict=True):
         path = scene.states[agent, steps, :2]
         points.append(path)
         ax.plot(path[:, 0], path[:, 1], color=color, lw=1.5, label=analysis.agents[k])
-        ax.add_patch(Polygon(box_outline(scene.states[agent, steps[0]], scene.extents[agent]),
-                             facecolor=color, alpha=0.25, edgecolor=color))
-        ax.add_patch(Polygon(box_outline(scene.states[agent, t_c], scene.extents[agent]),
-                             facecolor="none", edgecolor=color, lw=1.5))
+        ax.add_patch(
+            Polygon(
+                box_corners_np(scene.states[agent, steps[0]], scene.extents[agent]),
+                facecolor=color,
+                alpha=0.25,
+                edgecolor=color,
+            )
+        )
+        ax.add_patch(
+            Polygon(
+                box_corners_np(scene.states[agent, t_c], scene.extents[agent]),
+                facecolor="none",
+                edgecolor=color,
+                lw=1.5,
+            )
+        )
     pts = np.concatenate(points)
     centre = 0.5 * (pts.min(0) + pts.max(0))
     half = 0.5 * float((pts.max(0) - pts.min(0)).max()) + _VIEW_MARGIN
@@ -83,8 +83,14 @@ def _series_panels(axes, analysis: CrashAnalysis) -> None:
         ax_w.plot(t, analysis.inputs[:, k, 1], color=color, ls="--", label=f"ω, {name}")
         ax_g.plot(t, analysis.gamma[:, k], color=color, label=f"γ({name})")
         ax_c.plot(t, analysis.constraint[:, k], color=color, label=name)
-        ax_c.fill_between(t, analysis.constraint[:, k], 0.0, where=analysis.constraint[:, k] < 0,
-                          color=color, alpha=0.15)
+        ax_c.fill_between(
+            t,
+            analysis.constraint[:, k],
+            0.0,
+            where=analysis.constraint[:, k] < 0,
+            color=color,
+            alpha=0.15,
+        )
     ax_u.set_ylabel("a [m/s²] (solid)")
     ax_w.set_ylabel("ω [rad/s] (dashed)")
     ax_u.set_title("inputs", fontsize=9)
@@ -92,9 +98,12 @@ def _series_panels(axes, analysis: CrashAnalysis) -> None:
     ax_g.set_title("responsibility allocation", fontsize=9)
     ax_c.axhline(0.0, color="k", lw=0.8)
     ax_c.set_ylabel("RA-CBF constraint (eq. 8)")
-    ax_c.set_title(f"constraint values (violation: {analysis.agents[0]} "
-                   f"{analysis.violation[0]:.2f}, {analysis.agents[1]} "
-                   f"{analysis.violation[1]:.2f})", fontsize=9)
+    ax_c.set_title(
+        f"constraint values (violation: {analysis.agents[0]} "
+        f"{analysis.violation[0]:.2f}, {analysis.agents[1]} "
+        f"{analysis.violation[1]:.2f})",
+        fontsize=9,
+    )
     for ax in axes:
         ax.set_xlabel("time to first contact [s]")
         ax.grid(alpha=0.3)
@@ -103,7 +112,9 @@ def _series_panels(axes, analysis: CrashAnalysis) -> None:
     ax_c.legend(fontsize=8)
 
 
-def forensics_figure(scene: Scene, analysis: CrashAnalysis, rss: RssVerdict | None = None) -> Figure:
+def forensics_figure(
+    scene: Scene, analysis: CrashAnalysis, rss: RssVerdict | None = None
+) -> Figure:
     """The four-panel figure of one crash (paper Fig. 2 layout)."""
     fig = Figure(figsize=(17, 4.2), layout="constrained")
     FigureCanvasAgg(fig)
@@ -112,22 +123,24 @@ def forensics_figure(scene: Scene, analysis: CrashAnalysis, rss: RssVerdict | No
     if len(analysis.steps):
         _series_panels(axes[1:], analysis)
     a, b = analysis.agents
-    verdict = (analysis.culpable if analysis.culpable == "unclear"
-               else f"{analysis.culpable} culpable")
-    rss_text = "" if rss is None else (
-        f"  |  RSS: {rss.responsible}" + (" responsible" if rss.applicable else ""))
-    fig.suptitle(f"{scene.scene_id}: {a} × {b}, first contact at t = {analysis.crash.time:.1f} s "
-                 f"—  {verdict} (margin {analysis.margin:.2f}){rss_text}", fontsize=11)
+    verdict = (
+        analysis.culpable if analysis.culpable == "unclear" else f"{analysis.culpable} culpable"
+    )
+    rss_text = (
+        ""
+        if rss is None
+        else (f"  |  RSS: {rss.responsible}" + (" responsible" if rss.applicable else ""))
+    )
+    fig.suptitle(
+        f"{scene.scene_id}: {a} × {b}, first contact at t = {analysis.crash.time:.1f} s "
+        f"—  {verdict} (margin {analysis.margin:.2f}){rss_text}",
+        fontsize=11,
+    )
     return fig
 
 
 def save_figure(fig: Figure, path: str | Path, dpi: int = 110) -> Path:
-    """Write ``fig`` as PNG atomically (temp file next to ``path``, then rename)."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.stem}.tmp-{uuid.uuid4().hex[:8]}.png")
-    try:
-        fig.savefig(tmp, dpi=dpi)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    """Write ``fig`` as PNG atomically (:func:`racbf.atomic.output_file`)."""
+    with atomic.output_file(path) as tmp, open(tmp, "wb") as handle:
+        fig.savefig(handle, dpi=dpi, format="png")
+    return Path(path)

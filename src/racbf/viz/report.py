@@ -10,44 +10,34 @@ import html
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from racbf import atomic
+from racbf.sim.metrics import TABLE1
+
 METHODS = ("none", "worst_case", "even_split", "learned")
-METHOD_TITLES = {"none": "No filter", "worst_case": "Worst-Case", "even_split": "Even-Split",
-                 "learned": "Learned γ (ours)"}
-
-# Table 1 of the paper (120 nuScenes scenes, BITS traffic); the paper has no unfiltered column.
-PAPER_TABLE1 = {
-    "validation_constraint_violation": {"worst_case": 0.4399, "even_split": 0.0813,
-                                        "learned": 0.0951},
-    "collision_rate": {"worst_case": 0.00833, "even_split": 0.0250, "learned": 0.00833},
-    "off_road_fraction": {"worst_case": 0.0148, "even_split": 0.0059, "learned": 0.0054},
-    "distance_covered": {"worst_case": 290.21, "even_split": 309.21, "learned": 307.84},
+METHOD_TITLES = {
+    "none": "No filter",
+    "worst_case": "Worst-Case",
+    "even_split": "Even-Split",
+    "learned": "Learned γ (ours)",
 }
-ROWS = (
-    ("validation_constraint_violation", "Validation constraint violation", "pct"),
-    ("collision_rate", "Closed-loop safety violation (collision rate)", "pct"),
-    ("off_road_fraction", "Time spent off road", "pct"),
-    ("distance_covered", "Distance covered (m per scenario)", "num"),
-    ("mean_slack", "Mean slack", "num"),
-    ("mean_intervention", "Mean intervention ‖u − u_des‖", "num"),
-)
 
 
-def _fmt(value: float | None, kind: str) -> str:
+def _fmt(value: float | None, unit: str) -> str:
     if value is None:
         return "–"
-    return f"{100 * value:.2f} %" if kind == "pct" else f"{value:.2f}"
+    return f"{100 * value:.2f} %" if unit == "fraction" else f"{value:.2f}"
 
 
 def table1_rows(closed_loop: dict) -> list[list[str]]:
     """Header + one row per metric: ours for every method, the paper's value in parentheses."""
     methods = [m for m in METHODS if m in closed_loop["methods"]]
     rows = [["Metric"] + [METHOD_TITLES[m] for m in methods]]
-    for key, title, kind in ROWS:
-        row = [title]
+    for metric in TABLE1:
+        row = [metric.title]
         for m in methods:
-            ours = _fmt(closed_loop["methods"][m].get(key), kind)
-            paper = PAPER_TABLE1.get(key, {}).get(m)
-            row.append(ours if paper is None else f"{ours} (paper {_fmt(paper, kind)})")
+            ours = _fmt(closed_loop["methods"][m].get(metric.key), metric.unit)
+            paper = metric.paper.get(m)
+            row.append(ours if paper is None else f"{ours} (paper {_fmt(paper, metric.unit)})")
         rows.append(row)
     return rows
 
@@ -61,11 +51,15 @@ def markdown_table(rows: list[list[str]]) -> str:
 
 def table1_markdown(closed_loop: dict) -> str:
     """``closed_loop.md``: Table 1 laid out like the paper's, with the paper's numbers beside ours."""
-    head = (f"# Closed-loop results ({closed_loop['scenarios']} scenarios, "
-            f"{closed_loop['horizon_s']} s at {1 / closed_loop['dt']:.0f} Hz)\n\n")
-    note = ("\n\nPaper values (in parentheses) are from Table 1 of Cosner et al. (ICRA 2023): "
-            "120 nuScenes scenes with BITS traffic; ours come from the scenario set named above, "
-            "so compare the pattern across methods, not the absolute numbers.\n")
+    head = (
+        f"# Closed-loop results ({closed_loop['scenarios']} scenarios, "
+        f"{closed_loop['horizon_s']} s at {1 / closed_loop['dt']:.0f} Hz)\n\n"
+    )
+    note = (
+        "\n\nPaper values (in parentheses) are from Table 1 of Cosner et al. (ICRA 2023): "
+        "120 nuScenes scenes with BITS traffic; ours come from the scenario set named above, "
+        "so compare the pattern across methods, not the absolute numbers.\n"
+    )
     return head + markdown_table(table1_rows(closed_loop)) + note
 
 
@@ -91,37 +85,69 @@ def _forensics_rows(forensics: dict) -> list[list[str]]:
     rows = [["Scene", "Agents", "First contact (s)", "Culpable (RA-CBF)", "Margin", "RSS"]]
     for crash in forensics.get("crashes", []):
         rss = crash.get("rss")
-        rss_text = rss.get("responsible", rss.get("verdict", "–")) if isinstance(rss, dict) else str(rss)
+        rss_text = (
+            rss.get("responsible", rss.get("verdict", "–")) if isinstance(rss, dict) else str(rss)
+        )
         margin = crash.get("margin")
-        rows.append([str(crash.get("scene")), " vs ".join(map(str, crash.get("agents", []))),
-                     f"{crash.get('time', float('nan')):.1f}", str(crash.get("culpable")),
-                     "–" if margin is None else f"{margin:.2f}", str(rss_text)])
+        rows.append(
+            [
+                str(crash.get("scene")),
+                " vs ".join(map(str, crash.get("agents", []))),
+                f"{crash.get('time', float('nan')):.1f}",
+                str(crash.get("culpable")),
+                "–" if margin is None else f"{margin:.2f}",
+                str(rss_text),
+            ]
+        )
     return rows
 
 
 def report_markdown(content: ReportContent) -> str:
     """The report as Markdown."""
-    parts = [f"# {content.title}", "", "## Table 1: closed-loop comparison", "",
-             markdown_table(table1_rows(content.closed_loop)), "",
-             "Paper values in parentheses (120 nuScenes scenes, BITS traffic).", "",
-             "## Forensic verdicts", "", markdown_table(_forensics_rows(content.forensics)), ""]
+    parts = [
+        f"# {content.title}",
+        "",
+        "## Table 1: closed-loop comparison",
+        "",
+        markdown_table(table1_rows(content.closed_loop)),
+        "",
+        "Paper values in parentheses (120 nuScenes scenes, BITS traffic).",
+        "",
+        "## Forensic verdicts",
+        "",
+        markdown_table(_forensics_rows(content.forensics)),
+        "",
+    ]
     for crash in content.forensics.get("crashes", []):
         if crash.get("reasoning"):
             parts += [f"- **{crash.get('scene')}**: {crash['reasoning']}"]
     parts += ["", "## Figures", ""]
     parts += [f"![{cap}]({path})\n\n*{cap}*\n" for cap, path in content.figures]
-    parts += ["## What was run", "", markdown_table(
-        [["Step", "Seconds", "Result"]] + [[s, f"{t:.1f}", r] for s, t, r in content.steps]), ""]
+    parts += [
+        "## What was run",
+        "",
+        markdown_table(
+            [["Step", "Seconds", "Result"]] + [[s, f"{t:.1f}", r] for s, t, r in content.steps]
+        ),
+        "",
+    ]
     total = sum(t for _, t, _ in content.steps)
-    parts += [f"Total: {total:.1f} s.", "", "```", *(f"{k}: {v}" for k, v in content.config.items()),
-              "```", ""]
+    parts += [
+        f"Total: {total:.1f} s.",
+        "",
+        "```",
+        *(f"{k}: {v}" for k, v in content.config.items()),
+        "```",
+        "",
+    ]
     return "\n".join(parts)
 
 
 def _html_table(rows: list[list[str]], css_class: str) -> str:
     head = "".join(f"<th>{html.escape(c)}</th>" for c in rows[0])
-    body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>"
-                   for r in rows[1:])
+    body = "".join(
+        "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in rows[1:]
+    )
     return f'<table class="{css_class}"><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>'
 
 
@@ -134,29 +160,36 @@ border:1px solid #ddd}figcaption{color:#555;font-size:.9em}code,pre{background:#
 def report_html(content: ReportContent) -> str:
     """The report as one HTML page."""
     esc = html.escape
-    figures = "".join(f'<figure><img src="{esc(path)}" alt="{esc(cap)}">'
-                      f"<figcaption>{esc(cap)}</figcaption></figure>"
-                      for cap, path in content.figures)
-    reasons = "".join(f"<li><b>{esc(str(c.get('scene')))}</b>: {esc(c['reasoning'])}</li>"
-                      for c in content.forensics.get("crashes", []) if c.get("reasoning"))
+    figures = "".join(
+        f'<figure><img src="{esc(path)}" alt="{esc(cap)}">'
+        f"<figcaption>{esc(cap)}</figcaption></figure>"
+        for cap, path in content.figures
+    )
+    reasons = "".join(
+        f"<li><b>{esc(str(c.get('scene')))}</b>: {esc(c['reasoning'])}</li>"
+        for c in content.forensics.get("crashes", [])
+        if c.get("reasoning")
+    )
     steps = [["Step", "Seconds", "Result"]] + [[s, f"{t:.1f}", r] for s, t, r in content.steps]
     config = esc("\n".join(f"{k}: {v}" for k, v in content.config.items()))
     total = sum(t for _, t, _ in content.steps)
-    return (f"<!DOCTYPE html><html lang=\"en\"><head><meta charset=\"utf-8\">"
-            f"<title>{esc(content.title)}</title><style>{_CSS}</style></head><body>"
-            f"<h1>{esc(content.title)}</h1>"
-            f"<h2>Table 1: closed-loop comparison</h2>"
-            f"{_html_table(table1_rows(content.closed_loop), 'table1')}"
-            f"<p>Paper values in parentheses (120 nuScenes scenes, BITS traffic).</p>"
-            f"<h2>Forensic verdicts</h2>{_html_table(_forensics_rows(content.forensics), 'forensics')}"
-            f"<ul>{reasons}</ul><h2>Figures</h2>{figures}"
-            f"<h2>What was run</h2>{_html_table(steps, 'steps')}<p>Total: {total:.1f} s.</p>"
-            f"<pre>{config}</pre></body></html>")
+    return (
+        f'<!DOCTYPE html><html lang="en"><head><meta charset="utf-8">'
+        f"<title>{esc(content.title)}</title><style>{_CSS}</style></head><body>"
+        f"<h1>{esc(content.title)}</h1>"
+        f"<h2>Table 1: closed-loop comparison</h2>"
+        f"{_html_table(table1_rows(content.closed_loop), 'table1')}"
+        f"<p>Paper values in parentheses (120 nuScenes scenes, BITS traffic).</p>"
+        f"<h2>Forensic verdicts</h2>{_html_table(_forensics_rows(content.forensics), 'forensics')}"
+        f"<ul>{reasons}</ul><h2>Figures</h2>{figures}"
+        f"<h2>What was run</h2>{_html_table(steps, 'steps')}<p>Total: {total:.1f} s.</p>"
+        f"<pre>{config}</pre></body></html>"
+    )
 
 
 def write_report(content: ReportContent, out_dir: Path) -> tuple[Path, Path]:
     """Write ``report.md`` and ``report.html`` into ``out_dir``; returns their paths."""
     md, page = out_dir / "report.md", out_dir / "report.html"
-    md.write_text(report_markdown(content), encoding="utf-8")
-    page.write_text(report_html(content), encoding="utf-8")
+    atomic.write_text(md, report_markdown(content))
+    atomic.write_text(page, report_html(content))
     return md, page

@@ -29,10 +29,11 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Polygon
 from matplotlib.path import Path as PolygonPath
 
+from racbf.config import validate_finite
 from racbf.data.scene import Lane, Scene, SceneMap
 from racbf.forensics.verdict import GammaFn
-from racbf.geometry import box_signed_distance
-from racbf.viz.forensics_figure import box_outline, draw_map
+from racbf.geometry import box_corners_np, box_signed_distance
+from racbf.viz.drawing import FIGURE_STYLE, draw_map
 
 SURFACE_SCENES = ("two_lane", "intersection_ahead_behind", "intersection_crossing")
 TITLES = {
@@ -60,6 +61,19 @@ class SurfaceConfig:
     car: tuple[float, float] = (4.5, 1.9)
     dt: float = 0.1
 
+    def __post_init__(self) -> None:
+        validate_finite(self)
+        if not self.speeds:
+            raise ValueError("speeds: give at least one speed")
+        if not (
+            self.half_width > 0
+            and self.resolution > 0
+            and self.lane_width > 0
+            and self.dt > 0
+            and min(self.car) > 0
+        ):
+            raise ValueError("half_width, resolution, lane_width, dt and car must be > 0")
+
 
 @dataclass(frozen=True)
 class Surface:
@@ -80,7 +94,7 @@ class Surface:
     gamma: np.ndarray
     ego_state: np.ndarray
     car: tuple[float, float]
-    scene_map: SceneMap
+    scene_map: SceneMap | None
 
 
 def _rect(x0: float, x1: float, y0: float, y1: float) -> np.ndarray:
@@ -92,31 +106,43 @@ def _lane(p0, p1, half: float, lane_id: str) -> Lane:
     p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
     d = (p1 - p0) / np.linalg.norm(p1 - p0)
     left = np.array([-d[1], d[0]]) * half
-    return Lane(centerline=np.stack([p0, p1]), left_boundary=np.stack([p0 + left, p1 + left]),
-                right_boundary=np.stack([p0 - left, p1 - left]), lane_id=lane_id)
+    return Lane(
+        centerline=np.stack([p0, p1]),
+        left_boundary=np.stack([p0 + left, p1 + left]),
+        right_boundary=np.stack([p0 - left, p1 - left]),
+        lane_id=lane_id,
+    )
 
 
 def two_lane_map(length: float, lane_width: float) -> SceneMap:
     """Road along x ∈ [−length, length]: two lanes heading +x, y ∈ [−w, w]."""
     w = lane_width
-    return SceneMap(drivable_areas=[_rect(-length, length, -w, w)],
-                    lanes=[_lane((-length, -w / 2), (length, -w / 2), w / 2, "right"),
-                           _lane((-length, w / 2), (length, w / 2), w / 2, "left")])
+    return SceneMap(
+        drivable_areas=[_rect(-length, length, -w, w)],
+        lanes=[
+            _lane((-length, -w / 2), (length, -w / 2), w / 2, "right"),
+            _lane((-length, w / 2), (length, w / 2), w / 2, "left"),
+        ],
+    )
 
 
 def intersection_map(length: float, lane_width: float) -> SceneMap:
     """A four-way intersection at the origin: two two-way roads (one lane each way) crossing."""
     w = lane_width
-    lanes = [_lane((-length, -w / 2), (length, -w / 2), w / 2, "east"),
-             _lane((length, w / 2), (-length, w / 2), w / 2, "west"),
-             _lane((w / 2, -length), (w / 2, length), w / 2, "north"),
-             _lane((-w / 2, length), (-w / 2, -length), w / 2, "south")]
-    return SceneMap(drivable_areas=[_rect(-length, length, -w, w), _rect(-w, w, -length, length)],
-                    lanes=lanes)
+    lanes = [
+        _lane((-length, -w / 2), (length, -w / 2), w / 2, "east"),
+        _lane((length, w / 2), (-length, w / 2), w / 2, "west"),
+        _lane((w / 2, -length), (w / 2, length), w / 2, "north"),
+        _lane((-w / 2, length), (-w / 2, -length), w / 2, "south"),
+    ]
+    return SceneMap(
+        drivable_areas=[_rect(-length, length, -w, w), _rect(-w, w, -length, length)], lanes=lanes
+    )
 
 
-def surface_setup(name: str, config: SurfaceConfig) -> tuple[np.ndarray, float, SceneMap,
-                                                            np.ndarray]:
+def surface_setup(
+    name: str, config: SurfaceConfig
+) -> tuple[np.ndarray, float, SceneMap, np.ndarray]:
     """(ego state at speed 0 ``[4]``, the other car's heading, map, and the polygon ``[P, 2]``
     the other car's centre is restricted to: the road in ``two_lane``, the ego's lane when
     ahead/behind, the southbound lane when crossing)."""
@@ -134,8 +160,9 @@ def surface_setup(name: str, config: SurfaceConfig) -> tuple[np.ndarray, float, 
     return ego, -np.pi / 2, road, _rect(-w, 0.0, -span, span)  # the southbound lane
 
 
-def surface_scene(name: str, speed: float, config: SurfaceConfig = SurfaceConfig()
-                  ) -> tuple[Scene, np.ndarray, np.ndarray]:
+def surface_scene(
+    name: str, speed: float, config: SurfaceConfig = SurfaceConfig()
+) -> tuple[Scene, np.ndarray, np.ndarray]:
     """The scoring scene of one panel: agents ("ego", "other"), step g = grid point g.
 
     Returns:
@@ -156,10 +183,18 @@ def surface_scene(name: str, speed: float, config: SurfaceConfig = SurfaceConfig
     extents = np.tile(np.asarray(config.car, float), (2, 1))
     valid = np.ones((2, n), dtype=bool)
     valid[1] = _on_road(states[1], allowed) & ~_overlaps_ego(states, extents)
-    scene = Scene(scene_id=f"surface_{name}_v{speed:g}", dt=config.dt,
-                  timestamps=np.arange(n) * config.dt, agent_ids=["ego", "other"],
-                  agent_types=["vehicle", "vehicle"], extents=extents, states=states,
-                  inputs=np.zeros((2, n, 2)), valid=valid, map=road)
+    scene = Scene(
+        scene_id=f"surface_{name}_v{speed:g}",
+        dt=config.dt,
+        timestamps=np.arange(n) * config.dt,
+        agent_ids=["ego", "other"],
+        agent_types=["vehicle", "vehicle"],
+        extents=extents,
+        states=states,
+        inputs=np.zeros((2, n, 2)),
+        valid=valid,
+        map=road,
+    )
     return scene, xs, ys
 
 
@@ -173,13 +208,15 @@ def _overlaps_ego(states: np.ndarray, extents: np.ndarray) -> np.ndarray:
     x = torch.as_tensor(states, dtype=torch.float64)
     e = torch.as_tensor(extents, dtype=torch.float64)
     n = x.shape[1]
-    sd = box_signed_distance(x[0, :, :2], x[0, :, 3], e[0].expand(n, 2), x[1, :, :2], x[1, :, 3],
-                             e[1].expand(n, 2))
+    sd = box_signed_distance(
+        x[0, :, :2], x[0, :, 3], e[0].expand(n, 2), x[1, :, :2], x[1, :, 3], e[1].expand(n, 2)
+    )
     return (sd <= 0).numpy()
 
 
-def responsibility_surface(name: str, speed: float, gamma_fn: GammaFn,
-                           config: SurfaceConfig = SurfaceConfig()) -> Surface:
+def responsibility_surface(
+    name: str, speed: float, gamma_fn: GammaFn, config: SurfaceConfig = SurfaceConfig()
+) -> Surface:
     """γ(ego, x) of ``gamma_fn`` over the grid of one panel."""
     scene, xs, ys = surface_scene(name, speed, config)
     steps = np.flatnonzero(scene.valid[1])
@@ -188,9 +225,16 @@ def responsibility_surface(name: str, speed: float, gamma_fn: GammaFn,
         zeros = np.zeros(len(steps), dtype=np.int64)
         gamma_ego, _ = gamma_fn(scene, steps, zeros, zeros + 1)
         gamma[steps] = np.asarray(gamma_ego, dtype=float)
-    return Surface(name=name, speed=float(speed), xs=xs, ys=ys,
-                   gamma=gamma.reshape(len(ys), len(xs)), ego_state=scene.states[0, 0],
-                   car=config.car, scene_map=scene.map)
+    return Surface(
+        name=name,
+        speed=float(speed),
+        xs=xs,
+        ys=ys,
+        gamma=gamma.reshape(len(ys), len(xs)),
+        ego_state=scene.states[0, 0],
+        car=config.car,
+        scene_map=scene.map,
+    )
 
 
 def surface_figure(surfaces: list[Surface]) -> Figure:
@@ -212,11 +256,24 @@ def surface_figure(surfaces: list[Surface]) -> Figure:
     lo, hi = (float(values.min()), float(values.max())) if values.size else (0.0, 1.0)
     mesh = None
     for ax, surface in zip(axes, surfaces, strict=True):
-        draw_map(ax, surface.scene_map)
-        mesh = ax.pcolormesh(surface.xs, surface.ys, np.ma.masked_invalid(surface.gamma),
-                             shading="nearest", cmap="viridis", vmin=lo, vmax=hi)
-        ax.add_patch(Polygon(box_outline(surface.ego_state, surface.car), facecolor="gold",
-                             edgecolor="k", lw=1.0))
+        draw_map(ax, surface.scene_map, FIGURE_STYLE)
+        mesh = ax.pcolormesh(
+            surface.xs,
+            surface.ys,
+            np.ma.masked_invalid(surface.gamma),
+            shading="nearest",
+            cmap="viridis",
+            vmin=lo,
+            vmax=hi,
+        )
+        ax.add_patch(
+            Polygon(
+                box_corners_np(surface.ego_state, np.asarray(surface.car)),
+                facecolor="gold",
+                edgecolor="k",
+                lw=1.0,
+            )
+        )
         (x0, x1), (y0, y1) = _view(surface)
         ax.set_xlim(x0, x1)
         ax.set_ylim(y0, y1)
@@ -235,5 +292,7 @@ def _view(surface: Surface, margin: float = 4.0) -> tuple[tuple[float, float], t
     rows, cols = np.nonzero(np.isfinite(surface.gamma))
     xs = np.append(surface.xs[cols], surface.ego_state[0])
     ys = np.append(surface.ys[rows], surface.ego_state[1])
-    return ((float(xs.min()) - margin, float(xs.max()) + margin),
-            (float(ys.min()) - margin, float(ys.max()) + margin))
+    return (
+        (float(xs.min()) - margin, float(xs.max()) + margin),
+        (float(ys.min()) - margin, float(ys.max()) + margin),
+    )

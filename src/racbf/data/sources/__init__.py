@@ -24,7 +24,7 @@ def fit_config(fit: FitConfig | dict | None) -> FitConfig:
         return fit
     try:
         return FitConfig(**fit)
-    except TypeError as err:
+    except (TypeError, ValueError) as err:
         raise RacbfError(f"fit options: {err}") from err
 
 
@@ -39,6 +39,7 @@ def scene_from_tracks(
     extents: np.ndarray,
     scene_map: SceneMap | None = None,
     fit: FitConfig | None = None,
+    ego_id: str = "ego",
 ) -> Scene:
     """Fit raw tracks into a :class:`Scene`; agents never valid are dropped.
 
@@ -62,6 +63,7 @@ def scene_from_tracks(
         inputs=fitted.inputs,
         valid=valid,
         map=scene_map,
+        ego_id=str(ego_id),
     )
 
 
@@ -71,7 +73,8 @@ def time_grid(
     """Uniform grid of sorted unique ``stamps_s [K]`` (s) -> (dt, step index of each stamp [K]).
 
     dt is the span over the number of median spacings in it (so small jitter of the stamps
-    does not accumulate), rounded to 1 ms when within 0.1 % of it (else 1 µs); every stamp
+    does not accumulate), rounded to 1 ms when within 0.1 % of it (else 1 µs: Waymo's
+    stamps run ~0.14 % fast, and rounding would misplace the last ones); every stamp
     must lie within 25 % of dt of its grid point.
     """
     if stamps_s.shape[0] < 2:
@@ -132,3 +135,41 @@ def dense(
     out[agent, step] = values
     valid[agent, step] = True
     return out, valid
+
+
+def check_heading_matches_motion(
+    path: str,
+    yaw: np.ndarray,
+    velocity: np.ndarray,
+    valid: np.ndarray,
+    *,
+    min_speed: float = 2.0,
+    max_disagreeing: float = 0.5,
+) -> None:
+    """Raise a RacbfError when the recorded headings disagree with the recorded velocities.
+
+    Where a format stores both (ScenarioNet, AV2 motion forecasting, CSV ``vx, vy``), a heading
+    in the wrong unit (degrees) or convention would silently give wrong fitted speeds. Over the
+    samples moving faster than ``min_speed`` (m/s), forward or backward motion along the heading
+    (|cos(θ − atan2(vy, vx))| ≥ cos 30°) must hold for more than ``1 − max_disagreeing`` of them
+    (reversing, and noisy headings of slow or turning agents, stay allowed).
+
+    Args:
+        yaw: ``[...]`` headings, rad.
+        velocity: ``[..., 2]`` (vx, vy), m/s, same frame.
+        valid: ``[...]`` bool, observed samples.
+    """
+    yaw = np.asarray(yaw, dtype=np.float64)
+    vel = np.asarray(velocity, dtype=np.float64)
+    speed = np.hypot(vel[..., 0], vel[..., 1])
+    moving = np.asarray(valid, dtype=bool) & (speed > min_speed) & np.isfinite(yaw)
+    if moving.sum() < 10:
+        return
+    motion = np.arctan2(vel[..., 1], vel[..., 0])
+    agree = np.abs(np.cos(yaw[moving] - motion[moving])) >= np.cos(np.deg2rad(30.0))
+    wrong = 1.0 - float(agree.mean())
+    if wrong > max_disagreeing:
+        raise RacbfError(
+            f"{path}: headings disagree with the direction of motion on {100 * wrong:.0f} % of "
+            f"moving samples (headings must be radians, counter-clockwise from +x)"
+        )

@@ -182,7 +182,7 @@ def scenes_of_table(
     """Cut the checked track table of ``path`` into scenes of ``scene_length_s``."""
     name = path.stem
     stamps, index = np.unique(table["timestamp_ms"], return_inverse=True)
-    dt, grid = time_grid(path, stamps / 1000.0, "timestamp_ms")
+    dt, grid = time_grid(str(path), stamps / 1000.0, "timestamp_ms")
     step = grid[index]
     tracks, agent = np.unique(table["track_id"], return_inverse=True)
     values = np.stack([table[c] for c in ("x", "y", "psi_rad", "length", "width")], axis=1)

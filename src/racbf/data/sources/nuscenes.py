@@ -153,12 +153,11 @@ def _check_vectors(
     for row, record in enumerate(table, start=1):
         value = record.get(field)
         items = [value] if size is None else value
-        ok = (
+        if not (
             isinstance(items, list)
             and len(items) == (size or 1)
             and all(isinstance(v, int | float) and not isinstance(v, bool) for v in items)
-        )
-        if not ok:
+        ):
             raise RacbfError(f"{file}: row {row}, field {field!r}: expected {size or 1} number(s)")
         if not np.all(np.isfinite(items)):
             raise RacbfError(f"{file}: row {row}, field {field!r}: not finite")
@@ -216,12 +215,18 @@ def _scene(nusc, scene: dict, dt: float, include_static: bool, ego_extent, maps,
         ids.append(instance)
         types.append(kind)
         extents.append(np.median(arr[:, 3:5], axis=0))
-        xy.append(a_xy), yaw.append(a_yaw), valid.append(a_valid)
+        xy.append(a_xy)
+        yaw.append(a_yaw)
+        valid.append(a_valid)
     e_times, e_xy, e_yaw = _ego_poses(nusc, samples, start)
     e_xy = e_xy + EGO_REAR_AXLE_TO_CENTER_M * np.stack([np.cos(e_yaw), np.sin(e_yaw)], -1)
     a_xy, a_yaw, a_valid = resample(e_times, e_xy, e_yaw, grid, max_gap)
-    ids.append("ego"), types.append("vehicle"), extents.append(ego_extent)
-    xy.append(a_xy), yaw.append(a_yaw), valid.append(a_valid)
+    ids.append("ego")
+    types.append("vehicle")
+    extents.append(ego_extent)
+    xy.append(a_xy)
+    yaw.append(a_yaw)
+    valid.append(a_valid)
     log = nusc.get("log", scene["log_token"])
     scene_map = _scene_map(
         nusc.dataroot,
@@ -245,7 +250,8 @@ def _scene(nusc, scene: dict, dt: float, include_static: bool, ego_extent, maps,
 
 def _samples(nusc, scene: dict) -> list[dict]:
     """The scene's keyframes in order; time must increase along the chain."""
-    out, token = [], scene["first_sample_token"]
+    out: list[dict] = []
+    token = scene["first_sample_token"]
     while token:
         sample = nusc.get("sample", token)
         if out and sample["timestamp"] <= out[-1]["timestamp"]:

@@ -1,4 +1,5 @@
-"""``sim`` source: simulated demonstrations from highway-env, the embedded default (no download).
+"""``sim`` source (registered under that name through the ``racbf.sources`` entry point, so
+the data layer never imports the simulator): simulated demonstrations from highway-env, the embedded default (no download).
 
 Scenes of the four kinds of :mod:`racbf.sim.scenarios` (intersection, merge, roundabout,
 highway), every vehicle — the recorded one, ``"ego"``, included — driven by highway-env's
@@ -16,22 +17,30 @@ keywords.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import yaml
 
 from racbf.data.fitting import FitConfig
+from racbf.data.recording import SceneRecorder
 from racbf.data.scene import Scene
 from racbf.data.sources import fit_config, scene_from_tracks
 from racbf.errors import RacbfError
-from racbf.sim.rollout import SceneRecorder
 from racbf.sim.scenarios import KINDS, ScenarioSpec, human_world, make_scenario_set
 
 OPTIONS = ("kinds", "num_scenes", "duration_s", "seed", "density", "fit")
 
 
-def load_sim_scenes(path: str | Path | None = None, *, kinds: tuple[str, ...] = KINDS,
-                    num_scenes: int = 8, duration_s: float = 10.0, seed: int = 0,
-                    density: float = 1.0, fit: FitConfig | dict | None = None) -> list[Scene]:
+def load_sim_scenes(
+    path: str | Path | None = None,
+    *,
+    kinds: tuple[str, ...] = KINDS,
+    num_scenes: int = 8,
+    duration_s: float = 10.0,
+    seed: int = 0,
+    density: float = 1.0,
+    fit: FitConfig | dict | None = None,
+) -> list[Scene]:
     """``num_scenes`` demonstrations cycling ``kinds``, each ``duration_s`` long at 10 Hz.
 
     Args:
@@ -44,17 +53,26 @@ def load_sim_scenes(path: str | Path | None = None, *, kinds: tuple[str, ...] = 
     Raises:
         RacbfError: unreadable file, unknown option or bad value (the message names the file).
     """
-    options = {"kinds": kinds, "num_scenes": num_scenes, "duration_s": duration_s,
-               "seed": seed, "density": density, "fit": fit}
+    options: dict[str, Any] = {  # values of several types, checked below
+        "kinds": kinds,
+        "num_scenes": num_scenes,
+        "duration_s": duration_s,
+        "seed": seed,
+        "density": density,
+        "fit": fit,
+    }
     where = "sim options"
     if path is not None:
         options.update(read_options(path))
         where = str(path)
     specs = make_scenario_set(
-        _count(options["num_scenes"], where), _integer(options["seed"], "seed", where),
+        _count(options["num_scenes"], where),
+        _integer(options["seed"], "seed", where),
         kinds=_kinds(options["kinds"], where),
         duration_s=_positive(options["duration_s"], "duration_s", where),
-        density=_positive(options["density"], "density", where), purpose="demonstration")
+        density=_positive(options["density"], "density", where),
+        purpose="demonstration",
+    )
     config = fit_config(options["fit"])
     return [demonstration(spec, config) for spec in specs]
 
@@ -73,8 +91,9 @@ def read_options(path: str | Path) -> dict:
         raise RacbfError(f"{path}: expected a mapping of options, got {type(data).__name__}")
     unknown = [str(k) for k in data if k not in OPTIONS]
     if unknown:
-        raise RacbfError(f"{path}: unknown option(s) {', '.join(unknown)} "
-                         f"(known: {', '.join(OPTIONS)})")
+        raise RacbfError(
+            f"{path}: unknown option(s) {', '.join(unknown)} (known: {', '.join(OPTIONS)})"
+        )
     return data
 
 
@@ -84,8 +103,9 @@ def _kinds(value: object, where: str) -> tuple[str, ...]:
         raise RacbfError(f"{where}: option 'kinds': expected a list of {', '.join(KINDS)}")
     bad = [str(k) for k in items if k not in KINDS]
     if bad:
-        raise RacbfError(f"{where}: option 'kinds': unknown kind(s) {', '.join(bad)} "
-                         f"(known: {', '.join(KINDS)})")
+        raise RacbfError(
+            f"{where}: option 'kinds': unknown kind(s) {', '.join(bad)} (known: {', '.join(KINDS)})"
+        )
     return tuple(items)
 
 
@@ -103,8 +123,12 @@ def _count(value: object, where: str) -> int:
 
 
 def _positive(value: object, name: str, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0 \
-            or value == float("inf"):
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, int | float)
+        or not value > 0
+        or value == float("inf")
+    ):
         raise RacbfError(f"{where}: option {name!r}: expected a positive number, got {value!r}")
     return float(value)
 
@@ -125,6 +149,15 @@ def recording(spec: ScenarioSpec) -> Scene:
 def demonstration(spec: ScenarioSpec, fit: FitConfig | None = None) -> Scene:
     """One demonstration scene: :func:`recording` with states and inputs fitted."""
     raw = recording(spec)
-    return scene_from_tracks(raw.scene_id, raw.dt, raw.states[..., :2], raw.states[..., 3],
-                             raw.valid, raw.agent_ids, raw.agent_types, raw.extents, raw.map,
-                             fit)
+    return scene_from_tracks(
+        raw.scene_id,
+        raw.dt,
+        raw.states[..., :2],
+        raw.states[..., 3],
+        raw.valid,
+        raw.agent_ids,
+        raw.agent_types,
+        raw.extents,
+        raw.map,
+        fit,
+    )

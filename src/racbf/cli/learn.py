@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import shutil
 import time
+import uuid
 from dataclasses import replace
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -22,25 +24,44 @@ def train(
     out: Annotated[Path, typer.Option("--out", help="Run directory to create (or --resume).")],
     epochs: Annotated[int | None, typer.Option(help="Epochs (overrides the config).")] = None,
     config: Annotated[Path | None, typer.Option("--config", help="YAML TrainConfig file.")] = None,
-    resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its "
-                                         "last checkpoint, with its saved config.")] = False,
+    resume: Annotated[
+        bool,
+        typer.Option(
+            "--resume",
+            help="Continue the run in --out from its last checkpoint, with its saved config.",
+        ),
+    ] = False,
     accelerator: Annotated[str | None, typer.Option(help="cpu (default), gpu, auto.")] = None,
     devices: Annotated[int | None, typer.Option(help="Devices per node.")] = None,
     strategy: Annotated[str | None, typer.Option(help="Lightning strategy, e.g. ddp.")] = None,
     num_nodes: Annotated[int | None, typer.Option("--num-nodes", help="Nodes (DDP).")] = None,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show bar.")] = True,
+    overwrite: Annotated[
+        bool, typer.Option("--overwrite", help="Replace a non-empty --out (never an input).")
+    ] = False,
 ) -> None:
     """Learn the responsibility allocation γ (paper Sec. IV, V-B): writes RUN/model.pt,
     RUN/config.yaml and RUN/metrics.json (held-out constraint violation rates, Table 1 row 1)."""
+    from racbf import atomic
     from racbf.data.prepared import load_prepared, load_prepared_pairs
     from racbf.learn.config import TrainConfig, load_train_config
     from racbf.learn.train import fit
 
+    if resume and overwrite:
+        raise RacbfError("--resume continues the run in --out; --overwrite would replace it")
+    if epochs is not None and epochs < 1:
+        raise RacbfError(f"--epochs must be at least 1, got {epochs}")
+    if not resume:
+        atomic.check_output(out, overwrite=overwrite, inputs=[data, config])
     if resume and config is not None:
         raise RacbfError(f"{config}: --resume uses the run's saved config.yaml; drop --config")
     cfg = load_train_config(config) if config is not None else TrainConfig()
-    flags = {"accelerator": accelerator, "devices": devices, "strategy": strategy,
-             "num_nodes": num_nodes}
+    flags: dict[str, Any] = {  # TrainConfig fields of several types
+        "accelerator": accelerator,
+        "devices": devices,
+        "strategy": strategy,
+        "num_nodes": num_nodes,
+    }
     chosen = {k: v for k, v in flags.items() if v is not None}
     try:
         cfg = replace(cfg, **chosen)
@@ -48,22 +69,52 @@ def train(
         raise RacbfError(f"bad training option: {err}") from err
     scenes, rows = load_prepared(data), load_prepared_pairs(data)
     started = time.perf_counter()
-    metrics = fit(scenes, rows, out, cfg, resume=resume, epochs=epochs, progress=progress,
-                  trainer_overrides=chosen)
+    with atomic.lock(out):
+        old = None
+        if overwrite and out.is_dir() and any(out.iterdir()):
+            old = out.with_name(f".{out.name}.{uuid.uuid4().hex[:8]}.old")
+            out.rename(old)  # restored if this run fails: --out stays as it was
+        try:
+            metrics = fit(
+                scenes,
+                rows,
+                out,
+                cfg,
+                resume=resume,
+                epochs=epochs,
+                progress=progress,
+                trainer_overrides=chosen,
+            )
+        except BaseException:
+            if old is not None:
+                shutil.rmtree(out, ignore_errors=True)
+                old.rename(out)
+            raise
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
     if metrics is None:  # another rank of a DDP run: rank 0 reports
         return
     rates = metrics["validation_constraint_violation"]
-    typer.echo(f"trained on {metrics['train_constraints'] // 2} pair samples, validated on "
-               f"{metrics['validation_constraints'] // 2} ({metrics['split']} split) in "
-               f"{time.perf_counter() - started:.1f} s")
-    typer.echo("held-out constraint violation: " + ", ".join(
-        f"{k} {100 * v:.2f} %" for k, v in rates.items()))
+    typer.echo(
+        f"trained on {metrics['train_constraints'] // 2} pair samples, validated on "
+        f"{metrics['validation_constraints'] // 2} ({metrics['split']} split) in "
+        f"{time.perf_counter() - started:.1f} s"
+    )
+    typer.echo(
+        "held-out constraint violation: "
+        + ", ".join(f"{k} {100 * v:.2f} %" for k, v in rates.items())
+    )
     typer.echo(f"wrote {out / 'model.pt'}, {out / 'config.yaml'}, {out / 'metrics.json'}")
 
 
 def responsibility(
     model: Annotated[Path, typer.Option("--model", help="Run directory of `racbf train`.")],
-    source: Annotated[str, typer.Option("--source", help="Data source: av2, nuscenes, csv, sim.")],
+    source: Annotated[
+        str,
+        typer.Option(
+            "--source", help="Data source: av2, nuscenes, csv, scenarionet, commonroad, sim."
+        ),
+    ],
     path: Annotated[str, typer.Option("--path", help="Log or directory the source reads.")],
     out: Annotated[Path, typer.Option("--out", help="CSV file to write.")],
     theta_max: Annotated[float, typer.Option("--theta-max", help="Pair θ_max, deg.")] = 100.0,
@@ -76,9 +127,10 @@ def responsibility(
     from racbf.data import load_scenes, pairs
     from racbf.learn.annotate import GammaPredictor, annotate, write_csv
 
+    if out.is_dir():
+        raise RacbfError(f"--out {out}: is a folder, expected a CSV file")
     predictor = GammaPredictor.from_run(model)
     scenes = load_scenes(source, path)
-    out.parent.mkdir(parents=True, exist_ok=True)
     tables = []
     with Progress(transient=True) as bar:
         task = bar.add_task("annotating", total=len(scenes))

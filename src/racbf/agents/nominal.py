@@ -22,84 +22,13 @@ collide.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cached_property
-from typing import TYPE_CHECKING
 
 import numpy as np
 
+from racbf.agents.base import EgoObservation, PolicyOutput
+from racbf.config import validate_finite
 from racbf.constraints import InputBounds
-
-if TYPE_CHECKING:
-    from racbf.sim.rollout import EgoObservation
-
-
-@dataclass(frozen=True)
-class Route:
-    """The ego's planned path.
-
-    Attributes:
-        points: ``[P, 2]`` polyline (x, y), m, P ≥ 2, consecutive points distinct.
-        speed_limits: ``[P]`` legal speed at each point, m/s.
-    """
-
-    points: np.ndarray
-    speed_limits: np.ndarray
-
-    def __post_init__(self) -> None:
-        if self.points.ndim != 2 or self.points.shape[1] != 2 or self.points.shape[0] < 2:
-            raise ValueError(f"route points have shape {self.points.shape}, expected [P>=2, 2]")
-        if self.speed_limits.shape != self.points.shape[:1]:
-            raise ValueError("route speed_limits must be [P]")
-
-    @cached_property
-    def arc_length(self) -> np.ndarray:
-        """``[P]`` cumulative length, m."""
-        seg = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
-        return np.concatenate([[0.0], np.cumsum(seg)])
-
-    @cached_property
-    def curvature(self) -> np.ndarray:
-        """``[P]`` |κ| smoothed over ~5 m (polyline joints would otherwise look like kinks)."""
-        d = np.gradient(self.points, axis=0)
-        heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
-        s = self.arc_length
-        kappa = np.abs(np.gradient(heading) / np.maximum(np.gradient(s), 1e-6))
-        width = max(1, round(5.0 / max(float(np.median(np.diff(s))), 1e-3)))
-        kernel = np.ones(width) / width
-        return np.convolve(np.pad(kappa, (width // 2, width - 1 - width // 2), mode="edge"),
-                           kernel, mode="valid")
-
-    @property
-    def length(self) -> float:
-        return float(self.arc_length[-1])
-
-    def project(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Closest-point projection of ``xy [N, 2]`` onto the polyline.
-
-        Returns:
-            s ``[N]`` arc length, lateral ``[N]`` signed offset (left positive), heading ``[N]``
-            of the closest segment.
-        """
-        a, b = self.points[:-1], self.points[1:]
-        seg = b - a
-        seg_len_sq = np.maximum((seg**2).sum(-1), 1e-12)
-        rel = xy[:, None, :] - a[None]  # [N, P-1, 2]
-        t = np.clip((rel * seg).sum(-1) / seg_len_sq, 0.0, 1.0)
-        closest = a[None] + t[..., None] * seg[None]
-        dist_sq = ((xy[:, None, :] - closest) ** 2).sum(-1)
-        k = dist_sq.argmin(axis=1)
-        rows = np.arange(len(xy))
-        seg_k = seg[k]
-        rel_k = rel[rows, k]
-        cross = seg_k[:, 0] * rel_k[:, 1] - seg_k[:, 1] * rel_k[:, 0]
-        lateral = np.sign(cross) * np.sqrt(dist_sq[rows, k])
-        s = self.arc_length[k] + t[rows, k] * np.sqrt(seg_len_sq[k])
-        return s, lateral, np.arctan2(seg_k[:, 1], seg_k[:, 0])
-
-    def point_at(self, s: float) -> np.ndarray:
-        """``[2]`` point at arc length ``s`` (clamped to the route)."""
-        arc = self.arc_length
-        return np.array([np.interp(s, arc, self.points[:, 0]), np.interp(s, arc, self.points[:, 1])])
+from racbf.data.route import Route
 
 
 @dataclass(frozen=True)
@@ -136,9 +65,13 @@ class NominalConfig:
     leader_range: float = 80.0
     bounds: InputBounds = field(default_factory=InputBounds)
 
+    def __post_init__(self) -> None:
+        validate_finite(self)
 
-def pure_pursuit_yaw_rate(state: np.ndarray, route: Route, s_ego: float,
-                          config: NominalConfig) -> float:
+
+def pure_pursuit_yaw_rate(
+    state: np.ndarray, route: Route, s_ego: float, config: NominalConfig
+) -> float:
     """ω = v·2 sin α / ℓ toward the route point one look-ahead ahead of the ego's projection."""
     x, y, v, theta = state
     lookahead = max(config.lookahead_min, config.lookahead_time * abs(v))
@@ -156,18 +89,26 @@ def desired_speed(route: Route, s_ego: float, config: NominalConfig) -> float:
     if not ahead.any():
         return float(np.interp(s_ego, arc, route.speed_limits))
     kappa = np.maximum(route.curvature[ahead], 1e-6)
-    cap = np.minimum.reduce([
-        route.speed_limits[ahead],
-        np.sqrt(config.lateral_accel_max / kappa),
-        0.9 * config.bounds.yaw_rate[1] / kappa,
-    ])
+    cap = np.minimum.reduce(
+        [
+            route.speed_limits[ahead],
+            np.sqrt(config.lateral_accel_max / kappa),
+            0.9 * config.bounds.yaw_rate[1] / kappa,
+        ]
+    )
     reach = np.sqrt(cap**2 + 2.0 * config.decel_comfort * (arc[ahead] - s_ego))
     return float(reach.min())
 
 
-def leader_gap(state: np.ndarray, extent: np.ndarray, s_ego: float, neighbour_states: np.ndarray,
-               neighbour_extents: np.ndarray, route: Route,
-               config: NominalConfig) -> tuple[float, float] | None:
+def leader_gap(
+    state: np.ndarray,
+    extent: np.ndarray,
+    s_ego: float,
+    neighbour_states: np.ndarray,
+    neighbour_extents: np.ndarray,
+    route: Route,
+    config: NominalConfig,
+) -> tuple[float, float] | None:
     """(bumper gap m, speed along the route m/s) of the nearest agent ahead in the corridor."""
     if len(neighbour_states) == 0:
         return None
@@ -177,8 +118,11 @@ def leader_gap(state: np.ndarray, extent: np.ndarray, s_ego: float, neighbour_st
     across = np.abs(half_l * np.sin(rel)) + np.abs(half_w * np.cos(rel))
     along = np.abs(half_l * np.cos(rel)) + np.abs(half_w * np.sin(rel))
     ahead = s - s_ego
-    inside = ((ahead > 0.0) & (ahead < config.leader_range)
-              & (np.abs(lateral) < 0.5 * extent[1] + across + config.corridor_margin))
+    inside = (
+        (ahead > 0.0)
+        & (ahead < config.leader_range)
+        & (np.abs(lateral) < 0.5 * extent[1] + across + config.corridor_margin)
+    )
     if not inside.any():
         return None
     k = np.flatnonzero(inside)[np.argmin(ahead[inside])]
@@ -186,8 +130,9 @@ def leader_gap(state: np.ndarray, extent: np.ndarray, s_ego: float, neighbour_st
     return gap, float(neighbour_states[k, 2] * np.cos(rel[k]))
 
 
-def idm_acceleration(v: float, v0: float, leader: tuple[float, float] | None,
-                     config: NominalConfig) -> float:
+def idm_acceleration(
+    v: float, v0: float, leader: tuple[float, float] | None, config: NominalConfig
+) -> float:
     """IDM acceleration for speed ``v``, desired speed ``v0`` and leader (gap, speed)."""
     a_max, b = config.accel_max, config.decel_comfort
     acc = a_max * (1.0 - (max(v, 0.0) / max(v0, 0.1)) ** config.delta)
@@ -195,15 +140,22 @@ def idm_acceleration(v: float, v0: float, leader: tuple[float, float] | None,
         gap, v_lead = leader
         if gap <= 0.05:
             return config.bounds.accel[0]
-        s_star = config.min_gap + max(0.0, v * config.time_headway
-                                      + v * (v - v_lead) / (2.0 * np.sqrt(a_max * b)))
+        s_star = config.min_gap + max(
+            0.0, v * config.time_headway + v * (v - v_lead) / (2.0 * np.sqrt(a_max * b))
+        )
         acc -= a_max * (s_star / gap) ** 2
     return float(acc)
 
 
-def nominal_input(state: np.ndarray, extent: np.ndarray, neighbour_states: np.ndarray,
-                  neighbour_extents: np.ndarray, route: Route, dt: float,
-                  config: NominalConfig = NominalConfig()) -> np.ndarray:
+def nominal_input(
+    state: np.ndarray,
+    extent: np.ndarray,
+    neighbour_states: np.ndarray,
+    neighbour_extents: np.ndarray,
+    route: Route,
+    dt: float,
+    config: NominalConfig = NominalConfig(),
+) -> np.ndarray:
     """u_des ``[2]`` = (IDM acceleration + extra, pure-pursuit yaw rate), clipped to the box.
 
     Args:
@@ -222,13 +174,13 @@ def nominal_input(state: np.ndarray, extent: np.ndarray, neighbour_states: np.nd
     return np.clip(np.array([accel + config.extra_accel, omega]), lo, hi)
 
 
-def follow_nominal(obs: EgoObservation) -> np.ndarray:
-    """The unfiltered controller (method ``none``): apply u_des as is."""
-    return np.asarray(obs.desired_input, dtype=float)
+def follow_nominal(obs: EgoObservation) -> PolicyOutput:
+    """The unfiltered policy: apply u_des as is."""
+    return PolicyOutput(u=np.asarray(obs.desired_input, dtype=float))
 
 
 @dataclass(frozen=True)
-class NominalControllerFactory:
+class NominalPolicyFactory:
     """Picklable factory of :func:`follow_nominal` for :func:`racbf.sim.rollout.run_scenarios`."""
 
     def __call__(self):

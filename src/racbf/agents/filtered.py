@@ -1,0 +1,95 @@
+"""The filtered ego (paper Sec. V-C): the RA-CBF safety filter (eq. 9) around the desired input.
+
+One policy for every method of Table 1: ``none`` (u_des unfiltered, clipped to the input box),
+``worst_case`` (eq. 6), ``even_split`` (γ ≡ 0) and ``learned`` (γ from a trained run).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+import torch
+
+from racbf.agents.base import EgoObservation, PolicyOutput
+from racbf.control.filter import FilterConfig, SafetyFilter
+from racbf.learn.annotate import GammaPredictor
+
+
+@lru_cache(maxsize=4)
+def load_predictor(model_dir: str) -> GammaPredictor:
+    """The trained γ of a run directory (cached: rollouts of one worker share it)."""
+    return GammaPredictor.from_run(model_dir)
+
+
+class FilteredEgo:
+    """The safety filter of one mode around the desired input.
+
+    With a learned γ, γ(ego, x) against each neighbour is re-evaluated every ``gamma_every``
+    steps (a neighbour seen for the first time is scored at once) and held in between.
+    """
+
+    def __init__(
+        self, config: FilterConfig, model_dir: str | None = None, gamma_every: int = 1
+    ) -> None:
+        self.filter = SafetyFilter(config)
+        self.predictor = (
+            load_predictor(model_dir) if config.mode == "learned" and model_dir else None
+        )
+        if config.mode == "learned" and self.predictor is None:
+            raise ValueError("the 'learned' filter needs a trained model directory")
+        self.gamma_every = max(1, gamma_every)
+        self._held: dict[str, float] = {}
+
+    def gamma(self, obs: EgoObservation) -> torch.Tensor:
+        """γ(ego, x) against each neighbour ``[1, N]`` from the learned model."""
+        assert self.predictor is not None
+        fresh = obs.step % self.gamma_every == 0
+        todo = [n for n in obs.neighbour_ids if fresh or n not in self._held]
+        if todo:
+            ids = obs.scene.agent_ids
+            j_idx = np.array([ids.index(n) for n in todo])
+            i_idx = np.full(len(j_idx), ids.index(obs.scene.ego_id))
+            gamma_i, _ = self.predictor.predict(
+                obs.scene, np.full(len(j_idx), obs.step), i_idx, j_idx
+            )
+            self._held.update(zip(todo, gamma_i.tolist(), strict=True))
+        values = [self._held[n] for n in obs.neighbour_ids]
+        return torch.tensor(values, dtype=torch.float64).unsqueeze(0)
+
+    def __call__(self, obs: EgoObservation) -> PolicyOutput:
+        u_des = torch.as_tensor(obs.desired_input, dtype=torch.float64).unsqueeze(0)
+        n = len(obs.neighbour_ids)
+        if n == 0:
+            bounds = self.filter.config.bounds
+            u = torch.minimum(torch.maximum(u_des, bounds.lower(u_des)), bounds.upper(u_des))
+            return PolicyOutput(u=u[0].numpy())
+        gamma = self.gamma(obs) if self.predictor is not None else None
+        result = self.filter(
+            torch.as_tensor(obs.ego_state, dtype=torch.float64).unsqueeze(0),
+            torch.as_tensor(obs.ego_extent, dtype=torch.float64).unsqueeze(0),
+            torch.as_tensor(obs.neighbour_states, dtype=torch.float64).unsqueeze(0),
+            torch.as_tensor(obs.neighbour_extents, dtype=torch.float64).unsqueeze(0),
+            torch.ones(1, n, dtype=torch.bool),
+            u_des,
+            gamma,
+        )
+        unconstrained = self.filter.config.mode == "none"
+        return PolicyOutput(
+            u=result.u[0].numpy(),
+            slack=0.0 if unconstrained else float(result.slack.sum()),
+            gamma=None if gamma is None else gamma[0].numpy(),
+        )
+
+
+@dataclass(frozen=True)
+class FilteredPolicyFactory:
+    """Picklable recipe for :class:`FilteredEgo`, built inside each (Ray) worker."""
+
+    config: FilterConfig
+    model_dir: str | None = None
+    gamma_every: int = 1
+
+    def __call__(self) -> FilteredEgo:
+        return FilteredEgo(self.config, self.model_dir, self.gamma_every)

@@ -1,0 +1,144 @@
+"""The ``racbf`` command line (typer) and its one error boundary.
+
+Each command group lives in ``racbf/cli/<name>.py`` and exposes ``register(app)``; the modules
+only parse options, call a pipeline (:mod:`racbf.pipelines`) and print. Heavy imports happen
+inside the commands so ``racbf --help`` stays fast.
+
+:func:`main` maps every failure to one line on stderr and an exit status, never a traceback:
+bad input (:class:`~racbf.errors.RacbfError`), usage errors, configuration errors and OS errors
+(a read-only or full disk) exit 1; Ctrl-C exits 130 and SIGTERM 143, saying what was
+interrupted (outputs are staged, so an interrupted run leaves ``--out`` as it was).
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+from collections.abc import Sequence
+
+import typer
+
+from racbf.errors import RacbfError
+
+app = typer.Typer(
+    name="racbf",
+    help="Responsibility-aware control barrier functions: data, learning, filtering, forensics.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+
+
+class Terminated(BaseException):
+    """Raised in the main thread on SIGTERM (a BaseException, so no ``except Exception`` in a
+    library swallows it)."""
+
+
+def _register_all() -> None:
+    from racbf.cli import data, demo, evaluate, forensics, info, learn
+
+    for module in (info, data, learn, evaluate, forensics, demo):
+        module.register(app)
+
+
+_register_all()
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    raise Terminated()
+
+
+def _usage_classes() -> tuple[type[BaseException], ...]:
+    """click's usage-error base classes: typer's vendored copy and the click package."""
+    classes: list[type[BaseException]] = []
+    for module in ("typer._click.exceptions", "click.exceptions"):
+        try:
+            mod = __import__(module, fromlist=["ClickException"])
+        except ImportError:
+            continue
+        classes.append(mod.ClickException)
+    return tuple(classes)
+
+
+def _abort_classes() -> tuple[type[BaseException], ...]:
+    classes: list[type[BaseException]] = [typer.Abort]
+    try:
+        import click
+
+        classes.append(click.exceptions.Abort)
+    except ImportError:
+        pass
+    return tuple(classes)
+
+
+def _config_errors() -> tuple[type[BaseException], ...]:
+    """Library configuration errors that describe the user's options (Lightning's)."""
+    classes: list[type[BaseException]] = []
+    for module, name in (
+        ("lightning.fabric.utilities.exceptions", "MisconfigurationException"),
+        ("lightning.pytorch.utilities.exceptions", "MisconfigurationException"),
+    ):
+        mod = sys.modules.get(module)
+        if mod is not None and hasattr(mod, name):
+            classes.append(getattr(mod, name))
+    return tuple(classes)
+
+
+_INTERRUPTED = (
+    "{command} interrupted (Ctrl-C); --out was left as it was before the run "
+    "(a training run keeps its last checkpoint)"
+)
+
+
+def _fail(message: str, code: int) -> None:
+    print(f"racbf: {message}", file=sys.stderr)
+    sys.exit(code)
+
+
+def _command(argv: Sequence[str]) -> str:
+    words = [a for a in argv if not a.startswith("-")][:2]
+    return "racbf " + " ".join(words) if words else "racbf"
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Entry point: run the app behind the error boundary (module docstring)."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        code = app(args=args, prog_name="racbf", standalone_mode=False)
+    except RacbfError as err:
+        _fail(f"error: {err}", 1)
+    except Terminated:
+        _fail(
+            f"{_command(args)} terminated (SIGTERM); --out was left as it was before the "
+            "run (a training run keeps its last checkpoint)",
+            143,
+        )
+    except (KeyboardInterrupt,) + _abort_classes():
+        _fail(_INTERRUPTED.format(command=_command(args)), 130)
+    except typer.Exit as err:
+        sys.exit(err.exit_code)
+    except _usage_classes() as err:
+        message = " ".join(err.format_message().split())  # type: ignore[attr-defined]
+        _fail(f"error: {message} (see `{_command(args)} --help`)", 1)
+    except OSError as err:
+        where = f"{err.filename}: " if err.filename else ""
+        _fail(f"error: {where}{err.strerror or err}", 1)
+    except SystemExit as err:
+        if err.code is None and err.__class__.__name__ == "SIGTERMException":
+            _fail(f"{_command(args)} terminated (SIGTERM)", 143)
+        raise
+    except Exception as err:
+        if isinstance(err, _config_errors()):
+            _fail(f"error: {' '.join(str(err).split())}", 1)
+        raise
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    if code == 130:  # typer turns Ctrl-C into a return value when not standalone
+        _fail(_INTERRUPTED.format(command=_command(args)), 130)
+    if isinstance(code, int) and code != 0:
+        sys.exit(code)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,159 @@
+"""``racbf forensics`` (who caused each crash of a log) and ``racbf plot surface`` (Fig. 3).
+
+``--model even-split`` uses γ ≡ 0 instead of a trained run.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from racbf.cli.options import ConfigOption, OverwriteOption, load_or_default, override
+from racbf.errors import RacbfError
+
+EVEN_SPLIT = "even-split"
+
+
+def register(app: typer.Typer) -> None:
+    app.command("forensics")(forensics)
+    plot = typer.Typer(help="Figures of a trained γ.", no_args_is_help=True)
+    plot.command("surface")(surface)
+    app.add_typer(plot, name="plot")
+
+
+def forensics(
+    model: Annotated[
+        str,
+        typer.Option(
+            "--model", help=f"Run directory of `racbf train`, or '{EVEN_SPLIT}' for γ ≡ 0."
+        ),
+    ],
+    source: Annotated[
+        str,
+        typer.Option(
+            "--source", help="Data source: av2, nuscenes, csv, scenarionet, commonroad, sim."
+        ),
+    ],
+    path: Annotated[str, typer.Option("--path", help="Log or directory the source reads.")],
+    out: Annotated[Path, typer.Option("--out", help="Folder for forensics.json and the figures.")],
+    window: Annotated[
+        float | None, typer.Option(help="Seconds before first contact examined [default: 3].")
+    ] = None,
+    unclear_margin: Annotated[
+        float | None,
+        typer.Option(help="Relative margin below which the verdict is 'unclear' [default: 0.2]."),
+    ] = None,
+    min_depth: Annotated[
+        float | None,
+        typer.Option(
+            help="Ignore overlaps shallower than this, m (box annotation noise) [default: 0]."
+        ),
+    ] = None,
+    priority: Annotated[
+        str | None,
+        typer.Option(
+            help="Right of way for RSS at intersections: 'infer' (a car that stopped yields) or "
+            "'same' [default: infer]."
+        ),
+    ] = None,
+    rss: Annotated[
+        bool | None, typer.Option("--rss/--no-rss", help="Add the ad-rss verdict [default: on].")
+    ] = None,
+    progress: Annotated[
+        bool, typer.Option("--progress/--no-progress", help="Show progress.")
+    ] = True,
+    config: ConfigOption = None,
+    overwrite: OverwriteOption = False,
+) -> None:
+    """Find the crashes of a log or rollout and judge each with γ and the RA-CBF constraint
+    (paper Sec. V-D), beside RSS's verdict: writes OUT/forensics.json, one figure per crash and
+    OUT/config.yaml."""
+    from racbf import atomic
+    from racbf.data import load_scenes
+    from racbf.pipelines.forensics import ForensicsConfig, load_gamma, run_forensics, with_model
+
+    cfg = override(
+        load_or_default(ForensicsConfig, config),
+        "options",
+        with_rss=rss,
+        priority=priority,
+        min_depth=min_depth,
+    )
+    cfg = override(
+        cfg,
+        "options",
+        verdict=None
+        if window is None and unclear_margin is None
+        else {
+            k: v
+            for k, v in (("window", window), ("unclear_margin", unclear_margin))
+            if v is not None
+        },
+    )
+    model_path = None if model == EVEN_SPLIT else Path(model)
+    with atomic.output_dir(out, overwrite=overwrite, inputs=[model_path, path]) as staging:
+        gamma_fn, model_verdict = load_gamma(model)
+        cfg = with_model(cfg, model_verdict)
+        scenes = load_scenes(source, path)
+        result = run_forensics(scenes, gamma_fn, cfg, staging, progress=progress)
+    crashes = result["crashes"]
+    typer.echo(f"{len(crashes)} crash(es) in {len(scenes)} scene(s)")
+    for record in crashes:
+        rss_text = "" if record["rss"] is None else f"; RSS: {record['rss']['responsible']}"
+        typer.echo(
+            f"  {record['scene']} t={record['time']:.1f}s {record['agents'][0]} × "
+            f"{record['agents'][1]}: {record['culpable']} (margin {record['margin']:.2f})"
+            f"{rss_text}"
+        )
+    typer.echo(f"wrote {out / 'forensics.json'}")
+
+
+def surface(
+    model: Annotated[
+        str, typer.Option("--model", help=f"Run directory of `racbf train`, or '{EVEN_SPLIT}'.")
+    ],
+    out: Annotated[Path, typer.Option("--out", help="Folder for the figures.")],
+    speeds: Annotated[
+        str | None, typer.Option(help="Comma-separated speeds, m/s [default: 0,5,10,15].")
+    ] = None,
+    resolution: Annotated[float | None, typer.Option(help="Grid spacing, m [default: 1].")] = None,
+    half_width: Annotated[
+        float | None, typer.Option(help="Grid half width, m [default: 25].")
+    ] = None,
+    progress: Annotated[
+        bool, typer.Option("--progress/--no-progress", help="Show progress.")
+    ] = True,
+    config: ConfigOption = None,
+    overwrite: OverwriteOption = False,
+) -> None:
+    """Responsibility surfaces (paper Fig. 3): γ(ego) over the other car's position for
+    several speeds, in a two-lane road and two four-way-intersection scenes."""
+    from racbf import atomic
+    from racbf.pipelines.forensics import load_gamma
+    from racbf.pipelines.surfaces import plot_surfaces
+    from racbf.viz.surfaces import SurfaceConfig
+
+    values = None
+    if speeds is not None:
+        try:
+            values = [float(v) for v in speeds.split(",") if v.strip()]
+        except ValueError as err:
+            raise RacbfError(
+                f"--speeds: not a comma-separated list of numbers: {speeds!r}"
+            ) from err
+        if not values:
+            raise RacbfError("--speeds needs at least one value")
+    cfg = override(
+        load_or_default(SurfaceConfig, config),
+        "options",
+        speeds=values,
+        resolution=resolution,
+        half_width=half_width,
+    )
+    model_path = None if model == EVEN_SPLIT else Path(model)
+    with atomic.output_dir(out, overwrite=overwrite, inputs=[model_path]) as staging:
+        gamma_fn, _ = load_gamma(model)
+        written = plot_surfaces(gamma_fn, staging, cfg, progress=progress)
+    typer.echo("wrote " + ", ".join(str(out / p.name) for p in written))

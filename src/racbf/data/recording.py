@@ -1,0 +1,102 @@
+"""Recording agents step by step into a :class:`~racbf.data.scene.Scene` (simulation, rollouts).
+
+Recorded scenes carry exact inputs where the recorder was given them and forward differences of
+v and θ elsewhere (for highway-env's Euler steps these are its drivers' exact inputs).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from racbf.data.scene import Scene, SceneMap
+from racbf.geometry import wrap_angle
+
+
+@dataclass(frozen=True)
+class AgentStates:
+    """Agents present at one instant: ``ids``/``types`` (N), ``extents [N, 2]``,
+    ``states [N, 4]``."""
+
+    ids: tuple[str, ...]
+    types: tuple[str, ...]
+    extents: np.ndarray
+    states: np.ndarray
+
+
+def finite_difference_inputs(states: np.ndarray, valid: np.ndarray, dt: float) -> np.ndarray:
+    """(a, ω) ``[A, T, 2]`` as forward differences of v and θ (held at a track's last step).
+
+    For highway-env (Euler steps at the recording rate) these are its drivers' exact inputs.
+    """
+    out = np.zeros(states.shape[:2] + (2,))
+    if states.shape[1] < 2:
+        return out
+    both = valid[:, :-1] & valid[:, 1:]
+    dv = np.diff(states[..., 2], axis=1) / dt
+    dth = wrap_angle(np.diff(states[..., 3], axis=1)) / dt
+    out[:, :-1] = np.where(both[..., None], np.stack([dv, dth], -1), 0.0)
+    last = valid[:, 1:] & ~np.concatenate([both[:, 1:], np.zeros_like(both[:, :1])], 1)
+    hold = last & valid[:, :-1]
+    out[:, 1:][hold] = out[:, :-1][hold]
+    return out
+
+
+class SceneRecorder:
+    """Accumulates agents' states step by step into :class:`Scene` snapshots."""
+
+    def __init__(
+        self,
+        scene_id: str,
+        dt: float,
+        num_steps: int,
+        scene_map: SceneMap | None,
+        ego_id: str = "ego",
+    ):
+        self.scene_id, self.dt, self.map, self.ego_id = scene_id, dt, scene_map, ego_id
+        self.index: dict[str, int] = {}
+        self.types: list[str] = []
+        self.extents: list[np.ndarray] = []
+        self.states = np.zeros((8, num_steps, 4))
+        self.valid = np.zeros((8, num_steps), dtype=bool)
+
+    def record(self, step: int, agents: AgentStates) -> None:
+        for k, agent_id in enumerate(agents.ids):
+            row = self.index.get(agent_id)
+            if row is None:
+                row = self._add(agent_id, agents.types[k], agents.extents[k])
+            self.states[row, step] = agents.states[k]
+            self.valid[row, step] = True
+
+    def _add(self, agent_id: str, agent_type: str, extent: np.ndarray) -> int:
+        row = len(self.index)
+        if row == self.states.shape[0]:
+            self.states = np.concatenate([self.states, np.zeros_like(self.states)])
+            self.valid = np.concatenate([self.valid, np.zeros_like(self.valid)])
+        self.index[agent_id] = row
+        self.types.append(agent_type)
+        self.extents.append(np.asarray(extent, dtype=float))
+        return row
+
+    def scene(self, upto: int, exact_inputs: dict[str, np.ndarray] | None = None) -> Scene:
+        """Steps 0..upto; inputs by finite differences except ``exact_inputs[id] [≤upto+1, 2]``."""
+        a, t = len(self.index), upto + 1
+        states, valid = self.states[:a, :t].copy(), self.valid[:a, :t].copy()
+        inputs = finite_difference_inputs(states, valid, self.dt)
+        for agent_id, u in (exact_inputs or {}).items():
+            n = min(len(u), t)
+            inputs[self.index[agent_id], :n] = u[:n]
+        return Scene(
+            scene_id=self.scene_id,
+            dt=self.dt,
+            timestamps=np.arange(t) * self.dt,
+            agent_ids=list(self.index),
+            agent_types=list(self.types),
+            extents=np.array(self.extents).reshape(a, 2),
+            states=states,
+            inputs=inputs,
+            valid=valid,
+            map=self.map,
+            ego_id=self.ego_id,
+        )

@@ -1,0 +1,244 @@
+"""Parallel and resumable ``racbf data prepare`` (:mod:`racbf.pipelines.prepare`): the same
+bytes whatever the number of workers, and an interrupted run resumes where it stopped.
+
+Inputs are folders of symlinks to files of the shared data (never copies)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import xml.etree.ElementTree as ET
+from dataclasses import asdict
+from pathlib import Path
+
+import pytest
+
+from racbf.data import load_scenes, save_prepared
+from racbf.data.fitting import FitConfig
+from racbf.data.loader import RECORDINGS, SKIPS_BAD_RECORDINGS, SOURCES, recordings, register_source
+from racbf.data.sources.commonroad import load_commonroad_scenes
+from racbf.errors import RacbfError
+from racbf.pipelines.prepare import run_prepare
+
+SHARED = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
+# short CommonRoad scenarios (< 10 s: one scene each), two formats (2018b, 2020a)
+CR_FILES = (
+    "USA_US101/USA_US101-8_3_T-1.xml",
+    "DEU_LocationALower/DEU_LocationALower-11_10_T-1.xml",
+    "USA_US101/USA_US101-22_2_T-1.xml",
+    "USA_US101/USA_US101-8_2_T-1.xml",
+)
+PAIRS = {"theta_max_deg": 100.0, "radius": 30.0, "vehicles_only": True}
+LOADS, STOP_AT, STOP_HOW = "RACBF_TEST_LOADS", "RACBF_TEST_STOP_AT", "RACBF_TEST_STOP_HOW"
+
+
+def shared(sub: str) -> Path:
+    if not (SHARED / sub).exists():
+        pytest.skip(f"shared data not found at {SHARED / sub}")
+    return SHARED / sub
+
+
+def linked(folder: Path, files: list[Path]) -> Path:
+    """A folder of symlinks to ``files`` (the shared data is never copied)."""
+    folder.mkdir(parents=True)
+    for file in files:
+        (folder / file.name).symlink_to(file.resolve())
+    return folder
+
+
+def commonroad_folder(tmp_path: Path, count: int = 4) -> Path:
+    return linked(tmp_path / "input", [shared("commonroad") / f for f in CR_FILES[:count]])
+
+
+def prepare(source: str, path: Path | None, out: Path, workers: int = 1, **options) -> dict:
+    return run_prepare(
+        source,
+        None if path is None else str(path),
+        out,
+        options,
+        FitConfig(),
+        PAIRS,
+        False,
+        progress=False,
+        workers=workers,
+    )
+
+
+def reference(source: str, path: Path, out: Path) -> dict[str, bytes]:
+    """The prepared directory of the whole path loaded at once, without the pipeline."""
+    scenes = load_scenes(source, str(path), fit=FitConfig())
+    options = {"fit": asdict(FitConfig())}
+    save_prepared(scenes, out, source=source, path=str(path), options=options, pairs_options=PAIRS)
+    return contents(out)
+
+
+def contents(folder: Path) -> dict[str, bytes]:
+    return {str(f.relative_to(folder)): f.read_bytes() for f in folder.rglob("*") if f.is_file()}
+
+
+def dynamic_obstacles(file: Path) -> int:
+    """Dynamic obstacles of a scenario, counted in its XML: ``dynamicObstacle`` (2020a) or
+    ``obstacle`` with role ``dynamic`` (2018b)."""
+    root = ET.parse(file).getroot()
+    old = [o for o in root.iter("obstacle") if o.findtext("role") == "dynamic"]
+    return len(list(root.iter("dynamicObstacle"))) + len(old)
+
+
+def counted_commonroad(path: str, fit: FitConfig | dict | None = None) -> list:
+    """The commonroad source, logging each load to $RACBF_TEST_LOADS; at the file named by
+    $RACBF_TEST_STOP_AT it is interrupted (Ctrl-C) or hangs until killed."""
+    with open(os.environ[LOADS], "a") as log:
+        log.write(Path(path).name + "\n")
+    if Path(path).name == os.environ.get(STOP_AT):
+        if os.environ.get(STOP_HOW) == "hang":
+            time.sleep(120)
+        raise KeyboardInterrupt
+    return load_commonroad_scenes(path, fit=fit)
+
+
+def register_counted(name: str) -> None:
+    register_source(
+        "counted",
+        f"{name}:counted_commonroad",
+        recordings="racbf.data.sources.commonroad:list_commonroad_recordings",
+        skips_bad=True,
+    )
+
+
+@pytest.fixture
+def counted(tmp_path, monkeypatch):
+    """The ``counted`` source; returns the names it loaded so far."""
+    log = tmp_path / "loads.txt"
+    log.touch()
+    monkeypatch.setenv(LOADS, str(log))
+    register_counted(__name__)
+    yield lambda: log.read_text().split()
+    SOURCES.pop("counted", None)
+    RECORDINGS.pop("counted", None)
+    SKIPS_BAD_RECORDINGS.discard("counted")
+
+
+def test_recordings_are_the_files_and_logs():
+    cr, sn, av2 = shared("commonroad"), shared("scenarionet"), shared("av2")
+    assert recordings("commonroad", str(cr)) == [str(f) for f in sorted(cr.rglob("*.xml"))]
+    assert recordings("scenarionet", str(sn)) == [str(f) for f in sorted(sn.rglob("*.pkl"))]
+    (mining,) = (av2 / "scenario_mining").glob("*/annotations_with_ego.feather")
+    (sensor,) = (av2 / "sensor").glob("*/annotations.feather")
+    (scenario,) = (av2 / "motion_forecasting").glob("*/scenario_*.parquet")
+    assert recordings("av2", str(av2)) == [str(mining), str(sensor), str(scenario)]
+    assert recordings("av2", str(sensor.parent)) == [str(sensor)]
+    assert recordings("csv", "tracks.csv") == ["tracks.csv"]
+    assert recordings("sim", None) == [None]
+    with pytest.raises(RacbfError, match="no such file"):
+        recordings("commonroad", str(cr / "missing"))
+
+
+def test_serial_prepare_equals_loading_the_whole_folder(tmp_path):
+    pickles = sorted(shared("scenarionet").rglob("*.pkl"))[:2]
+    folder = linked(tmp_path / "input", pickles)
+    summary = prepare("scenarionet", folder, tmp_path / "d")
+    assert contents(tmp_path / "d") == reference("scenarionet", folder, tmp_path / "ref")
+    assert summary["per_source"]["scenarionet"]["scenes"] == summary["scenes"] > 0
+
+
+def test_two_workers_give_the_same_bytes(tmp_path, caplog):
+    folder = commonroad_folder(tmp_path, count=3)
+    (folder / "broken.xml").write_text("<commonRoad benchmarkID='x'><lanelet")  # skipped
+    serial = prepare("commonroad", folder, tmp_path / "d1")
+    assert "broken.xml" in caplog.text and "(file skipped)" in caplog.text
+    parallel = prepare("commonroad", folder, tmp_path / "d2", workers=2)
+    assert parallel == serial
+    files = contents(tmp_path / "d1")
+    assert contents(tmp_path / "d2") == files
+    assert reference("commonroad", folder, tmp_path / "ref") == files
+    good = sorted(shared("commonroad") / f for f in CR_FILES[:3])
+    ids = [ET.parse(f).getroot().get("benchmarkID") for f in sorted(good, key=lambda f: f.name)]
+    assert [f["scene_id"] for f in serial["files"]] == ids
+    assert serial["agents"] == sum(dynamic_obstacles(f) for f in good)
+    assert sorted(files) == [
+        "scenes/00000.npz",
+        "scenes/00001.npz",
+        "scenes/00002.npz",
+        "summary.json",
+    ]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d1", "d2", "input", "ref"]
+
+
+def test_two_workers_give_the_same_bytes_on_sim(tmp_path):
+    prepare("sim", None, tmp_path / "d1", num_scenes=2, duration_s=3.0)
+    prepare("sim", None, tmp_path / "d2", workers=2, num_scenes=2, duration_s=3.0)
+    assert contents(tmp_path / "d1") == contents(tmp_path / "d2")
+    assert json.loads((tmp_path / "d1" / "summary.json").read_text())["scenes"] == 2
+
+
+def test_a_bad_file_ends_the_run_and_leaves_nothing(tmp_path):
+    folder = linked(tmp_path / "input", sorted(shared("scenarionet").rglob("*.pkl"))[:1])
+    (folder / "zz_bad.pkl").write_bytes(b"not a pickle")
+    with pytest.raises(RacbfError, match="zz_bad.pkl") as err:
+        prepare("scenarionet", folder, tmp_path / "d", workers=2)
+    assert "\n" not in str(err.value)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["input"]
+
+
+def test_killed_run_resumes_and_skips_done_recordings(tmp_path, counted):
+    folder = commonroad_folder(tmp_path)
+    names = sorted(p.name for p in folder.iterdir())
+    out = tmp_path / "d"
+    script = (
+        "import importlib.util, sys; from pathlib import Path;"
+        "spec = importlib.util.spec_from_file_location(sys.argv[1], sys.argv[2]);"
+        "m = importlib.util.module_from_spec(spec); sys.modules[sys.argv[1]] = m;"
+        "spec.loader.exec_module(m); m.register_counted(sys.argv[1]);"
+        "m.prepare('counted', Path(sys.argv[3]), Path(sys.argv[4]))"
+    )
+    env = {**os.environ, STOP_AT: names[2], STOP_HOW: "hang"}
+    args = [sys.executable, "-c", script, __name__, __file__, str(folder), str(out)]
+    with subprocess.Popen(args, env=env, stderr=subprocess.PIPE, text=True) as proc:
+        deadline = time.monotonic() + 90
+        while names[2] not in counted() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+        proc.send_signal(signal.SIGKILL)  # while it prepares the third recording
+    staging = tmp_path / ".d.resume"
+    assert not out.exists() and (staging / "00001.json").is_file()
+    assert not (staging / "00002.json").exists()
+    assert counted() == names[:3]
+    prepare("counted", folder, out)
+    assert counted() == names[:3] + names[2:]  # the rerun loaded only the last two
+    assert contents(out) == reference("counted", folder, tmp_path / "ref")  # a clean run
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d", "input", "loads.txt", "ref"]
+
+
+def test_half_written_recordings_are_prepared_again(tmp_path, counted, monkeypatch):
+    folder = commonroad_folder(tmp_path)
+    names = sorted(p.name for p in folder.iterdir())
+    out = tmp_path / "d"
+    monkeypatch.setenv(STOP_AT, names[2])
+    with pytest.raises(KeyboardInterrupt):
+        prepare("counted", folder, out)
+    staging = tmp_path / ".d.resume"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".d.resume", "input", "loads.txt"]
+    record = staging / "00001.json"
+    record.write_text(record.read_text()[:40])  # a record cut short
+    (staging / "00002").mkdir()
+    (staging / "00002" / "0000.npz").write_bytes(b"PK half a file")  # files without a record
+    monkeypatch.delenv(STOP_AT)
+    prepare("counted", folder, out)
+    assert counted() == names[:3] + names[1:]
+    assert contents(out) == reference("counted", folder, tmp_path / "ref")  # a clean run
+
+
+def test_a_different_run_starts_afresh(tmp_path, counted, monkeypatch):
+    folder = commonroad_folder(tmp_path, count=3)
+    names = sorted(p.name for p in folder.iterdir())
+    monkeypatch.setenv(STOP_AT, names[1])
+    with pytest.raises(KeyboardInterrupt):
+        prepare("counted", folder, tmp_path / "d")
+    monkeypatch.delenv(STOP_AT)
+    summary = prepare("counted", folder, tmp_path / "d", window_s=5.0)  # other options
+    assert counted() == names[:2] + names
+    assert summary["options"]["window_s"] == 5.0

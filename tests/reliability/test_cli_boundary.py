@@ -1,0 +1,192 @@
+"""The CLI's error boundary and output policy, tried as a hostile user would (issue 11).
+
+Each case runs the real ``racbf`` command in a subprocess and asserts the exit status, that
+stderr is one line naming the option or file, and what was (not) written or deleted.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+CLI = [sys.executable, "-m", "racbf.cli"]
+
+
+def run(*args: str, timeout: float = 180) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [*CLI, *args], capture_output=True, text=True, timeout=timeout, check=False
+    )
+
+
+def one_line(done: subprocess.CompletedProcess) -> str:
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, done.stderr
+    assert "Traceback" not in done.stderr
+    return lines[0]
+
+
+def listing(folder: Path) -> dict[str, bytes]:
+    return {
+        str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()
+    }
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (("train", "--data", "D", "--out", "R", "--epochs", "two"), "--epochs"),
+        (("train", "--out", "R"), "--data"),
+        (("evaluate", "--out", "E", "--bogus"), "--bogus"),
+        (("teleport",), "teleport"),
+        (("data", "prepare", "--out", "P", "--fit-degree", "-1"), "--fit-degree"),
+        (("evaluate", "--out", "E", "--scenarios", "0", "--methods", "none"), "--scenarios"),
+        (("evaluate", "--out", "E", "--methods", ","), "--methods"),
+        (("evaluate", "--out", "E", "--methods", "none", "--gifs", "-1"), "gifs"),
+        (("data", "prepare", "--out", "P", "-o", "window_s=-3"), "window_s"),
+        (("data", "prepare", "--out", "P", "-o", "noequals"), "KEY=VALUE"),
+    ],
+)
+def test_usage_errors_are_one_line_and_write_nothing(tmp_path, args, needle):
+    os.chdir(tmp_path)
+    done = run(*args)
+    assert done.returncode == 1
+    assert needle in one_line(done)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_non_empty_out_is_never_deleted(tmp_path):
+    out = tmp_path / "E"
+    out.mkdir()
+    (out / "mine.txt").write_text("the user's file")
+    for args in (
+        ("evaluate", "--out", str(out), "--methods", "none", "--scenarios", "1"),
+        ("demo", "--out", str(out), "--quick"),
+        ("data", "prepare", "--out", str(out), "-o", "num_scenes=1"),
+        ("plot", "surface", "--model", "even-split", "--out", str(out)),
+    ):
+        done = run(*args)
+        assert done.returncode == 1, done.stderr
+        assert "--overwrite" in one_line(done)
+        assert listing(out) == {"mine.txt": b"the user's file"}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["E"]
+
+
+def test_overwrite_never_removes_the_model_it_reads(tmp_path):
+    model = tmp_path / "run"
+    model.mkdir()
+    (model / "model.pt").write_bytes(b"not really")
+    done = run(
+        "evaluate",
+        "--out",
+        str(model),
+        "--model",
+        str(model),
+        "--methods",
+        "none",
+        "--scenarios",
+        "1",
+        "--overwrite",
+    )
+    assert done.returncode == 1
+    assert "input" in one_line(done)
+    assert (model / "model.pt").read_bytes() == b"not really"
+
+
+def test_out_of_the_wrong_kind(tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    done = run("evaluate", "--out", str(afile), "--methods", "none", "--scenarios", "1")
+    assert done.returncode == 1 and "is a file" in one_line(done)
+    done = run("data", "show", "--out", str(tmp_path), "-o", "num_scenes=1")
+    assert done.returncode == 1 and ".png" in one_line(done)
+    assert afile.read_text() == "x" and sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+def test_read_only_out_parent(tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        done = run("plot", "surface", "--model", "even-split", "--out", str(ro / "S"))
+        assert done.returncode == 1 and str(ro) in one_line(done)
+    finally:
+        ro.chmod(0o700)
+
+
+def _tiny_file_limit() -> None:
+    import resource
+
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # writes past the limit fail with EFBIG
+    resource.setrlimit(resource.RLIMIT_FSIZE, (20_000, 20_000))
+
+
+def test_a_full_disk_is_one_line_and_leaves_nothing(tmp_path):
+    """A write that fails part-way (here: a 20 kB file-size limit, as a full disk would) is one
+    line naming the file, exit 1, and no half-written output."""
+    done = subprocess.run(
+        [
+            *CLI,
+            "plot",
+            "surface",
+            "--model",
+            "even-split",
+            "--out",
+            str(tmp_path / "S"),
+            "--no-progress",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        preexec_fn=_tiny_file_limit,
+        check=False,
+    )
+    assert done.returncode == 1, done.stderr
+    assert "too large" in one_line(done).lower()
+    assert list(tmp_path.iterdir()) == []
+
+
+def _interrupt(args: list[str], sig: int, wait_for: str, tmp_path: Path) -> tuple[int, str]:
+    proc = subprocess.Popen(
+        [*CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path
+    )
+    deadline = time.time() + 120
+    while time.time() < deadline and not list(tmp_path.glob(wait_for)):
+        time.sleep(0.2)
+    time.sleep(1.0)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    return proc.returncode, err
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_interrupted_runs_exit_non_zero_and_keep_out_as_it_was(tmp_path, sig, code):
+    args = ["evaluate", "--out", "E", "--methods", "none", "--scenarios", "40", "--gifs", "0"]
+    returncode, err = _interrupt(args, sig, ".E.lock", tmp_path)
+    assert returncode == code, err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert "interrupted" in lines[-1] or "terminated" in lines[-1]
+    assert "Traceback" not in err
+    assert not (tmp_path / "E").exists()
+    assert [p.name for p in tmp_path.iterdir()] == []  # no lock, staging or .old left
+
+
+def test_concurrent_prepares_into_one_out_cannot_both_succeed(tmp_path):
+    out = tmp_path / "P"
+    args = [*CLI, "data", "prepare", "--out", str(out), "-o", "num_scenes=2", "-o", "duration_s=3"]
+    procs = [
+        subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for _ in range(2)
+    ]
+    results = [p.communicate(timeout=300) + (p.returncode,) for p in procs]
+    codes = sorted(r[2] for r in results)
+    assert codes == [0, 1], results
+    loser = next(r for r in results if r[2] == 1)
+    assert "another racbf run" in loser[1] or "not empty" in loser[1]
+    assert (out / "summary.json").exists()
