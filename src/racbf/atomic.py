@@ -192,13 +192,27 @@ def output_dir(
     path = Path(path)
     inputs = list(inputs)
     check_output(path, overwrite=overwrite, inputs=inputs, option=option)
-    with lock(path, option), _sibling_dir(path) as tmp:
-        yield tmp
-        check_output(path, overwrite=overwrite, inputs=inputs, option=option)
-        old = None
-        if path.exists():
-            old = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.old")
-            path.rename(old)
-        tmp.rename(path)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+    with lock(path, option):
+        _remove_stale_siblings(path)
+        with _sibling_dir(path) as tmp:
+            yield tmp
+            _publish(path, tmp, overwrite, inputs, option)
+
+
+def _remove_stale_siblings(path: Path) -> None:
+    """Staging (``.partial``) and replaced (``.old``) folders a killed run left beside ``path``:
+    under the lock nobody else is writing them."""
+    for pattern in (f".{path.name}.*.partial", f".{path.name}.*.old"):
+        for stale in path.parent.glob(pattern):
+            shutil.rmtree(stale, ignore_errors=True)
+
+
+def _publish(path: Path, tmp: Path, overwrite: bool, inputs: list, option: str) -> None:
+    check_output(path, overwrite=overwrite, inputs=inputs, option=option)
+    old = None
+    if path.exists():
+        old = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.old")
+        path.rename(old)
+    tmp.rename(path)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)

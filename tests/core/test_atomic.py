@@ -133,3 +133,14 @@ def test_json_never_holds_nan(tmp_path):
     assert json_safe(obj) == {"a": None, "b": [1.5, None], "c": [0, 1], "3": [4]}
     write_json(tmp_path / "x.json", obj)
     assert json.loads((tmp_path / "x.json").read_text())["a"] is None
+
+
+def test_a_killed_runs_staging_is_cleaned_by_the_next_run(tmp_path):
+    out = tmp_path / "out"
+    (tmp_path / ".out.deadbeef.partial").mkdir()  # what a SIGKILLed run leaves
+    (tmp_path / ".out.deadbeef.partial" / "half.npz").write_bytes(b"half")
+    (tmp_path / ".out.cafe0000.old").mkdir()
+    (tmp_path / ".other.deadbeef.partial").mkdir()  # another output's: not ours to touch
+    with output_dir(out) as tmp:
+        (tmp / "a").write_text("1")
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".other.deadbeef.partial", "out"]

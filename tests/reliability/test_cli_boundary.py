@@ -190,3 +190,17 @@ def test_concurrent_prepares_into_one_out_cannot_both_succeed(tmp_path):
     loser = next(r for r in results if r[2] == 1)
     assert "another racbf run" in loser[1] or "not empty" in loser[1]
     assert (out / "summary.json").exists()
+
+
+def test_sigterm_on_train_exits_143_and_keeps_the_run_resumable(tmp_path):
+    done = run(
+        "data", "prepare", "--out", str(tmp_path / "P"), "-o", "num_scenes=2", "-o", "duration_s=4"
+    )
+    assert done.returncode == 0, done.stderr
+    (tmp_path / "c.yaml").write_text("model: {encoder: none}\nepochs: 500\n")
+    args = ["train", "--data", "P", "--out", "R", "--config", "c.yaml", "--no-progress"]
+    returncode, err = _interrupt(args, signal.SIGTERM, "R/checkpoints/*", tmp_path)
+    assert returncode == 143, err
+    assert "Traceback" not in err
+    assert "racbf train terminated" in err.splitlines()[-1] and "--resume" in err
+    assert (tmp_path / "R" / "config.yaml").exists() and not (tmp_path / "R" / "model.pt").exists()

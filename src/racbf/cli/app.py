@@ -84,10 +84,11 @@ def _config_errors() -> tuple[type[BaseException], ...]:
     return tuple(classes)
 
 
-_INTERRUPTED = (
-    "{command} interrupted (Ctrl-C); --out was left as it was before the run "
-    "(a training run keeps its last checkpoint)"
-)
+def _kept(command: str) -> str:
+    """What an interrupted ``command`` leaves behind."""
+    if command == "racbf train":
+        return "--out keeps its config and last checkpoint (continue with --resume)"
+    return "--out was left as it was before the run"
 
 
 def _fail(message: str, code: int) -> None:
@@ -96,8 +97,17 @@ def _fail(message: str, code: int) -> None:
 
 
 def _command(argv: Sequence[str]) -> str:
-    words = [a for a in argv if not a.startswith("-")][:2]
-    return "racbf " + " ".join(words) if words else "racbf"
+    """``racbf <command> [<subcommand>]`` as typed (the words before the first option)."""
+    words: list[str] = []
+    for arg in argv:
+        if arg.startswith("-") or len(words) == 2:
+            break
+        words.append(arg)
+    groups = {"data", "plot"}
+    known = {c.name for c in app.registered_commands} | groups
+    if not words or words[0] not in known:
+        return "racbf"
+    return "racbf " + " ".join(words if words[0] in groups else words[:1])
 
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -109,13 +119,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     except RacbfError as err:
         _fail(f"error: {err}", 1)
     except Terminated:
-        _fail(
-            f"{_command(args)} terminated (SIGTERM); --out was left as it was before the "
-            "run (a training run keeps its last checkpoint)",
-            143,
-        )
+        _fail(f"{_command(args)} terminated (SIGTERM); {_kept(_command(args))}", 143)
     except (KeyboardInterrupt,) + _abort_classes():
-        _fail(_INTERRUPTED.format(command=_command(args)), 130)
+        _fail(f"{_command(args)} interrupted (Ctrl-C); {_kept(_command(args))}", 130)
     except typer.Exit as err:
         sys.exit(err.exit_code)
     except _usage_classes() as err:
@@ -126,7 +132,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         _fail(f"error: {where}{err.strerror or err}", 1)
     except SystemExit as err:
         if err.code is None and err.__class__.__name__ == "SIGTERMException":
-            _fail(f"{_command(args)} terminated (SIGTERM)", 143)
+            _fail(f"{_command(args)} terminated (SIGTERM); {_kept(_command(args))}", 143)
         raise
     except Exception as err:
         if isinstance(err, _config_errors()):
@@ -135,7 +141,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     finally:
         signal.signal(signal.SIGTERM, previous)
     if code == 130:  # typer turns Ctrl-C into a return value when not standalone
-        _fail(_INTERRUPTED.format(command=_command(args)), 130)
+        _fail(f"{_command(args)} interrupted (Ctrl-C); {_kept(_command(args))}", 130)
     if isinstance(code, int) and code != 0:
         sys.exit(code)
 

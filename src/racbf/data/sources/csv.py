@@ -7,9 +7,10 @@ Each file has exactly the INTERACTION columns
 
 (x, y: box centre in one fixed map frame, m; psi_rad: heading; length, width: box, m; vx, vy
 are checked but not used: velocities come from the Bézier fit like for every source).
-``timestamp_ms`` must be on a regular grid (INTERACTION: 100 ms). A file is cut into scenes of
-``scene_length_s`` (default 30 s; None keeps the whole file as one scene), named
-``<file stem>`` or ``<file stem>_<k>``. INTERACTION maps are Lanelet2 files; they are not read,
+``timestamp_ms`` must be on a regular grid (INTERACTION: 100 ms). A file is one recording,
+``<file stem>``, cut into windows like every source (:mod:`racbf.data.windows`). The older
+option ``scene_length_s`` instead cuts it into consecutive scenes ``<file stem>_<k>`` fitted
+separately (default None: off). INTERACTION maps are Lanelet2 files; they are not read,
 so these scenes have no map.
 
 Rows in error messages count like a spreadsheet: the header is row 1.
@@ -68,7 +69,7 @@ TYPES = {
 
 
 def load_csv_scenes(
-    path: str | Path, scene_length_s: float | None = 30.0, fit: FitConfig | dict | None = None
+    path: str | Path, scene_length_s: float | None = None, fit: FitConfig | dict | None = None
 ) -> list[Scene]:
     """Scenes of every track file under ``path`` (see the module docstring)."""
     config = fit_config(fit)
