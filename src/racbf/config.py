@@ -52,17 +52,23 @@ class _UniqueKeyLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep)
 
 
-def load_config(cls: type[C], path: str | Path) -> C:
-    """Read the YAML file ``path`` (safe loader) as dataclass ``cls``; an empty file gives the
-    defaults. Raises :class:`RacbfError` naming the file (and key)."""
+def read_yaml(path: str | Path) -> object:
+    """The parsed YAML of ``path`` (safe loader, duplicate keys refused; empty file: None).
+    Raises :class:`RacbfError` naming the file."""
     try:
         text = Path(path).read_text(encoding="utf-8")
-        data = yaml.load(text, Loader=_UniqueKeyLoader)  # a SafeLoader: builds no objects
+        return yaml.load(text, Loader=_UniqueKeyLoader)  # a SafeLoader: builds no objects
     except FileNotFoundError as err:
         raise RacbfError(f"{path}: config file not found") from err
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
         reason = " ".join(str(err).split())
         raise RacbfError(f"{path}: not a readable YAML file ({reason})") from err
+
+
+def load_config(cls: type[C], path: str | Path) -> C:
+    """Read the YAML file ``path`` (safe loader) as dataclass ``cls``; an empty file gives the
+    defaults. Raises :class:`RacbfError` naming the file (and key)."""
+    data = read_yaml(path)
     return config_from_mapping(cls, {} if data is None else data, str(path))
 
 

@@ -57,14 +57,16 @@ def test_yaml_options(tmp_path):
     (scene,) = load_scenes("sim", str(good))
     assert scene.scene_id.startswith("sim-merge-") and scene.num_steps == 21
     cases = {
-        "speed: 3\n": "unknown option",
+        "speed: 3\n": "unknown key 'speed'",
         "- 1\n- 2\n": "mapping",
         "num_scenes: two\n": "num_scenes",
         "num_scenes: 0\n": "num_scenes",
         "kinds: [parking]\n": "parking",
         "duration_s: -1\n": "duration_s",
         "seed: 1.5\n": "seed",
-        "kinds: [merge\n": "not a YAML file",
+        "kinds: [merge\n": "not a readable YAML file",
+        "num_scenes: 1\nnum_scenes: 2\n": "duplicate key",
+        "density: .inf\n": "finite",
     }
     for text, message in cases.items():
         bad = tmp_path / "bad.yaml"
@@ -72,5 +74,5 @@ def test_yaml_options(tmp_path):
         with pytest.raises(RacbfError, match=message) as err:
             load_sim_scenes(bad)
         assert str(bad) in str(err.value) and "\n" not in str(err.value)
-    with pytest.raises(RacbfError, match="cannot read"):
+    with pytest.raises(RacbfError, match="not found"):
         load_sim_scenes(tmp_path / "missing.yaml")
