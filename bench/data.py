@@ -1,16 +1,25 @@
 """Data-layer speed: prepare (load + fit + pairs + write) and raster renders per second.
 
     python bench/data.py [--shared ../shared/data] [--repeats 5] [--device cpu] [--threads N]
+                         [--workers 2]
 
 Uses the shared Argoverse 2 sensor log (CC BY-NC-SA 4.0). Each figure is compared in the same
 run with a straightforward baseline doing the same work one sample / one query at a time:
 the fit with one least-squares solve per sample, the raster by drawing every map polygon and
 box again for each query with cv2 in the agent's frame.
+
+Per source (av2, scenarionet, commonroad, each when present under --shared): ``racbf data
+prepare`` of the whole folder (:func:`racbf.pipelines.prepare.run_prepare`) in scenes/s and
+pairs/s with one worker, then with ``--workers`` on a local Ray that is already started and
+warm (its start-up, printed once, is a fixed cost per process, not per recording), the
+speed-up, and whether both outputs are the same bytes.
 """
 
 from __future__ import annotations
 
 import argparse
+import io
+import os
 import statistics
 import tempfile
 import time
@@ -22,6 +31,19 @@ import torch
 from racbf.data import load_scenes, pairs, save_prepared
 from racbf.data.fitting import FitConfig, bernstein, fit_tracks, unwrap_yaw
 from racbf.data.raster import RasterConfig, SceneRasterizer
+
+SOURCES = ("av2", "scenarionet", "commonroad")
+WORKER_IMPORTS = (
+    "racbf.pipelines.prepare",
+    "racbf.data.sources.av2",
+    "racbf.data.sources.commonroad",
+    "racbf.data.sources.scenarionet",
+    "pandas",
+    "av2.geometry.geometry",
+    "av2.map.map_api",
+    "commonroad.common.file_reader",
+)
+PAIRS = {"theta_max_deg": 100.0, "radius": 30.0, "vehicles_only": True}  # the CLI defaults
 
 
 def timed(func, repeats: int) -> tuple[float, object]:
@@ -99,14 +121,14 @@ def naive_render(scene, config: RasterConfig, i: int, t: int, j: int) -> np.ndar
 
 
 def bench_prepare(log_dir: Path, repeats: int) -> None:
-    seconds, scenes = timed(lambda: load_scenes("av2", str(log_dir)), repeats)
+    seconds, scenes = timed(lambda: load_scenes("av2", str(log_dir), window_s=0), repeats)
     (scene,) = scenes
     fit_s, _ = timed(lambda: _fit_only(scene), repeats)
     pair_s, found = timed(lambda: pairs(scene), repeats)
 
     def prepare():
         with tempfile.TemporaryDirectory() as tmp:
-            save_prepared(load_scenes("av2", str(log_dir)), Path(tmp) / "d")
+            save_prepared(load_scenes("av2", str(log_dir), window_s=0), Path(tmp) / "d")
 
     prep_s, _ = timed(prepare, repeats)
     print(
@@ -137,7 +159,7 @@ def _fit_only(scene):
 
 
 def bench_raster(log_dir: Path, repeats: int, device: str) -> None:
-    (scene,) = load_scenes("av2", str(log_dir))
+    (scene,) = load_scenes("av2", str(log_dir), window_s=0)
     rows = pairs(scene)
     rng = np.random.default_rng(0)
     configs = (("cpu default 64 px", RasterConfig()), ("paper 224 px", RasterConfig.paper()))
@@ -159,6 +181,80 @@ def bench_raster(log_dir: Path, repeats: int, device: str) -> None:
             )
 
 
+def bench_sources(shared: Path, workers: int, repeats: int) -> None:
+    """Per source: prepare with 1 and with ``workers`` workers, alternating, ``repeats`` times
+    each (the best time of each: the first pass also warms the page cache)."""
+    from racbf.data.parallel import ray_map, start_ray
+
+    present = [name for name in SOURCES if (shared / name).is_dir()]
+    _warm_worker(0.0)  # the in-process runs too start with everything imported
+    start = time.perf_counter()
+    start_ray(workers)
+    ray_map(_warm_worker, [1.0] * workers, workers)  # every worker started, racbf imported
+    print(f"local Ray with {workers} CPUs started and warm in {time.perf_counter() - start:.1f} s")
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    print(f"machine: {os.cpu_count()} CPUs, load average {load} (other processes share them)")
+    for name in present:
+        runs: dict[int, list[tuple[float, dict, dict]]] = {1: [], workers: []}
+        for _ in range(repeats):
+            for count in (1, workers):
+                runs[count].append(_prepare_timed(name, shared / name, count))
+        one, summary, files = min(runs[1], key=lambda r: r[0])
+        many = min(r[0] for r in runs[workers])
+        differ = [d for d in (_same(files, r[2]) for r in runs[1] + runs[workers]) if d != "same"]
+        scenes, found = summary["scenes"], summary["pairs"]
+        print(
+            f"prepare {name:11s} {scenes:3d} scenes, {found:7,d} "
+            f"pairs: 1 worker {one:6.1f} s ({scenes / one:5.1f} scenes/s, {found / one:8,.0f} "
+            f"pairs/s); {workers} workers {many:6.1f} s ({scenes / many:5.1f} scenes/s, "
+            f"{found / many:8,.0f} pairs/s): speed-up {one / many:.2f}x, "
+            + (f"{len(differ)} run(s) {differ[0]}" if differ else "all runs the same bytes")
+        )
+
+
+def _same(files: dict[str, bytes], others: dict[str, bytes]) -> str:
+    """ "same" when two prepared directories are the same bytes, else how far apart."""
+    if files == others:
+        return "same"
+    if files.keys() != others.keys():
+        return "OUTPUTS DIFFER (other files)"
+    differ = [name for name in files if files[name] != others[name]]
+    gap = 0.0
+    for name in differ:
+        if name.endswith(".npz"):
+            with np.load(io.BytesIO(files[name])) as a, np.load(io.BytesIO(others[name])) as b:
+                for key in a.files:
+                    if a[key].dtype.kind == "f" and a[key].shape == b[key].shape:
+                        gap = max(gap, float(np.abs(a[key] - b[key]).max(initial=0.0)))
+    return f"OUTPUTS DIFFER in {len(differ)} of {len(files)} files (max |Δ| {gap:.1e})"
+
+
+def _prepare_timed(source: str, path: Path, workers: int) -> tuple[float, dict, dict]:
+    """Wall time of one ``racbf data prepare`` run, its summary and its files' bytes."""
+    from racbf.pipelines.prepare import run_prepare
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "d"
+        start = time.perf_counter()
+        summary = run_prepare(
+            source, str(path), out, {}, FitConfig(), PAIRS, False, progress=False, workers=workers
+        )
+        seconds = time.perf_counter() - start
+        files = {str(f.relative_to(out)): f.read_bytes() for f in out.rglob("*") if f.is_file()}
+    return seconds, summary, files
+
+
+def _warm_worker(pause_s: float) -> int:
+    """Import what prepare tasks import (lazily, on first use); the pause keeps each worker
+    busy so that every one of them starts."""
+    import importlib
+
+    for module in WORKER_IMPORTS:
+        importlib.import_module(module)
+    time.sleep(pause_s)
+    return os.getpid()
+
+
 def _sync(out, device):
     if device != "cpu":
         torch.cuda.synchronize()
@@ -173,6 +269,13 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
+    parser.add_argument("--workers", type=int, default=2, help="Ray workers of the speed-up")
+    parser.add_argument(
+        "--prepare-repeats", type=int, default=2, help="runs of each whole-source prepare"
+    )
+    parser.add_argument(
+        "--only", choices=("prepare", "raster", "sources"), help="run one section only"
+    )
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -180,8 +283,12 @@ def main() -> None:
     if not log_dir.is_dir():
         raise SystemExit(f"{log_dir}: shared AV2 sensor log not found")
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
-    bench_prepare(log_dir, args.repeats)
-    bench_raster(log_dir, args.repeats, args.device)
+    if args.only in (None, "prepare"):
+        bench_prepare(log_dir, args.repeats)
+    if args.only in (None, "raster"):
+        bench_raster(log_dir, args.repeats, args.device)
+    if args.only in (None, "sources"):
+        bench_sources(args.shared, args.workers, args.prepare_repeats)
 
 
 if __name__ == "__main__":

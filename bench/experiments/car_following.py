@@ -3,8 +3,9 @@
 For every pair and step of the log (``racbf.data.pairs`` defaults, θ_max = 100°, 30 m):
 the shares of agent-constraints < 0 with the learned γ (eq. 8), the even split (γ ≡ 0) and the
 worst case (eq. 6); and, over car-following samples, the share where the follower's γ exceeds the
-leader's. Car following: headings within 30°, the leader 0-30 m ahead of the follower along the
-follower's heading and within 2 m of its centre line, and the follower moving (v > 1 m/s).
+leader's. Car following (:func:`racbf.learn.heldout.following_roles`, as training reports it):
+headings within 20°, the leader 0-30 m ahead of the follower along the follower's heading and
+within 2 m of its centre line, and the follower moving (v > 1 m/s).
 
     python bench/experiments/car_following.py --model RUN --source av2 --path P
 """
@@ -18,28 +19,20 @@ import torch
 
 from racbf.data import load_scenes, pairs
 from racbf.learn.annotate import GammaPredictor, annotate
+from racbf.learn.heldout import following_roles as heldout_roles
 from racbf.learn.model import ModelConfig, relative_features
 
 
 def following_roles(scene, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(is car following ``[P]``, i is the follower ``[P]``) for pair rows (i, j, t)."""
+    """(is car following ``[P]``, i is the follower ``[P]``) for pair rows (i, j, t), by the
+    definition training reports (:func:`racbf.learn.heldout.following_roles`)."""
     x = torch.as_tensor(scene.states)
     x_i, x_j = x[rows[:, 0], rows[:, 2]], x[rows[:, 1], rows[:, 2]]
     unit = ModelConfig(position_scale=1.0, speed_scale=1.0)
-    seen_i = relative_features(x_i, x_j, unit).numpy()  # j relative to i
-    seen_j = relative_features(x_j, x_i, unit).numpy()
-    aligned = seen_i[:, 5] >= np.cos(np.deg2rad(30.0))
-
-    def follows(seen):  # the other car is ahead in this car's lane and this car moves
-        return (
-            (seen[:, 1] > 0)
-            & (seen[:, 1] <= 30.0)
-            & (np.abs(seen[:, 2]) <= 2.0)
-            & (seen[:, 0] > 1.0)
-        )
-
-    i_follows, j_follows = follows(seen_i), follows(seen_j)
-    return aligned & (i_follows | j_follows), i_follows
+    following, i_follows = heldout_roles(
+        relative_features(x_i, x_j, unit), relative_features(x_j, x_i, unit), unit
+    )
+    return following.numpy(), i_follows.numpy()
 
 
 def main() -> None:

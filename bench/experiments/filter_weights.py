@@ -3,9 +3,10 @@
     python bench/experiments/filter_weights.py [--scenarios 8] [--workers 2]
 
 Runs worst_case and even_split on the same simulated scenarios with the paper's unweighted cost
-W = diag(1, 1), with yaw-rate deviations weighted 10³ and 10⁶, and with a smaller slack
-penalty, and prints Table 1's metrics for each. This is the evidence behind
-``racbf.pipelines.evaluate.EVAL_WEIGHTS``.
+W = diag(1, 1) without road rows, the former evaluation default (yaw-rate deviations weighted
+10⁶, no road rows, no kink rows), and the acceleration cost (a vs v·ω) with and without the
+road-boundary rows, and prints Table 1's metrics for each. This is the evidence behind
+``racbf.pipelines.evaluate.EVAL_COST``.
 """
 
 from __future__ import annotations
@@ -14,14 +15,16 @@ import argparse
 import time
 
 from racbf.control.filter import FilterConfig
+from racbf.control.road import RoadConfig
 from racbf.pipelines.evaluate import EvaluationConfig, closed_loop_summary, evaluate_methods
 from racbf.sim.scenarios import make_scenario_set
 
+NO_ROAD = RoadConfig(enabled=False)
 VARIANTS = {
-    "W=(1,1) (paper)": FilterConfig(),
-    "W=(1,1e3)": FilterConfig(input_weights=(1.0, 1e3)),
-    "W=(1,1e3), rho=100": FilterConfig(input_weights=(1.0, 1e3), slack_penalty=100.0),
-    "W=(1,1e6)": FilterConfig(input_weights=(1.0, 1e6)),
+    "W=(1,1) (paper)": FilterConfig(road=NO_ROAD),
+    "W=(1,1e6) (old)": FilterConfig(input_weights=(1.0, 1e6), road=NO_ROAD, kink_margin=-1.0),
+    "accel, no road": FilterConfig(cost="acceleration", road=NO_ROAD),
+    "accel + road": FilterConfig(cost="acceleration"),
 }
 
 

@@ -15,9 +15,13 @@ EXTENTS = torch.tensor([[4.5, 1.9], [4.5, 1.9]], dtype=F64)
 U_DES = torch.tensor([[1.0, 0.0], [0.0, 0.0]], dtype=F64)
 
 
-def roll_out(config, gap=15.5, v_follow=15.0, v_lead=5.0, lateral=0.0, dt=0.1, horizon=10.0):
+def roll_out(
+    config, gap=15.5, v_follow=15.0, v_lead=5.0, lateral=0.0, dt=0.1, horizon=10.0, heading_lead=0.0
+):
     """Both cars on the x axis heading +x; returns per-step h, box distance, follower inputs."""
-    x = torch.tensor([[0.0, 0.0, v_follow, 0.0], [gap + 4.5, lateral, v_lead, 0.0]], dtype=F64)
+    x = torch.tensor(
+        [[0.0, 0.0, v_follow, 0.0], [gap + 4.5, lateral, v_lead, heading_lead]], dtype=F64
+    )
     assert pairwise_barrier(x[0], x[1], EXTENTS[0], EXTENTS[1]) > 2.0
     filt = SafetyFilter(config)
     hs, gaps, accel = [], [], []
@@ -67,12 +71,20 @@ def test_heading_margin_keeps_h_nonnegative_at_50hz():
     assert min(hs) >= 0.0 and min(gaps) > 0.0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="h has a concave kink in θ_i at parallel headings; the "
-    "single-gradient filter chatters ω across it and h falls below 0 at 50 Hz "
-    "(see racbf.control.filter; heading_margin > 0 fixes it)",
-)
 def test_single_row_filter_at_50hz_with_steering():
+    """The default filter (one row per neighbour plus the kink rows) keeps h ≥ 0 with steering."""
     hs, gaps, _ = roll_out(FilterConfig(), dt=0.02)
+    assert min(hs) >= 0.0 and min(gaps) > 0.0
+
+
+def test_without_kink_rows_the_single_gradient_filter_lets_h_fall():
+    """The failure the kink rows fix: trusting the one-sided gradient, h falls below 0."""
+    hs, _, _ = roll_out(FilterConfig(kink_margin=-1.0), dt=0.02)
+    assert min(hs) < 0.0
+
+
+def test_kink_rows_keep_h_nonnegative_off_parallel_at_10hz():
+    """Leader 0.03 rad off parallel (a kink one step away) and the acceleration cost."""
+    cfg = FilterConfig(cost="acceleration")
+    hs, gaps, _ = roll_out(cfg, heading_lead=0.03)
     assert min(hs) >= 0.0 and min(gaps) > 0.0

@@ -1,5 +1,7 @@
 """The safety filter: constraint rows, modes, batching, worst case vs even split."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -103,14 +105,23 @@ def test_none_returns_u_des_clipped():
 
 @pytest.mark.parametrize("mode", ["even_split", "worst_case"])
 def test_result_fields_and_constraints_at_the_filtered_input(mode):
-    """Feasible agents meet every constraint (recomputed pair by pair); fields agree."""
+    """Feasible agents meet every constraint (recomputed pair by pair); fields agree.
+
+    The paper's single row per pair (kink rows off); with them, each pair's reported constraint
+    is the least of its rows, so never above the single row's value.
+    """
     feasible = 0
     for seed in range(4):
         states, ext, nbr, nbr_ext, mask, u_des = random_scene(10 + seed, batch=16, spread=8.0)
-        fast = SafetyFilter(FilterConfig(mode=mode))(states, ext, nbr, nbr_ext, mask, u_des)
-        clar = SafetyFilter(FilterConfig(mode=mode, solver="clarabel"))(
+        single = FilterConfig(mode=mode, kink_margin=-1.0)
+        fast = SafetyFilter(single)(states, ext, nbr, nbr_ext, mask, u_des)
+        clar = SafetyFilter(replace(single, solver="clarabel"))(
             states, ext, nbr, nbr_ext, mask, u_des
         )
+        kinked = SafetyFilter(FilterConfig(mode=mode))(states, ext, nbr, nbr_ext, mask, u_des)
+        rows = constraint_rows(states, ext, nbr, nbr_ext, mask, FilterConfig(mode=mode))
+        at_kinked = (rows.lg * kinked.u.unsqueeze(1)).sum(-1) + rows.offset
+        assert bool((kinked.constraint[mask] <= at_kinked[mask] + 1e-12).all())
         torch.testing.assert_close(fast.u, clar.u, atol=1e-6, rtol=0)
         torch.testing.assert_close(fast.intervention, (fast.u - u_des).norm(dim=-1))
         for b, n in np.ndindex(*mask.shape):
@@ -234,3 +245,51 @@ def test_float32_scene_and_bad_config():
         FilterConfig(solver="gurobi")
     with pytest.raises(ValueError, match="nbr_states"):
         SafetyFilter()(states, ext, nbr[:, :2], nbr_ext, mask, u_des)
+
+
+def test_kink_rows_carry_both_one_sided_heading_derivatives():
+    """Car following (parallel faces): the two extra rows hold ∂h/∂θ_i from either side,
+    checked against finite differences of h itself (torch path), and they differ in sign."""
+    from racbf.barrier import BarrierConfig, pairwise_barrier
+    from racbf.control.filter import kink_rows
+
+    state = torch.tensor([[0.0, 0.3, 12.0, 0.02]], dtype=F64)
+    nbr = torch.tensor([[[9.0, 0.0, 6.0, 0.0]]], dtype=F64)  # kink at θ_i = 0, 0.02 away
+    ext = torch.tensor([[4.5, 1.9]], dtype=F64)
+    nbr_ext = torch.tensor([[[4.5, 1.9]]], dtype=F64)
+    mask = torch.ones(1, 1, dtype=torch.bool)
+    (plus, minus), near = kink_rows(state, ext, nbr, nbr_ext, mask, FilterConfig())
+    assert bool(near.all())
+    torch_cfg = BarrierConfig(backend="torch")
+
+    def h_at(theta):
+        x = state[0].clone()
+        x[3] = theta
+        return float(pairwise_barrier(x, nbr[0, 0], ext[0], nbr_ext[0, 0], torch_cfg))
+
+    step = 1e-5
+    right = (h_at(step) - h_at(0.0)) / step
+    left = (h_at(0.0) - h_at(-step)) / step
+    assert float(plus.lg[0, 0, 1]) == pytest.approx(right, rel=1e-3, abs=1e-6)
+    assert float(minus.lg[0, 0, 1]) == pytest.approx(left, rel=1e-3, abs=1e-6)
+    assert right < 0.0 < left  # a concave kink: turning either way lowers h
+    # away from any kink no extra row is used
+    far = nbr.clone()
+    far[..., 3] = 0.5
+    assert not bool(kink_rows(state, ext, far, nbr_ext, mask, FilterConfig())[1].any())
+
+
+def test_acceleration_cost_weighs_yaw_rate_by_speed_squared():
+    """One row a·u + b ≥ 0 active: the weighted projection splits the correction by 1/W."""
+    cfg = FilterConfig(cost="acceleration", lateral_weight=1.0, speed_floor=1.0, kink_margin=-1)
+    states = torch.tensor([[0.0, 0.0, 10.0, 0.0], [0.0, 0.0, 0.2, 0.0]], dtype=F64)
+    weights = cfg.weights(states)
+    np.testing.assert_allclose(weights, [[1.0, 100.0], [1.0, 1.0]])
+    from racbf.control import solve_filter_qp
+
+    lg = torch.tensor([[[1.0, 1.0]], [[1.0, 1.0]]], dtype=F64)
+    off = torch.tensor([[-1.0], [-1.0]], dtype=F64)
+    u = solve_filter_qp(torch.zeros(2, 2, dtype=F64), lg, off, input_weights=weights).u
+    # min w_a x² + w_ω y² s.t. x + y = 1  ->  (x, y) ∝ (1/w_a, 1/w_ω)
+    np.testing.assert_allclose(u[0], [100 / 101, 1 / 101], atol=1e-9)
+    np.testing.assert_allclose(u[1], [0.5, 0.5], atol=1e-9)

@@ -58,6 +58,7 @@ def test_prepare_writes_a_loadable_dataset(tmp_path, tracks):
         (["--source", "kitti"], "unknown data source 'kitti'"),
         (["--source", "csv", "-o", "colour=red"], "unexpected keyword argument 'colour'"),
         (["--source", "csv", "-o", "novalue"], "expected KEY=VALUE"),
+        (["--source", "csv", "--workers", "0"], "--workers must be at least 1, got 0"),
     ],
 )
 def test_prepare_errors_are_one_line(tmp_path, tracks, args, message):

@@ -122,7 +122,7 @@ def counted(tmp_path, monkeypatch):
     SKIPS_BAD_RECORDINGS.discard("counted")
 
 
-def test_recordings_are_the_files_and_logs():
+def test_recordings_are_the_files_and_logs(tmp_path):
     cr, sn, av2 = shared("commonroad"), shared("scenarionet"), shared("av2")
     assert recordings("commonroad", str(cr)) == [str(f) for f in sorted(cr.rglob("*.xml"))]
     assert recordings("scenarionet", str(sn)) == [str(f) for f in sorted(sn.rglob("*.pkl"))]
@@ -131,7 +131,12 @@ def test_recordings_are_the_files_and_logs():
     (scenario,) = (av2 / "motion_forecasting").glob("*/scenario_*.parquet")
     assert recordings("av2", str(av2)) == [str(mining), str(sensor), str(scenario)]
     assert recordings("av2", str(sensor.parent)) == [str(sensor)]
-    assert recordings("csv", "tracks.csv") == ["tracks.csv"]
+    for name in ("vehicle_tracks_001.csv", "vehicle_tracks_000.csv", "notes.csv"):
+        (tmp_path / name).touch()
+    assert recordings("csv", str(tmp_path)) == [
+        str(tmp_path / "vehicle_tracks_000.csv"),
+        str(tmp_path / "vehicle_tracks_001.csv"),
+    ]
     assert recordings("sim", None) == [None]
     with pytest.raises(RacbfError, match="no such file"):
         recordings("commonroad", str(cr / "missing"))

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import json
+import zipfile
 
 import numpy as np
 import pytest
 
 from racbf.data import Lane, Scene, SceneMap, load_prepared, pairs, save_prepared
-from racbf.data.prepared import load_prepared_pairs, read_summary
+from racbf.data.prepared import load_prepared_pairs, read_summary, scene_arrays
 from racbf.errors import RacbfError
 
 
@@ -83,6 +84,24 @@ def test_round_trip_and_summary(tmp_path):
     assert summary["pairs"] == sum(len(pairs(s, **options)) for s in scenes)
     assert summary["seconds"] == pytest.approx(2 * 11 * 0.1)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d"]  # no temporary leftovers
+
+
+def test_scene_files_are_npz_with_fixed_dates(tmp_path):
+    s = scene(3)
+    save_prepared([s], tmp_path / "d", pairs_options={"radius": 25.0})
+    file = tmp_path / "d" / "scenes" / "00000.npz"
+    with zipfile.ZipFile(file) as archive:  # the bytes do not depend on the clock
+        members = archive.infolist()
+    assert {m.date_time for m in members} == {(1980, 1, 1, 0, 0, 0)}
+    assert {m.compress_type for m in members} == {zipfile.ZIP_STORED}
+    np.savez(tmp_path / "ref.npz", **scene_arrays(s, pairs(s, radius=25.0)))  # numpy's own
+    with np.load(file) as ours, np.load(tmp_path / "ref.npz") as theirs:
+        assert ours.files == theirs.files
+        for name in theirs.files:
+            assert ours[name].dtype == theirs[name].dtype, name
+            assert np.array_equal(ours[name], theirs[name]), name
+    save_prepared([s], tmp_path / "again", pairs_options={"radius": 25.0})
+    assert (tmp_path / "again" / "scenes" / "00000.npz").read_bytes() == file.read_bytes()
 
 
 def test_existing_directory_and_overwrite(tmp_path):

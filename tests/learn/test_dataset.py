@@ -84,7 +84,7 @@ def test_groups_and_splits():
     for g in groups:
         assert len(set(samples.scene[g].tolist())) == 1 and len(set(samples.t[g].tolist())) == 1
     train, val, kind = validation_split(samples, 0.2, seed=0)
-    assert kind == "scene" and len(train) + len(val) == len(samples)
+    assert kind == "recording" and len(train) + len(val) == len(samples)
     assert not set(samples.scene[train].tolist()) & set(samples.scene[val].tolist())
     assert len(set(samples.scene[val].tolist())) == 1  # 20 % of 5 scenes
     one = samples.subset(torch.nonzero(samples.scene == 2).flatten())
@@ -184,3 +184,55 @@ def test_non_finite_samples_name_scene_step_and_agents():
         f"scene 'road1' step 3 agents car{i}/car{j}: {field} is not a "
         "finite number (the data hold NaN or inf states or inputs)"
     )
+
+
+def windows_of(recordings: dict[str, int]) -> list:
+    """Scenes named like the windows of :mod:`racbf.data.windows`: ``<recording>@<start>``."""
+    scenes = []
+    for name, count in recordings.items():
+        for w in range(count):
+            scenes.append(traffic_scene(len(scenes), steps=8, scene_id=f"{name}@{5 * w}"))
+    return scenes
+
+
+def test_split_keeps_the_windows_of_a_recording_on_one_side():
+    from racbf.data.windows import recording_id
+
+    scenes = windows_of({f"rec{k}": 3 for k in range(6)})
+    samples = build_samples(scenes, [pairs(s) for s in scenes], ModelConfig())
+    recordings = [recording_id(s.scene_id) for s in scenes]
+    for seed in range(5):
+        train, val, kind = validation_split(samples, 0.3, seed, recordings)
+        assert kind == "recording"
+        train_rec = {recordings[k] for k in samples.scene[train].tolist()}
+        val_rec = {recordings[k] for k in samples.scene[val].tolist()}
+        assert not train_rec & val_rec and train_rec | val_rec == set(recordings)
+        assert len(val_rec) == 2  # round(0.3 * 6) recordings, each with all 3 windows
+        assert len({k for k in samples.scene[val].tolist()}) == 6
+
+
+def test_split_holds_out_recordings_of_every_source():
+    scenes = windows_of({"a1": 2, "a2": 2, "a3": 2, "a4": 2, "b1": 1, "b2": 1, "c1": 2})
+    samples = build_samples(scenes, [pairs(s) for s in scenes], ModelConfig())
+    recordings = [s.scene_id.split("@")[0] for s in scenes]
+    strata = [r[0] for r in recordings]
+    train, val, _ = validation_split(samples, 0.25, 0, recordings, strata)
+    held = {recordings[k] for k in samples.scene[val].tolist()}
+    assert len([r for r in held if r[0] == "a"]) == 1  # round(0.25 * 4)
+    assert len([r for r in held if r[0] == "b"]) == 1  # at least one, never both
+    assert not [r for r in held if r[0] == "c"]  # one recording: training only
+    assert len(train) + len(val) == len(samples)
+
+
+def test_time_split_of_one_recording_uses_its_clock():
+    scenes = windows_of({"rec": 3})
+    for k, scene in enumerate(scenes):  # windows overlap on the recording's clock
+        object.__setattr__(scene, "timestamps", scene.timestamps + 0.4 * k)
+    samples = build_samples(scenes, [pairs(s) for s in scenes], ModelConfig())
+    times = torch.tensor(
+        [float(scenes[s].timestamps[t]) for s, t in zip(samples.scene, samples.t, strict=True)]
+    )
+    train, val, kind = validation_split(samples, 0.25, 0, ["rec"] * 3, times=times)
+    assert kind == "time" and float(times[train].max()) < float(times[val].min())
+    # the last quarter of 0 .. 1.5 s: after 1.125 s, only the last windows reach it
+    assert abs(float(times[val].min()) - 1.2) < 1e-6

@@ -77,7 +77,7 @@ def test_run_directory_and_metrics(straight):
         if even == pytest.approx(rates["even_split"])
         and worst == pytest.approx(rates["worst_case"])
     ]
-    assert len(held) == 1 and metrics["split"] == "scene"
+    assert len(held) == 1 and metrics["split"] == "recording"
     assert metrics["validation_constraints"] == 2 * len(rows[held[0]])
 
 
@@ -193,3 +193,84 @@ def test_cli_train(tmp_path):
     np.testing.assert_equal(
         cli("train", "--data", str(tmp_path / "nope"), "--out", str(tmp_path / "r3")).returncode, 1
     )
+
+
+def windowed(source: str, recordings: int, seed: int) -> list:
+    """Scenes named like windows of recordings (``<recording>@<start>``), 2 per recording."""
+    return [
+        traffic_scene(seed + 2 * r + w, agents=4, steps=8, scene_id=f"{source}{r}@{5 * w}")
+        for r in range(recordings)
+        for w in range(2)
+    ]
+
+
+def test_several_sources_split_by_recording_and_report_each(tmp_path):
+    from racbf.data.windows import recording_id
+
+    scenes = windowed("a", 4, 0) + windowed("b", 3, 50)
+    sources = ["alpha"] * 8 + ["beta"] * 6
+    rows = [pairs(s) for s in scenes]
+    metrics = fit(scenes, rows, tmp_path / "run", STATE_ONLY, progress=False, sources=sources)
+    held = metrics["validation_recordings"]
+    assert held == sorted(held) and {h.split(":")[0] for h in held} == {"alpha", "beta"}
+    held_scenes = [
+        k for k, s in enumerate(scenes) if f"{sources[k]}:{recording_id(s.scene_id)}" in held
+    ]
+    assert len(held_scenes) == 2 * len(held)  # both windows of every held-out recording
+    per_source = metrics["validation_per_source"]
+    assert set(per_source) == {"alpha", "beta"}
+    for name, fig in per_source.items():
+        mine = [k for k in held_scenes if sources[k] == name]
+        n = sum(len(rows[k]) for k in mine)
+        even = sum(rates_of(scenes[k], rows[k])[0] * len(rows[k]) for k in mine) / n
+        worst = sum(rates_of(scenes[k], rows[k])[1] * len(rows[k]) for k in mine) / n
+        assert fig["pairs"] == n
+        assert fig["violation"]["even_split"] == pytest.approx(even)
+        assert fig["violation"]["worst_case"] == pytest.approx(worst)
+    overall = metrics["validation_overall"]
+    assert overall["pairs"] == sum(f["pairs"] for f in per_source.values())
+    assert overall["violation"] == pytest.approx(metrics["validation_constraint_violation"])
+    assert set(metrics["validation_per_type_pair"]) == {"vehicle-vehicle"}
+    assert overall["car_following"]["samples"] > 0  # cars in line on the two-lane road
+
+
+def test_cli_trains_on_several_prepared_datasets(tmp_path):
+    save_prepared(windowed("a", 3, 0), tmp_path / "p1", source="alpha")
+    save_prepared(windowed("b", 3, 20), tmp_path / "p2", source="beta")
+    (tmp_path / "cfg.yaml").write_text("model: {encoder: none}\n")
+    args = ["train", "--data", str(tmp_path / "p1"), "--data", str(tmp_path / "p2")]
+    done = cli(
+        *args,
+        "--out",
+        str(tmp_path / "run"),
+        "--epochs",
+        "1",
+        "--config",
+        str(tmp_path / "cfg.yaml"),
+        "--no-progress",
+    )
+    assert done.returncode == 0, done.stderr
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert set(metrics["validation_per_source"]) == {"alpha", "beta"}
+    assert "  alpha: " in done.stdout and "  beta: " in done.stdout
+    record = json.loads((tmp_path / "run" / "data.json").read_text())
+    assert record["scenes"] == 12
+    twice = cli(
+        "train",
+        "--data",
+        str(tmp_path / "p1"),
+        "--data",
+        str(tmp_path / "p1"),
+        "--out",
+        str(tmp_path / "r2"),
+    )
+    assert twice.returncode == 1 and "given twice" in twice.stderr
+
+
+def test_step_stride_keeps_every_kth_step(tmp_path):
+    scenes, rows = scenes_and_rows(count=3, steps=10)
+    config = replace(STATE_ONLY, epochs=1, step_stride=3)
+    metrics = fit(scenes, rows, tmp_path / "run", config, progress=False)
+    kept = sum(int(np.sum(r[:, 2] % 3 == 0)) for r in rows)
+    assert 0 < kept < sum(len(r) for r in rows)
+    assert metrics["train_constraints"] + metrics["validation_constraints"] == 2 * kept

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from racbf.viz.report import ReportContent, table1_markdown, write_report
+from racbf.viz.report import ReportContent, report_markdown, table1_markdown, write_report
 
 CLOSED_LOOP = {
     "scenarios": 12,
@@ -18,6 +18,12 @@ CLOSED_LOOP = {
         m: {
             "validation_constraint_violation": v,
             "collision_rate": c,
+            "ego_at_fault_collision_rate": c - 1 / 12 if c else 0.0,
+            "other_at_fault_collision_rate": 1 / 12 if c else 0.0,
+            "unclear_collision_rate": 0.0,
+            "rss_ego_at_fault_collision_rate": 0.0,
+            "rss_other_at_fault_collision_rate": 0.0,
+            "rss_unclear_collision_rate": c,
             "off_road_fraction": 0.01,
             "distance_covered": d,
             "mean_slack": 0.0,
@@ -30,6 +36,7 @@ CLOSED_LOOP = {
             ("learned", 0.1, 0.0, 108.5),
         )
     },
+    "judge": {"gamma": "learned γ of RUN", "window_s": 3.0, "rss": True, "rule": "the rule"},
 }
 FORENSICS = {
     "crashes": [
@@ -66,6 +73,30 @@ def test_table1_markdown_has_ours_beside_the_papers():
     assert "8.00 % (paper 8.13 %)" in md  # even split validation violation
     assert "8.33 % (paper 2.50 %)" in md  # even split collision rate 1/12
     assert "108.50 (paper 307.84)" in md
+
+
+def _row(md: str, title: str) -> list[str]:
+    line = next(x for x in md.splitlines() if x.startswith(f"| {title} |"))
+    return [c.strip() for c in line.strip("|").split("|")][1:]
+
+
+def test_table1_shows_collisions_by_fault_and_the_judge(tmp_path):
+    md = table1_markdown(CLOSED_LOOP)
+    # columns: none, worst case, even split, learned; none: 6/12 = 5/12 ego + 1/12 other
+    assert _row(md, "Collisions, ego at fault (RA-CBF)") == [
+        "41.67 %",
+        "0.00 %",
+        "0.00 %",
+        "0.00 %",
+    ]
+    assert _row(md, "Collisions, other at fault (RA-CBF)")[0] == "8.33 %"
+    assert _row(md, "Collisions, fault unclear (RSS)") == ["50.00 %", "0.00 %", "8.33 %", "0.00 %"]
+    assert "learned γ of RUN" in md and "the rule" in md
+    report = report_markdown(_content(tmp_path))
+    assert "Collisions, other at fault (RSS)" in report and "learned γ of RUN" in report
+    old = {**CLOSED_LOOP, "methods": {"none": {"collision_rate": 0.5}}}
+    del old["judge"]
+    assert _row(table1_markdown(old), "Collisions, ego at fault (RA-CBF)") == ["–"]
 
 
 def _chromium():

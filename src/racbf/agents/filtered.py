@@ -2,6 +2,8 @@
 
 One policy for every method of Table 1: ``none`` (u_des unfiltered, clipped to the input box),
 ``worst_case`` (eq. 6), ``even_split`` (γ ≡ 0) and ``learned`` (γ from a trained run).
+Every filtered mode also gets the road-boundary rows of :mod:`racbf.control.road` from the
+observed scene's map (in the same QP, also when no neighbour is near).
 """
 
 from __future__ import annotations
@@ -14,6 +16,8 @@ import torch
 
 from racbf.agents.base import EgoObservation, PolicyOutput
 from racbf.control.filter import FilterConfig, SafetyFilter
+from racbf.control.road import RoadRows, boundary_segments, road_rows
+from racbf.data.scene import SceneMap
 from racbf.learn.annotate import GammaPredictor
 
 
@@ -41,6 +45,13 @@ class FilteredEgo:
             raise ValueError("the 'learned' filter needs a trained model directory")
         self.gamma_every = max(1, gamma_every)
         self._held: dict[str, float] = {}
+        self._segments: tuple[SceneMap | None, np.ndarray] | None = None
+
+    def segments(self, scene_map: SceneMap | None) -> np.ndarray:
+        """The drivable area's boundary segments ``[S, 2, 2]`` (computed once per map)."""
+        if self._segments is None or self._segments[0] is not scene_map:
+            self._segments = (scene_map, boundary_segments(scene_map))
+        return self._segments[1]
 
     def gamma(self, obs: EgoObservation) -> torch.Tensor:
         """γ(ego, x) against each neighbour ``[1, N]`` from the learned model."""
@@ -58,14 +69,46 @@ class FilteredEgo:
         values = [self._held[n] for n in obs.neighbour_ids]
         return torch.tensor(values, dtype=torch.float64).unsqueeze(0)
 
+    def _road_only(self, obs: EgoObservation, u_des: torch.Tensor, road: RoadRows) -> PolicyOutput:
+        """No neighbour: the QP with the road rows only (one masked placeholder slot)."""
+        ego = torch.as_tensor(obs.ego_state, dtype=torch.float64).unsqueeze(0)
+        extent = torch.as_tensor(obs.ego_extent, dtype=torch.float64).unsqueeze(0)
+        learned = self.filter.config.mode == "learned"
+        result = self.filter(
+            ego,
+            extent,
+            ego.unsqueeze(1),
+            extent.unsqueeze(1),
+            torch.zeros(1, 1, dtype=torch.bool),
+            u_des,
+            torch.zeros(1, 1, dtype=torch.float64) if learned else None,
+            road,
+        )
+        assert result.road_slack is not None
+        return PolicyOutput(u=result.u[0].numpy(), slack=float(result.road_slack.sum()))
+
     def __call__(self, obs: EgoObservation) -> PolicyOutput:
         u_des = torch.as_tensor(obs.desired_input, dtype=torch.float64).unsqueeze(0)
         n = len(obs.neighbour_ids)
-        if n == 0:
+        cfg = self.filter.config
+        road = None
+        if cfg.road.enabled and cfg.mode != "none" and obs.scene.map is not None:
+            road = road_rows(
+                np.asarray(obs.ego_state, dtype=float)[None],
+                np.asarray(obs.ego_extent, dtype=float)[None],
+                self.segments(obs.scene.map),
+                cfg.alpha,
+                cfg.barrier.horizon,
+                cfg.road,
+            )
+        if n == 0 and road is None:
             bounds = self.filter.config.bounds
             u = torch.minimum(torch.maximum(u_des, bounds.lower(u_des)), bounds.upper(u_des))
             return PolicyOutput(u=u[0].numpy())
-        gamma = self.gamma(obs) if self.predictor is not None else None
+        gamma = self.gamma(obs) if self.predictor is not None and n > 0 else None
+        if n == 0:  # the road rows alone: one masked placeholder neighbour
+            assert road is not None
+            return self._road_only(obs, u_des, road)
         result = self.filter(
             torch.as_tensor(obs.ego_state, dtype=torch.float64).unsqueeze(0),
             torch.as_tensor(obs.ego_extent, dtype=torch.float64).unsqueeze(0),
@@ -74,11 +117,13 @@ class FilteredEgo:
             torch.ones(1, n, dtype=torch.bool),
             u_des,
             gamma,
+            road,
         )
-        unconstrained = self.filter.config.mode == "none"
+        unconstrained = cfg.mode == "none"
+        road_slack = 0.0 if result.road_slack is None else float(result.road_slack.sum())
         return PolicyOutput(
             u=result.u[0].numpy(),
-            slack=0.0 if unconstrained else float(result.slack.sum()),
+            slack=0.0 if unconstrained else float(result.slack.sum()) + road_slack,
             gamma=None if gamma is None else gamma[0].numpy(),
         )
 

@@ -88,6 +88,11 @@ def _kept(command: str) -> str:
     """What an interrupted ``command`` leaves behind."""
     if command == "racbf train":
         return "--out keeps its config and last checkpoint (continue with --resume)"
+    if command == "racbf data prepare":
+        return (
+            "--out was left as it was; the recordings done are kept beside it (run the same "
+            "command again to resume)"
+        )
     return "--out was left as it was before the run"
 
 

@@ -5,7 +5,7 @@
     racbf data show --source av2 --path ../shared/data/av2/sensor --out fits.png
 
 Source options go through ``-o KEY=VALUE`` (values parsed as YAML), e.g. ``-o subset=all``,
-``-o version=v1.0-trainval`` (nuscenes) or ``-o scene_length_s=20`` (csv).
+``-o version=v1.0-trainval`` (nuscenes) or ``-o window_s=0`` (any source: no windows).
 """
 
 from __future__ import annotations

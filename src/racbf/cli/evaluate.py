@@ -20,14 +20,29 @@ def evaluate(
     model: Annotated[
         Path | None, typer.Option("--model", help="Trained run (for 'learned').")
     ] = None,
-    scenarios: Annotated[int, typer.Option("--scenarios", help="Number of scenarios.")] = 120,
-    source: Annotated[
-        str,
+    scenarios: Annotated[
+        int,
         typer.Option(
-            "--source", help="sim, or a log source (av2, nuscenes, csv, scenarionet, commonroad)."
+            "--scenarios",
+            help="Number of scenarios; on logs the first N windows in a fixed order "
+            "(the sources as given, each recording's 10 s windows by start), all when fewer.",
         ),
-    ] = "sim",
-    path: Annotated[str | None, typer.Option("--path", help="Data path of a log source.")] = None,
+    ] = 120,
+    source: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--source",
+            metavar="NAME",
+            help="sim, or a log source (av2, nuscenes, csv, scenarionet, commonroad); "
+            "repeat with one --path each to pool several logs (default: sim).",
+        ),
+    ] = None,
+    path: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--path", metavar="PATH", help="Data path of each log --source, in the same order."
+        ),
+    ] = None,
     workers: Annotated[
         int | None, typer.Option("--workers", help="Parallel rollouts (Ray).")
     ] = None,
@@ -49,9 +64,18 @@ def evaluate(
     overwrite: OverwriteOption = False,
 ) -> None:
     """Closed-loop comparison: writes E/closed_loop.json, E/closed_loop.md, E/scenarios.csv,
-    E/animations/*.gif and E/config.yaml."""
+    E/collisions.json, E/animations/*.gif and E/config.yaml. Every first ego collision is
+    judged (RA-CBF culpability with the γ of --model, the even split without one; and RSS).
+    On logs, the recorded ego of each window is replaced by the filtered ego."""
     from racbf import atomic
-    from racbf.pipelines.evaluate import EvaluationConfig, evaluate, scenario_set, write_evaluation
+    from racbf.pipelines.evaluate import (
+        EvaluationConfig,
+        evaluate,
+        log_scenarios,
+        scenario_set,
+        scenario_sources,
+        write_evaluation,
+    )
     from racbf.viz.report import table1_markdown
 
     chosen = None
@@ -72,9 +96,18 @@ def evaluate(
     if "learned" in cfg.methods and model is None:
         raise RacbfError("--methods includes 'learned': pass --model RUN")
     positive(scenarios, "--scenarios")
-    with atomic.output_dir(out, overwrite=overwrite, inputs=[model, path]) as staging:
-        specs = scenario_set(source, path, scenarios, cfg.seed)
+    pairs = scenario_sources(source or [], path or [])
+    with atomic.output_dir(out, overwrite=overwrite, inputs=[model, *(path or [])]) as staging:
+        if pairs[0][0] == "sim":
+            specs = scenario_set("sim", None, scenarios, cfg.seed)
+        else:
+            specs = log_scenarios(pairs, scenarios)
+            names = " + ".join(f"{s} {p}" for s, p in pairs)
+            typer.echo(f"{len(specs)} logged windows from {names}")
         result = evaluate(specs, model, cfg)
         write_evaluation(result, staging)
     typer.echo(table1_markdown(result.summary))
-    typer.echo(f"wrote {out}/closed_loop.json in {result.seconds} s")
+    typer.echo(
+        f"wrote {out}/closed_loop.json in {result.seconds} s "
+        f"(judging collisions: {result.judge_seconds} s)"
+    )

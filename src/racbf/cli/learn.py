@@ -20,7 +20,13 @@ def register(app: typer.Typer) -> None:
 
 
 def train(
-    data: Annotated[Path, typer.Option("--data", help="Directory of `racbf data prepare`.")],
+    data: Annotated[
+        list[Path],
+        typer.Option(
+            "--data",
+            help="Directory of `racbf data prepare`; repeat to train on several at once.",
+        ),
+    ],
     out: Annotated[Path, typer.Option("--out", help="Run directory to create (or --resume).")],
     epochs: Annotated[int | None, typer.Option(help="Epochs (overrides the config).")] = None,
     config: Annotated[Path | None, typer.Option("--config", help="YAML TrainConfig file.")] = None,
@@ -41,9 +47,9 @@ def train(
     ] = False,
 ) -> None:
     """Learn the responsibility allocation γ (paper Sec. IV, V-B): writes RUN/model.pt,
-    RUN/config.yaml and RUN/metrics.json (held-out constraint violation rates, Table 1 row 1)."""
+    RUN/config.yaml and RUN/metrics.json (held-out constraint violation rates, Table 1 row 1,
+    overall and per source: the source of each --data is its summary.json's "source")."""
     from racbf import atomic
-    from racbf.data.prepared import load_prepared, load_prepared_pairs
     from racbf.learn.config import TrainConfig, load_train_config
     from racbf.learn.train import fit
 
@@ -52,7 +58,7 @@ def train(
     if epochs is not None and epochs < 1:
         raise RacbfError(f"--epochs must be at least 1, got {epochs}")
     if not resume:
-        atomic.check_output(out, overwrite=overwrite, inputs=[data, config])
+        atomic.check_output(out, overwrite=overwrite, inputs=[*data, config])
     if resume and config is not None:
         raise RacbfError(f"{config}: --resume uses the run's saved config.yaml; drop --config")
     cfg = load_train_config(config) if config is not None else TrainConfig()
@@ -67,7 +73,7 @@ def train(
         cfg = replace(cfg, **chosen)
     except ValueError as err:
         raise RacbfError(f"bad training option: {err}") from err
-    scenes, rows = load_prepared(data), load_prepared_pairs(data)
+    scenes, rows, sources = load_datasets(data)
     started = time.perf_counter()
     with atomic.lock(out):
         old = None
@@ -84,6 +90,7 @@ def train(
                 epochs=epochs,
                 progress=progress,
                 trainer_overrides=chosen,
+                sources=sources,
             )
         except BaseException:
             if old is not None:
@@ -104,7 +111,42 @@ def train(
         "held-out constraint violation: "
         + ", ".join(f"{k} {100 * v:.2f} %" for k, v in rates.items())
     )
+    for name, fig in metrics.get("validation_per_source", {}).items():
+        typer.echo(f"  {name}: " + _figures_line(fig))
     typer.echo(f"wrote {out / 'model.pt'}, {out / 'config.yaml'}, {out / 'metrics.json'}")
+
+
+def load_datasets(data: list[Path]) -> tuple[list, list, list[str]]:
+    """Scenes, pair rows and the source of each scene of the prepared directories ``data``."""
+    from racbf.data.prepared import load_prepared, load_prepared_pairs, read_summary
+
+    seen: set[Path] = set()
+    scenes: list = []
+    rows: list = []
+    sources: list[str] = []
+    for d in data:
+        if d.resolve() in seen:
+            raise RacbfError(f"--data {d}: given twice")
+        seen.add(d.resolve())
+        source = str(read_summary(d).get("source") or d.name)
+        these = load_prepared(d)
+        scenes += these
+        rows += load_prepared_pairs(d)
+        sources += [source] * len(these)
+    return scenes, rows, sources
+
+
+def _figures_line(fig: dict) -> str:
+    """One source's held-out figures (:mod:`racbf.learn.heldout`) on one line."""
+    v, cf = fig["violation"], fig["car_following"]
+    ratio = "n/a" if fig["learned_over_even"] is None else f"{fig['learned_over_even']:.2f}"
+    follow = "n/a" if cf["follower_more"] is None else f"{100 * cf['follower_more']:.1f} %"
+    return (
+        f"{fig['pairs']} pairs, violation learned {100 * v['learned']:.2f} % / even "
+        f"{100 * v['even_split']:.2f} % (×{ratio}) / worst {100 * v['worst_case']:.2f} %, "
+        f"Σγ<0 {100 * fig['sum_gamma_negative']:.2f} %, follower γ > leader γ {follow} "
+        f"of {cf['samples']}"
+    )
 
 
 def responsibility(

@@ -43,7 +43,8 @@ def solve_batch(
 
     Args:
         u_des: ``[B, 2]``; a: ``[B, N, 2]`` (L_{g_i}h rows); b: ``[B, N]`` offsets; mask:
-            ``[B, N]`` bool (False rows are ignored); lower, upper: ``[2]`` box; rho: ρ > 0.
+            ``[B, N]`` bool (False rows are ignored); lower, upper: ``[2]`` box, or ``[B, 2]``
+            one box per problem; rho: ρ > 0.
     Returns:
         u* ``[B, 2]`` (float64).
     """
@@ -53,8 +54,8 @@ def solve_batch(
         np.ascontiguousarray(a, np.float64),
         np.ascontiguousarray(b, np.float64),
         np.ascontiguousarray(mask, np.bool_),
-        np.asarray(lower, np.float64),
-        np.asarray(upper, np.float64),
+        np.ascontiguousarray(np.broadcast_to(lower, u_des.shape), np.float64),
+        np.ascontiguousarray(np.broadcast_to(upper, u_des.shape), np.float64),
         float(rho),
         out,
     )
@@ -64,7 +65,7 @@ def solve_batch(
 @numba.njit(cache=True)
 def _solve_all(u_des, a, b, mask, lower, upper, rho, out):
     for p in range(u_des.shape[0]):
-        _solve_one(u_des[p], a[p], b[p], mask[p], lower, upper, rho, out[p])
+        _solve_one(u_des[p], a[p], b[p], mask[p], lower[p], upper[p], rho, out[p])
 
 
 @numba.njit(cache=True)

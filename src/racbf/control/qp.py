@@ -15,8 +15,10 @@ max(0, −c_k(u)). The slack reported is that value, recomputed from u for every
 ρ = 1e4 by default: a multiplier is about 2‖u − u_des‖/‖a_k‖ ≤ 40/‖a_k‖ on the default box, so
 the penalty is exact for rows with ‖L_{g_i}h‖ above ~4e-3 (flatter rows are left to slack).
 
-A diagonal W is handled by the change of variables u' = W^½ u (box and rows scale, constraint
-values and slacks are unchanged), so every solver sees the isotropic problem.
+A diagonal W (one for all agents, or one per agent ``[B, 2]``, e.g. the acceleration cost of
+:mod:`racbf.control.filter` whose yaw-rate weight grows with v²) is handled by the change of
+variables u' = W^½ u (box and rows scale, constraint values and slacks are unchanged), so every
+solver sees the isotropic problem.
 
 Solvers: ``"clarabel"`` (interior point) and ``"osqp"`` (ADMM) through their own Python APIs, one
 problem at a time; ``"fast"``, the exact enumeration of :mod:`racbf.control.fast_qp`, batched
@@ -66,7 +68,7 @@ def solve_filter_qp(
     bounds: InputBounds = _DEFAULT_BOUNDS,
     slack_penalty: float = DEFAULT_SLACK_PENALTY,
     solver: str = "fast",
-    input_weights: tuple[float, float] = (1.0, 1.0),
+    input_weights: tuple[float, float] | np.ndarray = (1.0, 1.0),
     tolerance: float = 1e-8,
 ) -> QPSolution:
     """Solve the slack QP of the module docstring for B agents at once.
@@ -78,7 +80,8 @@ def solve_filter_qp(
         mask: ``[B, N]`` bool, False for padding rows (their values are ignored, NaN allowed);
             None = all rows used.
         bounds: the input box 𝒰.  slack_penalty: ρ > 0.  solver: one of :data:`SOLVERS`.
-        input_weights: (w_a, w_ω) > 0 of the weighted norm ‖u − u_des‖²_W.
+        input_weights: (w_a, w_ω) > 0 of the weighted norm ‖u − u_des‖²_W, ``[2]`` or one pair
+            per agent ``[B, 2]``.
         tolerance: gap/feasibility tolerance handed to the library solvers.
     Returns:
         :class:`QPSolution`.
@@ -91,13 +94,14 @@ def solve_filter_qp(
     if not slack_penalty > 0:
         raise ValueError(f"slack_penalty must be > 0, got {slack_penalty}")
     root_w = np.sqrt(np.asarray(input_weights, dtype=np.float64))
-    if root_w.shape != (2,) or not (root_w > 0).all():
-        raise ValueError(f"input_weights must be two numbers > 0, got {input_weights}")
+    if root_w.shape not in ((2,), (u_np.shape[0], 2)) or not (root_w > 0).all():
+        raise ValueError(f"input_weights must be two numbers > 0 (or [B, 2]), got {input_weights}")
+    root_w = np.broadcast_to(root_w, u_np.shape)
     lower = np.array((bounds.accel[0], bounds.yaw_rate[0]), dtype=np.float64)
     upper = np.array((bounds.accel[1], bounds.yaw_rate[1]), dtype=np.float64)
     u_scaled, ok = _solve_scaled(
         u_np * root_w,
-        a_np / root_w,
+        a_np / root_w[:, None, :],
         b_np,
         m_np,
         lower * root_w,
@@ -133,7 +137,7 @@ def _solve_scaled(
         return u, np.ones(u.shape[0], dtype=bool)
     solve_one = _solve_clarabel if solver == "clarabel" else _solve_osqp
     results = [
-        solve_one(u_des[k], a[k][mask[k]], b[k][mask[k]], lower, upper, rho, tol)
+        solve_one(u_des[k], a[k][mask[k]], b[k][mask[k]], lower[k], upper[k], rho, tol)
         for k in range(u_des.shape[0])
     ]
     u = np.array([r[0] for r in results]).reshape(-1, 2)

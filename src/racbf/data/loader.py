@@ -7,9 +7,9 @@ commonroad-io, highway-env) only matters for its own source. The recorded-data a
 register theirs under the entry-point group ``racbf.sources`` (``name = "module:function"``)
 or at run time with :func:`register_source`, so this layer never imports them.
 
-Recordings: a source may also name a function ``(path) -> list[str]`` listing the recordings
-of ``path`` (:data:`RECORDINGS`: a file or log folder each, in load order), such that loading
-each one alone gives, one after another, the scenes of loading ``path``;
+Recordings: a source may also name a function ``(path) -> list[str | Path]`` listing the
+recordings of ``path`` (:data:`RECORDINGS`: a file or log each, in load order), such that
+loading each one alone gives, one after another, the scenes of loading ``path``;
 :func:`recordings` gives ``[path]`` for a source without one. ``racbf data prepare``
 prepares recordings in parallel and resumes by recording. A source in
 :data:`SKIPS_BAD_RECORDINGS` skips a bad file of a folder with a warning instead of failing,
@@ -39,6 +39,7 @@ RECORDINGS: dict[str, str] = {
     "av2": "racbf.data.sources.av2:list_av2_recordings",
     "scenarionet": "racbf.data.sources.scenarionet:list_scenarionet_recordings",
     "commonroad": "racbf.data.sources.commonroad:list_commonroad_recordings",
+    "csv": "racbf.data.sources.csv:csv_files",
 }
 SKIPS_BAD_RECORDINGS = {"commonroad"}
 ENTRY_POINT_GROUP = "racbf.sources"
@@ -110,7 +111,7 @@ def recordings(source: str, path: str | None) -> list[str | None]:
     _known(source)
     if source not in RECORDINGS:
         return [path]
-    return list(_function(source, RECORDINGS[source])(path))
+    return [str(item) for item in _function(source, RECORDINGS[source])(path)]
 
 
 def skips_bad_recordings(source: str) -> bool:

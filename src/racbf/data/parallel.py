@@ -63,7 +63,8 @@ def ray_imap(
                 yield k, ray.get(ref)
     finally:
         for ref in pending:
-            ray.cancel(ref, force=True)
+            with contextlib.suppress(Exception):  # never hide the error that stopped us
+                ray.cancel(ref, force=True)
 
 
 def ray_map(

@@ -41,6 +41,10 @@ class TrainConfig:
         raster_cache_mb: rendered rasters kept (uint8) for later epochs, MiB per process.
         accelerator, devices, strategy, num_nodes: Lightning Trainer settings (CPU by default).
         checkpoint_every_steps: also checkpoint every this many optimizer steps (0: per epoch).
+        step_stride: train and validate on the pairs of every ``step_stride``-th step of each
+            scene only (steps ``t`` with ``t % step_stride == 0``): neighbouring steps of a
+            10 Hz log are near duplicates, and rendering their rasters is most of the cost of
+            training a raster model on CPU (1: every step).
     """
 
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -60,10 +64,11 @@ class TrainConfig:
     strategy: str = "auto"
     num_nodes: int = 1
     checkpoint_every_steps: int = 0
+    step_stride: int = 1
 
     def __post_init__(self) -> None:
         validate_finite(self)
-        for name in ("epochs", "steps_per_batch", "devices", "num_nodes"):
+        for name in ("epochs", "steps_per_batch", "devices", "num_nodes", "step_stride"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be ≥ 1, got {getattr(self, name)}")
         for name in ("num_workers", "checkpoint_every_steps"):

@@ -229,11 +229,13 @@ class StepDataset(torch.utils.data.Dataset):
     def collate(self, groups: list[torch.Tensor]) -> dict[str, torch.Tensor | None]:
         """Batch of the samples of ``groups``: the :class:`PairSamples` fields, plus ``rasters``
         ``[K, C, H, W]`` of the K unique (scene, agent, step) keys (None without raster) and
-        ``raster_i``, ``raster_j`` ``[B]`` indices into them."""
+        ``raster_i``, ``raster_j`` ``[B]`` indices into them, and ``index`` ``[B]`` (each
+        pair's index into the dataset's samples)."""
         batch = self.samples.subset(torch.cat(groups))
         out: dict[str, torch.Tensor | None] = {
             f.name: getattr(batch, f.name) for f in fields(PairSamples)
         }
+        out["index"] = torch.cat(groups)  # each pair's index into ``samples``
         if self.raster is None:
             n = len(batch)
             out.update(
@@ -309,21 +311,58 @@ class EpochSampler(torch.utils.data.Sampler[int]):
 
 
 def validation_split(
-    samples: PairSamples, val_fraction: float, seed: int
+    samples: PairSamples,
+    val_fraction: float,
+    seed: int,
+    recordings: Sequence[str] | None = None,
+    strata: Sequence[str] | None = None,
+    times: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, str]:
-    """Hold out whole scenes (``"scene"``), or the last part of the time span when the samples
-    come from one scene (``"time"``), so that no validation step neighbours a training step of
-    the same scene. Returns (train indices, validation indices, kind)."""
-    present = torch.unique(samples.scene)
-    if len(present) > 1:
+    """Hold out whole recordings (``"recording"``), never single windows of one: windows cut
+    from one recording overlap (:mod:`racbf.data.windows`), so a split by window would put the
+    same seconds on both sides. With one recording, hold out the last part of its time span
+    (``"time"``) instead.
+
+    Args:
+        recordings: the recording of each scene index (e.g. ``(source, recording_id)`` as a
+            string); None: every scene is its own recording.
+        strata: the source of each scene index; recordings are drawn for the validation side
+            within each source (``round(val_fraction · n)`` of its n recordings, at least one,
+            and never all of them), so every source with two or more recordings is held out
+            in proportion. None: one stratum.
+        times: ``[P]`` time of each sample on its recording's clock, for the time split
+            (default: the step ``samples.t``).
+    Returns:
+        (train indices, validation indices, kind).
+    """
+    present = torch.unique(samples.scene).tolist()
+    recording_of = {k: recordings[k] if recordings is not None else str(k) for k in present}
+    stratum_of = {k: strata[k] if strata is not None else "" for k in present}
+    by_stratum: dict[str, list[str]] = {}
+    for k in present:
+        names = by_stratum.setdefault(stratum_of[k], [])
+        if recording_of[k] not in names:
+            names.append(recording_of[k])
+    if sum(len(v) for v in by_stratum.values()) > 1:
         generator = torch.Generator().manual_seed(seed)
-        shuffled = present[torch.randperm(len(present), generator=generator)]
-        n_val = min(max(1, round(val_fraction * len(present))), len(present) - 1)
-        held = torch.isin(samples.scene, shuffled[:n_val])
-        kind = "scene"
+        held_recordings: set[str] = set()
+        for stratum in sorted(by_stratum):
+            names = sorted(by_stratum[stratum])
+            if len(names) < 2:
+                continue  # a one-recording source trains only
+            order = torch.randperm(len(names), generator=generator).tolist()
+            n_val = min(max(1, round(val_fraction * len(names))), len(names) - 1)
+            held_recordings.update(names[k] for k in order[:n_val])
+        if not held_recordings:  # every source has one recording: hold out one of them
+            names = sorted({recording_of[k] for k in present})
+            held_recordings = {names[int(torch.randint(len(names), (1,), generator=generator))]}
+        held_scenes = torch.tensor([k for k in present if recording_of[k] in held_recordings])
+        held = torch.isin(samples.scene, held_scenes)
+        kind = "recording"
     else:
-        t0, t1 = (int(samples.t.min()), int(samples.t.max())) if len(samples) else (0, 0)
+        clock = samples.t.to(torch.float64) if times is None else times.to(torch.float64)
+        t0, t1 = (float(clock.min()), float(clock.max())) if len(samples) else (0.0, 0.0)
         cut = t0 + (1.0 - val_fraction) * (t1 - t0)
-        held = samples.t.to(torch.float64) > cut
+        held = clock > cut
         kind = "time"
     return torch.nonzero(~held).flatten(), torch.nonzero(held).flatten(), kind

@@ -8,7 +8,9 @@
     checkpoints/last.ckpt Lightning checkpoint after every epoch (resume after a kill)
     logs/csv/...          CSVLogger metrics          logs/tensorboard/...  TensorBoard events
     model.pt              tensors-only state dict of the network (written at the end)
-    metrics.json          held-out constraint violation rates (Table 1, row 1) and losses
+    metrics.json          held-out constraint violation rates (Table 1, row 1) and losses,
+                          overall, per source and per agent-type pair
+                          (:mod:`racbf.learn.heldout`), and the held-out recordings
 
 model.pt and metrics.json are written atomically after training, so an interrupted run leaves
 neither; the checkpoint lets ``--resume`` continue it. A loss that turns NaN or infinite stops
@@ -33,6 +35,7 @@ from lightning.fabric.utilities.exceptions import MisconfigurationException
 from racbf import atomic
 from racbf.config import config_to_yaml, replace_from_mapping
 from racbf.data.scene import Scene
+from racbf.data.windows import recording_id
 from racbf.errors import RacbfError
 from racbf.learn.checkpoint import first_non_finite, save_state_dict
 from racbf.learn.config import TrainConfig, load_train_config
@@ -45,8 +48,9 @@ from racbf.learn.dataset import (
     data_fingerprint,
     validation_split,
 )
+from racbf.learn.heldout import following_roles, grouped_figures, type_pair
 from racbf.learn.loss import responsibility_loss, violation_counts
-from racbf.learn.model import GammaNet
+from racbf.learn.model import GammaNet, ModelConfig
 
 COUNT_KEYS = ("learned", "even_split", "worst_case", "sum_negative", "constraints")
 DATA_RECORD = "data.json"
@@ -160,36 +164,106 @@ def make_loader(
 
 
 @torch.no_grad()
-def evaluate(
+def predict(
     net: GammaNet, loader: torch.utils.data.DataLoader
-) -> dict[str, float | dict[str, float]]:
-    """Violation rates (Table 1 row 1), share of pairs with Σγ < 0 and mean γ over ``loader``."""
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(γ_i, γ_j) ``[P]`` of every sample of ``loader``'s dataset, in the samples' order."""
     was_training = net.training
     net.eval()
-    counts = {k: 0 for k in COUNT_KEYS}
-    gamma_sum, pairs = 0.0, 0
+    n = len(loader.dataset.samples)  # type: ignore[attr-defined]
+    gamma_i = torch.full((n,), float("nan"))
+    gamma_j = torch.full((n,), float("nan"))
     for batch in loader:
-        gamma_i, gamma_j = net(
+        g_i, g_j = net(
             batch["rasters"],
             batch["raster_i"],
             batch["raster_j"],
             batch["features_i"],
             batch["features_j"],
         )
-        found = violation_counts(
-            gamma_i, gamma_j, batch["c_i"], batch["c_j"], batch["worst_i"], batch["worst_j"]
-        )
-        counts = {k: counts[k] + int(found[k]) for k in COUNT_KEYS}
-        gamma_sum += float((gamma_i + gamma_j).sum())
-        pairs += int(gamma_i.shape[0])
+        gamma_i[batch["index"]], gamma_j[batch["index"]] = g_i.float().cpu(), g_j.float().cpu()
     net.train(was_training)
-    n = max(counts["constraints"], 1)
+    return gamma_i, gamma_j
+
+
+def evaluate(
+    net: GammaNet, loader: torch.utils.data.DataLoader
+) -> dict[str, float | dict[str, float]]:
+    """Violation rates (Table 1 row 1), share of pairs with Σγ < 0 and mean γ over ``loader``."""
+    gamma_i, gamma_j = predict(net, loader)
+    return _summary(loader.dataset.samples, gamma_i, gamma_j)  # type: ignore[attr-defined]
+
+
+def _summary(samples: PairSamples, gamma_i: torch.Tensor, gamma_j: torch.Tensor) -> dict:
+    found = violation_counts(
+        gamma_i, gamma_j, samples.c_i, samples.c_j, samples.worst_i, samples.worst_j
+    )
+    counts = {k: int(found[k]) for k in COUNT_KEYS}
+    n, pairs = max(counts["constraints"], 1), len(samples)
     return {
         "violation": {k: counts[k] / n for k in ("learned", "even_split", "worst_case")},
         "sum_gamma_negative": counts["sum_negative"] / max(pairs, 1),
-        "mean_gamma": gamma_sum / max(2 * pairs, 1),
+        "mean_gamma": float((gamma_i + gamma_j).sum()) / max(2 * pairs, 1),
         "constraints": counts["constraints"],
     }
+
+
+def heldout_figures(
+    samples: PairSamples,
+    gamma_i: torch.Tensor,
+    gamma_j: torch.Tensor,
+    scenes: Sequence[Scene],
+    sources: Sequence[str],
+    model: ModelConfig,
+) -> dict[str, dict]:
+    """:func:`racbf.learn.heldout.group_figures` of ``samples`` overall (``"overall"``), per
+    source (``"per_source"``) and per agent-type pair (``"per_type_pair"``)."""
+    following, i_follows = following_roles(samples.features_i, samples.features_j, model)
+    args = (
+        gamma_i,
+        gamma_j,
+        samples.c_i,
+        samples.c_j,
+        samples.worst_i,
+        samples.worst_j,
+        following,
+        i_follows,
+    )
+    scene_of = samples.scene.tolist()
+    types = [
+        type_pair(scenes[s].agent_types[i], scenes[s].agent_types[j])
+        for s, i, j in zip(
+            scene_of, samples.agent_i.tolist(), samples.agent_j.tolist(), strict=True
+        )
+    ]
+    return {
+        "overall": grouped_figures(["all"] * len(samples), *args).get("all", {}),
+        "per_source": grouped_figures([sources[s] for s in scene_of], *args),
+        "per_type_pair": grouped_figures(types, *args),
+    }
+
+
+def evaluate_run(
+    run: str | Path,
+    scenes: Sequence[Scene],
+    rows: Sequence[np.ndarray],
+    sources: Sequence[str] | None = None,
+) -> dict[str, dict]:
+    """:func:`heldout_figures` of the trained run ``run`` (its config.yaml and model.pt) on
+    every pair ``rows[k]`` of ``scenes[k]`` (of the steps the run's ``step_stride`` keeps),
+    e.g. scenes of a source it never saw."""
+    from racbf.learn.checkpoint import load_state_dict
+
+    run = Path(run)
+    config = load_train_config(run / "config.yaml")
+    net = load_state_dict(GammaNet(config.model, len(config.raster.channels)), run / "model.pt")
+    rows = [strided(r, config.step_stride) for r in rows]
+    samples = build_samples(scenes, rows, config.model, config.barrier, config.loss.alpha)
+    check_finite_samples(samples, scenes)
+    loader = make_loader(samples, scenes, config, False)
+    gamma_i, gamma_j = predict(net, loader)
+    sources = [str(s) for s in sources] if sources is not None else ["all"] * len(scenes)
+    return heldout_figures(samples, gamma_i, gamma_j, scenes, sources, config.model)
 
 
 def plan_run(
@@ -335,6 +409,7 @@ def fit(
     progress: bool = True,
     callbacks: Sequence = (),
     trainer_overrides: dict | None = None,
+    sources: Sequence[str] | None = None,
 ) -> dict | None:
     """Train γ on the pairs ``rows[k]`` ``[P_k, 3]`` of ``scenes[k]`` and write ``out/``.
 
@@ -350,6 +425,9 @@ def fit(
             strategy, num_nodes), applied to a resumed run's saved config too.
         progress: show the rich progress bar.
         callbacks: extra Lightning callbacks.
+        sources: the source of each scene (e.g. ``summary.json``'s ``"source"``); the
+            validation split holds out recordings of every source in proportion and
+            metrics.json reports each source (default: all ``""``, reported as ``"all"``).
     Returns:
         The metrics written to ``out/metrics.json`` (None on the other ranks of a DDP run).
     Raises:
@@ -363,9 +441,19 @@ def fit(
     overrides = {**(trainer_overrides or {}), **({} if epochs is None else {"epochs": epochs})}
     config = plan_run(out, config or TrainConfig(), resume, overrides, fingerprint)
     L.seed_everything(config.seed, workers=True, verbose=False)
+    rows = [strided(r, config.step_stride) for r in rows]
     samples = build_samples(scenes, rows, config.model, config.barrier, config.loss.alpha)
     check_finite_samples(samples, scenes)
-    train_idx, val_idx, split = validation_split(samples, config.val_fraction, config.seed)
+    sources = [str(s) for s in sources] if sources is not None else ["all"] * len(scenes)
+    if len(sources) != len(scenes):
+        raise ValueError(f"{len(sources)} sources for {len(scenes)} scenes")
+    recordings = [
+        f"{src}:{recording_id(s.scene_id)}" for src, s in zip(sources, scenes, strict=True)
+    ]
+    times = _sample_times(samples, scenes)
+    train_idx, val_idx, split = validation_split(
+        samples, config.val_fraction, config.seed, recordings, sources, times
+    )
     if len(train_idx) == 0 or len(val_idx) == 0:
         raise RacbfError(
             f"too few interacting pairs ({len(samples)}) to hold out a validation split"
@@ -384,7 +472,21 @@ def fit(
         raise RacbfError(
             f"training diverged in the last step: weight {bad[0]} is {bad[1]}; {_kept(out)}"
         )
-    metrics = _metrics(module.net.cpu(), train_loader, val_loader, config, split, trainer)
+    val_samples = val_loader.dataset.samples  # type: ignore[attr-defined]
+    gamma_i, gamma_j = predict(module.net.cpu(), val_loader)
+    val = _summary(val_samples, gamma_i, gamma_j)
+    metrics = _metrics(module.net, train_loader, val, config, split, trainer)
+    metrics.update(
+        {
+            f"validation_{k}": v
+            for k, v in heldout_figures(
+                val_samples, gamma_i, gamma_j, scenes, sources, config.model
+            ).items()
+        }
+    )
+    metrics["validation_recordings"] = sorted(
+        {recordings[s] for s in torch.unique(val_samples.scene).tolist()}
+    )
     save_state_dict(module.net, out / "model.pt")
     atomic.write_text(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
     return metrics
@@ -423,6 +525,22 @@ def _train(
             ) from err
 
 
+def strided(rows: np.ndarray, stride: int) -> np.ndarray:
+    """The pair rows ``[P, 3]`` (i, j, t) of the steps ``t % stride == 0``."""
+    rows = np.asarray(rows, dtype=np.int64).reshape(-1, 3)
+    return rows if stride == 1 else rows[rows[:, 2] % stride == 0]
+
+
+def _sample_times(samples: PairSamples, scenes: Sequence[Scene]) -> torch.Tensor:
+    """``[P]`` time of each sample on its recording's clock (windows keep the recording's)."""
+    times = torch.zeros(len(samples), dtype=torch.float64)
+    for s in torch.unique(samples.scene).tolist():
+        mask = samples.scene == s
+        clock = torch.as_tensor(np.asarray(scenes[s].timestamps, dtype=np.float64))
+        times[mask] = clock[samples.t[mask]]
+    return times
+
+
 def _kept(out: Path) -> str:
     """What a diverged run leaves in ``out``, for its error message."""
     last = out / "checkpoints" / "last.ckpt"
@@ -456,10 +574,11 @@ def _one_line(err: Exception) -> str:
 
 
 def _metrics(
-    net: GammaNet, train_loader, val_loader, config: TrainConfig, split: str, trainer: L.Trainer
+    net: GammaNet, train_loader, val: dict, config: TrainConfig, split: str, trainer: L.Trainer
 ) -> dict:
-    """The contents of metrics.json (deterministic: no timings)."""
-    val, train = evaluate(net, val_loader), evaluate(net, train_loader)
+    """The contents of metrics.json (deterministic: no timings); ``val``: :func:`_summary` of
+    the validation samples."""
+    train = evaluate(net, train_loader)
     logged = {k: float(v) for k, v in trainer.callback_metrics.items() if k.endswith("total")}
     return {
         "validation_constraint_violation": val["violation"],

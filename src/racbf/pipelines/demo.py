@@ -146,8 +146,12 @@ def _evaluate(d: Path, config: DemoConfig, steps: _Steps) -> EvaluationResult:
         write_evaluation(ev, d / "evaluation")
         for name in ("closed_loop.json", "closed_loop.md"):
             atomic.write_bytes(d / name, (d / "evaluation" / name).read_bytes())
-        rates = {m: v["collision_rate"] for m, v in ev.summary["methods"].items()}
-        return ev, "collision rate " + ", ".join(f"{m} {100 * r:.1f} %" for m, r in rates.items())
+        rates = [
+            f"{m} {100 * v['collision_rate']:.1f} % "
+            f"(ego at fault {100 * (v.get('ego_at_fault_collision_rate') or 0.0):.1f} %)"
+            for m, v in ev.summary["methods"].items()
+        ]
+        return ev, "collision rate " + ", ".join(rates)
 
     return steps.run(f"closed loop ({config.scenarios} scenarios × 4 methods)", work)
 

@@ -18,8 +18,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import re
-import shutil
 from collections.abc import Callable, Generator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -139,7 +137,6 @@ def run_prepare(
         "inputs": input_fingerprint(path),
     }
     with atomic.output_dir(out, overwrite=overwrite, inputs=[path]) as tmp:
-        _remove_dead_runs(out, keep=tmp)
         run = PrepareRun(out, manifest)
         try:
             _prepare_all(run, jobs, workers, ray_address, progress, note)
@@ -227,12 +224,3 @@ def _size(recording: str | None) -> int:
 
 def _files(path: Path) -> list[Path]:
     return [path] if path.is_file() else [f for f in path.rglob("*") if f.is_file()]
-
-
-def _remove_dead_runs(out: Path, keep: Path) -> None:
-    """Remove the staging folders that killed runs into ``out`` left (:mod:`racbf.atomic`
-    names them ``.<name>.<8 hex>.partial``): no live run owns one while we hold the lock."""
-    pattern = re.compile(rf"\.{re.escape(out.name)}\.[0-9a-f]{{8}}\.partial")
-    for item in out.parent.iterdir():
-        if item != keep and item.is_dir() and pattern.fullmatch(item.name):
-            shutil.rmtree(item, ignore_errors=True)

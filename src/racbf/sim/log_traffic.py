@@ -112,8 +112,13 @@ class LogTraffic:
             limit = max(float(np.abs(sc.states[a, valid, 2]).max()), 0.5)
             route = Route(path, np.full(len(path), limit))
             first = int(np.flatnonzero(valid)[0])
+            start = float(sc.timestamps[first])
             drivers[a] = _PathDriver(
-                a, route, float(sc.timestamps[first]), v=max(float(sc.states[a, first, 2]), 0.0)
+                a,
+                route,
+                start,
+                v=max(float(sc.states[a, first, 2]), 0.0),
+                active=start <= self.time + 1e-9,  # observed at the start: there from step 0
             )
         return drivers
 

@@ -8,6 +8,14 @@ box), ``off_road_fraction`` (share of ego steps whose box is not inside the driv
 reported slack per step) and ``mean_intervention`` (‖u − u_des‖ per step). Box overlap is the
 exact oriented-box test of :func:`racbf.geometry.box_signed_distance` (negative signed
 distance); the drivable area is the shapely union of the map's drivable polygons.
+
+Collisions judged by culpability (the registry's ``judged`` rows): each scenario's first ego
+collision gets a verdict of who was at fault, ``"ego"``, ``"other"`` or ``"unclear"``, once by
+the RA-CBF culpability rule and once by RSS (:mod:`racbf.pipelines.evaluate` judges them, the
+forensics layer being above this one); :func:`fault_rates` turns the verdicts into the
+fractions of scenarios ``ego_at_fault_collision_rate``, ``other_at_fault_collision_rate``,
+``unclear_collision_rate`` (and the same with the prefix ``rss_``), which sum to
+``collision_rate`` because every collided scenario has exactly one verdict.
 """
 
 from __future__ import annotations
@@ -37,6 +45,8 @@ class Metric:
         paper: the paper's Table 1 value per method (120 nuScenes scenes, BITS traffic; the
             paper has no unfiltered column), empty where the paper has no such row.
         closed_loop: measured from rollouts (False: from the trained model's validation).
+        judged: from the forensic verdicts on the rollouts' collisions (:func:`fault_rates`),
+            not from :func:`rollout_metrics`.
     """
 
     key: str
@@ -44,6 +54,7 @@ class Metric:
     unit: str
     paper: Mapping[str, float] = field(default_factory=dict)
     closed_loop: bool = True
+    judged: bool = False
 
 
 TABLE1: tuple[Metric, ...] = (
@@ -61,6 +72,28 @@ TABLE1: tuple[Metric, ...] = (
         {"worst_case": 0.00833, "even_split": 0.0250, "learned": 0.00833},
     ),
     Metric(
+        "ego_at_fault_collision_rate", "Collisions, ego at fault (RA-CBF)", "fraction", judged=True
+    ),
+    Metric(
+        "other_at_fault_collision_rate",
+        "Collisions, other at fault (RA-CBF)",
+        "fraction",
+        judged=True,
+    ),
+    Metric("unclear_collision_rate", "Collisions, fault unclear (RA-CBF)", "fraction", judged=True),
+    Metric(
+        "rss_ego_at_fault_collision_rate", "Collisions, ego at fault (RSS)", "fraction", judged=True
+    ),
+    Metric(
+        "rss_other_at_fault_collision_rate",
+        "Collisions, other at fault (RSS)",
+        "fraction",
+        judged=True,
+    ),
+    Metric(
+        "rss_unclear_collision_rate", "Collisions, fault unclear (RSS)", "fraction", judged=True
+    ),
+    Metric(
         "off_road_fraction",
         "Time spent off road",
         "fraction",
@@ -76,7 +109,24 @@ TABLE1: tuple[Metric, ...] = (
     Metric("mean_intervention", "Mean intervention ‖u − u_des‖", ""),
 )
 METRICS: dict[str, Metric] = {m.key: m for m in TABLE1}
-METRIC_KEYS = tuple(m.key for m in TABLE1 if m.closed_loop)
+METRIC_KEYS = tuple(m.key for m in TABLE1 if m.closed_loop and not m.judged)
+"""The keys of :func:`rollout_metrics` and :func:`aggregate_metrics`."""
+FAULTS = ("ego", "other", "unclear")
+"""Verdicts on a collision: the ego at fault, the other agent at fault, or unclear."""
+FAULT_KEYS: dict[str, dict[str, str]] = {
+    "ra_cbf": {
+        "ego": "ego_at_fault_collision_rate",
+        "other": "other_at_fault_collision_rate",
+        "unclear": "unclear_collision_rate",
+    },
+    "rss": {
+        "ego": "rss_ego_at_fault_collision_rate",
+        "other": "rss_other_at_fault_collision_rate",
+        "unclear": "rss_unclear_collision_rate",
+    },
+}
+"""Per judge (``"ra_cbf"``, ``"rss"``), the ``closed_loop.json`` key of each verdict's rate."""
+JUDGED_KEYS = tuple(k for judge in FAULT_KEYS.values() for k in judge.values())
 AREA_TOLERANCE_M = 0.02  # closes float slivers between lane polygons that share a boundary
 
 
@@ -129,4 +179,23 @@ def aggregate_metrics(results: Sequence[RolloutResult]) -> dict[str, float]:
         "distance_covered": float(np.mean([path_length(r.ego_states[:, :2]) for r in results])),
         "mean_slack": float(slack.mean()) if len(slack) else 0.0,
         "mean_intervention": float(intervention.mean()) if len(intervention) else 0.0,
+    }
+
+
+def fault_rates(faults: Sequence[str | None], judge: str) -> dict[str, float]:
+    """The fractions of scenarios whose first ego collision ``judge`` (a key of
+    :data:`FAULT_KEYS`) put on the ego, the other agent or neither.
+
+    Args:
+        faults: per scenario, the verdict (one of :data:`FAULTS`) on its first ego collision,
+            None where the ego did not collide.
+    """
+    if not faults:
+        raise ValueError("no scenarios to aggregate")
+    bad = sorted({str(f) for f in faults if f is not None and f not in FAULTS})
+    if bad:
+        raise ValueError(f"unknown verdicts {bad}; expected one of {FAULTS} or None")
+    return {
+        key: sum(f == fault for f in faults) / len(faults)
+        for fault, key in FAULT_KEYS[judge].items()
     }

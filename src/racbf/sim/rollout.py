@@ -12,7 +12,6 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 import torch
@@ -20,6 +19,7 @@ import torch
 from racbf.agents.base import EgoObservation, Policy, PolicyFactory, PolicyOutput
 from racbf.agents.nominal import NominalConfig, nominal_input
 from racbf.config import validate_finite
+from racbf.data.parallel import ray_map
 from racbf.data.recording import AgentStates, SceneRecorder
 from racbf.data.scene import Scene
 from racbf.dynamics import step as unicycle_step
@@ -330,36 +330,8 @@ def run_scenarios(
 def _run_on_ray(
     jobs: list[_Job], workers: int, address: str | None, advance: Callable[[], None]
 ) -> list[RolloutResult]:
-    import ray
-
-    if not ray.is_initialized():
-        if address is None:
-            # ray annotates logging_level as int, yet takes level names (its default is "info")
-            ray.init(
-                num_cpus=workers,
-                include_dashboard=False,
-                log_to_driver=False,
-                logging_level="ERROR",  # type: ignore[arg-type]
-            )
-        else:
-            ray.init(
-                address=address,
-                log_to_driver=False,
-                logging_level="ERROR",  # type: ignore[arg-type]
-            )
-    task = ray.remote(num_cpus=1)(_run_job_in_worker)
-    results: list[RolloutResult | None] = [None] * len(jobs)
-    pending: dict[Any, int] = {}
-    queue = list(enumerate(jobs))
-    while queue or pending:
-        while queue and len(pending) < workers:
-            i, job = queue.pop(0)
-            pending[task.remote(job)] = i
-        done, _ = ray.wait(list(pending), num_returns=1)
-        for ref in done:
-            results[pending.pop(ref)] = ray.get(ref)
-            advance()
-    return results  # type: ignore[return-value]
+    """The rollouts on Ray (:func:`racbf.data.parallel.ray_map`), in job order."""
+    return ray_map(_run_job_in_worker, jobs, workers, address, on_result=lambda _k, _r: advance())
 
 
 class _Progress:

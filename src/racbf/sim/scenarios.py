@@ -457,7 +457,10 @@ def log_world(
 
     The ego's route is its logged path (extended straight beyond the log); its speed limit is
     ``speed_limit`` or its highest logged speed (at least 3 m/s). The others replay the log or
-    follow their logged paths with IDM (``others``).
+    follow their logged paths with IDM (``others``). The scene's clock may start anywhere (a
+    window of a longer recording): the rollout starts at the ego's first logged time and lasts
+    ``duration_s`` or until the ego's last logged time, whichever comes first (an ego that
+    leaves the recorded area early would otherwise drive on past the map's end).
     """
     if ego_id not in scene.agent_ids:
         raise ValueError(f"scene {scene.scene_id} has no agent {ego_id!r}")
@@ -473,9 +476,10 @@ def log_world(
         path = state[:2] + np.outer([0.0, 1.0], [np.cos(state[3]), np.sin(state[3])])
     limit = speed_limit or max(float(np.abs(scene.states[e, valid, 2]).max()), 3.0)
     route = finish_route(path, np.full(len(path), limit))
-    span = float(scene.timestamps[-1]) - start
+    span = float(scene.timestamps[valid[-1]]) - start
     steps = max(1, int(np.floor(min(duration_s, span) / dt + 1e-9)))
     traffic = LogTraffic(scene, e, others, dt, start)
+    traffic.ego_state = state.copy()  # so the IDM drivers see the ego from the first step on
     return World(
         scene.scene_id,
         "log",

@@ -49,6 +49,21 @@ def markdown_table(rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
+def judge_note(closed_loop: dict) -> str:
+    """How the collisions were judged (``closed_loop["judge"]``), in one paragraph; empty
+    when the summary has no verdicts."""
+    judge = closed_loop.get("judge")
+    if not judge:
+        return ""
+    rss = " and by RSS (ad-rss)" if judge.get("rss") else ""
+    return (
+        f"Collisions by fault: each scenario's first ego collision, judged by RA-CBF "
+        f"culpability (γ: {judge.get('gamma')}) over the {judge.get('window_s')} s before "
+        f"first contact{rss}, one judge for every method; ego at fault + other at fault + "
+        f"unclear = collision rate. Rule: {judge.get('rule')}."
+    )
+
+
 def table1_markdown(closed_loop: dict) -> str:
     """``closed_loop.md``: Table 1 laid out like the paper's, with the paper's numbers beside ours."""
     head = (
@@ -60,7 +75,10 @@ def table1_markdown(closed_loop: dict) -> str:
         "120 nuScenes scenes with BITS traffic; ours come from the scenario set named above, "
         "so compare the pattern across methods, not the absolute numbers.\n"
     )
-    return head + markdown_table(table1_rows(closed_loop)) + note
+    judged = judge_note(closed_loop)
+    return (
+        head + markdown_table(table1_rows(closed_loop)) + note + (f"\n{judged}\n" if judged else "")
+    )
 
 
 @dataclass
@@ -112,6 +130,8 @@ def report_markdown(content: ReportContent) -> str:
         markdown_table(table1_rows(content.closed_loop)),
         "",
         "Paper values in parentheses (120 nuScenes scenes, BITS traffic).",
+        "",
+        judge_note(content.closed_loop),
         "",
         "## Forensic verdicts",
         "",
@@ -180,6 +200,7 @@ def report_html(content: ReportContent) -> str:
         f"<h2>Table 1: closed-loop comparison</h2>"
         f"{_html_table(table1_rows(content.closed_loop), 'table1')}"
         f"<p>Paper values in parentheses (120 nuScenes scenes, BITS traffic).</p>"
+        f"<p>{esc(judge_note(content.closed_loop))}</p>"
         f"<h2>Forensic verdicts</h2>{_html_table(_forensics_rows(content.forensics), 'forensics')}"
         f"<ul>{reasons}</ul><h2>Figures</h2>{figures}"
         f"<h2>What was run</h2>{_html_table(steps, 'steps')}<p>Total: {total:.1f} s.</p>"

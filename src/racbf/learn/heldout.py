@@ -1,0 +1,126 @@
+"""Held-out figures of a learned γ, per group of samples (source, agent-type pair, overall).
+
+For the pair samples of a group (each two agent-constraints, one per view):
+
+* ``violation``: shares of agent-constraints < 0 with the learned γ (eq. 8), the even split
+  (γ ≡ 0) and the worst case (eq. 6), Table 1 row 1; ``learned_over_even`` their ratio;
+* ``sum_gamma_negative``: share of pairs with γ_i + γ_j < 0 (Definition 2 asks Σγ ≥ 0);
+* ``car_following``: over the samples where one agent follows the other
+  (:func:`following_roles`), the share where the follower's γ exceeds the leader's (the paper's
+  Fig. 3: the follower carries more responsibility).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+from racbf.learn.loss import violation_counts
+from racbf.learn.model import ModelConfig
+
+#: car following: headings within this many degrees (same lane direction) ...
+FOLLOW_HEADING_DEG = 20.0
+#: ... the leader ahead of the follower by at most this many metres along its heading ...
+FOLLOW_AHEAD_M = 30.0
+#: ... within this many metres of its centre line, and the follower moving faster than this.
+FOLLOW_LATERAL_M = 2.0
+FOLLOW_MIN_SPEED = 1.0
+
+
+def following_roles(
+    features_i: torch.Tensor, features_j: torch.Tensor, model: ModelConfig
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(car following ``[P]`` bool, i is the follower ``[P]`` bool) from the relative-state
+    features of both views ``[P, ≥6]`` (:func:`racbf.learn.model.relative_features`, scaled by
+    ``model``'s position and speed scales).
+
+    Car following: heading difference ≤ :data:`FOLLOW_HEADING_DEG`, the other agent ahead by
+    (0, :data:`FOLLOW_AHEAD_M`] along the follower's heading and within
+    :data:`FOLLOW_LATERAL_M` laterally, and the follower moving (> :data:`FOLLOW_MIN_SPEED`).
+    """
+    aligned = features_i[:, 5] >= float(np.cos(np.deg2rad(FOLLOW_HEADING_DEG)))
+
+    def follows(seen: torch.Tensor) -> torch.Tensor:  # the other agent is ahead in my lane
+        ahead = seen[:, 1] * model.position_scale
+        lateral = seen[:, 2] * model.position_scale
+        speed = seen[:, 0] * model.speed_scale
+        return (
+            (ahead > 0)
+            & (ahead <= FOLLOW_AHEAD_M)
+            & (lateral.abs() <= FOLLOW_LATERAL_M)
+            & (speed > FOLLOW_MIN_SPEED)
+        )
+
+    i_follows, j_follows = follows(features_i), follows(features_j)
+    return aligned & (i_follows | j_follows), i_follows
+
+
+def group_figures(
+    gamma_i: torch.Tensor,
+    gamma_j: torch.Tensor,
+    c_i: torch.Tensor,
+    c_j: torch.Tensor,
+    worst_i: torch.Tensor,
+    worst_j: torch.Tensor,
+    following: torch.Tensor,
+    i_follows: torch.Tensor,
+) -> dict:
+    """The figures of the module docstring for one group of ``[P]`` samples."""
+    counts = {
+        k: int(v) for k, v in violation_counts(gamma_i, gamma_j, c_i, c_j, worst_i, worst_j).items()
+    }
+    n = max(counts["constraints"], 1)
+    rates = {k: counts[k] / n for k in ("learned", "even_split", "worst_case")}
+    g_follow = torch.where(i_follows, gamma_i, gamma_j)[following]
+    g_lead = torch.where(i_follows, gamma_j, gamma_i)[following]
+    samples = int(following.sum())
+    more = int((g_follow > g_lead).sum())
+    return {
+        "pairs": int(gamma_i.shape[0]),
+        "constraints": counts["constraints"],
+        "violation": rates,
+        "learned_over_even": rates["learned"] / rates["even_split"]
+        if rates["even_split"] > 0
+        else None,
+        "sum_gamma_negative": counts["sum_negative"] / max(int(gamma_i.shape[0]), 1),
+        "car_following": {
+            "samples": samples,
+            "follower_more": more / samples if samples else None,
+        },
+    }
+
+
+def grouped_figures(
+    labels: Sequence[str],
+    gamma_i: torch.Tensor,
+    gamma_j: torch.Tensor,
+    c_i: torch.Tensor,
+    c_j: torch.Tensor,
+    worst_i: torch.Tensor,
+    worst_j: torch.Tensor,
+    following: torch.Tensor,
+    i_follows: torch.Tensor,
+) -> dict[str, dict]:
+    """:func:`group_figures` of the samples of each label (``labels`` ``[P]``), sorted."""
+    array = np.asarray(labels, dtype=str)
+    out = {}
+    for label in sorted(set(array.tolist())):
+        k = torch.as_tensor(np.flatnonzero(array == label))
+        out[label] = group_figures(
+            gamma_i[k],
+            gamma_j[k],
+            c_i[k],
+            c_j[k],
+            worst_i[k],
+            worst_j[k],
+            following[k],
+            i_follows[k],
+        )
+    return out
+
+
+def type_pair(type_i: str, type_j: str) -> str:
+    """The unordered agent-type pair of a sample, e.g. ``"pedestrian-vehicle"``."""
+    return "-".join(sorted((type_i, type_j)))
