@@ -141,6 +141,7 @@ def _evaluate(d: Path, config: DemoConfig, steps: _Steps) -> EvaluationResult:
             specs,
             d / "model",
             EvaluationConfig(workers=config.workers, seed=config.seed, gifs=config.gifs),
+            model_label="model/ (this demo's racbf train run)",
         )
         (d / "evaluation").mkdir()
         write_evaluation(ev, d / "evaluation")

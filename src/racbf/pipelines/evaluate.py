@@ -181,12 +181,17 @@ class CollisionJudge:
         }
 
 
-def collision_judge(model: Path | str | None, config: ForensicsConfig) -> CollisionJudge:
-    """The judge of ``--model`` (its γ, α and barrier), or the even split without a model."""
+def collision_judge(
+    model: Path | str | None, config: ForensicsConfig, label: str | None = None
+) -> CollisionJudge:
+    """The judge of ``--model`` (its γ, α and barrier), or the even split without a model;
+    ``label`` names the model in the outputs (default: its path)."""
     if model is None:
         return CollisionJudge(even_split, config, "the even split γ ≡ 0 (no --model was given)")
     gamma_fn, model_verdict = load_gamma(model)
-    return CollisionJudge(gamma_fn, with_model(config, model_verdict), f"learned γ of {model}")
+    return CollisionJudge(
+        gamma_fn, with_model(config, model_verdict), f"learned γ of {label or model}"
+    )
 
 
 @dataclass(frozen=True)
@@ -530,13 +535,15 @@ def evaluate(
     model: Path | str | None,
     config: EvaluationConfig,
     progress: bool = True,
+    model_label: str | None = None,
 ) -> EvaluationResult:
     """Check the model first (before any rollout), run every method, then judge every
-    rollout's first ego collision (:func:`judge_collision`) with the one judge of ``model``."""
+    rollout's first ego collision (:func:`judge_collision`) with the one judge of ``model``
+    (named ``model_label`` in the outputs, default its path)."""
     validation = load_validation(model)
     if "learned" in config.methods:
         load_predictor(str(model))  # a bad model fails here, not after the other methods ran
-    judge = collision_judge(model, config.judge)
+    judge = collision_judge(model, config.judge, model_label)
     start = time.perf_counter()
     results = evaluate_methods(
         scenarios, None if model is None else str(model), config, progress=progress

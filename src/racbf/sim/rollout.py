@@ -319,10 +319,15 @@ def run_scenarios(
     jobs = [_Job(s, policy_factory, seed, others, ego_id, config, nominal) for s in scenarios]
     with _Progress(progress, len(jobs)) as advance:
         if workers <= 1 and ray_address is None:
-            results = []
-            for job in jobs:
-                results.append(_run_job(job))
-                advance()
+            threads = torch.get_num_threads()
+            torch.set_num_threads(1)  # as in a Ray worker: results independent of the workers
+            try:
+                results = []
+                for job in jobs:
+                    results.append(_run_job(job))
+                    advance()
+            finally:
+                torch.set_num_threads(threads)
             return results
         return _run_on_ray(jobs, max(workers, 1), ray_address, advance)
 
