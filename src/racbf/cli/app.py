@@ -12,9 +12,12 @@ interrupted (outputs are staged, so an interrupted run leaves ``--out`` as it wa
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
+import threading
 from collections.abc import Sequence
+from types import FrameType
 
 import typer
 
@@ -44,8 +47,24 @@ def _register_all() -> None:
 _register_all()
 
 
-def _on_sigterm(signum: int, frame: object) -> None:
+def _on_sigterm(signum: int, frame: FrameType | None) -> None:
+    """Raise :class:`Terminated` in the main thread. Python code called back from C through
+    ctypes (llvmlite, while numba compiles) drops exceptions, so a signal that lands there is
+    sent again 0.2 s later instead."""
+    if _in_llvmlite(frame):
+        timer = threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGTERM))
+        timer.daemon = True
+        timer.start()
+        return
     raise Terminated()
+
+
+def _in_llvmlite(frame: FrameType | None) -> bool:
+    while frame is not None:
+        if "llvmlite" in frame.f_code.co_filename:
+            return True
+        frame = frame.f_back
+    return False
 
 
 def _usage_classes() -> tuple[type[BaseException], ...]:
