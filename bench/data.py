@@ -11,8 +11,9 @@ box again for each query with cv2 in the agent's frame.
 Per source (av2, scenarionet, commonroad, each when present under --shared): ``racbf data
 prepare`` of the whole folder (:func:`racbf.pipelines.prepare.run_prepare`) in scenes/s and
 pairs/s with one worker, then with ``--workers`` on a local Ray that is already started and
-warm (its start-up, printed once, is a fixed cost per process, not per recording), the
-speed-up, and whether both outputs are the same bytes.
+warm (its start-up, printed once, is a fixed cost per process, not per recording: ``ray.init``,
+then the workers' start and imports, which leave torch out), the speed-up, and whether both
+outputs are the same bytes.
 """
 
 from __future__ import annotations
@@ -190,8 +191,15 @@ def bench_sources(shared: Path, workers: int, repeats: int) -> None:
     _warm_worker(0.0)  # the in-process runs too start with everything imported
     start = time.perf_counter()
     start_ray(workers)
-    ray_map(_warm_worker, [1.0] * workers, workers)  # every worker started, racbf imported
-    print(f"local Ray with {workers} CPUs started and warm in {time.perf_counter() - start:.1f} s")
+    started = time.perf_counter()
+    warm = ray_map(_warm_worker, [1.0] * workers, workers)  # every worker started and imported
+    ready = time.perf_counter() - started - 1.0  # less the pause that keeps each one busy
+    print(
+        f"local Ray with {workers} CPUs: ray.init {started - start:.1f} s, then every worker "
+        f"started and its imports done in {ready:.1f} s (the imports alone "
+        f"{max(w[1] for w in warm):.1f} s; torch imported by a worker: "
+        f"{any(w[2] for w in warm)})"
+    )
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     print(f"machine: {os.cpu_count()} CPUs, load average {load} (other processes share them)")
     for name in present:
@@ -244,15 +252,19 @@ def _prepare_timed(source: str, path: Path, workers: int) -> tuple[float, dict, 
     return seconds, summary, files
 
 
-def _warm_worker(pause_s: float) -> int:
+def _warm_worker(pause_s: float) -> tuple[int, float, bool]:
     """Import what prepare tasks import (lazily, on first use); the pause keeps each worker
-    busy so that every one of them starts."""
+    busy so that every one of them starts. Returns (pid, seconds the imports took, whether
+    torch is imported: data preparation should not need it)."""
     import importlib
+    import sys
 
+    start = time.perf_counter()
     for module in WORKER_IMPORTS:
         importlib.import_module(module)
+    took = time.perf_counter() - start
     time.sleep(pause_s)
-    return os.getpid()
+    return os.getpid(), took, "torch" in sys.modules
 
 
 def _sync(out, device):

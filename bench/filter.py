@@ -83,12 +83,13 @@ def per_agent(num: int, repeats: int) -> dict[str, float]:
 
 
 def gamma_stand_in(states: torch.Tensor, nbr: torch.Tensor, repeats: int) -> dict[str, float]:
-    """γ for the ego's N pairs with racbf's GammaNet (random weights), µs."""
+    """γ for the ego's N pairs with racbf's GammaNet (random weights) on the paper's state
+    features (no lane look-up), µs."""
     from racbf.learn.model import GammaNet, ModelConfig, relative_features
 
     out = {}
     for encoder in ("none", "small_cnn"):
-        cfg = ModelConfig(encoder=encoder)
+        cfg = ModelConfig(encoder=encoder, lane_features=False)
         net = GammaNet(cfg, in_channels=6).eval()
         raster = torch.zeros(1, 6, 64, 64) if net.uses_rasters else None
         num = nbr.shape[1]

@@ -22,12 +22,12 @@ from racbf.data import load_scenes, pairs
 from racbf.learn.config import TrainConfig
 from racbf.learn.dataset import StepDataset, build_samples
 from racbf.learn.loss import responsibility_loss
-from racbf.learn.model import GammaNet
+from racbf.learn.model import GammaNet, ModelConfig
 
 SENSOR_LOG = Path(__file__).resolve().parents[1].parent / "shared/data/av2/sensor"
 PRESETS = {
-    "state-only MLP": TrainConfig(model=TrainConfig().model.__class__(encoder="none")),
-    "default small CNN @64 px": TrainConfig(),
+    "default: state-only MLP + lanes": TrainConfig(),
+    "small CNN @64 px": TrainConfig(model=ModelConfig(encoder="small_cnn")),
     "paper ResNet-18 @224 px": TrainConfig.paper(),
 }
 

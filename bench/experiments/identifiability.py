@@ -77,7 +77,7 @@ def run_variant(
 
     pair_output, lambda0, c_slope, s_slope, lambda3 = VARIANTS[name]
     config = TrainConfig(
-        model=ModelConfig(encoder="none", pair_output=pair_output),
+        model=ModelConfig(encoder="none", pair_output=pair_output, lane_features=False),
         loss=LossConfig(
             lambda0=lambda0,
             constraint_slope=c_slope,

@@ -17,25 +17,44 @@ Its gradient in q is the unit contact normal n*. The closest boundary point c = 
 splits as c = α + β with α ∈ A₀, β ∈ B₀ (edges of P are faces of one box swept along a corner of
 the other); turning box i about its centre moves α to α + dθ α⊥, so ∂sd/∂θ_i = −n*·α⊥ and
 likewise ∂sd/∂θ_j = −n*·β⊥ (rigid-body derivative of the distance).
+
+torch is imported inside the torch functions, not at module level: data preparation uses
+the numpy functions only (:func:`wrap_angle`, :func:`arctan2`, :func:`box_corners_np`), and a
+Ray worker that prepares data should not pay the seconds that importing torch takes.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
-from typing import TypeVar
+from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
-import torch
 
-HALF_PI = torch.pi / 2
+if TYPE_CHECKING:
+    import torch
+
+HALF_PI = math.pi / 2
 _CORNER_SIGNS = ((1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0))  # CCW from front-left
 
-Angle = TypeVar("Angle", np.ndarray, torch.Tensor, float)
+Angle = TypeVar("Angle", np.ndarray, "torch.Tensor", float)
 
 
 def wrap_angle(angle: Angle) -> Angle:
     """Wrap angles to [-π, π) (numpy arrays, torch tensors and floats alike)."""
     return (angle + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def arctan2(y: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``np.arctan2(y, x)`` whose bytes do not depend on where the arrays lie in memory.
+
+    numpy's AVX-512 ``arctan2`` (also ``exp``, ``log``, ``tan``, ``power``, ...) checks the
+    operands against the output for overlap over stride × length bytes, which for a strided
+    view reaches past its last element: when the output happens to be allocated right after
+    the viewed array it falls back to libm's ``atan2``, 1 ulp apart on some inputs, so the
+    same file gave other bytes in another process. Contiguous operands make the check exact.
+    """
+    return np.arctan2(np.ascontiguousarray(y), np.ascontiguousarray(x))
 
 
 def box_corners_np(states: np.ndarray, extent: np.ndarray) -> np.ndarray:
@@ -53,6 +72,8 @@ def box_corners_np(states: np.ndarray, extent: np.ndarray) -> np.ndarray:
 
 def rotation(theta: torch.Tensor) -> torch.Tensor:
     """R(θ): ``[...] -> [..., 2, 2]``."""
+    import torch
+
     c, s = torch.cos(theta), torch.sin(theta)
     return torch.stack((torch.stack((c, -s), -1), torch.stack((s, c), -1)), -2)
 
@@ -65,6 +86,8 @@ def box_corners(center: torch.Tensor, heading: torch.Tensor, extent: torch.Tenso
     Returns:
         ``[..., 4, 2]``.
     """
+    import torch
+
     half = 0.5 * extent
     signs = torch.tensor(_CORNER_SIGNS, dtype=center.dtype, device=center.device)
     local = signs * half.unsqueeze(-2)
@@ -99,6 +122,8 @@ def minkowski_octagon(
     φ = (θ_j − θ_i) mod 90°; box j seen at φ instead of θ_j − θ_i has its length and width
     swapped when the quarter-turn count is odd.
     """
+    import torch
+
     psi = heading_j - heading_i
     quarter = torch.floor(psi / HALF_PI)
     phi = psi - quarter * HALF_PI
@@ -193,6 +218,8 @@ def signed_distance_from_edge_coordinates(
 
     The octagon's fields broadcast against the sample axis K (they carry ``[..., 1, 8, ...]``).
     """
+    import torch
+
     clamped = torch.minimum(torch.clamp(along, min=0.0), octagon.length)
     beyond = along - clamped
     dist_sq = offset * offset + beyond * beyond

@@ -91,3 +91,44 @@ def drive(with_road, seconds=4.0, dt=0.1):
 def test_road_rows_keep_the_box_on_the_road_and_steer():
     assert drive(with_road=True)
     assert not drive(with_road=False)
+
+
+def drive_to_road_end(speed, brake, seconds=12.0, dt=0.1):
+    """A car at ``speed`` toward the road's end (an edge across its lane at x = 100) wanting
+    +1 m/s²; returns the largest x its front reached and its last speed."""
+    cfg = FilterConfig(cost="acceleration", road=RoadConfig(brake=brake))
+    filt, ext = SafetyFilter(cfg), torch.tensor(EXTENT[None], dtype=F64)
+    seg = boundary_segments(SceneMap([np.array([[-50.0, 0.0], [100, 0], [100, 8], [-50, 8]])]))
+    x = torch.tensor([[0.0, 4.0, speed, 0.0]], dtype=F64)
+    reach = -np.inf
+    for _ in range(round(seconds / dt)):
+        rows = road_rows(x.numpy(), EXTENT[None], seg, cfg.alpha, 1.0, cfg.road)
+        nobody = torch.zeros(1, 1, dtype=torch.bool)
+        u_des = torch.tensor([[1.0, 0.0]], dtype=F64)
+        x = step(x, filt(x, ext, x[:, None], ext[:, None], nobody, u_des, None, rows).u, dt)
+        reach = max(reach, float(x[0, 0]) + EXTENT[0] / 2)
+    return reach, float(x[0, 2])
+
+
+def test_braking_backup_stops_before_a_road_end_the_idle_backup_overruns():
+    """The idle backup (h ≥ 0 = room for 1 s at constant speed) cannot stop within the box's
+    9 m/s² at 30 m/s (30²/18 = 50 m > 30 m) and overruns the edge; the braking backup, which
+    also looks as far ahead as it travels, stops before it (d̲ = 0.1 m) from 10 and 30 m/s."""
+    for speed in (10.0, 30.0):
+        front, last = drive_to_road_end(speed, brake=6.0)
+        assert front < 100.0 - 0.1 + 1e-3 and abs(last) < 0.5
+    front, _ = drive_to_road_end(30.0, brake=0.0)
+    assert front > 100.0
+
+
+def test_far_segments_change_no_row():
+    """Dropping far edges before the branch work keeps exactly the rows of the near ones."""
+    seg = boundary_segments(SceneMap([ROAD]))
+    far = seg + np.array([0.0, 500.0])  # the same road 500 m away
+    state = np.array([[3.0, 1.6, 12.0, -0.08], [30.0, 6.5, 8.0, 0.1]])
+    ext = np.stack((EXTENT, EXTENT))
+    near_only = road_rows(state, ext, seg, 0.5, 1.0)
+    both = road_rows(state, ext, np.concatenate((far, seg)), 0.5, 1.0)
+    assert bool(near_only.mask.any(-1).all())
+    for a, b in zip(near_only, both, strict=True):
+        torch.testing.assert_close(a, b)

@@ -12,7 +12,7 @@ from shapely.geometry import Point, Polygon, box
 from shapely.ops import unary_union
 
 from racbf.data import load_scenes
-from racbf.data.sources.av2 import EGO_EXTENT, EGO_REAR_AXLE_TO_CENTER_M
+from racbf.data.sources.av2 import EGO_EXTENT, EGO_REAR_AXLE_TO_CENTER_M, yaw_of
 from racbf.errors import RacbfError
 from tests.data.av2_files import (
     EGO_V,
@@ -378,3 +378,23 @@ def test_paths_without_av2_data(tmp_path):
         load_scenes("av2", str(tmp_path), window_s=0)
     with pytest.raises(RacbfError, match="no such file"):
         load_scenes("av2", str(tmp_path / "nope"), window_s=0)
+
+
+def test_yaw_of_is_the_same_bytes_wherever_the_arrays_lie_in_memory():
+    """numpy's AVX-512 arctan2 on a strided view drops to libm (1 ulp apart) when its output
+    is allocated right after the view's array, which made ``--workers 2`` differ from 1 on the
+    shared sensor log. Many copies at shifting heap places: one result, equal to atan2."""
+    rng = np.random.default_rng(0)
+    theta = rng.uniform(-np.pi, np.pi, 156)  # the shared sensor log's ego has 156 poses
+    rot = np.zeros((len(theta), 3, 3))
+    rot[:, 0, 0], rot[:, 0, 1], rot[:, 2, 2] = np.cos(theta), -np.sin(theta), 1.0
+    rot[:, 1, 0], rot[:, 1, 1] = np.sin(theta), np.cos(theta)
+    held, results = [], set()
+    for _ in range(3000):  # the plain strided call gave 2 distinct results here, every seed
+        held.append(np.empty(int(rng.integers(1, 3000)), np.uint8))  # shift the heap
+        if len(held) > 50:
+            held.pop(int(rng.integers(50)))
+        results.add(yaw_of(rot.copy()).tobytes())
+    assert len(results) == 1
+    expected = [math.atan2(s, c) for s, c in zip(rot[:, 1, 0], rot[:, 0, 0], strict=True)]
+    np.testing.assert_allclose(np.frombuffer(results.pop()), expected, rtol=0, atol=1e-15)

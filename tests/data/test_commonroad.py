@@ -18,7 +18,8 @@ import pytest
 import shapely
 
 from racbf.data import load_scenes
-from racbf.data.sources.commonroad import Tracks, pick_ego, resample
+from racbf.data.scene import SceneMap
+from racbf.data.sources.commonroad import Tracks, ego_candidates, pick_ego, resample
 from racbf.errors import RacbfError
 
 SHARED = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "commonroad"
@@ -277,6 +278,57 @@ def test_ego_rule_through_the_reader(tmp_path):
 
 
 @needs_reader
+def test_parked_and_off_road_vehicles_are_not_the_ego(tmp_path):
+    # 10 and 40 drive along the lanelets (y in [-2, 2]) 40 m apart; 3 is parked on the road
+    # between them, 4 drives beside the road at y = 8. Neighbours within 30 m over the 20 steps:
+    # 4: 60 (10, 40 and 3 on every step), 3: 51, 10: 40 (3 and 4), 40: 31 (4, 3 on 11 steps)
+    obstacles = [
+        straight(10, x0=0.0),
+        straight(40, x0=40.0),
+        obstacle(3, "car", [(k, 20.0, 0.0, 0.0, 0.0) for k in range(20)]),
+        straight(4, x0=20.0, y=8.0),
+    ]
+    path = write_xml(tmp_path / "parked.xml", scenario_xml(obstacles))
+    assert load_scenes("commonroad", str(path))[0].ego_id == "10"
+    # with no vehicle driving on the lanelets the vehicles that move are the candidates, and
+    # with none moving, all of them
+    path = write_xml(tmp_path / "beside.xml", scenario_xml([obstacles[2], obstacles[3]]))
+    assert load_scenes("commonroad", str(path))[0].ego_id == "4"
+    still = [obstacles[2], obstacle(5, "car", [(k, 24.0, 8.0, 0.0, 0.0) for k in range(20)])]
+    path = write_xml(tmp_path / "still.xml", scenario_xml(still))
+    assert load_scenes("commonroad", str(path))[0].ego_id == "3"
+
+
+def test_ego_candidates_need_5_m_of_travel_and_half_the_samples_on_a_lane():
+    # 0 moves 4.9 m, 1 moves 5 m; 2 moves 10 m with 2 of its 4 samples on the square, 3 with 1
+    x = np.array([[0, 1, 2, 4.9], [0, 1, 2, 5.0], [-5, -1, 1, 5], [-9, -5, -1, 1]])
+    xy = np.stack([x, np.zeros_like(x)], -1)
+    t = tracks(0.1, xy, np.zeros((4, 4)), np.ones((4, 4)))
+    square = SceneMap([np.array([[0.0, -2.0], [6.0, -2.0], [6.0, 2.0], [0.0, 2.0]])])
+    grid = np.ones((4, 4), dtype=bool)
+    assert ego_candidates(t, square, grid).tolist() == [False, True, True, False]
+    # not observed on the output grid, not a vehicle: never a candidate
+    grid[1] = False
+    assert ego_candidates(t, square, grid).tolist() == [False, False, True, False]
+    walker = Tracks(
+        **{**t.__dict__, "agent_types": ["vehicle", "vehicle", "pedestrian", "cyclist"]}
+    )
+    assert ego_candidates(walker, square, np.ones((4, 4), bool)).tolist() == [
+        False,
+        True,
+        False,
+        False,
+    ]
+    # no lanes: the vehicles that move
+    assert ego_candidates(t, SceneMap(), np.ones((4, 4), bool)).tolist() == [
+        False,
+        True,
+        True,
+        True,
+    ]
+
+
+@needs_reader
 def test_dt_option(tmp_path):
     path = write_xml(tmp_path / "a.xml", scenario_xml([straight(101, dt=0.2)], dt=0.2))
     assert load_scenes("commonroad", str(path))[0].num_steps == 39
@@ -333,7 +385,11 @@ def raw_scenario(file: Path) -> dict:
         )
 
     lanelets = {
-        ll.get("id"): {"left": points(ll, "leftBound"), "right": points(ll, "rightBound")}
+        ll.get("id"): {
+            "left": points(ll, "leftBound"),
+            "right": points(ll, "rightBound"),
+            "types": [t.text for t in ll.findall("laneletType")],
+        }
         for ll in root.findall("lanelet")
     }
     return {
@@ -471,24 +527,74 @@ def test_shared_lanes_are_the_lanelets_in_driving_direction(shared):
     assert np.mean(agree_all) > 0.95
 
 
-def test_shared_ego_is_the_vehicle_with_most_neighbours(shared):
+def raw_neighbour_counts(raw: dict, vehicles: list[str]) -> dict[str, int]:
+    """Other vehicles within 30 m of each vehicle, summed over the file's own steps."""
+    where = {}  # (obstacle, step) -> xy
+    for oid in vehicles:
+        for step, x, y, *_ in raw["obstacles"][oid]["rows"]:
+            where[oid, int(step)] = (x, y)
+    count = dict.fromkeys(vehicles, 0)
+    for (oid, step), (x, y) in where.items():
+        for other in vehicles:
+            if other != oid and (other, step) in where:
+                ox, oy = where[other, step]
+                count[oid] += math.hypot(x - ox, y - oy) <= 30.0
+    return count
+
+
+def raw_driving(raw: dict, oid: str) -> tuple[float, float]:
+    """(farthest distance from the first recorded centre, m; share of recorded centres on a
+    lanelet that is driven on) of one obstacle, from the XML: lanelet = left bound, then the
+    right bound backwards."""
+    rows = raw["obstacles"][oid]["rows"]
+    xy = rows[np.argsort(rows[:, 0]), 1:3]
+    travel = float(np.hypot(*(xy - xy[0]).T).max())
+    if "polygons" not in raw:
+        raw["polygons"] = [
+            shapely.make_valid(shapely.Polygon(np.concatenate([ll["left"], ll["right"][::-1]])))
+            for ll in raw["lanelets"].values()
+            if not {"crosswalk", "sidewalk"} & set(ll["types"])
+        ]
+    on = np.zeros(len(xy), dtype=bool)
+    for polygon in raw["polygons"]:
+        on |= shapely.intersects_xy(polygon, xy[:, 0], xy[:, 1])
+    return travel, float(on.mean())
+
+
+def by_neighbours(raw: dict) -> list[str]:
+    """The vehicles of ``raw``, most neighbours first, ties by id."""
+    vehicles = [o for o, ob in raw["obstacles"].items() if XML_TYPES[ob["type"]] == "vehicle"]
+    count = raw_neighbour_counts(raw, vehicles)
+    return sorted(vehicles, key=lambda oid: (-count[oid], int(oid)))
+
+
+def drives(raw: dict, oid: str) -> bool:
+    travel, on_lanes = raw_driving(raw, oid)
+    return travel >= 5.0 and on_lanes >= 0.5
+
+
+def test_shared_ego_is_the_vehicle_with_most_neighbours_that_drives(shared):
     scenes, _, raws = shared
     for sid, raw in raws.items():
-        vehicles = [
-            oid for oid, ob in raw["obstacles"].items() if XML_TYPES[ob["type"]] == "vehicle"
-        ]
-        where = {}  # (obstacle, step) -> xy on the file's own steps
-        for oid in vehicles:
-            for step, x, y, *_ in raw["obstacles"][oid]["rows"]:
-                where[oid, int(step)] = (x, y)
-        count = dict.fromkeys(vehicles, 0)
-        for (oid, step), (x, y) in where.items():
-            for other in vehicles:
-                if other != oid and (other, step) in where:
-                    ox, oy = where[other, step]
-                    count[oid] += math.hypot(x - ox, y - oy) <= 30.0
-        expected = min(vehicles, key=lambda oid: (-count[oid], int(oid)))
+        # every shared file has a vehicle that drives on its lanelets: no fallback here
+        expected = next(oid for oid in by_neighbours(raw) if drives(raw, oid))
         assert scenes[sid].ego_id == expected, sid
+
+
+def test_shared_ind_ego_moves_on_the_lanelets_not_the_parked_car(shared):
+    """inD (Aachen): the vehicle with the most neighbours is parked."""
+    scenes, _, raws = shared
+    ind = [sid for sid in raws if sid.startswith(("DEU_Aachen", "DEU_AAH"))]
+    assert len(ind) == 5
+    parked_winner = {}
+    for sid in ind:
+        travel, on_lanes = raw_driving(raws[sid], scenes[sid].ego_id)
+        assert travel >= 5.0 and on_lanes >= 0.5, (sid, travel, on_lanes)
+        parked_winner[sid] = raw_driving(raws[sid], by_neighbours(raws[sid])[0])
+    # without the rule the ego would move less than 5 m in every file, and be off the
+    # lanelets in Heckstrasse
+    assert all(travel < 5.0 for travel, _ in parked_winner.values()), parked_winner
+    assert parked_winner["DEU_AachenHeckstrasse-1_30520_T-539"][1] < 0.5
 
 
 @pytest.mark.parametrize(

@@ -147,7 +147,8 @@ def test_serial_prepare_equals_loading_the_whole_folder(tmp_path):
     folder = linked(tmp_path / "input", pickles)
     summary = prepare("scenarionet", folder, tmp_path / "d")
     assert contents(tmp_path / "d") == reference("scenarionet", folder, tmp_path / "ref")
-    assert summary["per_source"]["scenarionet"]["scenes"] == summary["scenes"] > 0
+    assert sum(p["scenes"] for p in summary["per_source"].values()) == summary["scenes"] > 0
+    assert all(name.startswith("scenarionet/") for name in summary["per_source"])
 
 
 def test_two_workers_give_the_same_bytes(tmp_path, caplog):

@@ -231,3 +231,33 @@ def test_non_finite_and_absurd_map_coordinates_are_refused():
         SceneRasterizer(scene, RasterConfig(size_px=16))
     with pytest.raises(RacbfError, match="map coordinates lie 2e\\+300 px from the scene's agents"):
         SceneRasterizer(far_map_scene(1e300), RasterConfig(size_px=16))
+
+
+def test_a_cached_map_bitmap_gives_the_same_rasters():
+    """A closed loop reuses the map bitmap drawn for an earlier step (drawn with a margin):
+    rasters of the grown scene must match a rasterizer that draws its own."""
+    config = RasterConfig(size_px=64, resolution_m_per_px=0.5)
+    near = make_scene(POSES[:3], EXTENTS[:3])
+    first = SceneRasterizer(near, config, map_margin_m=40.0)
+    assert first.map_bitmap is not None
+    own = SceneRasterizer(near, config).map_bitmap
+    assert own is not None and first.map_bitmap.image.shape[1] > own.image.shape[1]
+    moved = near.states.copy()
+    moved[:, 1, :2] += [12.0, 9.0]  # the agents drive on: the scene's bounds grow
+    grown = Scene(**{**near.__dict__, "states": moved})
+    reused = SceneRasterizer(grown, config, map_bitmap=first.map_bitmap)
+    assert reused.map_bitmap is first.map_bitmap  # covered, so not drawn again
+    fresh = SceneRasterizer(grown, config)
+    agents, steps = np.array([0, 1, 2, 0, 2]), np.array([0, 0, 1, 1, 1])
+    a, b = reused.render(agents, steps), fresh.render(agents, steps)
+    # the two bitmaps' pixel grids are offset by a fraction of a (supersampled) pixel, so
+    # anti-aliased edge pixels may differ a little; a misplaced map would differ by ~1
+    assert float((a - b).abs().max()) < 0.1
+    assert float((a - b).abs().mean()) < 1e-3
+    # beyond the cached area the bitmap is drawn anew
+    far = moved.copy()
+    far[:, 1, :2] += 200.0
+    away = SceneRasterizer(
+        Scene(**{**near.__dict__, "states": far}), config, map_bitmap=first.map_bitmap
+    )
+    assert away.map_bitmap is not first.map_bitmap

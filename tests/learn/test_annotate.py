@@ -54,13 +54,15 @@ def runs(tmp_path_factory):
         epochs=1,
     )
     fit(scenes, rows, root / "cnn", cnn, progress=False)
+    lanes = ModelConfig(encoder="none", lane_features=True, type_features=True)
+    fit(scenes, rows, root / "lanes", TrainConfig(model=lanes, epochs=2), progress=False)
     return root
 
 
 def test_predictor_views_chunks_and_frames(runs):
     scene = traffic_scene(7, agents=5, steps=8)
     rows = pairs(scene)
-    for name in ("mlp", "cnn"):
+    for name in ("mlp", "cnn", "lanes"):
         p = GammaPredictor.from_run(runs / name)
         g_i, g_j = p.predict(scene, rows[:, 2], rows[:, 0], rows[:, 1])
         assert g_i.dtype == torch.float64 and g_i.shape == (len(rows),)
@@ -86,6 +88,61 @@ def test_state_only_gamma_is_invariant_to_the_world_frame(runs):
     a = p.predict(scene, rows[:, 2], rows[:, 0], rows[:, 1])
     b = p.predict(replace(scene, states=moved), rows[:, 2], rows[:, 0], rows[:, 1])
     assert torch.allclose(a[0], b[0], atol=1e-5) and torch.allclose(a[1], b[1], atol=1e-5)
+
+
+def test_lane_aware_gamma_is_invariant_to_the_world_frame(runs):
+    """Rotating and shifting the agents *and the map* changes no lane feature, so no γ."""
+    from dataclasses import replace
+
+    from racbf.data.scene import Lane, SceneMap
+
+    scene = traffic_scene(9, agents=4, steps=5)
+    assert scene.map is not None and scene.map.lanes
+    rows = pairs(scene)
+    angle, shift = -0.7, np.array([-40.0, 25.0])
+    rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+
+    def move(xy):
+        return None if xy is None else np.asarray(xy) @ rot.T + shift
+
+    moved = scene.states.copy()
+    moved[..., :2] = move(scene.states[..., :2])
+    moved[..., 3] += angle
+    lanes = [
+        Lane(move(ln.centerline), move(ln.left_boundary), move(ln.right_boundary), ln.lane_id)
+        for ln in scene.map.lanes
+    ]
+    areas = [move(a) for a in scene.map.drivable_areas]
+    other = replace(scene, states=moved, map=SceneMap(areas, lanes, []))
+    p = GammaPredictor.from_run(runs / "lanes")
+    a = p.predict(scene, rows[:, 2], rows[:, 0], rows[:, 1])
+    b = p.predict(other, rows[:, 2], rows[:, 0], rows[:, 1])
+    assert torch.allclose(a[0], b[0], atol=1e-5) and torch.allclose(a[1], b[1], atol=1e-5)
+
+
+def test_closed_loop_calls_reuse_the_map_and_match_fresh_predictors(runs):
+    """γ of a scene that grows step by step on one map (a closed loop), with the cached map
+    bitmap and lane index, equals γ from a predictor that builds them anew each time."""
+    from dataclasses import replace
+
+    scene = traffic_scene(10, agents=4, steps=8)
+    for name in ("cnn", "lanes"):
+        cached = GammaPredictor.from_run(runs / name)
+        for steps in (3, 5, 8):
+            prefix = replace(
+                scene,
+                timestamps=scene.timestamps[:steps],
+                states=scene.states[:, :steps],
+                inputs=scene.inputs[:, :steps],
+                valid=scene.valid[:, :steps],
+            )
+            rows = pairs(prefix)
+            rows = rows[rows[:, 2] == steps - 1]
+            a = cached.predict(prefix, rows[:, 2], rows[:, 0], rows[:, 1])
+            b = GammaPredictor.from_run(runs / name).predict(
+                prefix, rows[:, 2], rows[:, 0], rows[:, 1]
+            )
+            assert torch.allclose(a[0], b[0], atol=2e-3) and torch.allclose(a[1], b[1], atol=2e-3)
 
 
 def test_annotation_table(runs, tmp_path):

@@ -22,10 +22,12 @@ class Payload:
 
 def test_round_trip(tmp_path):
     torch.manual_seed(0)
-    net = GammaNet(ModelConfig(encoder="small_cnn"), 6).eval()
+    net = GammaNet(ModelConfig(encoder="small_cnn", lane_features=False), 6).eval()
     save_state_dict(net, tmp_path / "model.pt")
     torch.manual_seed(1)
-    other = load_state_dict(GammaNet(ModelConfig(encoder="small_cnn"), 6), tmp_path / "model.pt")
+    other = load_state_dict(
+        GammaNet(ModelConfig(encoder="small_cnn", lane_features=False), 6), tmp_path / "model.pt"
+    )
     other.eval()
     x = torch.rand(2, 6, 64, 64), torch.zeros(3, dtype=torch.long), torch.randn(3, 6)
     assert torch.equal(
@@ -56,7 +58,9 @@ def test_garbage_and_mismatch(tmp_path):
         read_state_dict(tmp_path / "text.pt")
     save_state_dict(GammaNet(ModelConfig(encoder="none"), 6), tmp_path / "mlp.pt")
     with pytest.raises(RacbfError, match="does not match"):
-        load_state_dict(GammaNet(ModelConfig(encoder="small_cnn"), 6), tmp_path / "mlp.pt")
+        load_state_dict(
+            GammaNet(ModelConfig(encoder="small_cnn", lane_features=False), 6), tmp_path / "mlp.pt"
+        )
     with pytest.raises(RacbfError, match="shape"):
         load_state_dict(
             GammaNet(ModelConfig(encoder="none", hidden=(64, 128)), 6), tmp_path / "mlp.pt"
@@ -107,7 +111,7 @@ from racbf.learn.model import GammaNet, ModelConfig
 signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit then fails with EFBIG
 resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))
 try:
-    save_state_dict(GammaNet(ModelConfig(encoder="small_cnn"), 6), sys.argv[1])
+    save_state_dict(GammaNet(ModelConfig(encoder="small_cnn", lane_features=False), 6), sys.argv[1])
 except RacbfError as err:
     print(err)
     sys.exit(3)

@@ -14,14 +14,21 @@ def test_defaults_and_paper_preset():
     assert (cfg.loss.lambda1, cfg.loss.lambda2, cfg.loss.lambda3, cfg.loss.alpha) == (
         1,
         10,
-        0.01,
+        0.0025,
         0.5,
     )
     assert (cfg.barrier.horizon, cfg.barrier.d_min) == (1.0, 0.4)
     assert cfg.accelerator == "cpu" and cfg.raster.size_px == 64
+    assert (cfg.model.encoder, cfg.model.lane_features, cfg.model.type_features) == (
+        "none",
+        True,
+        False,
+    )
+    assert (cfg.epochs, cfg.step_stride, cfg.steps_per_batch) == (4, 5, 8)
     paper = TrainConfig.paper()
     assert paper.model.encoder == "resnet18" and paper.raster.size_px == 224
-    assert paper.model.feature_dim == 256
+    assert paper.model.feature_dim == 256 and not paper.model.lane_features
+    assert paper.loss.lambda3 == 0.01
 
 
 def test_yaml_round_trip_and_partial_file(tmp_path):

@@ -72,8 +72,12 @@ def test_features_of_both_views():
     x = torch.as_tensor(scene.states)
     i, j, t = (torch.as_tensor(rows[:, c]) for c in range(3))
     assert torch.equal(s.scene, torch.full((len(rows),), 3))
-    assert torch.allclose(s.features_i, relative_features(x[i, t], x[j, t], ModelConfig()).float())
-    assert torch.allclose(s.features_j, relative_features(x[j, t], x[i, t], ModelConfig()).float())
+    f_i, f_j = (
+        relative_features(x[i, t], x[j, t], ModelConfig()),
+        relative_features(x[j, t], x[i, t], ModelConfig()),
+    )
+    assert torch.allclose(s.features_i[:, :6], f_i.float())  # then the lane features
+    assert torch.allclose(s.features_j[:, :6], f_j.float())
 
 
 def test_groups_and_splits():

@@ -75,7 +75,8 @@ def test_recovery_metric_on_known_answers():
 
 def test_gamma_is_recovered_from_demonstrations(tmp_path):
     scenes = demonstration_scenes(DEMO)
-    config = TrainConfig(model=ModelConfig(encoder="none"), epochs=15, steps_per_batch=64)
+    model = ModelConfig(encoder="none", lane_features=False)
+    config = TrainConfig(model=model, epochs=15, steps_per_batch=64, step_stride=1)
     fit(scenes, [pairs(s) for s in scenes], tmp_path / "run", config, progress=False)
     test = demonstration_scenes(replace(DEMO, seed=1000, scenes=2))
     rec = evaluate_recovery(GammaPredictor.from_run(tmp_path / "run"), test, DEMO)

@@ -32,7 +32,7 @@ def loop_loss(g_i, g_j, c_i, c_j, cfg: LossConfig) -> float:
 
 def test_paper_defaults():
     cfg = LossConfig()
-    assert (cfg.lambda1, cfg.lambda2, cfg.lambda3, cfg.alpha) == (1.0, 10.0, 0.01, 0.5)
+    assert (cfg.lambda1, cfg.lambda2, cfg.lambda3, cfg.alpha) == (1.0, 10.0, 0.0025, 0.5)
 
 
 @pytest.mark.parametrize(

@@ -63,18 +63,21 @@ def test_encoders_take_raster_channels_and_give_feature_dim(encoder):
 
 
 def test_mlp_layout_matches_the_paper():
-    net = GammaNet(ModelConfig(encoder="none"), in_channels=6)
+    net = GammaNet(ModelConfig(encoder="none", lane_features=False), in_channels=6)
     linear = [m for m in net.head if isinstance(m, nn.Linear)]
     leaky = [m for m in net.head if isinstance(m, nn.LeakyReLU)]
     assert [(m.in_features, m.out_features) for m in linear] == [(6, 128), (128, 128), (128, 1)]
     assert [m.negative_slope for m in leaky] == [0.1, 0.01]
-    net = GammaNet(ModelConfig(encoder="small_cnn"), in_channels=6)
+    net = GammaNet(ModelConfig(encoder="small_cnn", lane_features=False), in_channels=6)
     assert net.head[0].in_features == 256 + 6
+    # the default adds the 10 lane features; type features add 6 more
+    assert GammaNet(ModelConfig(), 6).head[0].in_features == 6 + 10
+    assert GammaNet(ModelConfig(type_features=True), 6).head[0].in_features == 6 + 10 + 6
 
 
 def test_encoder_runs_once_per_unique_raster_and_shares_features():
     torch.manual_seed(0)
-    net = GammaNet(ModelConfig(encoder="small_cnn"), in_channels=6).eval()
+    net = GammaNet(ModelConfig(encoder="small_cnn", lane_features=False), in_channels=6).eval()
     seen = []
     net.encoder.register_forward_hook(lambda m, args, out: seen.append(args[0].shape[0]))
     rasters = torch.rand(3, 6, 64, 64)
@@ -93,7 +96,8 @@ def test_encoder_runs_once_per_unique_raster_and_shares_features():
 @pytest.mark.parametrize("pair_output", ["projected", "penalty"])
 def test_one_network_scores_both_views(pair_output):
     torch.manual_seed(0)
-    net = GammaNet(ModelConfig(encoder="none", pair_output=pair_output), in_channels=6)
+    config = ModelConfig(encoder="none", pair_output=pair_output, lane_features=False)
+    net = GammaNet(config, in_channels=6)
     f_i, f_j = torch.randn(50, 6), torch.randn(50, 6)
     idx = torch.zeros(50, dtype=torch.long)
     g_i, g_j = net(None, idx, idx, f_i, f_j)

@@ -23,7 +23,10 @@ from racbf.learn.model import ModelConfig
 from racbf.learn.train import fit
 from tests.learn.scenes import traffic_scene
 
-STATE_ONLY = TrainConfig(model=ModelConfig(encoder="none"), epochs=3, steps_per_batch=4)
+# every step (the default trains on every 5th): the tests count every pair
+STATE_ONLY = TrainConfig(
+    model=ModelConfig(encoder="none"), epochs=3, steps_per_batch=4, step_stride=1
+)
 
 
 def scenes_and_rows(count=3, steps=10, agents=4):

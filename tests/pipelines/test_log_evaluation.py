@@ -188,4 +188,5 @@ def test_reactive_others_keep_to_their_logged_paths_and_pedestrians_replay():
             off = [path.distance(shapely.Point(p)) for p in recorded.states[a, steps, :2]]
             assert max(off) < 0.3  # on the logged path, at its own (IDM) speed
             cars += 1
-    assert walkers == 6 and cars >= 5
+    # the ego (a car that drives: CommonRoad's pick excludes parked cars) is not traffic
+    assert walkers == 6 and cars >= 4

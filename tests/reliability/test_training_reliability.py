@@ -21,7 +21,9 @@ from racbf.learn.model import ModelConfig
 from racbf.learn.train import fit
 from tests.learn.scenes import traffic_scene
 
-STATE_ONLY = TrainConfig(model=ModelConfig(encoder="none"), epochs=2, steps_per_batch=4)
+STATE_ONLY = TrainConfig(
+    model=ModelConfig(encoder="none"), epochs=2, steps_per_batch=4, step_stride=1
+)  # every step: the tests poison particular steps
 DIVERGING = replace(STATE_ONLY, learning_rate=1e30)  # finite, but Adam's first steps blow up
 
 

@@ -79,11 +79,11 @@ def test_plot_surfaces_with_a_trained_run_layout(tmp_path):
     from racbf.learn.annotate import GammaPredictor
     from racbf.learn.checkpoint import save_state_dict
     from racbf.learn.config import TrainConfig, config_to_yaml
-    from racbf.learn.model import GammaNet
+    from racbf.learn.model import GammaNet, ModelConfig
 
     run = tmp_path / "run"
     run.mkdir()
-    config = TrainConfig()  # the CPU default: small CNN on 64 px rasters
+    config = TrainConfig(model=ModelConfig(encoder="small_cnn"))  # a raster model
     torch.manual_seed(0)
     save_state_dict(GammaNet(config.model, len(config.raster.channels)), run / "model.pt")
     (run / "config.yaml").write_text(config_to_yaml(config))

@@ -30,8 +30,9 @@ def load_predictor(model_dir: str) -> GammaPredictor:
 class FilteredEgo:
     """The safety filter of one mode around the desired input.
 
-    With a learned γ, γ(ego, x) against each neighbour is re-evaluated every ``gamma_every``
-    steps (a neighbour seen for the first time is scored at once) and held in between.
+    With a learned γ, γ(ego, x) against every neighbour is evaluated in one batched call every
+    ``gamma_every`` steps (1, the default: every control step; a neighbour seen for the first
+    time is scored at once) and held in between.
     """
 
     def __init__(

@@ -73,7 +73,7 @@ def train(
         cfg = replace(cfg, **chosen)
     except ValueError as err:
         raise RacbfError(f"bad training option: {err}") from err
-    scenes, rows, sources = load_datasets(data)
+    scenes, rows, sources, recordings = load_datasets(data)
     started = time.perf_counter()
     with atomic.lock(out):
         old = None
@@ -91,6 +91,7 @@ def train(
                 progress=progress,
                 trainer_overrides=chosen,
                 sources=sources,
+                recordings=recordings,
             )
         except BaseException:
             if old is not None:
@@ -116,24 +117,40 @@ def train(
     typer.echo(f"wrote {out / 'model.pt'}, {out / 'config.yaml'}, {out / 'metrics.json'}")
 
 
-def load_datasets(data: list[Path]) -> tuple[list, list, list[str]]:
-    """Scenes, pair rows and the source of each scene of the prepared directories ``data``."""
-    from racbf.data.prepared import load_prepared, load_prepared_pairs, read_summary
+def load_datasets(data: list[Path]) -> tuple[list, list, list[str], list[str]]:
+    """Scenes, pair rows, and the source and the recording of each scene of the prepared
+    directories ``data``.
+
+    A scene's source is its dataset label in ``summary.json`` (``files[].dataset``: e.g.
+    ``scenarionet/nuscenes`` and ``scenarionet/waymo`` from one scenarionet folder), else the
+    folder's ``source`` (folders prepared before the labels), else the folder's name. Its
+    recording is ``files[].recording`` (CommonRoad IDs of one map are one recording): with the
+    source, what a validation split must keep whole.
+    """
+    from racbf.data.prepared import (
+        load_prepared,
+        load_prepared_pairs,
+        read_summary,
+        scene_labels,
+    )
 
     seen: set[Path] = set()
     scenes: list = []
     rows: list = []
     sources: list[str] = []
+    recordings: list[str] = []
     for d in data:
         if d.resolve() in seen:
             raise RacbfError(f"--data {d}: given twice")
         seen.add(d.resolve())
-        source = str(read_summary(d).get("source") or d.name)
+        summary = read_summary(d)
+        datasets, groups = scene_labels({**summary, "source": summary.get("source") or d.name})
         these = load_prepared(d)
         scenes += these
         rows += load_prepared_pairs(d)
-        sources += [source] * len(these)
-    return scenes, rows, sources
+        sources += datasets
+        recordings += groups
+    return scenes, rows, sources, recordings
 
 
 def _figures_line(fig: dict) -> str:

@@ -46,17 +46,36 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from racbf.barrier import BarrierConfig, BarrierTerms, barrier_terms
+from racbf.barrier import BarrierConfig
 from racbf.config import validate_finite
-from racbf.constraints import InputBounds, ra_cbf_offset, worst_case_offset
-from racbf.control.qp import DEFAULT_SLACK_PENALTY, SOLVERS, solve_filter_qp
+from racbf.constraints import InputBounds
+from racbf.control.qp import DEFAULT_SLACK_PENALTY, SOLVERS, solve_arrays
 from racbf.control.road import RoadConfig, RoadRows
-from racbf.dynamics import drift
+from racbf.control.rows import (
+    ConstraintRows,
+    RowGroup,
+    as_rows,
+    check_inputs,
+    constraint_rows,
+    kink_rows,
+    numpy64,
+    row_groups,
+)
 
 MODES = ("none", "worst_case", "even_split", "learned")
 COSTS = ("input", "acceleration")
-# the one-sided gradients are taken this far (rad) either side of a kink heading
-_ONE_SIDED = 1e-6
+__all__ = [  # the row functions live in racbf.control.rows; importable from here as before
+    "COSTS",
+    "MODES",
+    "ConstraintRows",
+    "FilterConfig",
+    "FilterResult",
+    "Neighbours",
+    "SafetyFilter",
+    "constraint_rows",
+    "kink_rows",
+    "scene_neighbours",
+]
 
 
 @dataclass(frozen=True)
@@ -116,166 +135,7 @@ class FilterConfig:
 
     def weights(self, states: torch.Tensor) -> tuple[float, float] | np.ndarray:
         """Diagonal W of the QP cost for ``states [B, 4]``: a pair, or ``[B, 2]`` per agent."""
-        if self.cost == "input":
-            return self.input_weights
-        speed = np.maximum(np.abs(states[:, 2].detach().cpu().double().numpy()), self.speed_floor)
-        return np.stack((np.ones_like(speed), self.lateral_weight * speed**2), -1)
-
-
-class ConstraintRows(NamedTuple):
-    """Agent i's constraints ``lg · u_i + offset ≥ 0``, one per neighbour.
-
-    Attributes:
-        lg: ``[B, N, 2]`` L_{g_i}h.   offset: ``[B, N]`` the u_i-free part for the mode.
-        terms: :class:`BarrierTerms` with fields ``[B, N, ...]`` seen from agent i.
-    Masked rows hold zeros in every field.
-    """
-
-    lg: torch.Tensor
-    offset: torch.Tensor
-    terms: BarrierTerms
-
-
-def constraint_rows(
-    states: torch.Tensor,
-    extents: torch.Tensor,
-    nbr_states: torch.Tensor,
-    nbr_extents: torch.Tensor,
-    mask: torch.Tensor,
-    config: FilterConfig,
-    gamma: torch.Tensor | None = None,
-) -> ConstraintRows:
-    """Barrier terms and constraint rows of the mode for B agents against N neighbours each.
-
-    Args:
-        states: ``[B, 4]``; extents: ``[B, 2]``; nbr_states: ``[B, N, 4]``; nbr_extents:
-            ``[B, N, 2]``; mask: ``[B, N]`` bool (False = padding; its values are never read).
-        config: the mode (``none`` gets the even-split rows, for diagnostics), α, bounds.
-        gamma: ``[B, N]`` γ_i for mode ``learned`` (required there, refused elsewhere).
-    Returns:
-        :class:`ConstraintRows`.
-    """
-    _check_shapes(states, extents, nbr_states, nbr_extents, mask)
-    if (gamma is None) == (config.mode == "learned"):
-        raise ValueError("gamma [B, N] is required for mode 'learned' and only there")
-    terms = _masked_terms(states, extents, nbr_states, nbr_extents, mask, config.barrier)
-    return _rows_of(terms, mask, config, gamma)
-
-
-def _rows_of(
-    terms: BarrierTerms, mask: torch.Tensor, config: FilterConfig, gamma: torch.Tensor | None
-) -> ConstraintRows:
-    """The mode's rows from barrier terms ``[B, N]`` (masked rows zeroed)."""
-    if config.mode == "worst_case":
-        offset = worst_case_offset(terms, config.alpha, config.other_bounds)
-    else:
-        share = torch.zeros_like(terms.h) if gamma is None else gamma.to(terms.h)
-        if tuple(share.shape) != tuple(mask.shape):
-            raise ValueError(f"gamma must be [B, N] = {tuple(mask.shape)}")
-        offset = ra_cbf_offset(terms, torch.where(mask, share, 0.0), config.alpha)
-    return ConstraintRows(lg=terms.lg_i_h, offset=torch.where(mask, offset, 0.0), terms=terms)
-
-
-def kink_rows(
-    states: torch.Tensor,
-    extents: torch.Tensor,
-    nbr_states: torch.Tensor,
-    nbr_extents: torch.Tensor,
-    mask: torch.Tensor,
-    config: FilterConfig,
-    gamma: torch.Tensor | None = None,
-    terms: BarrierTerms | None = None,
-) -> tuple[list[ConstraintRows], torch.Tensor]:
-    """Rows of both one-sided branches of h at the nearest kink in θ_i (module docstring).
-
-    Args: as :func:`constraint_rows`; ``terms`` the barrier terms at the actual states (computed
-        when None).
-    Returns:
-        (rows₊, rows₋) as :class:`ConstraintRows` ``[B, N]``, and ``near [B, N]`` bool: the
-        pairs whose kink lies within ``kink_margin`` (the other pairs' extra rows are unused).
-    """
-    if terms is None:
-        terms = _masked_terms(states, extents, nbr_states, nbr_extents, mask, config.barrier)
-    quarter = 0.5 * math.pi
-    psi = nbr_states[..., 3] - states[:, None, 3]  # [B, N]
-    delta = psi - torch.round(psi / quarter) * quarter  # θ_k − θ_i, in [−π/4, π/4]
-    near = mask & (delta.abs() <= config.kink_margin)
-    pairs = near.nonzero(as_tuple=True)
-    rows = []
-    for side in (1.0, -1.0):
-        shifted = states[pairs[0]].clone()
-        shifted[:, 3] = shifted[:, 3] + delta[pairs] + side * _ONE_SIDED
-        branch = barrier_terms(
-            shifted, nbr_states[pairs], extents[pairs[0]], nbr_extents[pairs], config.barrier
-        )
-        # the branch extrapolated back to θ_i (first order), never above h(x) itself
-        h_back = branch.h - branch.grad_i[:, 3] * (delta[pairs] + side * _ONE_SIDED)
-        h = torch.minimum(terms.h[pairs], h_back)
-        lf = (branch.grad_i * drift(states[pairs[0]])).sum(-1) + (
-            branch.grad_j * drift(nbr_states[pairs])
-        ).sum(-1)
-        flat = BarrierTerms(h, branch.grad_i, branch.grad_j, lf, branch.lg_i_h, branch.lg_j_h)
-        full = BarrierTerms(
-            *(
-                _scatter(value, near)
-                for value in (flat.h, flat.grad_i, flat.grad_j, flat.lf_h, flat.lg_i_h, flat.lg_j_h)
-            )
-        )
-        rows.append(_rows_of(full, near, config, gamma))
-    return rows, near
-
-
-def _masked_terms(
-    states: torch.Tensor,
-    extents: torch.Tensor,
-    nbr_states: torch.Tensor,
-    nbr_extents: torch.Tensor,
-    mask: torch.Tensor,
-    config: BarrierConfig,
-) -> BarrierTerms:
-    """Barrier terms ``[B, N]`` of the used pairs only; zeros where the mask is False."""
-    if bool(mask.all()):  # no padding: broadcast, nothing to gather or scatter
-        return barrier_terms(
-            states.unsqueeze(1), nbr_states, extents.unsqueeze(1), nbr_extents, config
-        )
-    b_idx, n_idx = mask.nonzero(as_tuple=True)
-    flat = barrier_terms(
-        states[b_idx], nbr_states[b_idx, n_idx], extents[b_idx], nbr_extents[b_idx, n_idx], config
-    )
-    return BarrierTerms(
-        *(
-            _scatter(value, mask)
-            for value in (flat.h, flat.grad_i, flat.grad_j, flat.lf_h, flat.lg_i_h, flat.lg_j_h)
-        )
-    )
-
-
-def _scatter(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Place per-pair values ``[P, ...]`` at the True entries of ``mask [B, N]``; zeros elsewhere."""
-    out = values.new_zeros(*mask.shape, *values.shape[1:])
-    out[mask] = values
-    return out
-
-
-def _check_shapes(
-    states: torch.Tensor,
-    extents: torch.Tensor,
-    nbr_states: torch.Tensor,
-    nbr_extents: torch.Tensor,
-    mask: torch.Tensor,
-) -> None:
-    batch, num = tuple(mask.shape) if mask.ndim == 2 else (-1, -1)
-    expected = {
-        "states": (states, (batch, 4)),
-        "extents": (extents, (batch, 2)),
-        "nbr_states": (nbr_states, (batch, num, 4)),
-        "nbr_extents": (nbr_extents, (batch, num, 2)),
-    }
-    if mask.ndim != 2 or mask.dtype != torch.bool:
-        raise ValueError(f"mask must be a bool [B, N] tensor, got {tuple(mask.shape)}")
-    for name, (tensor, shape) in expected.items():
-        if tuple(tensor.shape) != shape:
-            raise ValueError(f"{name} must have shape {shape}, got {tuple(tensor.shape)}")
+        return _weights(self, numpy64(states[:, 2]))
 
 
 @dataclass(frozen=True)
@@ -323,72 +183,102 @@ class SafetyFilter:
         road-boundary rows (``[B, M]``, :func:`racbf.control.road.road_rows`) to the same QP.
 
         With kink rows or ``heading_margin`` > 0, ``slack`` and ``constraint`` are the worst over
-        each neighbour's rows; ``rows`` are those at the actual heading.
+        each neighbour's rows; ``rows`` are those at the actual heading. Every row of the step
+        comes from one barrier-kernel call and the QP gets numpy arrays
+        (:mod:`racbf.control.rows`).
         """
         cfg = self.config
-        rows = constraint_rows(states, extents, nbr_states, nbr_extents, mask, cfg, gamma)
-        lgs, offsets, masks = [rows.lg], [rows.offset], [mask]
-        if cfg.kink_margin >= 0 and cfg.mode != "none":
-            branches, near = kink_rows(
-                states, extents, nbr_states, nbr_extents, mask, cfg, gamma, rows.terms
-            )
-            lgs += [r.lg for r in branches]
-            offsets += [r.offset for r in branches]
-            masks += [near, near]
-        if cfg.heading_margin > 0:
-            turn = torch.zeros_like(states)
-            turn[:, 3] = cfg.heading_margin
-            for sign in (1.0, -1.0):
-                extra = constraint_rows(
-                    states + sign * turn, extents, nbr_states, nbr_extents, mask, cfg, gamma
-                )
-                lgs.append(extra.lg)
-                offsets.append(extra.offset)
-                masks.append(mask)
-        lg = torch.stack(lgs, 2)  # [B, N, R, 2]: R rows per neighbour
-        offset = torch.stack(offsets, 2)
-        used = torch.stack(masks, 2)
+        arrays = check_inputs(states, extents, nbr_states, nbr_extents, mask, cfg, gamma)
+        x, m = arrays[0], arrays[4]
+        groups = row_groups(*arrays[:5], cfg, arrays[5])
+        lg, offset, used = _stack(groups, m.shape)  # [B, N, R, 2], [B, N, R], [B, N, R]
+        u_np = numpy64(u_des)
+        lower, upper = _box(cfg.bounds)
         if cfg.mode == "none":
-            lower, upper = cfg.bounds.lower(u_des), cfg.bounds.upper(u_des)
-            u = torch.minimum(torch.maximum(u_des, lower), upper)
-            converged = torch.ones(u.shape[0], dtype=torch.bool, device=u.device)
+            u = np.clip(u_np, lower, upper)
+            converged = np.ones(u.shape[0], dtype=bool)
         else:
-            all_lg = lg.reshape(lg.shape[0], -1, 2)
-            all_offset = offset.reshape(offset.shape[0], -1)
-            all_used = used.reshape(used.shape[0], -1)
+            batch = lg.shape[0]
+            all_lg, all_offset = lg.reshape(batch, -1, 2), offset.reshape(batch, -1)
+            all_used = used.reshape(batch, -1)
             if road is not None:  # scaled rows: the same set, a smaller slack penalty
                 weight = cfg.road.priority
-                all_lg = torch.cat((all_lg, weight * road.lg.to(all_lg)), 1)
-                all_offset = torch.cat((all_offset, weight * road.offset.to(all_offset)), 1)
-                all_used = torch.cat((all_used, road.mask), 1)
-            sol = solve_filter_qp(
-                u_des,
+                road_mask = road.mask.cpu().numpy()
+                all_lg = np.concatenate((all_lg, weight * _masked(road.lg, road_mask)), 1)
+                all_offset = np.concatenate(
+                    (all_offset, weight * _masked(road.offset, road_mask)), 1
+                )
+                all_used = np.concatenate((all_used, road_mask), 1)
+            finite = np.isfinite(all_lg).all() and np.isfinite(all_offset).all()
+            if not (finite and np.isfinite(u_np).all()):
+                raise ValueError("u_des, lg or offset contains NaN or inf in an unmasked row")
+            u, _, converged = solve_arrays(
+                u_np,
                 all_lg,
                 all_offset,
                 all_used,
                 bounds=cfg.bounds,
                 slack_penalty=cfg.slack_penalty,
                 solver=cfg.solver,
-                input_weights=cfg.weights(states),
+                input_weights=_weights(cfg, x[:, 2]),
             )
-            u, converged = sol.u, sol.converged
-        value = (lg * u.to(lg)[:, None, None, :]).sum(-1) + offset
-        value = torch.where(used, value, torch.inf).min(-1).values
-        constraint = torch.where(mask, value, torch.inf)
-        slack = torch.where(mask, torch.clamp(-value, min=0.0), 0.0)
+        value = np.where(used, (lg * u[:, None, None, :]).sum(-1) + offset, np.inf).min(-1)
         road_slack = None
         if road is not None:
-            road_value = (road.lg.to(u) * u[:, None, :]).sum(-1) + road.offset.to(u)
-            road_slack = torch.where(road.mask, torch.clamp(-road_value, min=0.0), 0.0).sum(-1)
+            road_mask = road.mask.cpu().numpy()
+            road_value = (numpy64(road.lg) * u[:, None, :]).sum(-1) + numpy64(road.offset)
+            road_slack = np.where(road_mask, np.maximum(-road_value, 0.0), 0.0).sum(-1)
+        like = u_des
         return FilterResult(
-            u=u,
-            slack=slack.to(u),
-            intervention=torch.linalg.vector_norm(u - u_des, dim=-1),
-            constraint=constraint,
-            converged=converged,
-            rows=rows,
-            road_slack=road_slack,
+            u=_tensor(u, like),
+            slack=_tensor(np.where(m, np.maximum(-value, 0.0), 0.0), like),
+            intervention=_tensor(np.linalg.norm(u - u_np, axis=-1), like),
+            constraint=_tensor(np.where(m, value, np.inf), states),
+            converged=torch.from_numpy(np.asarray(converged)).to(u_des.device),
+            rows=as_rows(groups[0], m.shape, states),
+            road_slack=None if road_slack is None else _tensor(road_slack, like),
         )
+
+
+def _stack(
+    groups: list[RowGroup], shape: tuple[int, ...]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The groups as R rows per neighbour slot: lg ``[B, N, R, 2]``, offset and used
+    ``[B, N, R]`` (zeros / False where a group has no row for the slot)."""
+    rows = len(groups)
+    lg = np.zeros((*shape, rows, 2))
+    offset = np.zeros((*shape, rows))
+    used = np.zeros((*shape, rows), dtype=bool)
+    for r, group in enumerate(groups):
+        lg[group.b, group.n, r] = group.packed[:, 3:5]
+        offset[group.b, group.n, r] = group.offset
+        used[group.b, group.n, r] = True
+    return lg, offset, used
+
+
+def _masked(values: torch.Tensor, mask: np.ndarray) -> np.ndarray:
+    """float64 values with the padding rows zeroed (their values may be anything)."""
+    array = numpy64(values)
+    return np.where(mask[..., None] if array.ndim == 3 else mask, array, 0.0)
+
+
+def _box(bounds: InputBounds) -> tuple[np.ndarray, np.ndarray]:
+    return (
+        np.array((bounds.accel[0], bounds.yaw_rate[0])),
+        np.array((bounds.accel[1], bounds.yaw_rate[1])),
+    )
+
+
+def _weights(config: FilterConfig, speed: np.ndarray) -> tuple[float, float] | np.ndarray:
+    """:meth:`FilterConfig.weights` from the speeds ``[B]``."""
+    if config.cost == "input":
+        return config.input_weights
+    floor = np.maximum(np.abs(speed), config.speed_floor)
+    return np.stack((np.ones_like(floor), config.lateral_weight * floor**2), -1)
+
+
+def _tensor(array: np.ndarray, like: torch.Tensor) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(array)).to(dtype=like.dtype, device=like.device)
 
 
 class Neighbours(NamedTuple):

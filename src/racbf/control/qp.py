@@ -89,21 +89,54 @@ def solve_filter_qp(
         ValueError: bad shapes, NaN/inf in used rows, unknown solver, ρ ≤ 0 or W ≤ 0.
     """
     u_np, a_np, b_np, m_np = _as_numpy(u_des, lg, offset, mask)
+    u, slack, ok = solve_arrays(
+        u_np,
+        a_np,
+        b_np,
+        m_np,
+        bounds=bounds,
+        slack_penalty=slack_penalty,
+        solver=solver,
+        input_weights=input_weights,
+        tolerance=tolerance,
+    )
+    return QPSolution(
+        u=torch.as_tensor(u, dtype=u_des.dtype, device=u_des.device),
+        slack=torch.as_tensor(slack, dtype=u_des.dtype, device=u_des.device),
+        converged=torch.as_tensor(ok, device=u_des.device),
+        solver=solver,
+    )
+
+
+def solve_arrays(
+    u_des: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    mask: np.ndarray,
+    *,
+    bounds: InputBounds = _DEFAULT_BOUNDS,
+    slack_penalty: float = DEFAULT_SLACK_PENALTY,
+    solver: str = "fast",
+    input_weights: tuple[float, float] | np.ndarray = (1.0, 1.0),
+    tolerance: float = 1e-8,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`solve_filter_qp` on float64 arrays whose padding rows are zeros (no torch, for
+    the filter's per-step call): (u ``[B, 2]``, slack ``[B, N]``, solved ``[B]``)."""
     if solver not in SOLVERS:
         raise ValueError(f"unknown solver {solver!r}; choose one of {SOLVERS}")
     if not slack_penalty > 0:
         raise ValueError(f"slack_penalty must be > 0, got {slack_penalty}")
     root_w = np.sqrt(np.asarray(input_weights, dtype=np.float64))
-    if root_w.shape not in ((2,), (u_np.shape[0], 2)) or not (root_w > 0).all():
+    if root_w.shape not in ((2,), (u_des.shape[0], 2)) or not (root_w > 0).all():
         raise ValueError(f"input_weights must be two numbers > 0 (or [B, 2]), got {input_weights}")
-    root_w = np.broadcast_to(root_w, u_np.shape)
+    root_w = np.broadcast_to(root_w, u_des.shape)
     lower = np.array((bounds.accel[0], bounds.yaw_rate[0]), dtype=np.float64)
     upper = np.array((bounds.accel[1], bounds.yaw_rate[1]), dtype=np.float64)
     u_scaled, ok = _solve_scaled(
-        u_np * root_w,
-        a_np / root_w[:, None, :],
-        b_np,
-        m_np,
+        u_des * root_w,
+        a / root_w[:, None, :],
+        b,
+        mask,
         lower * root_w,
         upper * root_w,
         slack_penalty,
@@ -111,13 +144,8 @@ def solve_filter_qp(
         tolerance,
     )
     u = np.clip(u_scaled / root_w, lower, upper)  # undo the scaling; clip its rounding
-    slack = np.where(m_np, np.maximum(-(np.einsum("bkx,bx->bk", a_np, u) + b_np), 0.0), 0.0)
-    return QPSolution(
-        u=torch.as_tensor(u, dtype=u_des.dtype, device=u_des.device),
-        slack=torch.as_tensor(slack, dtype=u_des.dtype, device=u_des.device),
-        converged=torch.as_tensor(ok, device=u_des.device),
-        solver=solver,
-    )
+    slack = np.where(mask, np.maximum(-(np.einsum("bkx,bx->bk", a, u) + b), 0.0), 0.0)
+    return u, slack, ok
 
 
 def _solve_scaled(

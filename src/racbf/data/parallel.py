@@ -5,20 +5,41 @@ per process (no dashboard, workers' output not echoed) and kept for later calls.
 one task of one CPU; at most ``workers`` are in flight, so a long list never floods the object
 store, and the tasks still running are cancelled when the caller stops early (an error,
 Ctrl-C). ``func`` and the items must be picklable (a module-level function, plain data).
+
+A local cluster ends with the process that started it (its driver), even one killed with
+SIGKILL, which runs no clean-up: left to itself, Ray ends the GCS and raylet at once but lets a
+busy worker finish its task and its agents wait a minute for the dead GCS. So (on Linux) the
+driver starts a small reaper, this module run as a script (standard library only), that kills
+the cluster's processes as soon as the driver has ended: the driver's new descendants until
+``ray.init`` has returned (the GCS, the raylet), then their descendants too, which the
+reaper lists every :data:`TRACK_S` while the driver lives (the raylet's agents and workers,
+which outlive it), and every process whose environment carries :data:`DRIVER_ENV` (a worker
+started since the last listing; an agent's ``setproctitle`` may blank its environment, hence
+the listing).
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
+import os
+import select
+import subprocess
+import sys
+import time
 from collections import deque
 from collections.abc import Callable, Generator, Sequence
+from pathlib import Path
 from typing import Any, TypeVar
-
-from racbf.errors import RacbfError
 
 T = TypeVar("T")
 R = TypeVar("R")
+
+DRIVER_ENV = "RACBF_RAY_DRIVER"  # "<pid> <start time>" of the driver of a local cluster
+POLL_S = 0.2  # how often the reaper checks the driver, s
+TRACK_S = 1.0  # how often it lists the descendants of the cluster's processes, s
+SETTLE_POLLS = 5  # after the driver's end, reap until this many scans in a row find nothing
+_reaper: subprocess.Popen | None = None  # held: its stdin closes when this process ends
 
 
 def start_ray(workers: int, address: str | None = None) -> Any:
@@ -26,18 +47,148 @@ def start_ray(workers: int, address: str | None = None) -> Any:
     try:
         import ray
     except ImportError as err:
+        from racbf.errors import RacbfError
+
         raise RacbfError("parallel runs need the package 'ray' (pip install 'racbf[ray]')") from err
     if not ray.is_initialized():
         if address is None:
-            ray.init(
-                num_cpus=workers,
-                include_dashboard=False,
-                log_to_driver=False,
-                logging_level=logging.ERROR,
-            )
+            with _reaped_cluster():
+                ray.init(
+                    num_cpus=workers,
+                    include_dashboard=False,
+                    log_to_driver=False,
+                    logging_level=logging.ERROR,
+                )
         else:
             ray.init(address=address, log_to_driver=False, logging_level=logging.ERROR)
     return ray
+
+
+@contextlib.contextmanager
+def _reaped_cluster() -> Generator[None, None, None]:
+    """The processes started inside are killed by a reaper after the driver's end (module
+    docstring). Nothing where there is no ``/proc`` to find them by."""
+    global _reaper
+    marker = process_identity(os.getpid())
+    if marker is None or not Path("/proc/self/environ").exists():
+        yield
+        return
+    env = {k: v for k, v in os.environ.items() if k != DRIVER_ENV}
+    _reaper = subprocess.Popen(
+        [sys.executable, "-I", str(Path(__file__).resolve()), marker],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,  # a Ctrl-C to the driver's terminal leaves it to do its job
+        env=env,
+        text=True,
+    )
+    previous = os.environ.get(DRIVER_ENV)
+    os.environ[DRIVER_ENV] = marker
+    try:
+        yield
+    finally:
+        if previous is None:  # the driver's later subprocesses are not the cluster's
+            os.environ.pop(DRIVER_ENV, None)
+        else:
+            os.environ[DRIVER_ENV] = previous
+        assert _reaper.stdin is not None
+        with contextlib.suppress(OSError):
+            _reaper.stdin.write("ready\n")
+            _reaper.stdin.flush()
+
+
+def reap(marker: str) -> int:
+    """Wait until the process ``marker`` names (the driver) has ended, listing the cluster's
+    processes meanwhile, then kill them and every process whose environment carries
+    ``DRIVER_ENV=marker``; returns how many were killed.
+
+    Until the driver writes ``ready`` to stdin (``ray.init`` has returned), the cluster is
+    every new descendant of the driver, listed every :data:`POLL_S`; then, the descendants of
+    those, listed every :data:`TRACK_S`.
+    """
+    pid = int(marker.split()[0])
+    before = descendants([pid])  # the driver's own children, not the cluster's
+    listed: dict[int, str] = {}
+    stdin, ready, tracked_at = sys.stdin.fileno(), False, 0.0
+    while process_identity(pid) == marker:
+        if time.monotonic() - tracked_at >= (TRACK_S if ready else POLL_S):
+            roots = [p for p, s in listed.items() if process_identity(p) == f"{p} {s}"]
+            below = descendants(roots if ready else [pid])
+            listed.update({p: s for p, s in below.items() if before.get(p) != s})
+            tracked_at = time.monotonic()
+        if stdin < 0:
+            time.sleep(POLL_S)
+        elif select.select([stdin], [], [], POLL_S)[0]:
+            chunk = os.read(stdin, 64)
+            ready = ready or b"ready" in chunk
+            if not chunk:  # closed: by the driver's end
+                stdin = -1
+    killed, quiet = 0, 0
+    while quiet < SETTLE_POLLS:  # a process being started as we scan shows up next time
+        targets = [p for p, s in listed.items() if process_identity(p) == f"{p} {s}"]
+        targets += [p for p in marked_processes(marker) if p not in targets]
+        for p in targets:
+            with contextlib.suppress(OSError):
+                os.kill(p, 9)  # SIGKILL: the driver is gone, nothing is left to clean up for
+                killed += 1
+        quiet = 0 if targets else quiet + 1
+        time.sleep(POLL_S)
+    return killed
+
+
+def marked_processes(marker: str) -> list[int]:
+    """Pids of the live processes (not this one) whose environment has ``DRIVER_ENV=marker``."""
+    entry = f"{DRIVER_ENV}={marker}".encode()
+    found = []
+    for pid in _pids():
+        try:
+            environ = Path(f"/proc/{pid}/environ").read_bytes()
+        except OSError:  # ended meanwhile, or not ours to read
+            continue
+        if entry in environ.split(b"\0") and process_identity(pid) is not None:
+            found.append(pid)
+    return found
+
+
+def descendants(roots: Sequence[int]) -> dict[int, str]:
+    """``{pid: start time}`` of the live processes below ``roots``."""
+    parent_of: dict[int, tuple[int, str]] = {}
+    for pid in _pids():
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if fields[0] not in ("Z", "X"):
+            parent_of[pid] = (int(fields[1]), fields[19])
+    found: dict[int, str] = {}
+    frontier = list(roots)
+    while frontier:
+        parent = frontier.pop()
+        for pid, (ppid, start) in parent_of.items():
+            if ppid == parent and pid not in found:
+                found[pid] = start
+                frontier.append(pid)
+    return found
+
+
+def _pids() -> list[int]:
+    me = os.getpid()
+    return [int(p.name) for p in Path("/proc").iterdir() if p.name.isdigit() and int(p.name) != me]
+
+
+def process_identity(pid: int) -> str | None:
+    """``"<pid> <start time>"`` of a live process (Linux ``/proc``); None when it has ended
+    (a zombie has: only its exit status is left) or where there is no ``/proc``. The start
+    time tells a reused pid from the original process."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = stat.rsplit(")", 1)[1].split()  # after "(comm)", which may hold spaces
+    if fields[0] in ("Z", "X"):  # the state
+        return None
+    return f"{pid} {fields[19]}"  # field 22 of proc(5), starttime: clock ticks after boot
 
 
 def ray_imap(
@@ -82,3 +233,7 @@ def ray_map(
             if on_result is not None:
                 on_result(k, result)
     return results
+
+
+if __name__ == "__main__":  # the reaper of a local cluster: ``python -I parallel.py MARKER``
+    reap(sys.argv[1])

@@ -4,9 +4,10 @@ Layout of a prepared directory ``D``::
 
     D/summary.json         {"format": "racbf-prepared", "version": 2, "source", "path",
                             "options", "pairs_options", "scenes", "agents", "vehicles",
-                            "pairs", "seconds", "per_source": {source: {"scenes",
+                            "pairs", "seconds", "per_source": {dataset: {"scenes",
                             "agents": {type: count}, "pairs", "seconds"}},
-                            "files": [{"file", "scene_id", "agents", "steps", "pairs"}, ...]}
+                            "files": [{"file", "scene_id", "agents", "steps", "pairs",
+                                       "dataset", "recording"}, ...]}
     D/scenes/00000.npz     one scene per file, numpy .npz (no pickles), arrays:
         scene_id ()  str      ego_id () str       dt ()  float64      timestamps [T]  float64
         agent_ids [A] str     agent_types [A] str  extents [A, 2]  float64
@@ -15,8 +16,14 @@ Layout of a prepared directory ``D``::
         has_map () bool, and each map polyline set as  <name>_xy [N, 2] + <name>_offsets [K + 1]
         (polyline k is xy[offsets[k]:offsets[k + 1]]) for name in map_drivable, map_crossings,
         map_lane_center, map_lane_left, map_lane_right (an empty left/right polyline: unknown
-        boundary), plus map_lane_ids [L] str.
+        boundary), plus map_lane_ids [L] str, and dataset () str (:attr:`Scene.dataset`).
 
+A scene's ``dataset`` label (in ``files`` and the keys of ``per_source``) is the dataset it was
+recorded in where its source reads several (``scenarionet/waymo``, ``commonroad/NGSIM``), else
+the source's name; its ``recording`` is the recording it was cut from, the unit a validation
+split must keep whole (:func:`recording_of`). Folders written before these labels (no
+``dataset`` / ``recording`` entries, no ``dataset`` array) still load: their scenes are labelled
+with the summary's ``source`` (:func:`scene_labels`).
 Version 1 files (no ``ego_id``) still load, with the ego ``"ego"``.
 ``seconds`` is the summed span ``(T − 1)·dt`` of the scenes. Scene files are stored zip
 members with a fixed date (:func:`npz_bytes`), so the same scene gives the same bytes whoever
@@ -53,6 +60,7 @@ import numpy as np
 from racbf.atomic import json_safe, output_dir, write_bytes, write_json
 from racbf.data.pairs import pairs as find_pairs
 from racbf.data.scene import Lane, Scene, SceneMap
+from racbf.data.windows import recording_id
 from racbf.errors import RacbfError
 
 FORMAT, VERSION = "racbf-prepared", 2
@@ -116,14 +124,17 @@ def save_prepared(
 
 
 def scene_file(scene: Scene, pairs_options: dict | None = None) -> tuple[bytes, dict]:
-    """The npz bytes of ``scene`` with its pairs, and its record (the figures the summary
-    sums: ``scene_id, agents, steps, pairs, types {type: count}, seconds``)."""
+    """The npz bytes of ``scene`` with its pairs, and its record (its labels and the figures
+    the summary sums: ``scene_id, dataset, recording, agents, steps, pairs, types {type:
+    count}, seconds``)."""
     scene_pairs = find_pairs(scene, **(pairs_options or {}))
     types: dict[str, int] = {}
     for t in scene.agent_types:
         types[t] = types.get(t, 0) + 1
     record = {
         "scene_id": scene.scene_id,
+        "dataset": scene.dataset,
+        "recording": recording_of(scene),
         "agents": scene.num_agents,
         "steps": scene.num_steps,
         "pairs": len(scene_pairs),
@@ -152,11 +163,28 @@ def make_summary(
     options: dict | None,
     pairs_options: dict | None,
 ) -> dict:
-    """``summary.json`` of the scenes of ``records`` (:func:`scene_file`'s, plus ``file``)."""
+    """``summary.json`` of the scenes of ``records`` (:func:`scene_file`'s, plus ``file``);
+    a record without a ``dataset`` (or an empty one) is labelled ``source``."""
     types: dict[str, int] = {}
+    per_source: dict[str, dict] = {}
+    files = []
     for record in records:
+        label = record.get("dataset") or source
+        group = per_source.setdefault(
+            label, {"scenes": 0, "agents": {}, "pairs": 0, "seconds": 0.0}
+        )
+        group["scenes"] += 1
+        group["pairs"] += int(record["pairs"])
+        group["seconds"] += float(record["seconds"])
         for t, n in record["types"].items():
             types[t] = types.get(t, 0) + n
+            group["agents"][t] = group["agents"].get(t, 0) + n
+        entry = {k: record[k] for k in ("file", "scene_id", "agents", "steps", "pairs")}
+        entry["dataset"] = label
+        entry["recording"] = record.get("recording") or recording_id(record["scene_id"])
+        files.append(entry)
+    for group in per_source.values():
+        group["agents"] = dict(sorted(group["agents"].items()))
     pairs = int(sum(r["pairs"] for r in records))
     seconds = float(sum(r["seconds"] for r in records))
     return {
@@ -165,24 +193,42 @@ def make_summary(
         "source": source,
         "path": None if path is None else str(path),
         "options": {k: _jsonable(v) for k, v in (options or {}).items()},
-        "per_source": {
-            source: {
-                "scenes": len(records),
-                "agents": dict(sorted(types.items())),
-                "pairs": pairs,
-                "seconds": seconds,
-            }
-        },
+        "per_source": dict(sorted(per_source.items())) if per_source else {source: _empty()},
         "pairs_options": dict(pairs_options or {}),
         "scenes": len(records),
         "agents": int(sum(r["agents"] for r in records)),
         "vehicles": types.get("vehicle", 0),
         "pairs": pairs,
         "seconds": seconds,
-        "files": [
-            {k: r[k] for k in ("file", "scene_id", "agents", "steps", "pairs")} for r in records
-        ],
+        "files": files,
     }
+
+
+def _empty() -> dict:
+    return {"scenes": 0, "agents": {}, "pairs": 0, "seconds": 0.0}
+
+
+def recording_of(scene: Scene) -> str:
+    """The recording ``scene`` was cut from: its id without a window's ``@<start>``; for
+    CommonRoad, whose benchmark IDs of one map are windows of one recording, the map part
+    (:func:`racbf.data.sources.commonroad.recording_of`)."""
+    if scene.dataset.split("/", 1)[0] == "commonroad":
+        from racbf.data.sources.commonroad import recording_of as benchmark_recording
+
+        return benchmark_recording(scene.scene_id)
+    return recording_id(scene.scene_id)
+
+
+def scene_labels(summary: dict) -> tuple[list[str], list[str]]:
+    """The ``dataset`` and ``recording`` label of each scene of a prepared directory's
+    summary, in ``files`` order; missing labels (folders written before them) are the
+    summary's ``source`` and the scene's id without a window suffix."""
+    source = str(summary.get("source") or "")
+    datasets, recordings = [], []
+    for f in summary["files"]:
+        datasets.append(str(f.get("dataset") or source))
+        recordings.append(str(f.get("recording") or recording_id(str(f.get("scene_id", "")))))
+    return datasets, recordings
 
 
 def _jsonable(value: object) -> object:
@@ -208,6 +254,7 @@ def scene_arrays(scene: Scene, scene_pairs: np.ndarray) -> dict[str, np.ndarray]
         "valid": np.asarray(scene.valid, dtype=bool),
         "pairs": np.asarray(scene_pairs, dtype=np.int64).reshape(-1, 3),
         "has_map": np.array(scene.map is not None),
+        "dataset": np.array(scene.dataset),
     }
     m = scene.map or SceneMap()
     lanes = m.lanes
@@ -303,6 +350,7 @@ def load_scene_file(file: Path) -> tuple[Scene, np.ndarray]:
             valid=arrays["valid"].astype(bool),
             map=_map_of(arrays) if bool(arrays["has_map"]) else None,
             ego_id=str(arrays["ego_id"]) if "ego_id" in arrays else "ego",
+            dataset=str(arrays["dataset"]) if "dataset" in arrays else "",
         )
     except (ValueError, TypeError, IndexError) as err:
         raise RacbfError(f"{file}: {err}") from err

@@ -135,6 +135,16 @@ def draw_map(
     )
 
 
+def _covers(bitmap: MapBitmap, bounds: np.ndarray, resolution: float) -> bool:
+    """Whether ``bitmap`` is drawn at ``resolution`` over all of ``bounds [2, 2]``."""
+    size = np.array(bitmap.image.shape[:0:-1], dtype=np.float64)  # (width, height) px
+    low = np.asarray(bitmap.origin)
+    high = low + (size - 1) * bitmap.resolution
+    return bool(
+        bitmap.resolution == resolution and (bounds[0] >= low).all() and (bounds[1] <= high).all()
+    )
+
+
 def _fit_int32(px: np.ndarray, size: np.ndarray, closed: bool, width: int) -> list[np.ndarray]:
     """Pixel coordinates ``px [P, 2]`` (float) as parts that survive cv2's int32 cast.
 
@@ -178,7 +188,14 @@ class SceneRasterizer:
         device: torch device of the rendered tensors.
     """
 
-    def __init__(self, scene: Scene, config: RasterConfig = RasterConfig(), device: str = "cpu"):
+    def __init__(
+        self,
+        scene: Scene,
+        config: RasterConfig = RasterConfig(),
+        device: str = "cpu",
+        map_bitmap: MapBitmap | None = None,
+        map_margin_m: float = 0.0,
+    ):
         self.scene, self.config, self.device = scene, config, torch.device(device)
         self._states = torch.as_tensor(scene.states, dtype=torch.float64).to(device=self.device)
         self._half = (
@@ -191,10 +208,22 @@ class SceneRasterizer:
         self._patch = torch.as_tensor(patch, dtype=torch.long).to(device=self.device)
         corner = np.abs(config.pixel_centres()).max(axis=(0, 1))
         self._reach = float(np.hypot(*corner)) + config.resolution_m_per_px
-        self._map = self._draw_map()
+        self._map = self._draw_map(map_bitmap, map_margin_m)
 
-    def _draw_map(self) -> MapBitmap | None:
-        """World bitmap of the map around every valid agent position (None without a map)."""
+    @property
+    def map_bitmap(self) -> MapBitmap | None:
+        """The world bitmap the rasters sample (None without a map): pass it to the next
+        rasterizer of a scene on the same map (e.g. the next step of a closed loop)."""
+        return self._map
+
+    def _draw_map(self, cached: MapBitmap | None, margin_m: float) -> MapBitmap | None:
+        """World bitmap of the map around every valid agent position (None without a map).
+
+        ``cached`` is used as it is when it covers that area at the resolution this scene
+        needs; otherwise the bitmap is drawn, ``margin_m`` wider on every side (a whole
+        number of pixels, within ``max_map_px``) so that later, larger scenes on the same
+        map can reuse it. The pixel grid stays anchored where the scene's own bounds put it.
+        """
         if self.scene.map is None or not any(c in MAP_CHANNELS for c in self.config.channels):
             return None
         xy = self.scene.states[..., :2][self.scene.valid]
@@ -203,6 +232,12 @@ class SceneRasterizer:
         bounds = np.stack([xy.min(0) - self._reach, xy.max(0) + self._reach])
         res = self.config.resolution_m_per_px / self.config.map_supersample
         res = max(res, float((bounds[1] - bounds[0]).max()) / self.config.max_map_px)
+        if cached is not None and _covers(cached, bounds, res):
+            self._map_image = torch.as_tensor(cached.image, device=self.device)[None]
+            return cached
+        spare_px = (self.config.max_map_px - float((bounds[1] - bounds[0]).max()) / res) / 2
+        pad = np.floor(min(margin_m / res, max(spare_px - 1.0, 0.0))) * res
+        bounds = bounds + np.array([[-pad], [pad]])
         try:
             bitmap = draw_map(self.scene.map, bounds, res, self.config.lane_line_width_m)
         except ValueError as err:  # a map that cannot be drawn is bad input: name its scene

@@ -7,6 +7,8 @@ from functools import cached_property
 
 import numpy as np
 
+from racbf.geometry import arctan2
+
 
 @dataclass(frozen=True)
 class Route:
@@ -36,7 +38,7 @@ class Route:
     def curvature(self) -> np.ndarray:
         """``[P]`` |κ| smoothed over ~5 m (polyline joints would otherwise look like kinks)."""
         d = np.gradient(self.points, axis=0)
-        heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+        heading = np.unwrap(arctan2(d[:, 1], d[:, 0]))
         s = self.arc_length
         kappa = np.abs(np.gradient(heading) / np.maximum(np.gradient(s), 1e-6))
         width = max(1, round(5.0 / max(float(np.median(np.diff(s))), 1e-3)))
@@ -70,7 +72,7 @@ class Route:
         cross = seg_k[:, 0] * rel_k[:, 1] - seg_k[:, 1] * rel_k[:, 0]
         lateral = np.sign(cross) * np.sqrt(dist_sq[rows, k])
         s = self.arc_length[k] + t[rows, k] * np.sqrt(seg_len_sq[k])
-        return s, lateral, np.arctan2(seg_k[:, 1], seg_k[:, 0])
+        return s, lateral, arctan2(seg_k[:, 1], seg_k[:, 0])
 
     def point_at(self, s: float) -> np.ndarray:
         """``[2]`` point at arc length ``s`` (clamped to the route)."""

@@ -57,6 +57,9 @@ class Scene:
         ego_id: the id (in ``agent_ids``) of the scene's ego: the recording car (AV2, nuScenes,
             ScenarioNet's ``sdc_id``), the documented pick for sources without one (CommonRoad),
             the controlled car in simulation.
+        dataset: the dataset the scene was recorded in, where a source reads several (e.g.
+            ``"scenarionet/waymo"``, ``"commonroad/NGSIM"``); ``""``: the source's own name
+            says it (``racbf data prepare`` then labels the scene with the source).
     """
 
     scene_id: str
@@ -70,6 +73,7 @@ class Scene:
     valid: np.ndarray
     map: SceneMap | None = None
     ego_id: str = "ego"
+    dataset: str = ""
 
     @property
     def num_agents(self) -> int:

@@ -16,12 +16,18 @@ import numpy as np
 import torch
 
 from racbf import atomic
+from racbf.data.lanes import LaneIndex
+from racbf.data.raster import MapBitmap
 from racbf.data.scene import Scene
 from racbf.errors import RacbfError
 from racbf.learn.checkpoint import load_state_dict
 from racbf.learn.config import TrainConfig, load_train_config
 from racbf.learn.dataset import quantize_raster, scene_samples
-from racbf.learn.model import GammaNet, relative_features
+from racbf.learn.features import pair_features
+from racbf.learn.model import GammaNet
+
+#: extra map drawn around a closed-loop scene's agents, m (about 10 s of highway driving)
+MAP_MARGIN_M = 300.0
 
 CSV_COLUMNS = (
     "scene_id",
@@ -56,6 +62,8 @@ class GammaPredictor:
     ):
         self.net = net.to(device).eval()
         self.config, self.device, self.chunk_pairs = config, torch.device(device), chunk_pairs
+        self._lane_cache: tuple[object, LaneIndex] | None = None
+        self._map_cache: tuple[object, MapBitmap | None] | None = None
 
     @classmethod
     def from_run(cls, run: str | Path, device: str = "cpu") -> GammaPredictor:
@@ -79,12 +87,12 @@ class GammaPredictor:
         )
         if not t.shape == i.shape == j.shape:
             raise ValueError("t_idx, i_idx and j_idx must have the same length")
-        states = torch.as_tensor(scene.states, dtype=torch.float64)
         rasterizer = self._rasterizer(scene) if self.net.uses_rasters else None
+        lanes = self._lanes(scene) if self.config.model.lane_features else None
         out_i, out_j = [], []
         for lo in range(0, t.shape[0], self.chunk_pairs):
             part = slice(lo, lo + self.chunk_pairs)
-            gi, gj = self._chunk(states, rasterizer, t[part], i[part], j[part])
+            gi, gj = self._chunk(scene, rasterizer, lanes, t[part], i[part], j[part])
             out_i.append(gi)
             out_j.append(gj)
         if not out_i:
@@ -92,15 +100,27 @@ class GammaPredictor:
         return torch.cat(out_i), torch.cat(out_j)
 
     def _rasterizer(self, scene: Scene):
+        """A rasterizer of ``scene`` that reuses the map bitmap of the last call on the same
+        map (drawn :data:`MAP_MARGIN_M` wider than asked): a closed loop asks for γ every
+        step of a scene that grows by one step on one map."""
         from racbf.data.raster import SceneRasterizer
 
-        return SceneRasterizer(scene, self.config.raster)
+        cached = self._map_cache[1] if self._map_cache and self._map_cache[0] is scene.map else None
+        rasterizer = SceneRasterizer(scene, self.config.raster, "cpu", cached, MAP_MARGIN_M)
+        self._map_cache = (scene.map, rasterizer.map_bitmap)
+        return rasterizer
 
-    def _chunk(self, states, rasterizer, t, i, j) -> tuple[torch.Tensor, torch.Tensor]:
-        x_i, x_j = states[i, t], states[j, t]
-        model = self.config.model
-        feats_i = relative_features(x_i, x_j, model).to(torch.float32).to(self.device)
-        feats_j = relative_features(x_j, x_i, model).to(torch.float32).to(self.device)
+    def _lanes(self, scene: Scene) -> LaneIndex:
+        """The :class:`LaneIndex` of the scene's map, built once per map (a closed loop asks
+        for γ every step of scenes that share one map object)."""
+        if self._lane_cache is None or self._lane_cache[0] is not scene.map:
+            self._lane_cache = (scene.map, LaneIndex(scene.map))
+        return self._lane_cache[1]
+
+    def _chunk(self, scene, rasterizer, lanes, t, i, j) -> tuple[torch.Tensor, torch.Tensor]:
+        feats_i, feats_j = pair_features(scene, i, j, t, self.config.model, lanes)
+        feats_i = feats_i.to(torch.float32).to(self.device)
+        feats_j = feats_j.to(torch.float32).to(self.device)
         rasters, idx = None, torch.zeros(2 * t.shape[0], dtype=torch.long)
         if rasterizer is not None:
             steps = int(t.max()) + 1

@@ -30,10 +30,11 @@ class TrainConfig:
 
     Attributes:
         model, loss, raster, barrier: see their classes (raster unused with ``encoder: none``).
-        epochs: training epochs.
+        epochs: training epochs (4, with ``step_stride`` 5 and 8 groups per batch: ≈ 2–5 min
+            on the whole shared real corpus on 2 cores; the defaults were chosen there).
         steps_per_batch: (scene, step) groups per batch; a batch holds all of their pairs (on
-            the AV2 sensor log, 4 groups ≈ 300 pairs and 31 optimizer steps per epoch: γ needs
-            a few thousand steps to climb to the data's envelope, so keep batches small).
+            the shared real corpus ≈ 600 pairs; γ needs a few thousand optimizer steps to
+            climb to the data's envelope, so keep batches small on small data).
         learning_rate, weight_decay: Adam settings.
         seed: seeds weights, shuffling and the validation split.
         val_fraction: held-out share of scenes (of the time span when there is one scene).
@@ -44,15 +45,15 @@ class TrainConfig:
         step_stride: train and validate on the pairs of every ``step_stride``-th step of each
             scene only (steps ``t`` with ``t % step_stride == 0``): neighbouring steps of a
             10 Hz log are near duplicates, and rendering their rasters is most of the cost of
-            training a raster model on CPU (1: every step).
+            training a raster model on CPU (1: every step; default 5, every 0.5 s).
     """
 
     model: ModelConfig = field(default_factory=ModelConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     raster: RasterConfig = field(default_factory=RasterConfig)
     barrier: BarrierConfig = field(default_factory=BarrierConfig)
-    epochs: int = 20
-    steps_per_batch: int = 4
+    epochs: int = 4
+    steps_per_batch: int = 8
     learning_rate: float = 1e-3
     weight_decay: float = 0.0
     seed: int = 0
@@ -64,7 +65,7 @@ class TrainConfig:
     strategy: str = "auto"
     num_nodes: int = 1
     checkpoint_every_steps: int = 0
-    step_stride: int = 1
+    step_stride: int = 5
 
     def __post_init__(self) -> None:
         validate_finite(self)
@@ -85,8 +86,13 @@ class TrainConfig:
 
     @classmethod
     def paper(cls) -> TrainConfig:
-        """The paper's preset: ResNet-18 on the 224 px, 0.5 m/px raster."""
-        return cls(model=ModelConfig(encoder="resnet18"), raster=RasterConfig.paper())
+        """The paper's preset: ResNet-18 on the 224 px, 0.5 m/px raster, the paper's state
+        features only and its λ3 = 0.01."""
+        return cls(
+            model=ModelConfig(encoder="resnet18", lane_features=False),
+            raster=RasterConfig.paper(),
+            loss=LossConfig(lambda3=0.01),
+        )
 
 
 def load_train_config(path: str | Path) -> TrainConfig:

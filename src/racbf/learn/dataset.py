@@ -6,7 +6,7 @@ metrics need, computed once from the scene's fitted states and inputs:
     c_k      = L_{g_k}h·u_k + ½(α h + L_f h)          (eq. 8 with γ = 0: the even split)
     worst_k  = L_{g_k}h·u_k + α h + L_f h + min_{u_l ∈ 𝒰} L_{g_l}h·u_l        (eq. 6)
 
-plus the relative-state features of each view (:func:`racbf.learn.model.relative_features`) and
+plus the features of each view (:func:`racbf.learn.features.pair_features`) and
 the (scene, agent, step) of each agent's raster. A batch holds every pair of a few (scene, step)
 groups, so an agent's raster at a step is rendered and encoded once for all of its pairs.
 """
@@ -24,7 +24,8 @@ from racbf.barrier import BarrierConfig, barrier_terms
 from racbf.constraints import InputBounds, ra_cbf_constraint, worst_case_constraint
 from racbf.data.scene import Scene
 from racbf.errors import RacbfError
-from racbf.learn.model import ModelConfig, relative_features
+from racbf.learn.features import pair_features
+from racbf.learn.model import ModelConfig
 
 DEFAULT_BARRIER, DEFAULT_BOUNDS = BarrierConfig(), InputBounds()
 
@@ -36,7 +37,8 @@ class PairSamples:
 
     Attributes:
         scene, t, agent_i, agent_j: scene index (into the scene list), step, agents (i < j).
-        features_i, features_j: ``[P, 6]`` relative states seen from i and from j.
+        features_i, features_j: ``[P, F]`` features seen from i and from j
+            (:func:`racbf.learn.features.pair_features`; the first 6 are the relative states).
         c_i, c_j: even-split constraint values c_k ``[P]``; worst_i, worst_j: eq. 6 ``[P]``.
         h: barrier value ``[P]``.
     """
@@ -92,13 +94,14 @@ def scene_samples(
     u_i, u_j = inputs[i, t], inputs[j, t]
     seen_by_j = terms.swapped()
     f32 = dtype
+    features_i, features_j = pair_features(scene, i, j, t, model)
     return PairSamples(
         scene=torch.full((rows.shape[0],), scene_index, dtype=torch.long),
         t=t,
         agent_i=i,
         agent_j=j,
-        features_i=relative_features(x_i, x_j, model).to(f32),
-        features_j=relative_features(x_j, x_i, model).to(f32),
+        features_i=features_i.to(f32),
+        features_j=features_j.to(f32),
         c_i=ra_cbf_constraint(terms, u_i, 0.0, alpha).to(f32),
         c_j=ra_cbf_constraint(seen_by_j, u_j, 0.0, alpha).to(f32),
         worst_i=worst_case_constraint(terms, u_i, alpha, bounds).to(f32),

@@ -1,7 +1,7 @@
 """Can γ be recovered from demonstrations? Synthetic demonstrators with a known γ* (Sec. IV).
 
 Two cars in the same or a neighbouring lane, at random gaps, speeds and world poses; each solves
-the RA-CBF QP of eq. 9 with Q = ‖u − u_des‖² (:func:`racbf.control.filter.solve_filter_qp`,
+the RA-CBF QP of eq. 9 with Q = ‖u − u_des‖² (:func:`racbf.control.qp.solve_filter_qp`,
 input box 𝒰, slack) for a random desired input, under the known allocation
 
     γ*(i, x) = g0 + A tanh(d_i / ℓ),   d_i = ½ (x_j^i − x_i^j),
@@ -113,7 +113,7 @@ def demonstrate(
 ) -> torch.Tensor:
     """Agent i's RA-CBF QP input (eq. 9) under γ*: states ``[n, 4]``, ``u_des [n, 2]`` ->
     ``[n, 2]``."""
-    from racbf.control.filter import solve_filter_qp
+    from racbf.control.qp import solve_filter_qp
 
     terms = barrier_terms(state_i, state_j, extent, extent, BarrierConfig())
     offset = ra_cbf_offset(terms, true_gamma(state_i, state_j, config), config.alpha)

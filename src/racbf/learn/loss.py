@@ -24,7 +24,13 @@ from racbf.config import validate_finite
 
 @dataclass(frozen=True)
 class LossConfig:
-    """Loss weights (paper Sec. V-B: λ1 = 1, λ2 = 10, λ3 = 0.01, α = 0.5).
+    """Loss weights (paper Sec. V-B: λ1 = 1, λ2 = 10, λ3 = 0.01, α = 0.5; here λ3 = 0.0025).
+
+    λ3 / λ1 sets how far γ is pushed up into the demonstrations' constraint values: at the
+    optimum of the hinge, γ_k sits near the λ3/λ1 quantile of c_k given the features, so a
+    larger λ3 buys larger shares with more violated held-out constraints. On the shared real
+    corpus λ3 = 0.0025 held learned ÷ even-split violation at 1.04–1.05 against 1.14 for the
+    paper's 0.01 (README, "Learning γ"); :meth:`racbf.learn.config.TrainConfig.paper` keeps 0.01.
 
     Attributes:
         lambda0: weight of ‖γ‖ (the paper writes 1; the authors' code leaves the term out).
@@ -37,7 +43,7 @@ class LossConfig:
     lambda0: float = 0.0
     lambda1: float = 1.0
     lambda2: float = 10.0
-    lambda3: float = 0.01
+    lambda3: float = 0.0025
     alpha: float = 0.5
     constraint_slope: float = 0.0
     sum_slope: float = 0.0

@@ -34,30 +34,57 @@ PAIR_OUTPUTS = ("projected", "penalty")
 #: relative-state features, in i's frame (x forward, y left): i's speed, j's position, j's speed,
 #: heading difference θ_j − θ_i as (sin, cos) so that it is continuous.
 STATE_FEATURES = ("v_i", "x_j", "y_j", "v_j", "sin_dtheta", "cos_dtheta")
+#: lane features (``lane_features: true``, :mod:`racbf.learn.features`): i / j in a lane running
+#: its way (0/1), i's heading and lateral offset relative to its lane, j's position along (s)
+#: and across (d) i's lane, j's offset from its own lane, the angle between their lanes.
+LANE_FEATURES = (
+    "lane_i",
+    "sin_lane_i",
+    "cos_lane_i",
+    "offset_i",
+    "s_j_lane",
+    "d_j_lane",
+    "lane_j",
+    "offset_j",
+    "sin_lanes",
+    "cos_lanes",
+)
+#: agent types with a one-hot column each for i and j (``type_features: true``); "other": zeros
+TYPE_CLASSES = ("vehicle", "pedestrian", "cyclist")
+TYPE_FEATURES = tuple(f"{c}_{k}" for k in ("i", "j") for c in TYPE_CLASSES)
 
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """Network layout (paper Sec. V-B defaults except the CPU-sized encoder).
+    """Network layout (paper Sec. V-B MLP; encoder and lane features chosen on real data).
+
+    The defaults were chosen by held-out figures on the shared real corpus (README, "Learning
+    γ"): without an image encoder and with lane features, γ beat the small CNN (which barely
+    left γ ≈ 0 in the time a 2-core CPU allows) and the paper's state features alone.
+    :meth:`racbf.learn.config.TrainConfig.paper` is the paper's layout.
 
     Attributes:
-        encoder: ``"resnet18"`` (paper preset, use with a 224 px raster), ``"small_cnn"`` (CPU
-            default, 64 px raster) or ``"none"`` (state-only MLP).
+        encoder: ``"none"`` (state-only MLP, the default), ``"small_cnn"`` (64 px raster) or
+            ``"resnet18"`` (paper preset, use with a 224 px raster).
         feature_dim: image features (256 in the paper).
         hidden: MLP hidden layer widths.
         negative_slopes: leaky-ReLU negative slope after each hidden layer (ℓ1, ℓ2).
         pair_output: ``"projected"`` (Σγ ≥ 0 by construction) or ``"penalty"`` (paper).
         position_scale: metres per unit of the position features.
         speed_scale: m/s per unit of the speed features.
+        lane_features: add :data:`LANE_FEATURES` (γ knows the lanes' directions).
+        type_features: add :data:`TYPE_FEATURES` (γ knows the agents' types).
     """
 
-    encoder: str = "small_cnn"
+    encoder: str = "none"
     feature_dim: int = 256
     hidden: tuple[int, ...] = (128, 128)
     negative_slopes: tuple[float, ...] = (0.1, 0.01)
     pair_output: str = "projected"
     position_scale: float = 10.0
     speed_scale: float = 10.0
+    lane_features: bool = True
+    type_features: bool = False
 
     def __post_init__(self) -> None:
         validate_finite(self)
@@ -71,6 +98,16 @@ class ModelConfig:
             raise ValueError("feature_dim and hidden widths must be ≥ 1")
         if self.position_scale <= 0 or self.speed_scale <= 0:
             raise ValueError("position_scale and speed_scale must be > 0")
+
+
+def feature_names(config: ModelConfig) -> tuple[str, ...]:
+    """Names of the feature columns a model of ``config`` takes, in order."""
+    names: tuple[str, ...] = STATE_FEATURES
+    if config.lane_features:
+        names += LANE_FEATURES
+    if config.type_features:
+        names += TYPE_FEATURES
+    return names
 
 
 def relative_features(
@@ -158,7 +195,7 @@ class GammaNet(nn.Module):
             else None
         )
         image_dim = 0 if self.encoder is None else config.feature_dim
-        self.head = mlp_head(image_dim + len(STATE_FEATURES), config)
+        self.head = mlp_head(image_dim + len(feature_names(config)), config)
 
     @property
     def uses_rasters(self) -> bool:
@@ -168,7 +205,7 @@ class GammaNet(nn.Module):
         self, rasters: torch.Tensor | None, raster_idx: torch.Tensor, features: torch.Tensor
     ) -> torch.Tensor:
         """s(i, x) for ``[P]`` perspectives: ``rasters [K, C, H, W]`` (unique agent-steps, or
-        None without encoder), ``raster_idx [P]`` into them, ``features [P, 6]`` -> ``[P]``."""
+        None without encoder), ``raster_idx [P]`` into them, ``features [P, F]`` (F = ``len(feature_names(config))``) -> ``[P]``."""
         if self.encoder is None:
             return self.head(features)
         encoded = self.encoder(rasters)  # once per unique (agent, step)
@@ -183,7 +220,7 @@ class GammaNet(nn.Module):
         features_j: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Raw scores (s_i, s_j) ``[P]`` each, for pairs seen from i (``raster_i``,
-        ``features_i [P, 6]``) and from j; one encoder pass over ``rasters`` serves both."""
+        ``features_i [P, F]``) and from j; one encoder pass over ``rasters`` serves both."""
         n = features_i.shape[0]
         s = self.scores(
             rasters, torch.cat((raster_i, raster_j)), torch.cat((features_i, features_j))

@@ -410,6 +410,7 @@ def fit(
     callbacks: Sequence = (),
     trainer_overrides: dict | None = None,
     sources: Sequence[str] | None = None,
+    recordings: Sequence[str] | None = None,
 ) -> dict | None:
     """Train γ on the pairs ``rows[k]`` ``[P_k, 3]`` of ``scenes[k]`` and write ``out/``.
 
@@ -428,6 +429,10 @@ def fit(
         sources: the source of each scene (e.g. ``summary.json``'s ``"source"``); the
             validation split holds out recordings of every source in proportion and
             metrics.json reports each source (default: all ``""``, reported as ``"all"``).
+        recordings: the recording each scene was cut from, for scenes whose ids do not say
+            it (e.g. CommonRoad benchmark ids that are overlapping parts of one recording);
+            default: the scene id without its ``@start`` window suffix. Validation never
+            splits a recording.
     Returns:
         The metrics written to ``out/metrics.json`` (None on the other ranks of a DDP run).
     Raises:
@@ -447,9 +452,14 @@ def fit(
     sources = [str(s) for s in sources] if sources is not None else ["all"] * len(scenes)
     if len(sources) != len(scenes):
         raise ValueError(f"{len(sources)} sources for {len(scenes)} scenes")
-    recordings = [
-        f"{src}:{recording_id(s.scene_id)}" for src, s in zip(sources, scenes, strict=True)
-    ]
+    if recordings is not None and len(recordings) != len(scenes):
+        raise ValueError(f"{len(recordings)} recordings for {len(scenes)} scenes")
+    recording_of = (
+        [str(r) for r in recordings]
+        if recordings is not None
+        else [recording_id(s.scene_id) for s in scenes]
+    )
+    recordings = [f"{src}:{rec}" for src, rec in zip(sources, recording_of, strict=True)]
     times = _sample_times(samples, scenes)
     train_idx, val_idx, split = validation_split(
         samples, config.val_fraction, config.seed, recordings, sources, times

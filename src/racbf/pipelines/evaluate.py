@@ -74,8 +74,12 @@ class EvaluationConfig:
         seed: seeds the controllers; scenario sets carry their own seeds.
         neighbour_radius: neighbours within this distance get a constraint, m.
         others: logged scenes only — ``"idm"`` (reactive) or ``"replay"``.
-        gamma_every: re-evaluate the learned γ every this many steps (5 = 2 Hz, the rate of
-            nuScenes keyframes the paper learned from); 1 = every step.
+        gamma_every: re-evaluate the learned γ every this many steps; 1 (default) = at every
+            control step, against all neighbours in one batch (5 = 2 Hz, the rate of the
+            nuScenes keyframes the paper learned from, held in between). On 8 simulated
+            scenarios (learned method, one worker, a shared 2-core machine) every step took
+            0.75–1.05× the time of every 5th with a state-only model and 1.3–1.7× with the
+            small CNN, whose rasters are rendered per call (``bench/experiments/gamma_rate.py``).
         nominal: the human-like driver of u_des.
         gifs: rollouts animated.
         judge: how each rollout's first ego collision is judged (:func:`judge_collision`):
@@ -94,7 +98,7 @@ class EvaluationConfig:
     seed: int = 0
     neighbour_radius: float = 30.0
     others: str = "idm"
-    gamma_every: int = 5
+    gamma_every: int = 1
     filter: FilterConfig = field(default_factory=lambda: FilterConfig(cost=EVAL_COST))
     nominal: NominalConfig = field(default_factory=NominalConfig)
     gifs: int = 3

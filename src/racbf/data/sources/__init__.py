@@ -14,6 +14,7 @@ import numpy as np
 from racbf.data.fitting import FitConfig, fit_tracks
 from racbf.data.scene import Scene, SceneMap
 from racbf.errors import RacbfError
+from racbf.geometry import arctan2
 
 
 def fit_config(fit: FitConfig | dict | None) -> FitConfig:
@@ -165,7 +166,7 @@ def check_heading_matches_motion(
     moving = np.asarray(valid, dtype=bool) & (speed > min_speed) & np.isfinite(yaw)
     if moving.sum() < 10:
         return
-    motion = np.arctan2(vel[..., 1], vel[..., 0])
+    motion = arctan2(vel[..., 1], vel[..., 0])
     agree = np.abs(np.cos(yaw[moving] - motion[moving])) >= np.cos(np.deg2rad(30.0))
     wrong = 1.0 - float(agree.mean())
     if wrong > max_disagreeing:

@@ -62,6 +62,7 @@ from racbf.data.sources import (
     time_grid,
 )
 from racbf.errors import RacbfError
+from racbf.geometry import arctan2
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -332,8 +333,9 @@ def _rotations(path: Path, quat_wxyz: np.ndarray, rows: np.ndarray) -> np.ndarra
 
 
 def yaw_of(rotation: np.ndarray) -> np.ndarray:
-    """Heading (rotation about z) of rotation matrices ``[..., 3, 3]``."""
-    return np.arctan2(rotation[..., 1, 0], rotation[..., 0, 0])
+    """Heading (rotation about z) of rotation matrices ``[..., 3, 3]`` (the same bytes in
+    every process: :func:`racbf.geometry.arctan2`)."""
+    return arctan2(rotation[..., 1, 0], rotation[..., 0, 0])
 
 
 def read_map(path: Path | None) -> SceneMap | None:

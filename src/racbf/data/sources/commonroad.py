@@ -8,7 +8,12 @@ and skipped; a folder without one usable scenario, or a single file given direct
 raises a RacbfError naming it.
 
 Scene: ``scene_id`` is the file's ``benchmarkID`` attribute (commonroad-io renames IDs outside
-its grammar, e.g. ``DEU_AAH4-0_66_T-1``), else ``str(scenario.scenario_id)``. Time 0 is the
+its grammar, e.g. ``DEU_AAH4-0_66_T-1``), else ``str(scenario.scenario_id)``. ``dataset`` is
+``commonroad/<recorded dataset>`` by the ID's location (:data:`DATASETS`: ``USA_US101`` ->
+``commonroad/NGSIM``, ``DEU_Aachen…`` -> ``commonroad/inD``, ...), else ``commonroad``.
+IDs that share the map part (``USA_US101-13`` of ``USA_US101-13_1_T-1``, ``…-13_2_T-1``) are
+overlapping windows of one recording that share vehicles: :func:`recording_of` is that part,
+what validation splits must keep together. Time 0 is the
 earliest time step of any obstacle. Agents are the dynamic obstacles, ids = obstacle ids as
 strings, types by :data:`AGENT_TYPES` (static obstacles are not agents). A track is the initial
 state plus the trajectory's states (an obstacle without a trajectory has one sample): position
@@ -26,7 +31,13 @@ exactly; a grid time between two samples is valid only when both are. ``dt=0`` o
 Ego: CommonRoad records no ego car (the planning problem's vehicle is not among the obstacles).
 The ego is the vehicle with the most interactions on the file's native grid: the number of
 other vehicles whose centre is within ``ego_radius`` m, summed over the steps; ties go to the
-lowest obstacle id. Only vehicles observed on the output grid are candidates.
+lowest obstacle id. Candidates are the vehicles observed on the output grid that drive: their
+centre gets at least :data:`EGO_MIN_TRAVEL_M` from where it was first recorded, and at least
+:data:`EGO_MIN_ON_LANES` of their recorded centres lie on a lane's lanelet (the map's drivable
+areas below). Without this, inD files gave a car parked beside the road, off the lanelets,
+which every passing car counts as a neighbour. Where no vehicle drives on the lanelets, the
+vehicles that move are the candidates, and where none moves, all of them (a file with a
+vehicle always has an ego).
 
 Map: one :class:`Lane` per lanelet except crosswalks and sidewalks: centreline =
 ``center_vertices``, boundaries = left / right vertices (all in the lanelet's driving direction,
@@ -48,9 +59,10 @@ Data: CommonRoad scenarios (TUM) of the user's copy; nothing is downloaded.
 from __future__ import annotations
 
 import logging
+import re
 import warnings
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -65,6 +77,8 @@ LOG = logging.getLogger(__name__)
 
 DEFAULT_DT_S = 0.1  # s, the project's uniform step (NGSIM's own)
 EGO_RADIUS_M = 30.0  # m, as the default pair radius of ``racbf data prepare``
+EGO_MIN_TRAVEL_M = 5.0  # m from the first recorded centre: a parked car's jitter stays far below
+EGO_MIN_ON_LANES = 0.5  # share of recorded centres on a lanelet: a driving car's is about 1
 STAMP_TOLERANCE = 1e-6  # in native steps: a grid time this close to a stamp is that stamp
 
 AGENT_TYPES = {  # CommonRoad ObstacleType value -> Scene type; any other value -> "other"
@@ -73,6 +87,17 @@ AGENT_TYPES = {  # CommonRoad ObstacleType value -> Scene type; any other value 
     # two-wheelers are cyclists in every racbf source (av2, nuscenes, csv)
     **dict.fromkeys(("bicycle", "motorcycle"), "cyclist"),
 }
+DATASETS = (  # benchmark ID prefix (location) -> the dataset its traffic was recorded in
+    ("USA_US101", "NGSIM"),
+    ("USA_Lanker", "NGSIM"),
+    ("USA_Peach", "NGSIM"),
+    ("DEU_Aachen", "inD"),
+    ("DEU_AAH", "inD"),  # inD's Aseag location under a non-standard ID
+    ("DEU_Location", "highD"),
+    ("DEU_MONA", "MONA"),
+)
+# <country>_<scene>-<map id>, then _<configuration id>[_<T|I|S|C>-<prediction id(s)>]
+BENCHMARK_ID = re.compile(r"(?P<map>[A-Z]{3}_[A-Za-z0-9]+-\d+)_\d+(?:_[A-Z]+-\d+(?:-\d+)*)?")
 NOT_LANES = ("crosswalk", "sidewalk")  # lanelet types that are not driven on
 CROSSING_TYPE = "crosswalk"
 
@@ -172,11 +197,12 @@ def load_scenario(file: Path, fit: FitConfig, dt: float | None, radius: float) -
     tracks = read_tracks(file, scenario)
     scene_map = read_map(file, scenario.lanelet_network)
     out = tracks if dt is None else resample(tracks, dt)
-    ego = pick_ego(tracks, radius, candidates=out.valid.any(axis=1))
+    ego = pick_ego(tracks, radius, candidates=ego_candidates(tracks, scene_map, out.valid))
     if ego is None:
         raise RacbfError(f"{file}: no vehicle is observed on the {out.dt:g} s grid")
-    return scene_from_tracks(
-        benchmark_id(file) or str(scenario.scenario_id),
+    scene_id = benchmark_id(file) or str(scenario.scenario_id)
+    scene = scene_from_tracks(
+        scene_id,
         out.dt,
         out.positions,
         out.yaw,
@@ -188,6 +214,24 @@ def load_scenario(file: Path, fit: FitConfig, dt: float | None, radius: float) -
         fit,
         ego_id=ego,
     )
+    return replace(scene, dataset=dataset_of(scene_id))
+
+
+def dataset_of(scene_id: str) -> str:
+    """``commonroad/<dataset>`` of a benchmark ID by its location (:data:`DATASETS`)."""
+    for prefix, name in DATASETS:
+        if scene_id.startswith(prefix):
+            return f"commonroad/{name}"
+    return "commonroad"
+
+
+def recording_of(scene_id: str) -> str:
+    """The recording a benchmark ID (or a window ``<ID>@<start>`` of it) is part of: its map
+    part (``USA_US101-13_2_T-1`` -> ``USA_US101-13``); an ID outside CommonRoad's grammar is
+    its own recording."""
+    benchmark = scene_id.rsplit("@", 1)[0]
+    match = BENCHMARK_ID.fullmatch(benchmark)
+    return match.group("map") if match else benchmark
 
 
 def read_scenario(file: Path):
@@ -372,6 +416,48 @@ def resample(tracks: Tracks, dt: float) -> Tracks:
         tracks.agent_types,
         tracks.extents,
     )
+
+
+def ego_candidates(tracks: Tracks, scene_map: SceneMap, grid_valid: np.ndarray) -> np.ndarray:
+    """``[A]`` bool, the agents the ego may be (the module docstring's rule, fallbacks
+    included): observed on the output grid (``grid_valid [A, T]``) and driving on the lanes."""
+    observed = grid_valid.any(axis=1) & (np.asarray(tracks.agent_types) == "vehicle")
+    moving = observed & (travel(tracks) >= EGO_MIN_TRAVEL_M)
+    driving = moving & (share_on_lanes(tracks, scene_map, moving) >= EGO_MIN_ON_LANES)
+    return next(c for c in (driving, moving, observed) if c.any()) if observed.any() else observed
+
+
+def travel(tracks: Tracks) -> np.ndarray:
+    """``[A]`` m, the farthest each agent's recorded centre gets from its first one (0 for an
+    agent never recorded)."""
+    first = np.argmax(tracks.valid, axis=1)
+    start = tracks.positions[np.arange(len(first)), first]  # [A, 2]
+    gap = np.linalg.norm(tracks.positions - start[:, None], axis=-1)  # [A, K]
+    return np.where(tracks.valid, gap, 0.0).max(axis=1, initial=0.0)
+
+
+def share_on_lanes(tracks: Tracks, scene_map: SceneMap, which: np.ndarray) -> np.ndarray:
+    """``[A]``, the share of each agent's recorded centres that lie on one of the map's
+    drivable areas (its lanes' lanelets, edges included); 0 for the agents not in ``which``
+    ``[A]`` (not computed) and for every agent of a map without lanes."""
+    import shapely
+
+    share = np.zeros(len(which))
+    if not scene_map.drivable_areas or not which.any():
+        return share
+    # a lanelet's polygon may cross itself (a bound drawn back over the other): made valid,
+    # it covers the same ground
+    polygons = [shapely.make_valid(shapely.Polygon(a)) for a in scene_map.drivable_areas]
+    tree = shapely.STRtree(polygons)
+    agent, step = np.nonzero(tracks.valid & which[:, None])
+    xy = tracks.positions[agent, step]
+    hit, _ = tree.query(shapely.points(xy), predicate="intersects")
+    on = np.zeros(len(xy), dtype=bool)
+    on[hit] = True
+    share[which] = np.bincount(agent, weights=on, minlength=len(which))[which] / np.maximum(
+        tracks.valid[which].sum(axis=1), 1
+    )
+    return share
 
 
 def pick_ego(tracks: Tracks, radius: float, candidates: np.ndarray | None = None) -> str | None:

@@ -8,7 +8,10 @@ loaded in sorted path order. Every pickle goes through the restricted unpickler 
 :mod:`racbf.data.safe_pickle`; ScenarioNet's ``ScenarioDescription`` (a ``dict`` subclass) is
 read as a plain ``dict``.
 
-Scene: ``scene_id`` is ``metadata.scenario_id`` (else the top-level ``id``); ``dt`` comes from
+Scene: ``scene_id`` is ``metadata.scenario_id`` (else the top-level ``id``); ``dataset`` is
+``"scenarionet/<metadata.dataset>"`` (e.g. ``scenarionet/nuscenes``, ``scenarionet/waymo``;
+files without ``metadata`` name it in their file name, ``sd_<dataset>_<id>.pkl``, else it is
+``"scenarionet"``); ``dt`` comes from
 ``metadata.ts`` (older files: top-level ``ts``). Agents are the ``VEHICLE``, ``PEDESTRIAN`` and
 ``CYCLIST`` tracks (:data:`AGENT_TYPES`), with the track ids of the file as strings; static
 objects (:data:`STATIC_TYPES`: cones, barriers, ...) are skipped; other types are "other". The
@@ -44,8 +47,9 @@ Data: whatever the user converted; nothing is downloaded.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -182,7 +186,7 @@ def read_scene(file: Path, fit: FitConfig, half_width: float) -> Scene:
     valid = np.zeros((len(tracks.ids), num_steps), dtype=bool)
     positions[grid], yaw[grid], valid[grid] = tracks.positions, tracks.yaw, tracks.valid
     features = raw.get("map_features")
-    return scene_from_tracks(
+    scene = scene_from_tracks(
         scene_id,
         dt,
         positions,
@@ -195,6 +199,17 @@ def read_scene(file: Path, fit: FitConfig, half_width: float) -> Scene:
         fit,
         ego_id,
     )
+    return replace(scene, dataset=dataset_label(file, metadata))
+
+
+def dataset_label(file: Path, metadata: dict) -> str:
+    """``scenarionet/<dataset>`` of a scene file (module docstring)."""
+    name = metadata.get("dataset")
+    if not isinstance(name, str) or not name.strip():
+        match = re.fullmatch(r"sd_([A-Za-z0-9]+)_.+", file.stem)
+        name = match.group(1) if match else ""
+    name = name.strip().lower()
+    return f"scenarionet/{name}" if name else "scenarionet"
 
 
 def _time_base(file: Path, ts: Any) -> tuple[float, np.ndarray]:

@@ -1,0 +1,282 @@
+"""The filter's constraint rows (:mod:`racbf.control.filter`), built in numpy in one pass.
+
+A filter step has a handful of pairs, so torch's per-operation overhead (µs per call, tens of
+calls per row kind) used to cost more than the arithmetic. Here every row kind of a step — the
+pair rows at the actual headings, the two one-sided kink rows and the ``heading_margin`` rows —
+comes from ONE call of the compiled barrier kernel (:func:`racbf.barrier_kernel.
+barrier_terms_packed`) on the stacked pairs, and the rows are formed from its packed output
+with a few numpy operations. The torch functions :func:`constraint_rows` and :func:`kink_rows`
+are views of the same computation.
+
+Packed terms ``[P, 10]``: h, ∂h/∂x_i (4), ∂h/∂x_j (4), L_f h (the kernel's layout); with
+g = [[0,0],[0,0],[1,0],[0,1]], L_{g_i}h = columns 3:5 and L_{g_j}h = columns 7:9.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
+import torch
+
+from racbf.barrier import BarrierConfig, BarrierTerms, barrier_terms
+from racbf.barrier_kernel import barrier_terms_packed
+
+if TYPE_CHECKING:  # the config lives with the filter, which imports this module
+    from racbf.control.filter import FilterConfig
+
+# the one-sided gradients are taken this far (rad) either side of a kink heading
+ONE_SIDED = 1e-6
+_QUARTER = 0.5 * math.pi
+_LG_I, _LG_J = slice(3, 5), slice(7, 9)  # L_{g_i}h, L_{g_j}h in the packed terms
+
+
+class ConstraintRows(NamedTuple):
+    """Agent i's constraints ``lg · u_i + offset ≥ 0``, one per neighbour.
+
+    Attributes:
+        lg: ``[B, N, 2]`` L_{g_i}h.   offset: ``[B, N]`` the u_i-free part for the mode.
+        terms: :class:`BarrierTerms` with fields ``[B, N, ...]`` seen from agent i.
+    Masked rows hold zeros in every field.
+    """
+
+    lg: torch.Tensor
+    offset: torch.Tensor
+    terms: BarrierTerms
+
+
+class RowGroup(NamedTuple):
+    """One kind of row for P pairs: the slots (b [P], n [P]), packed terms ``[P, 10]`` and the
+    mode's offsets ``[P]`` (float64)."""
+
+    b: np.ndarray
+    n: np.ndarray
+    packed: np.ndarray
+    offset: np.ndarray
+
+
+def row_groups(
+    states: np.ndarray,
+    extents: np.ndarray,
+    nbr_states: np.ndarray,
+    nbr_extents: np.ndarray,
+    mask: np.ndarray,
+    config: FilterConfig,
+    gamma: np.ndarray | None,
+    kinks: bool = True,
+    margins: bool = True,
+) -> list[RowGroup]:
+    """The row groups of a step: [actual, (kink₊, kink₋ if ``kinks``), (θ + m, θ − m if
+    ``margins`` and ``heading_margin`` > 0)], from one kernel call.
+
+    Args: float64 arrays shaped as in :func:`racbf.control.filter.constraint_rows`; ``gamma``
+        ``[B, N]`` or None (γ ≡ 0). Kink groups hold only the pairs whose nearest kink heading
+        lies within ``kink_margin`` (none when ``kinks`` is False, the margin negative or the
+        mode ``none``).
+    """
+    b, n = np.nonzero(mask)
+    xi, xj, ei, ej = states[b], nbr_states[b, n], extents[b], nbr_extents[b, n]
+    heads = [xi]  # agent i's state per group (the heading is what differs)
+    picks = [np.arange(b.shape[0])]  # which of the P pairs each group holds
+    shifts: list[np.ndarray | None] = [None]
+    if kinks and config.kink_margin >= 0 and config.mode != "none":
+        psi = xj[:, 3] - xi[:, 3]
+        delta = psi - np.round(psi / _QUARTER) * _QUARTER  # θ_k − θ_i, in [−π/4, π/4]
+        near = np.flatnonzero(np.abs(delta) <= config.kink_margin)
+        for side in (1.0, -1.0):
+            shift = delta[near] + side * ONE_SIDED
+            heads.append(_turned(xi[near], shift))
+            picks.append(near)
+            shifts.append(shift)
+    if margins and config.heading_margin > 0:
+        for sign in (1.0, -1.0):
+            heads.append(_turned(xi, np.full(b.shape[0], sign * config.heading_margin)))
+            picks.append(picks[0])
+            shifts.append(None)
+    every = np.concatenate(picks)
+    packed = packed_terms(np.concatenate(heads), xj[every], ei[every], ej[every], config.barrier)
+    share = np.zeros(b.shape[0]) if gamma is None else gamma[b, n]
+    groups, lo = [], 0
+    for pick, shift in zip(picks, shifts, strict=True):
+        part = packed[lo : lo + pick.shape[0]]
+        lo += pick.shape[0]
+        if shift is not None:
+            part = _one_sided(part, packed[pick, 0], shift, xi[pick], xj[pick])
+        groups.append(RowGroup(b[pick], n[pick], part, _offset(part, share[pick], config)))
+    return groups
+
+
+def _turned(states: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
+    out = states.copy()
+    out[:, 3] += dtheta
+    return out
+
+
+def _one_sided(
+    branch: np.ndarray, h: np.ndarray, shift: np.ndarray, xi: np.ndarray, xj: np.ndarray
+) -> np.ndarray:
+    """A kink branch's terms seen from the actual heading: h is the smaller of h(x) and the
+    branch extrapolated back to θ_i (first order; a row never assumes more room than h has),
+    L_f h = ∇h_branch · f at the actual states."""
+    out = branch.copy()
+    out[:, 0] = np.minimum(h, branch[:, 0] - branch[:, 4] * shift)
+    out[:, 9] = (branch[:, 1:3] * _velocity(xi)).sum(-1) + (branch[:, 5:7] * _velocity(xj)).sum(-1)
+    return out
+
+
+def _velocity(states: np.ndarray) -> np.ndarray:
+    """The position part of the drift f(x) = (v cos θ, v sin θ, 0, 0): ``[P, 2]``."""
+    return states[:, 2:3] * np.stack((np.cos(states[:, 3]), np.sin(states[:, 3])), -1)
+
+
+def _offset(packed: np.ndarray, gamma: np.ndarray, config: FilterConfig) -> np.ndarray:
+    """The mode's u_i-free part (:mod:`racbf.constraints`, eqs. 6 and 8) ``[P]``."""
+    h, lf = packed[:, 0], packed[:, 9]
+    if config.mode == "worst_case":  # + min over the box 𝒰_j of L_{g_j}h·u_j, at a corner
+        box, lg_j = config.other_bounds, packed[:, _LG_J]
+        low = np.array((box.accel[0], box.yaw_rate[0]))
+        high = np.array((box.accel[1], box.yaw_rate[1]))
+        return config.alpha * h + lf + np.minimum(lg_j * low, lg_j * high).sum(-1)
+    return 0.5 * (config.alpha * h + lf) - gamma
+
+
+def packed_terms(
+    xi: np.ndarray, xj: np.ndarray, ei: np.ndarray, ej: np.ndarray, config: BarrierConfig
+) -> np.ndarray:
+    """Packed barrier terms ``[P, 10]`` (module docstring) of pairs ``[P, 4]`` / ``[P, 2]``.
+
+    The compiled kernel directly (what :func:`racbf.barrier.barrier_terms` runs on CPU, less
+    its torch wrapping); the torch path when the config asks for it.
+    """
+    if xi.shape[0] == 0:
+        return np.zeros((0, 10))
+    if config.backend == "torch":
+        as_t = torch.from_numpy
+        t = barrier_terms(as_t(xi), as_t(xj), as_t(ei), as_t(ej), config)
+        return torch.cat((t.h[:, None], t.grad_i, t.grad_j, t.lf_h[:, None]), -1).numpy()
+    if not (np.isfinite(xi).all() and np.isfinite(xj).all()):
+        raise ValueError("state_i or state_j contains NaN or inf")
+    if not (np.isfinite(ei).all() and np.isfinite(ej).all()):
+        raise ValueError("extent_i or extent_j contains NaN or inf")
+    if not ((ei > 0).all() and (ej > 0).all()):
+        raise ValueError("box extents (length, width) must be > 0")
+    return barrier_terms_packed(
+        xi,
+        xj,
+        ei,
+        ej,
+        config.num_samples - 1,
+        config.dt,
+        config.d_min,
+        config.softmin_kappa,
+        config.saturation,
+    )
+
+
+def as_rows(group: RowGroup, shape: tuple[int, ...], like: torch.Tensor) -> ConstraintRows:
+    """A group scattered to :class:`ConstraintRows` ``[B, N]`` (zeros at the other slots), in
+    ``like``'s dtype and device."""
+    full = np.zeros((*shape, 10))
+    offset = np.zeros(shape)
+    full[group.b, group.n] = group.packed
+    offset[group.b, group.n] = group.offset
+    t = torch.from_numpy(full).to(like)
+    terms = BarrierTerms(
+        t[..., 0], t[..., 1:5], t[..., 5:9], t[..., 9], t[..., _LG_I], t[..., _LG_J]
+    )
+    return ConstraintRows(terms.lg_i_h, torch.from_numpy(offset).to(like), terms)
+
+
+def numpy64(tensor: torch.Tensor) -> np.ndarray:
+    """A float64 numpy copy-or-view of a tensor (on CPU)."""
+    return tensor.detach().cpu().to(torch.float64).numpy()
+
+
+def constraint_rows(
+    states: torch.Tensor,
+    extents: torch.Tensor,
+    nbr_states: torch.Tensor,
+    nbr_extents: torch.Tensor,
+    mask: torch.Tensor,
+    config: FilterConfig,
+    gamma: torch.Tensor | None = None,
+) -> ConstraintRows:
+    """Barrier terms and constraint rows of the mode for B agents against N neighbours each.
+
+    Args:
+        states: ``[B, 4]``; extents: ``[B, 2]``; nbr_states: ``[B, N, 4]``; nbr_extents:
+            ``[B, N, 2]``; mask: ``[B, N]`` bool (False = padding; its values are never read).
+        config: the mode (``none`` gets the even-split rows, for diagnostics), α, bounds.
+        gamma: ``[B, N]`` γ_i for mode ``learned`` (required there, refused elsewhere).
+    Returns:
+        :class:`ConstraintRows`.
+    """
+    arrays = check_inputs(states, extents, nbr_states, nbr_extents, mask, config, gamma)
+    group = row_groups(*arrays[:5], config, arrays[5], kinks=False, margins=False)[0]
+    return as_rows(group, tuple(mask.shape), states)
+
+
+def kink_rows(
+    states: torch.Tensor,
+    extents: torch.Tensor,
+    nbr_states: torch.Tensor,
+    nbr_extents: torch.Tensor,
+    mask: torch.Tensor,
+    config: FilterConfig,
+    gamma: torch.Tensor | None = None,
+) -> tuple[list[ConstraintRows], torch.Tensor]:
+    """Rows of both one-sided branches of h at the nearest kink in θ_i
+    (:mod:`racbf.control.filter`).
+
+    Args: as :func:`constraint_rows`.
+    Returns:
+        (rows₊, rows₋) as :class:`ConstraintRows` ``[B, N]``, and ``near [B, N]`` bool: the
+        pairs whose kink lies within ``kink_margin`` (the other pairs' rows are zeros).
+    """
+    arrays = check_inputs(states, extents, nbr_states, nbr_extents, mask, config, gamma)
+    groups = row_groups(*arrays[:5], config, arrays[5], margins=False)
+    shape = tuple(mask.shape)
+    assert len(shape) == 2
+    near = torch.zeros(shape, dtype=torch.bool)
+    if len(groups) == 1:  # kink rows off
+        empty = RowGroup(groups[0].b[:0], groups[0].n[:0], np.zeros((0, 10)), np.zeros(0))
+        return [as_rows(empty, shape, states)] * 2, near
+    near[torch.from_numpy(groups[1].b), torch.from_numpy(groups[1].n)] = True
+    return [as_rows(g, shape, states) for g in groups[1:3]], near.to(mask.device)
+
+
+def check_inputs(
+    states: torch.Tensor,
+    extents: torch.Tensor,
+    nbr_states: torch.Tensor,
+    nbr_extents: torch.Tensor,
+    mask: torch.Tensor,
+    config: FilterConfig,
+    gamma: torch.Tensor | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """Check shapes and the γ rule; the inputs as float64 numpy (mask as bool)."""
+    batch, num = tuple(mask.shape) if mask.ndim == 2 else (-1, -1)
+    expected = {
+        "states": (states, (batch, 4)),
+        "extents": (extents, (batch, 2)),
+        "nbr_states": (nbr_states, (batch, num, 4)),
+        "nbr_extents": (nbr_extents, (batch, num, 2)),
+    }
+    if mask.ndim != 2 or mask.dtype != torch.bool:
+        raise ValueError(f"mask must be a bool [B, N] tensor, got {tuple(mask.shape)}")
+    for name, (tensor, shape) in expected.items():
+        if tuple(tensor.shape) != shape:
+            raise ValueError(f"{name} must have shape {shape}, got {tuple(tensor.shape)}")
+    if (gamma is None) == (config.mode == "learned"):
+        raise ValueError("gamma [B, N] is required for mode 'learned' and only there")
+    if gamma is not None and tuple(gamma.shape) != (batch, num):
+        raise ValueError(f"gamma must be [B, N] = {(batch, num)}")
+    return (
+        numpy64(states),
+        numpy64(extents),
+        numpy64(nbr_states),
+        numpy64(nbr_extents),
+        mask.detach().cpu().numpy(),
+        None if gamma is None else numpy64(gamma),
+    )

@@ -1,0 +1,114 @@
+"""γ's inputs (racbf.learn.features): lane and type features worked out by hand."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from racbf.data.scene import Scene
+from racbf.learn.features import pair_features
+from racbf.learn.model import (
+    LANE_FEATURES,
+    STATE_FEATURES,
+    TYPE_FEATURES,
+    GammaNet,
+    ModelConfig,
+    feature_names,
+    relative_features,
+)
+from tests.data.test_lanes import two_way_road
+
+
+def road_scene() -> Scene:
+    """One step: a car eastbound in the east lane (0.25 m left of its centre), a car 15 m ahead
+    of it in the same lane, an oncoming car in the west lane, a pedestrian crossing."""
+    states = np.array(
+        [
+            [[10.0, -1.5, 10.0, 0.1]],
+            [[25.0, -1.75, 8.0, 0.0]],
+            [[30.0, 2.25, 9.0, np.pi]],
+            [[40.0, 0.0, 1.2, np.pi / 2]],
+        ]
+    )
+    return Scene(
+        scene_id="road",
+        dt=0.1,
+        timestamps=np.zeros(1),
+        agent_ids=["a", "b", "c", "p"],
+        agent_types=["vehicle", "vehicle", "vehicle", "pedestrian"],
+        extents=np.array([[4.5, 1.9]] * 3 + [[0.5, 0.5]]),
+        states=states,
+        inputs=np.zeros((4, 1, 2)),
+        valid=np.ones((4, 1), dtype=bool),
+        map=two_way_road(),
+    )
+
+
+def column(features: torch.Tensor, config: ModelConfig, name: str) -> np.ndarray:
+    return features[:, feature_names(config).index(name)].numpy()
+
+
+def test_feature_layout():
+    assert feature_names(ModelConfig(lane_features=False)) == STATE_FEATURES
+    assert feature_names(ModelConfig()) == STATE_FEATURES + LANE_FEATURES  # the default
+    both = ModelConfig(lane_features=True, type_features=True)
+    assert feature_names(both) == STATE_FEATURES + LANE_FEATURES + TYPE_FEATURES
+    net = GammaNet(ModelConfig(encoder="none", lane_features=True, type_features=True), 1)
+    gi, gj = net(
+        None,
+        torch.zeros(2, dtype=torch.long),
+        torch.zeros(2, dtype=torch.long),
+        torch.zeros(2, 22),
+        torch.zeros(2, 22),
+    )
+    assert gi.shape == gj.shape == (2,)
+
+
+def test_lane_and_type_features_by_hand():
+    scene = road_scene()
+    config = ModelConfig(lane_features=True, type_features=True)
+    i, j, t = torch.tensor([0, 0, 0]), torch.tensor([1, 2, 3]), torch.zeros(3, dtype=torch.long)
+    f_i, f_j = pair_features(scene, i, j, t, config)
+    s = torch.as_tensor(scene.states, dtype=torch.float64)
+    # the paper's state features come first, unchanged
+    assert torch.allclose(f_i[:, :6], relative_features(s[i, 0], s[j, 0], config))
+    assert torch.allclose(f_j[:, :6], relative_features(s[j, 0], s[i, 0], config))
+
+    def col(f, name):
+        return column(f, config, name)
+
+    # a is in the east lane (direction 0): its heading is 0.1 rad off the lane, offset +0.25 m
+    assert col(f_i, "lane_i") == pytest.approx([1, 1, 1])
+    assert col(f_i, "sin_lane_i") == pytest.approx([np.sin(0.1)] * 3)
+    assert col(f_i, "offset_i") == pytest.approx([0.025] * 3)
+    # the others in a's lane frame (x east, y north), /10 m
+    assert col(f_i, "s_j_lane") == pytest.approx([1.5, 2.0, 3.0])
+    assert col(f_i, "d_j_lane") == pytest.approx([-0.025, 0.375, 0.15])
+    # b: same lane, same direction; c: the oncoming lane (0.5 m right of its centre: west
+    # lane's left is −y); the crossing pedestrian has no lane (its lane heading is its own)
+    assert col(f_i, "lane_j") == pytest.approx([1, 1, 0])
+    assert col(f_i, "offset_j") == pytest.approx([0.0, -0.05, 0.0])
+    assert col(f_i, "cos_lanes") == pytest.approx([1.0, -1.0, 0.0], abs=1e-12)
+    assert col(f_i, "sin_lanes") == pytest.approx([0.0, 0.0, 1.0], abs=1e-12)
+    # seen from the pedestrian: no lane, so its lane frame is its own heading (north)
+    assert col(f_j, "lane_i")[2] == 0 and col(f_j, "cos_lane_i")[2] == pytest.approx(1.0)
+    assert col(f_j, "s_j_lane")[2] == pytest.approx(-0.15)  # a is 1.5 m south of it
+    assert col(f_j, "d_j_lane")[2] == pytest.approx(3.0)  # and 30 m west (its left)
+    # one-hot types: i's then j's
+    assert f_i[:, -6:].numpy() == pytest.approx(
+        np.array([[1, 0, 0, 1, 0, 0], [1, 0, 0, 1, 0, 0], [1, 0, 0, 0, 1, 0]])
+    )
+    assert f_j[2, -6:].numpy() == pytest.approx([0, 1, 0, 1, 0, 0])
+
+
+def test_scenes_without_maps_fall_back_to_the_agents_frame():
+    scene = road_scene()
+    bare = Scene(**{**scene.__dict__, "map": None})
+    config = ModelConfig(lane_features=True)
+    i, j, t = torch.tensor([0]), torch.tensor([1]), torch.zeros(1, dtype=torch.long)
+    f_i, _ = pair_features(bare, i, j, t, config)
+    assert column(f_i, config, "lane_i") == 0
+    # lane frame = a's heading frame, so the lane-frame position equals the state features'
+    assert column(f_i, config, "s_j_lane") == pytest.approx(column(f_i, config, "x_j"))
+    assert column(f_i, config, "d_j_lane") == pytest.approx(column(f_i, config, "y_j"))
