@@ -64,9 +64,10 @@ def test_penalised_sum_replaces_only_the_lambda2_term():
 def test_gradients_push_gamma_to_the_tightest_feasible_value():
     # satisfied constraint: only the λ3 term acts, pushing γ up; violated: the hinge pulls down
     g = torch.tensor([0.0, 2.0], requires_grad=True)
-    responsibility_loss(g[:1], g[1:], torch.tensor([1.0]), torch.tensor([1.0])).total.backward()
-    assert g.grad[0].item() == pytest.approx(-0.01)
-    assert g.grad[1].item() == pytest.approx(1.0 - 0.01)
+    one = torch.tensor([1.0])
+    responsibility_loss(g[:1], g[1:], one, one, LossConfig(lambda3=0.01)).total.backward()
+    assert g.grad[0].item() == pytest.approx(-0.01)  # −λ3 per pair (batch of one)
+    assert g.grad[1].item() == pytest.approx(1.0 - 0.01)  # λ1 − λ3
 
 
 def test_hinge_and_counts():
