@@ -132,3 +132,23 @@ def test_far_segments_change_no_row():
     assert bool(near_only.mask.any(-1).all())
     for a, b in zip(near_only, both, strict=True):
         torch.testing.assert_close(a, b)
+
+
+def test_a_flow_passing_beside_a_short_edge_gets_no_row_from_its_line():
+    """A short edge (a notch's side, 2.5 m long, tilted 15°) beside the path: the straight flow
+    crosses its line beyond its end, not the edge, so no branch of it is used; the same edge
+    moved onto the path, where the flow does cross it, is used."""
+    state = np.array([[0.0, 0.0, 17.5, np.pi]])  # westward; the flow ends 17.5 m on, x = -17.5
+    tilt = np.radians(15.0)
+    down = np.array([np.sin(tilt), -np.cos(tilt)])  # the edge runs south, road to its east
+
+    def rows_of(top):
+        edge = np.array([[top, top + 2.5 * down]])
+        return road_rows(state, EXTENT[None], edge, 0.5, 1.0, RoadConfig(radius=20.0))
+
+    beside = rows_of(np.array([-10.0, 6.0]))  # tip 3.6 m north of the path
+    flow = shapely.LineString([(0.0, 0.0), (-17.5, 0.0)]).buffer(EXTENT[1] / 2)
+    assert not flow.intersects(shapely.LineString([(-10.0, 6.0), tuple([-10.0, 6.0] + 2.5 * down)]))
+    assert not bool(beside.mask.any())
+    across = rows_of(np.array([-10.0, 1.2]))  # now the edge crosses the corners' paths
+    assert bool(across.mask.any()) and float(across.room[across.mask].min()) < 0

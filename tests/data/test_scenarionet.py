@@ -161,10 +161,20 @@ def test_states_are_the_recorded_values(corpus, name):
     for k, tid in enumerate(exact.agent_ids):
         values = raw_track(raw["tracks"][tid])
         valid = values["valid"]
+        xy = box_centres(name, tid == exact.ego_id, values)
         assert np.array_equal(exact.valid[k], valid)
-        assert np.abs(exact.states[k, valid, :2] - values["xy"][valid]).max() < 1e-6
+        assert np.abs(exact.states[k, valid, :2] - xy[valid]).max() < 1e-6
         assert np.abs(wrapped(exact.states[k, valid, 3] - values["heading"][valid])).max() < 1e-6
         assert not exact.states[k, ~valid].any()
+
+
+def box_centres(name: str, ego: bool, values: dict) -> np.ndarray:
+    """A track's recorded box centres ``[T, 2]``: ScenarioNet's nuScenes ego is recorded at its
+    rear axle (the converter stores nuScenes' ``ego_pose``), 1.3 m behind its centre."""
+    if not ("nuscenes" in name and ego):
+        return values["xy"]
+    heading = values["heading"]
+    return values["xy"] + 1.3 * np.stack([np.cos(heading), np.sin(heading)], -1)
 
 
 def interior(valid: np.ndarray, margin: int) -> np.ndarray:
@@ -181,7 +191,9 @@ def test_fitted_states_follow_the_recording(corpus, name):
     """The default Bézier fit stays near the raw positions, headings and recorded speeds."""
     scene, _, raw, _ = corpus[name]
     tracks = [raw_track(raw["tracks"][tid]) for tid in scene.agent_ids]
-    xy = np.stack([t["xy"] for t in tracks])
+    xy = np.stack(
+        [box_centres(name, tid == scene.ego_id, t) for tid, t in zip(scene.agent_ids, tracks)]
+    )
     heading = np.stack([t["heading"] for t in tracks])
     velocity = np.stack([t["velocity"] for t in tracks])
     speed = np.hypot(velocity[..., 0], velocity[..., 1])

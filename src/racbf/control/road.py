@@ -1,6 +1,7 @@
 """Road-boundary CBFs: affine rows that keep the ego's box inside the map's drivable area.
 
-The drivable area is the union of the map's drivable polygons; its boundary is cut into straight
+The drivable area is the map's drivable region (:mod:`racbf.data.drivable`: the union of its
+drivable polygons, cracks between them closed); its boundary is cut into straight
 segments, oriented so the road lies to the left (outward normal n on the right). Near the ego each
 segment is taken as its half-plane, with the signed room d = −n·(q − a) − d̲ of a point q (a: the
 segment's start; d > 0 inside). Along a straight backup flow (θ constant) a box corner c_k moves
@@ -23,7 +24,8 @@ Two backups (``RoadConfig.brake``):
 a minimum of smooth branches. Like the heading kink (:mod:`racbf.control.filter`), the
 nonsmooth-CBF condition L_g d·u + L_f d + α d ≥ 0 is imposed for every *almost active* branch:
 the branches within ``active`` metres of each segment's least one, whose point projects onto
-the segment (± ``span`` m; the segment's line beyond its ends is not a road edge), of segments
+the segment (± ``span`` m; the segment's line beyond its ends is not a road edge; for a flow
+that carries the corner across the segment's line, the point where it crosses), of segments
 the box centre is not already beyond (those edges belong to another road, e.g. the carriageway
 beside an on-ramp). The rows
 belong to the ego alone (a static boundary has no other agent to share with):
@@ -44,9 +46,9 @@ import torch
 from shapely.geometry.polygon import orient
 
 from racbf.config import validate_finite
+from racbf.data.drivable import drivable_region
 from racbf.data.scene import SceneMap
 
-MIN_HOLE_M2 = 1.0  # holes of the drivable area smaller than this are gaps between polygons
 SIMPLIFY_M = 0.05  # the boundary is simplified to this tolerance, m
 
 
@@ -94,16 +96,13 @@ class RoadConfig:
 
 
 def boundary_segments(scene_map: SceneMap | None) -> np.ndarray:
-    """``[S, 2, 2]`` segments (start, end) of the drivable area's boundary, road on the left.
-
-    Empty ``[0, 2, 2]`` without drivable polygons.
+    """``[S, 2, 2]`` segments (start, end) of the boundary of the map's drivable region
+    (:func:`racbf.data.drivable.drivable_region`: cracks between polygons closed), road on
+    the left. Empty ``[0, 2, 2]`` without drivable polygons.
     """
-    polygons = [
-        shapely.make_valid(shapely.Polygon(p))
-        for p in (scene_map.drivable_areas if scene_map is not None else [])
-        if len(p) >= 3
-    ]
-    area = shapely.union_all(polygons) if polygons else shapely.Polygon()
+    area = drivable_region(scene_map)
+    if area is None:
+        return np.zeros((0, 2, 2))
     area = area.simplify(SIMPLIFY_M)  # drops the near-degenerate pieces unions leave
     parts = [
         g for g in shapely.get_parts(area) if isinstance(g, shapely.Polygon) and not g.is_empty
@@ -192,7 +191,18 @@ def road_rows(
     rel = point[:, None] - start[None, :, None]  # [B, S, 8, 2]
     room = -(rel * normal[None, :, None]).sum(-1) - config.d_min  # [B, S, 8]
     along = (rel * tangent[None, :, None]).sum(-1)
-    on_span = (along >= -config.span) & (along <= length[None, :, None] + config.span)
+    # where the flow carries a corner across a segment's line (room ≥ 0 at σ = 0, < 0 at σ_e),
+    # the branch counts only if the crossing lies on the segment: a flow passing beside a short
+    # edge's end crosses its line, not the edge
+    room_start, room_end = room[..., 0::2], room[..., 1::2]  # [B, S, 4 corners]
+    crosses = (room_start >= 0) & (room_end < 0)
+    fraction = np.where(crosses, room_start / np.where(crosses, room_start - room_end, 1.0), 1.0)
+    along_end = along[..., 1::2].copy()
+    along_end[crosses] = (along[..., 0::2] + fraction * (along[..., 1::2] - along[..., 0::2]))[
+        crosses
+    ]
+    along_at = np.stack((along[..., 0::2], along_end), -1).reshape(along.shape)
+    on_span = (along_at >= -config.span) & (along_at <= length[None, :, None] + config.span)
     near = reach[..., None] & on_span & (room <= config.radius)
     least = np.where(near, room, np.inf).min(-1, keepdims=True)
     used = near & (room <= least + config.active)

@@ -48,11 +48,14 @@ class Crash:
 
 def pair_signed_distances(scene: Scene, a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Exact box signed distances of agents ``a [P]`` and ``b [P]`` at steps ``t [P]`` -> ``[P]``."""
-    states = torch.as_tensor(scene.states, dtype=torch.float64)
-    extents = torch.as_tensor(scene.extents, dtype=torch.float64)
-    ia, ib, it = (torch.as_tensor(np.asarray(x), dtype=torch.long) for x in (a, b, t))
-    x_a, x_b = states[ia, it], states[ib, it]
-    sd = box_signed_distance(x_a[:, :2], x_a[:, 3], extents[ia], x_b[:, :2], x_b[:, 3], extents[ib])
+    a, b, t = (np.asarray(x, dtype=np.int64) for x in (a, b, t))
+
+    def tensor(values: np.ndarray) -> torch.Tensor:  # fancy-indexed: a writable copy
+        return torch.from_numpy(np.asarray(values, dtype=np.float64))
+
+    x_a, x_b = tensor(scene.states[a, t]), tensor(scene.states[b, t])
+    e_a, e_b = tensor(scene.extents[a]), tensor(scene.extents[b])
+    sd = box_signed_distance(x_a[:, :2], x_a[:, 3], e_a, x_b[:, :2], x_b[:, 3], e_b)
     return sd.numpy()
 
 

@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import shapely
 
+from racbf.data.drivable import drivable_region
 from racbf.data.scene import SceneMap
 from racbf.geometry import box_corners_np
 
@@ -127,17 +128,17 @@ FAULT_KEYS: dict[str, dict[str, str]] = {
 }
 """Per judge (``"ra_cbf"``, ``"rss"``), the ``closed_loop.json`` key of each verdict's rate."""
 JUDGED_KEYS = tuple(k for judge in FAULT_KEYS.values() for k in judge.values())
-AREA_TOLERANCE_M = 0.02  # closes float slivers between lane polygons that share a boundary
+AREA_TOLERANCE_M = 0.02  # a box touching the region's edge within rounding is on it, m
 
 
 def drivable_area(scene_map: SceneMap | None) -> shapely.Geometry | None:
-    """Union of the drivable polygons (prepared for fast queries), None without any."""
-    if scene_map is None or not scene_map.drivable_areas:
+    """The map's drivable region (:func:`racbf.data.drivable.drivable_region`, cracks between
+    polygons closed) grown by :data:`AREA_TOLERANCE_M` and prepared for fast queries; None
+    without any drivable polygon."""
+    area = drivable_region(scene_map)
+    if area is None:
         return None
-    polygons = [
-        shapely.make_valid(shapely.Polygon(p)) for p in scene_map.drivable_areas if len(p) >= 3
-    ]
-    area = shapely.union_all(polygons).buffer(AREA_TOLERANCE_M)
+    area = area.buffer(AREA_TOLERANCE_M)
     shapely.prepare(area)
     return area
 

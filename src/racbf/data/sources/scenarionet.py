@@ -19,7 +19,12 @@ ego is ``metadata.sdc_id`` (older files: top-level ``sdc_track_index``), one of 
 State fields are masked with ``valid`` (the rest is zero padding); positions stay in the
 dataset's frame, as float64 (Waymo frames reach ~2e4 m from their origin). A track's extent is
 the median ``length``/``width`` (or ``size``) over its valid steps; a vehicle's or cyclist's
-length is its longer side (the nuScenes ego of ScenarioNet has the two swapped).
+length is its longer side (the nuScenes ego of ScenarioNet has the two swapped). ScenarioNet's
+nuScenes converter stores the ego's ``ego_pose`` (or CAN-bus pose) translation, which is the
+midpoint of the rear axle (nuScenes convention), while every other track is a box centre: in a
+``scenarionet/nuscenes`` scene the ego is moved
+:data:`~racbf.data.sources.nuscenes.EGO_REAR_AXLE_TO_CENTER_M` ahead along its heading, as the
+``nuscenes`` source does. Waymo's SDC track is already a box centre.
 
 The time stamps are put on a uniform grid (:func:`~racbf.data.sources.time_grid`: Waymo's
 jitter is absorbed; a missing step would stay invalid).
@@ -66,8 +71,10 @@ from racbf.data.sources import (
     scene_from_tracks,
     time_grid,
 )
+from racbf.data.sources.nuscenes import EGO_REAR_AXLE_TO_CENTER_M
 from racbf.errors import RacbfError
 
+NUSCENES = "scenarionet/nuscenes"  # the dataset label whose ego is a rear-axle pose
 SUMMARY_FILE = "dataset_summary.pkl"
 MAPPING_FILE = "dataset_mapping.pkl"
 
@@ -175,6 +182,7 @@ def read_scene(file: Path, fit: FitConfig, half_width: float) -> Scene:
     dt, steps = _time_base(file, metadata["ts"] if "ts" in metadata else raw.get("ts"))
     ego_id = _ego_id(file, metadata.get("sdc_id", raw.get("sdc_track_index")), raw["tracks"])
     tracks = read_tracks(file, raw["tracks"], len(steps))
+    dataset = dataset_label(file, metadata)
     if not any(t == "vehicle" for t in tracks.types):
         raise RacbfError(f"{file}: no vehicles (no VEHICLE track is valid at any step)")
     if ego_id not in tracks.ids:
@@ -185,6 +193,10 @@ def read_scene(file: Path, fit: FitConfig, half_width: float) -> Scene:
     yaw = np.zeros((len(tracks.ids), num_steps))
     valid = np.zeros((len(tracks.ids), num_steps), dtype=bool)
     positions[grid], yaw[grid], valid[grid] = tracks.positions, tracks.yaw, tracks.valid
+    if dataset == NUSCENES:
+        e = tracks.ids.index(ego_id)
+        ahead = EGO_REAR_AXLE_TO_CENTER_M * np.stack([np.cos(yaw[e]), np.sin(yaw[e])], -1)
+        positions[e] += np.where(valid[e, :, None], ahead, 0.0)  # rear axle -> box centre
     features = raw.get("map_features")
     scene = scene_from_tracks(
         scene_id,
@@ -199,7 +211,7 @@ def read_scene(file: Path, fit: FitConfig, half_width: float) -> Scene:
         fit,
         ego_id,
     )
-    return replace(scene, dataset=dataset_label(file, metadata))
+    return replace(scene, dataset=dataset)
 
 
 def dataset_label(file: Path, metadata: dict) -> str:
