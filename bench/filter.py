@@ -10,6 +10,10 @@ Per agent-step (B = 1) it prints medians, in µs, of the barrier + constraint ro
 solver and with Clarabel. γ inference is excluded from the filter and timed apart with the
 project's own network (state-only MLP and the small-CNN raster encoder, untrained weights).
 Batched, it filters ``--batch`` agents × 8 neighbours in one call and prints agents/s.
+Road-boundary rows (:func:`racbf.control.road.road_rows`) are timed on a one-lane curve of
+48 m radius (its boundary as the closed loop builds it), ego at 17 m/s on the centre line:
+the straight flow at its two ends (as before the route's arc was added) against the default
+(4 samples, straight and route arcs, the one with more room taken).
 """
 
 from __future__ import annotations
@@ -104,6 +108,43 @@ def gamma_stand_in(states: torch.Tensor, nbr: torch.Tensor, repeats: int) -> dic
     return out
 
 
+def road(repeats: int) -> dict[str, float]:
+    """Median µs of the road rows of one ego on a curved lane (module docstring)."""
+    import numpy as np
+
+    from racbf.control.road import (
+        RoadConfig,
+        backup_arcs,
+        boundary_segments,
+        road_rows,
+        segment_joints,
+    )
+    from racbf.data.route import Route
+    from racbf.data.scene import SceneMap
+
+    inner, width = 46.8, 3.2
+    a = np.radians(np.linspace(-20.0, 160.0, 721))
+    arc = np.stack((np.cos(a), np.sin(a)), -1)
+    poly = np.concatenate(((inner + width) * arc, inner * arc[::-1]))
+    route = Route((inner + width / 2) * arc, np.full(len(a), 30.0))
+    seg = boundary_segments(SceneMap([poly]))
+    joints = segment_joints(seg)
+    state = np.array([[inner + width / 2, 0.0, 17.0, np.pi / 2]])
+    extent = np.array([[4.5, 1.9]])
+    before = RoadConfig(follow_route=False, samples=2)
+    now = RoadConfig()
+
+    def default() -> None:
+        road_rows(state, extent, seg, 2.0, 1.0, now, backup_arcs(route, state, 1.0, now), joints)
+
+    return {
+        f"road rows, straight, 2 samples ({len(seg)} segments)": median_us(
+            lambda: road_rows(state, extent, seg, 2.0, 1.0, before, None, joints), repeats
+        ),
+        "road rows, default (2 arcs, 4 samples)": median_us(default, repeats),
+    }
+
+
 def batched(batch: int, repeats: int) -> dict[str, float]:
     """Agents/s for ``batch`` agents × 8 neighbours in one call (and its stages)."""
     states, ext, nbr, nbr_ext, mask, u_des = traffic(batch, 8, seed=1)
@@ -150,6 +191,9 @@ def main() -> None:
             f"of the fast filter; fast QP {r['QP clarabel'] / r['QP fast']:.1f}x faster than "
             f"Clarabel; filter {r['filter (clarabel)'] / r['filter (fast)']:.1f}x"
         )
+    print("\nroad-boundary rows of one ego, µs")
+    for stage, value in road(args.repeats).items():
+        print(f"{stage:48s}{value:12.0f}")
     reps = max(3, args.repeats // 30)
     print(f"\nbatched: {args.batch} agents × 8 neighbours in one call, agents/s (median of {reps})")
     for stage, rate in batched(args.batch, reps).items():

@@ -5,7 +5,14 @@ import shapely
 import torch
 
 from racbf.control import FilterConfig, SafetyFilter
-from racbf.control.road import RoadConfig, boundary_segments, road_rows
+from racbf.control.road import (
+    RoadConfig,
+    boundary_segments,
+    road_rows,
+    route_curvature,
+    segment_joints,
+)
+from racbf.data.route import Route
 from racbf.data.scene import SceneMap
 from racbf.dynamics import step
 
@@ -132,6 +139,9 @@ def test_far_segments_change_no_row():
     assert bool(near_only.mask.any(-1).all())
     for a, b in zip(near_only, both, strict=True):
         torch.testing.assert_close(a, b)
+    # nothing near, one or two candidate arcs: no rows
+    for kappa in (np.zeros(2), np.zeros((2, 2))):
+        assert road_rows(state, ext, far, 0.5, 1.0, RoadConfig(), kappa).mask.shape == (2, 0)
 
 
 def test_a_flow_passing_beside_a_short_edge_gets_no_row_from_its_line():
@@ -152,3 +162,238 @@ def test_a_flow_passing_beside_a_short_edge_gets_no_row_from_its_line():
     assert not bool(beside.mask.any())
     across = rows_of(np.array([-10.0, 1.2]))  # now the edge crosses the corners' paths
     assert bool(across.mask.any()) and float(across.room[across.mask].min()) < 0
+
+
+def integrated_corner_room(state, corner, tau, kappa, d_min=0.1, steps=20000):
+    """Room over the lower edge y = 0 of a box corner after τ s of the arc backup (a = 0,
+    ω = κv), integrated numerically with small Euler steps (independent of the closed form)."""
+    x, y, v, th = state
+    h = tau / steps
+    for _ in range(steps):
+        x, y, th = x + h * v * np.cos(th), y + h * v * np.sin(th), th + h * kappa * v
+    sx, sy = corner
+    cy = y + sx * 0.5 * EXTENT[0] * np.sin(th) + sy * 0.5 * EXTENT[1] * np.cos(th)
+    return cy - d_min
+
+
+def test_arc_rows_match_an_integrated_flow_and_its_finite_differences():
+    """With κ ≠ 0 every branch's room, ∂/∂v and ∂/∂θ match the numerically integrated
+    turning flow (κ held fixed), and the offset is L_f d + α d with L_f d = v sin θ."""
+    state = np.array([3.0, 1.6, 12.0, -0.08])
+    kappa = -0.04  # turning right, toward the lower edge
+    cfg = RoadConfig(active=100.0, span=100.0, radius=6.0, samples=3)  # every branch, one edge
+    rows = road_rows(
+        state[None], EXTENT[None], boundary_segments(SceneMap([ROAD])), 0.5, 1.0, cfg, [kappa]
+    )
+    assert rows.mask.shape[1] == 12 and bool(rows.mask.all())  # 4 corners × 3 samples
+    signs = [(1, 1), (1, -1), (-1, 1), (-1, -1)]
+    eps = 1e-5
+    for k, corner in enumerate(signs):
+        for f, tau in enumerate((0.0, 0.5, 1.0)):
+            b = 3 * k + f  # corner-major
+            room = integrated_corner_room(state, corner, tau, kappa)
+            assert abs(float(rows.room[0, b]) - room) < 1e-3
+            if tau == 0.0:
+                continue
+            d_v = (integrated_corner_room(state + [0, 0, eps, 0], corner, tau, kappa) - room) / eps
+            d_th = (integrated_corner_room(state + [0, 0, 0, eps], corner, tau, kappa) - room) / eps
+            np.testing.assert_allclose(rows.lg[0, b].numpy(), [d_v, d_th], rtol=2e-3, atol=2e-3)
+            lf = state[2] * np.sin(state[3])
+            assert np.isclose(float(rows.offset[0, b]), lf + 0.5 * float(rows.room[0, b]))
+
+
+def curved_lane(inner=46.8, width=3.2):
+    """A 180° sector of a ring road (one lane), its centre line as a CCW route."""
+    outer, centre = inner + width, inner + width / 2
+    a = np.radians(np.linspace(-20.0, 160.0, 721))
+    arc = np.stack((np.cos(a), np.sin(a)), -1)
+    poly = np.concatenate((outer * arc, inner * arc[::-1]))
+    return poly, Route(centre * arc, np.full(len(a), 30.0)), centre
+
+
+def drive_curve(config, speed=17.0, seconds=4.0, dt=0.1):
+    """A car on the lane's centre line at ``speed``, its desired input keeping the lane at
+    constant speed; returns whether its box stayed on the road and its last speed."""
+    poly, route, centre = curved_lane()
+    cfg = FilterConfig(cost="acceleration", road=config)
+    filt, ext = SafetyFilter(cfg), torch.tensor(EXTENT[None], dtype=F64)
+    seg, road = boundary_segments(SceneMap([poly])), shapely.Polygon(poly)
+    x = torch.tensor([[centre, 0.0, speed, np.pi / 2]], dtype=F64)
+    inside = True
+    for _ in range(round(seconds / dt)):
+        state = x.numpy()
+        kappa = route_curvature(route, state, 1.0, config)
+        rows = road_rows(state, EXTENT[None], seg, config.alpha, 1.0, config, kappa)
+        _, lateral, _ = route.project(state[:, :2])
+        u_des = torch.tensor([[0.0, state[0, 2] / centre - 0.3 * lateral[0]]], dtype=F64)
+        nobody = torch.zeros(1, 1, dtype=torch.bool)
+        x = step(x, filt(x, ext, x[:, None], ext[:, None], nobody, u_des, None, rows).u, dt)
+        px, py, _, th = x[0].tolist()
+        box = shapely.affinity.rotate(
+            shapely.box(px - 2.25, py - 0.95, px + 2.25, py + 0.95), th, use_radians=True
+        )
+        inside &= road.contains(box)
+    return inside, float(x[0, 2])
+
+
+def test_the_backup_arc_keeps_a_car_in_its_curved_lane_at_speed():
+    """A 3.2 m lane on a 48 m curve at 17 m/s: the straight backup runs off the outside of the
+    curve within T (17²/(2·48) = 3 m against 0.55 m of room), so the filter brakes until it no
+    longer does (below √(2·48·0.55) = 7.3 m/s); the arc that follows the route keeps 17 m/s.
+    With the pairwise α = 0.5 the chords' rise and fall (RoadConfig.alpha) slow the car with
+    the arc below 10 m/s too."""
+    inside, speed = drive_curve(RoadConfig())
+    assert inside and speed > 16.5
+    inside, speed = drive_curve(RoadConfig(follow_route=False))
+    assert speed < 8.0
+    inside, speed = drive_curve(RoadConfig(alpha=0.5))
+    assert inside and speed < 10.0
+
+
+def test_route_curvature_is_signed_and_averaged_over_the_flow():
+    a = np.linspace(0.0, np.pi, 400)
+    ccw = Route(20.0 * np.stack((np.cos(a), np.sin(a)), -1), np.full(400, 10.0))
+    cw = Route(ccw.points[::-1].copy(), ccw.speed_limits)
+    straight = Route(np.array([[0.0, 0.0], [100.0, 0.0]]), np.full(2, 10.0))
+    on = np.array([[0.0, 20.0, 10.0, np.pi]])  # the top of the half circle, 10 m/s
+    np.testing.assert_allclose(route_curvature(ccw, on, 1.0), [1 / 20.0], rtol=1e-2)
+    np.testing.assert_allclose(route_curvature(cw, on, 1.0), [-1 / 20.0], rtol=1e-2)
+    assert route_curvature(straight, np.array([[5.0, 1.0, 10.0, 0.0]]), 1.0)[0] == 0.0
+    assert route_curvature(ccw, on, 1.0, RoadConfig(follow_route=False))[0] == 0.0
+
+
+ISLAND = np.array([[0, 0], [40, 0], [40, 20], [22, 20], [20, 10], [18, 20], [0, 20.0]])
+
+
+def test_segment_joints_tell_an_islands_tip_from_convex_corners():
+    """A road with a wedge-shaped island (tip at (20, 10)): the boundary turns right, away
+    from the road, only at the tip; every other corner turns left."""
+    seg = boundary_segments(SceneMap([ISLAND]))
+    joints = segment_joints(seg)
+    assert (~joints).sum() == 2  # the tip: the end of one side, the start of the other
+    tips = np.concatenate((seg[~joints[:, 1], 1], seg[~joints[:, 0], 0]))
+    np.testing.assert_allclose(tips, [[20.0, 10.0], [20.0, 10.0]], atol=0.05)  # closing moves it
+
+
+def test_a_flow_passing_below_an_islands_tip_gets_no_row_from_its_sides():
+    """A car at 15 m/s passes 0.55 m below the island's tip: its swept box misses the island,
+    and no row says otherwise; taking the tip as a convex corner (± span beyond it) would give
+    a row from a side's line, which runs across the road below the tip, 11 m deep."""
+    seg = boundary_segments(SceneMap([ISLAND]))
+    state = np.array([[14.0, 8.5, 15.0, 0.0]])
+    swept = shapely.LineString([(14.0 - 2.25, 8.5), (29.0 + 2.25, 8.5)]).buffer(0.95, cap_style=2)
+    assert not swept.intersects(shapely.Polygon([[22, 20], [20, 10], [18, 20]]))
+    cfg = RoadConfig(radius=20.0)
+    rows = road_rows(state, EXTENT[None], seg, 2.0, 1.0, cfg, None, segment_joints(seg))
+    assert float(rows.room[rows.mask].min()) > 0
+    convex = road_rows(state, EXTENT[None], seg, 2.0, 1.0, cfg, None, np.ones((len(seg), 2), bool))
+    assert float(convex.room[convex.mask].min()) < -10
+
+
+def test_road_rows_take_the_backup_with_more_room_and_the_straight_one_off_road():
+    """Candidate arcs [0, κ]: on the curved lane the route's arc has room where the straight
+    flow has none, so its rows are taken; with the box already over the outer edge neither has
+    room, and the straight one's rows are taken (it recovers by driving ahead)."""
+    poly, route, centre = curved_lane()
+    seg = boundary_segments(SceneMap([poly]))
+
+    def rows_of(state, kappa):
+        return road_rows(state, EXTENT[None], seg, 2.0, 1.0, RoadConfig(), kappa)
+
+    def least(rows):
+        return float(torch.where(rows.mask, rows.room, torch.inf).min())
+
+    for radius, arc_wins in ((centre, True), (centre + 1.4, False)):
+        state = np.array([[radius, 0.0, 17.0, np.pi / 2]])
+        kappa = route_curvature(route, state, 1.0)
+        straight, arc = rows_of(state, np.zeros(1)), rows_of(state, kappa)
+        assert least(straight) < 0 and (least(arc) >= 0) == arc_wins
+        both = rows_of(state, np.stack((np.zeros(1), kappa), -1))
+        chosen = arc if arc_wins else straight
+        width = chosen.mask.shape[1]  # the options are padded to the wider one, masked
+        assert not bool(both.mask[:, width:].any())
+        for a, b in zip(both, chosen, strict=True):
+            torch.testing.assert_close(a[:, :width], b)
+
+
+SPIKE = np.array(
+    [[-50.0, 0.0], [100.5, 0.0], [101.0, 2.3], [101.5, 0.0], [400, 0], [400, 8], [-50, 8]]
+)
+
+
+def box_at(state, fraction, kappa=0.0, horizon=1.0):
+    """The box after ``fraction``·vT of the arc backup, built with shapely (by hand)."""
+    x, y, v, th = state
+    sigma = fraction * v * horizon
+    if kappa == 0.0:
+        cx, cy, phi = x + sigma * np.cos(th), y + sigma * np.sin(th), th
+    else:
+        phi = th + kappa * sigma
+        cx = x + (np.sin(phi) - np.sin(th)) / kappa
+        cy = y - (np.cos(phi) - np.cos(th)) / kappa
+    half_l, half_w = EXTENT / 2
+    box = shapely.box(cx - half_l, cy - half_w, cx + half_l, cy + half_w)
+    return shapely.affinity.rotate(box, phi, origin=(cx, cy), use_radians=True)
+
+
+def signed_gap(box, point):
+    """The point's distance to the box, negative inside (shapely)."""
+    gap = box.exterior.distance(point)
+    return -gap if box.contains(point) else gap
+
+
+def test_a_spike_between_the_corners_is_caught_by_its_tip_row():
+    """A spike of the road's edge (tip at (101, 2.3)) 0.25 m into the box's side, every corner
+    on the road: the corner rows see nothing wrong, the tip's row alone has room −0.25 − d̲
+    (the tip's depth in the box by shapely)."""
+    seg = boundary_segments(SceneMap([SPIKE]))
+    state = np.array([[101.0, 3.0, 0.0, 0.0]])  # box y from 2.05: the tip 0.25 m inside
+    box, tip = box_at(state[0], 0.0), shapely.Point(101.0, 2.3)
+    corners = shapely.MultiPoint(np.asarray(box.exterior.coords)[:-1])
+    road = shapely.Polygon(SPIKE)
+    assert road.contains(corners) and not road.contains(box)
+    rows = road_rows(state, EXTENT[None], seg, 2.0, 1.0, RoadConfig(), None, segment_joints(seg))
+    assert np.isclose(float(rows.room[rows.mask].min()), signed_gap(box, tip) - 0.1, atol=0.02)
+    assert int((rows.room[rows.mask] < 0).sum()) == 1  # the tip's row alone: corners are on
+
+
+def test_tip_rows_match_finite_differences_of_the_distance_to_the_box():
+    """For a tip ahead and beside a turning flow, the tip row's room is the shapely distance
+    from the tip to the box at the least sample, and its ∂/∂v, ∂/∂θ match finite differences
+    of that distance at the same fraction of the flow."""
+    from racbf.control import road as road_module
+
+    state = np.array([8.0, 3.2, 12.0, 0.05])
+    kappa = -0.02
+    tip = np.array([[19.0, 1.2]])
+    flow = road_module._flow(
+        state[None, :2], state[None, 3], np.array([kappa]), state[None, 2], np.ones(1), 16
+    )
+    used, lg, offset, room = road_module._tip_rows(
+        tip,
+        state[None, :2],
+        EXTENT[None],
+        state[None, 2],
+        state[None, 3],
+        np.array([kappa]),
+        flow,
+        2.0,
+        RoadConfig(),
+    )
+    (b,) = np.flatnonzero(used[0])
+    fraction = b / 15
+    point = shapely.Point(tip[0])
+
+    def gap(s):
+        return signed_gap(box_at(s, fraction, kappa), point) - 0.1
+
+    fine = [signed_gap(box_at(state, f, kappa), point) - 0.1 for f in np.linspace(0, 1, 16)]
+    assert np.isclose(room[0, b], gap(state), atol=1e-6) and np.isclose(room[0, b], min(fine))
+    eps = 1e-6
+    d_v = (gap(state + [0, 0, eps, 0]) - gap(state)) / eps
+    d_th = (gap(state + [0, 0, 0, eps]) - gap(state)) / eps
+    np.testing.assert_allclose(lg[0, b], [d_v, d_th], rtol=1e-3, atol=1e-4)
+    d_x = (gap(state + [eps, 0, 0, 0]) - gap(state)) / eps
+    d_y = (gap(state + [0, eps, 0, 0]) - gap(state)) / eps
+    drift = state[2] * (d_x * np.cos(state[3]) + d_y * np.sin(state[3]))
+    assert np.isclose(offset[0, b], drift + 2.0 * room[0, b], atol=1e-3)

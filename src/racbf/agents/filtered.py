@@ -3,7 +3,8 @@
 One policy for every method of Table 1: ``none`` (u_des unfiltered, clipped to the input box),
 ``worst_case`` (eq. 6), ``even_split`` (γ ≡ 0) and ``learned`` (γ from a trained run).
 Every filtered mode also gets the road-boundary rows of :mod:`racbf.control.road` from the
-observed scene's map (in the same QP, also when no neighbour is near).
+observed scene's map (in the same QP, also when no neighbour is near), their backup flow straight or along the
+ego's route, whichever leaves more room.
 """
 
 from __future__ import annotations
@@ -16,7 +17,13 @@ import torch
 
 from racbf.agents.base import EgoObservation, PolicyOutput
 from racbf.control.filter import FilterConfig, SafetyFilter
-from racbf.control.road import RoadRows, boundary_segments, road_rows
+from racbf.control.road import (
+    RoadRows,
+    backup_arcs,
+    boundary_segments,
+    road_rows,
+    segment_joints,
+)
 from racbf.data.scene import SceneMap
 from racbf.learn.annotate import GammaPredictor
 
@@ -46,13 +53,18 @@ class FilteredEgo:
             raise ValueError("the 'learned' filter needs a trained model directory")
         self.gamma_every = max(1, gamma_every)
         self._held: dict[str, float] = {}
-        self._segments: tuple[SceneMap | None, np.ndarray] | None = None
+        self._segments: tuple[SceneMap | None, np.ndarray, np.ndarray] | None = None
 
     def segments(self, scene_map: SceneMap | None) -> np.ndarray:
         """The drivable area's boundary segments ``[S, 2, 2]`` (computed once per map)."""
+        return self._boundary(scene_map)[0]
+
+    def _boundary(self, scene_map: SceneMap | None) -> tuple[np.ndarray, np.ndarray]:
+        """The boundary segments ``[S, 2, 2]`` and their joints ``[S, 2]``, once per map."""
         if self._segments is None or self._segments[0] is not scene_map:
-            self._segments = (scene_map, boundary_segments(scene_map))
-        return self._segments[1]
+            segments = boundary_segments(scene_map)
+            self._segments = (scene_map, segments, segment_joints(segments))
+        return self._segments[1], self._segments[2]
 
     def gamma(self, obs: EgoObservation) -> torch.Tensor:
         """γ(ego, x) against each neighbour ``[1, N]`` from the learned model."""
@@ -94,13 +106,17 @@ class FilteredEgo:
         cfg = self.filter.config
         road = None
         if cfg.road.enabled and cfg.mode != "none" and obs.scene.map is not None:
+            ego = np.asarray(obs.ego_state, dtype=float)[None]
+            segments, joints = self._boundary(obs.scene.map)
             road = road_rows(
-                np.asarray(obs.ego_state, dtype=float)[None],
+                ego,
                 np.asarray(obs.ego_extent, dtype=float)[None],
-                self.segments(obs.scene.map),
-                cfg.alpha,
+                segments,
+                cfg.road.alpha,
                 cfg.barrier.horizon,
                 cfg.road,
+                backup_arcs(obs.route, ego, cfg.barrier.horizon, cfg.road),
+                joints,
             )
         if n == 0 and road is None:
             bounds = self.filter.config.bounds

@@ -4,11 +4,28 @@ The drivable area is the map's drivable region (:mod:`racbf.data.drivable`: the 
 drivable polygons, cracks between them closed); its boundary is cut into straight
 segments, oriented so the road lies to the left (outward normal n on the right). Near the ego each
 segment is taken as its half-plane, with the signed room d = −n·(q − a) − d̲ of a point q (a: the
-segment's start; d > 0 inside). Along a straight backup flow (θ constant) a box corner c_k moves
-as q_k = p + σ e_θ + R(θ) c_k, σ the distance travelled, and since d is affine in σ and σ is
-monotone, its least value over the flow is at σ = 0 or at the flow's end σ_e. So
+segment's start; d > 0 inside).
 
-    h_road = min over segments s, corners k, σ ∈ {0, σ_e} of d_s(q_k(σ)).
+The backup flow turns at a constant curvature κ: κ = 0 is the straight flow of the pairwise
+barrier; ``follow_route`` adds the arc of the ego's route (its mean curvature over the flow's
+length), so a flow along a curved lane stays in the lane. With both, h_road is the larger of the
+two backups' (a max of CBFs: the rows are those of the one with more room, which holds ḣ ≥ −αh
+for the max), also where neither is ≥ 0, unless the box itself is already over an edge: then
+the straight one is used. A logged ego whose route cuts a corner over the curb starts with its
+box over the edge, and the route's arc keeps it there (on a Waymo window, the whole rollout)
+where the straight one drives ahead onto the road. After σ m along it (σ: the distance travelled) a box
+corner c_k is at
+
+    q_k(σ) = p + σ S(κσ/2) e_{θ+κσ/2} + R(θ + κσ) c_k,      S(x) = sin(x)/x,
+
+the chord of the arc plus the turned corner. The least room over the flow is taken at
+``samples`` points σ = f σ_e, f evenly in [0, 1] (σ_e: the flow's end), the sampled backup
+trajectory of backup-set CBFs. On a straight flow d is affine in σ and monotone, so its ends
+alone are exact; on an arc the sampled minimum can exceed the true one by about
+κ (Δσ)²/8 (Δσ = σ_e/(samples − 1): 0.08 m at κ = 1/50 m⁻¹, σ_e = 17 m, 4 samples), within d̲.
+κ is held fixed over a control step (a parameter of the row, not differentiated), so
+
+    h_road = min over segments s, corners k, samples f of d_s(q_k(f σ_e)).
 
 Two backups (``RoadConfig.brake``):
 
@@ -18,21 +35,32 @@ Two backups (``RoadConfig.brake``):
   and h_road ≥ 0 does not mean the car can stop in time (v²/2b > vT above 2bT = 18 m/s).
 * braking (``brake`` = b > 0): a = −b until the car stands, then stands; σ_e = v|v|/2b. The
   car at σ_e stays there, so h_road ≥ 0 means this backup keeps the box inside every near
-  edge's half-plane for all time, along or across the lane, and applying it (a = −b, ω = 0,
+  edge's half-plane for all time, along or across the lane, and applying it (a = −b, ω = κv,
   in the box for b ≤ 9) gives ḣ_road ≥ 0 on every branch: the rows are feasible on their own.
 
-a minimum of smooth branches. Like the heading kink (:mod:`racbf.control.filter`), the
+Corners against edges miss one contact: a reflex vertex of the boundary (an island's tip, a
+spike of the edge) poking into the box between its corners. Each reflex vertex P near the ego
+adds the branch "P's distance to the box along the flow" (:func:`_tip_rows`; C¹ outside the
+box, so no switching between faces), taken at ``TIP_SAMPLES`` points and, since it samples one
+continuous minimum, imposed at its least sample alone.
+
+h_road is a minimum of smooth branches. Like the heading kink (:mod:`racbf.control.filter`), the
 nonsmooth-CBF condition L_g d·u + L_f d + α d ≥ 0 is imposed for every *almost active* branch:
 the branches within ``active`` metres of each segment's least one, whose point projects onto
-the segment (± ``span`` m; the segment's line beyond its ends is not a road edge; for a flow
-that carries the corner across the segment's line, the point where it crosses), of segments
+the segment (± ``span`` m beyond an end where the boundary is convex, none where it is reflex,
+e.g. an island's tip between two roads; the segment's line beyond its ends is not a road edge;
+for a flow
+that carries the corner across the segment's line between two samples, the point where it
+crosses), of segments
 the box centre is not already beyond (those edges belong to another road, e.g. the carriageway
 beside an on-ramp). The rows
 belong to the ego alone (a static boundary has no other agent to share with):
 
-    ∂d/∂v = −(∂σ/∂v) n·e_θ,   ∂d/∂θ = −n·(σ e_θ⊥ + R(θ) c_k⊥),   L_f d = −v n·e_θ,
+    ∂d/∂v = −(∂σ/∂v) n·(e_{θ+κσ} + κ R(θ+κσ) c_k⊥),
+    ∂d/∂θ = −n·(σ S(κσ/2) e⊥_{θ+κσ/2} + R(θ+κσ) c_k⊥),      L_f d = −v n·e_θ,
 
-with ∂σ_e/∂v = T (idle) or |v|/b (braking).
+with ∂σ/∂v = f T (idle) or f |v|/b (braking); at κ = 0 these are the straight flow's
+−(∂σ/∂v) n·e_θ and −n·(σ e_θ⊥ + R(θ) c_k⊥).
 """
 
 from __future__ import annotations
@@ -47,9 +75,13 @@ from shapely.geometry.polygon import orient
 
 from racbf.config import validate_finite
 from racbf.data.drivable import drivable_region
+from racbf.data.route import Route
 from racbf.data.scene import SceneMap
 
 SIMPLIFY_M = 0.05  # the boundary is simplified to this tolerance, m
+MIN_CURVE_SPAN_M = 2.0  # the route's curvature is averaged over at least this, m
+MAX_CURVATURE = 0.25  # |κ| of the backup arc at most this (a 4 m radius), 1/m
+TIP_SAMPLES = 16  # points along the flow where a reflex vertex's distance to the box is taken
 
 
 @dataclass(frozen=True)
@@ -62,7 +94,8 @@ class RoadConfig:
         radius: segments farther than this (plus σ_e for the braking backup) from the ego's
             centre are ignored, m.
         active: branches within this of a segment's least d get rows (almost active), m.
-        span: a branch counts where its point projects onto the segment ± this, m.
+        span: a branch counts where its point projects onto the segment ± this, m (beyond an
+            end where the boundary is convex; at a reflex end, 0).
         priority: the rows enter the QP multiplied by this (same constraint set, ℓ1 slack
             penalty ρ·priority): < 1 makes the filter give up road room before it gives up a
             collision row when both cannot hold. 1 by default: on the 12 simulated scenarios
@@ -75,6 +108,19 @@ class RoadConfig:
             −0.2 %), but it ignores steering: a car at 20 m/s, 0.1 rad toward a side edge 1 m
             away starts far outside its safe set, and the infeasible QP then brakes at
             −9 m/s² instead of steering and leaves the road.
+        follow_route: besides the straight backup flow, one turning at the route's mean
+            curvature over its length, the one with more room used (module docstring; the
+            caller that has the route passes :func:`backup_arcs`); False: straight only.
+        samples: points along the flow where the corners' room is taken (≥ 2; 2 = its ends,
+            exact for a straight flow).
+        alpha: α of the rows' class-K function α(d) = α d, 1/s (the pairwise rows keep the
+            filter's α). The boundary is a polyline: along a curve the backup arc follows, a
+            corner's room to the chords rises and falls by their sagitta (≤ ``SIMPLIFY_M``)
+            at up to v δ/2 m/s (δ: the angle between chords, 2√(2·SIMPLIFY_M/r) on a curve
+            of radius r), and ḋ ≥ −α d then needs d ≥ v δ/(2α) on the falling half. At the
+            pairwise α = 0.5 that is 1.5 m at 17 m/s on a 50 m curve, more than a lane leaves
+            each side, and the filter slows a car that keeps its lane to 5 m/s; at 2 it needs
+            0.4 m and keeps 17 m/s (tests/control/test_road.py).
     """
 
     enabled: bool = True
@@ -84,6 +130,9 @@ class RoadConfig:
     span: float = 1.0
     priority: float = 1.0
     brake: float = 0.0
+    follow_route: bool = True
+    samples: int = 4
+    alpha: float = 2.0
 
     def __post_init__(self) -> None:
         validate_finite(self)
@@ -93,6 +142,10 @@ class RoadConfig:
             raise ValueError("priority must be > 0")
         if self.brake < 0:
             raise ValueError("brake must be >= 0 (0 = the idle backup)")
+        if not self.alpha > 0:
+            raise ValueError("alpha must be > 0")
+        if self.samples < 2:
+            raise ValueError("samples must be >= 2 (the flow's two ends)")
 
 
 def boundary_segments(scene_map: SceneMap | None) -> np.ndarray:
@@ -119,6 +172,31 @@ def boundary_segments(scene_map: SceneMap | None) -> np.ndarray:
     return out[np.linalg.norm(out[:, 1] - out[:, 0], axis=-1) > 1e-9]
 
 
+def segment_joints(segments: np.ndarray) -> np.ndarray:
+    """``[S, 2]`` bool: whether the boundary is convex (turns toward the road, left) at each
+    segment's start and at its end, from the segment it meets there (True where none does).
+
+    Beyond a convex joint a segment's line still bounds the road near its end (the corner of a
+    road's end); beyond a reflex one (the tip of an island between two roads) it does not.
+    """
+    starts = {tuple(p): i for i, p in enumerate(segments[:, 0].tolist())}
+    ends = {tuple(p): i for i, p in enumerate(segments[:, 1].tolist())}
+    tangent = segments[:, 1] - segments[:, 0]
+    nxt = np.array([starts.get(tuple(p), -1) for p in segments[:, 1].tolist()], dtype=int)
+    prv = np.array([ends.get(tuple(p), -1) for p in segments[:, 0].tolist()], dtype=int)
+
+    def left_turn(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0] >= 0
+
+    out = np.ones((segments.shape[0], 2), dtype=bool)
+    if segments.shape[0]:
+        has = prv >= 0
+        out[has, 0] = left_turn(tangent[prv[has]], tangent[has])
+        has = nxt >= 0
+        out[has, 1] = left_turn(tangent[has], tangent[nxt[has]])
+    return out
+
+
 class RoadRows(NamedTuple):
     """Rows ``lg · u + offset ≥ 0`` for B agents: lg ``[B, M, 2]``, offset ``[B, M]``, mask
     ``[B, M]`` bool, room ``[B, M]`` (the branch's d, m)."""
@@ -136,22 +214,85 @@ def road_rows(
     alpha: float,
     horizon: float,
     config: RoadConfig = RoadConfig(),
+    curvature: np.ndarray | None = None,
+    joints: np.ndarray | None = None,
 ) -> RoadRows:
     """The almost-active branch rows of h_road (module docstring) for B agents.
 
     Args:
         states: ``[B, 4]``; extents: ``[B, 2]``; segments: ``[S, 2, 2]`` from
-            :func:`boundary_segments`; alpha: α of α(d) = α d; horizon: T of the backup flow, s.
+            :func:`boundary_segments`; alpha: α of α(d) = α d; horizon: T of the backup flow, s;
+            curvature: κ of each agent's backup arc, 1/m, left positive: ``[B]``, or ``[B, C]``
+            candidate arcs of which each agent gets the rows of the one with the most room
+            (h_road = the max over the backups; see :func:`backup_arcs`), the first where
+            the box itself is over an edge; None: 0, the straight flow; joints: ``[S, 2]`` from
+            :func:`segment_joints` (computed when None; a caller with one map caches it).
     Returns:
         :class:`RoadRows`, float64, with M = the most rows any agent uses (M = 0 when nothing
-        is near; an agent's unused rows are masked), in the order segment, corner, σ.
+        is near; an agent's unused rows are masked), in the order segment, corner, sample.
     """
+    num = states.shape[0]
+    kappa = np.zeros((num, 1)) if curvature is None else np.asarray(curvature, dtype=float)
+    if kappa.ndim == 1:
+        kappa = kappa[:, None]
+    if joints is None:
+        joints = segment_joints(segments)
+    candidates = kappa.shape[1]
+    # every candidate arc as one more agent of a single call: index c·B + b
+    rows = _arc_rows(
+        np.tile(states, (candidates, 1)),
+        np.tile(extents, (candidates, 1)),
+        segments,
+        joints,
+        alpha,
+        horizon,
+        config,
+        kappa.T.reshape(-1),
+    )
+    if candidates == 1:
+        return rows
+    # h of each candidate: its least room over its used rows (+inf without rows, nothing
+    # near; the first candidate where the box itself is over an edge: see below)
+    least = _least_room(rows).reshape(candidates, num)
+    off = (least < 0).all(0)  # [B]: no candidate has room
+    if bool(off.any()):
+        # outside the safe set: where the box itself is already over an edge (its room at
+        # σ = 0, the same for every candidate, < 0), the first candidate recovers
+        now = states.copy()
+        now[:, 2] = 0.0  # a standing flow: every sample at σ = 0
+        rows_now = _arc_rows(now, extents, segments, joints, alpha, horizon, config, kappa[:, 0])
+        over = torch.from_numpy(off.numpy() & (_least_room(rows_now) < 0).numpy())
+        least[1:, over] = -torch.inf
+    pick = least.argmax(0) * num + torch.arange(num)  # [B]; ties: the first
+    return RoadRows(*(t[pick] for t in rows))
+
+
+def _least_room(rows: RoadRows) -> torch.Tensor:
+    """``[B]`` each agent's least room over its used rows, +inf without any."""
+    if rows.mask.shape[1] == 0:
+        return torch.full(rows.mask.shape[:1], torch.inf, dtype=torch.float64)
+    return torch.where(rows.mask, rows.room, torch.inf).amin(-1)
+
+
+def _arc_rows(
+    states: np.ndarray,
+    extents: np.ndarray,
+    segments: np.ndarray,
+    joints: np.ndarray,
+    alpha: float,
+    horizon: float,
+    config: RoadConfig,
+    kappa: np.ndarray,
+) -> RoadRows:
+    """:func:`road_rows` for one backup arc per agent, κ ``[B]``."""
     num = states.shape[0]
     pos, half_w = states[:, :2], extents[:, 1] / 2
     speed, theta = states[:, 2], states[:, 3]
     travel, rate = _backup_travel(speed, horizon, config.brake)  # σ_e, ∂σ_e/∂v: [B]
+    tips = segments[~joints[:, 1], 1]  # the reflex vertices: [V, 2]
+    tips = tips[(np.linalg.norm(tips[None] - pos[:, None], axis=-1) <= config.radius).any(0)]
     if segments.shape[0]:
-        # only edges near some agent can give a row: the rest are dropped before the [B, S, 8]
+        # only edges near some agent can give a row: the rest are dropped before the [B, S, 4K]
         # work (a roundabout has ~570 segments, of which a handful are within reach)
         start, end = segments[:, 0], segments[:, 1]
         centre_gap = np.linalg.norm(pos[:, None] - _closest_points(pos, start, end), axis=-1)
@@ -163,56 +304,209 @@ def road_rows(
         ahead = config.radius + (np.abs(travel) if config.brake > 0 else 0.0)
         reach = facing & (centre_gap <= np.broadcast_to(ahead, speed.shape)[:, None])  # [B, S]
         keep = reach.any(0)
-        segments, reach = segments[keep], reach[:, keep]
-    if segments.shape[0] == 0:
+        segments, joints, reach = segments[keep], joints[keep], reach[:, keep]
+    if segments.shape[0] == 0 and tips.shape[0] == 0:
         empty = torch.zeros(num, 0, dtype=torch.float64)
         return RoadRows(torch.zeros(num, 0, 2, dtype=torch.float64), empty, empty.bool(), empty)
+    flow = _flow(pos, theta, kappa, travel, rate, config.samples)
+    tip_flow = _flow(pos, theta, kappa, travel, rate, TIP_SAMPLES)
+    tip = _tip_rows(tips, pos, extents, speed, theta, kappa, tip_flow, alpha, config)
     start, end = segments[:, 0], segments[:, 1]  # [S, 2]
     length = np.linalg.norm(end - start, axis=-1)
     tangent = (end - start) / length[:, None]
     normal = np.stack((tangent[:, 1], -tangent[:, 0]), -1)  # outward (road on the left)
     heading = np.stack((np.cos(theta), np.sin(theta)), -1)  # [B, 2]
-    across = np.stack((-np.sin(theta), np.cos(theta)), -1)
-    half_l = extents[:, 0] / 2
-    signs = np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]], dtype=float)  # corners, body frame
-    body = signs[None] * np.stack((half_l, half_w), -1)[:, None]  # [B, 4, 2]
-    corner = body[..., :1] * heading[:, None] + body[..., 1:] * across[:, None]  # R c_k
-    corner_turn = body[..., :1] * across[:, None] - body[..., 1:] * heading[:, None]  # R c_k⊥
-    sigma = np.stack((np.zeros(num), travel), -1)  # [B, 2]: the flow's start and end
-    # points [B, 4 corners, 2 σ, 2] and their θ-derivatives
-    point = (
-        pos[:, None, None] + sigma[:, None, :, None] * heading[:, None, None] + corner[:, :, None]
-    )
-    point_turn = sigma[:, None, :, None] * across[:, None, None] + corner_turn[:, :, None]
-    point = point.reshape(num, 8, 2)
-    point_turn = point_turn.reshape(num, 8, 2)
-    # ∂σ/∂v per branch [B, 8], matching the reshape (corner-major)
-    rate8 = np.tile(np.stack((np.zeros(num), rate), -1), (1, 4))
-    rel = point[:, None] - start[None, :, None]  # [B, S, 8, 2]
-    room = -(rel * normal[None, :, None]).sum(-1) - config.d_min  # [B, S, 8]
+    point, point_turn, point_speed = _flow_points(flow, extents, kappa)
+    samples = config.samples
+    branches = 4 * samples
+    rel = point[:, None] - start[None, :, None]  # [B, S, 4K, 2]
+    room = -(rel * normal[None, :, None]).sum(-1) - config.d_min  # [B, S, 4K]
     along = (rel * tangent[None, :, None]).sum(-1)
-    # where the flow carries a corner across a segment's line (room ≥ 0 at σ = 0, < 0 at σ_e),
-    # the branch counts only if the crossing lies on the segment: a flow passing beside a short
-    # edge's end crosses its line, not the edge
-    room_start, room_end = room[..., 0::2], room[..., 1::2]  # [B, S, 4 corners]
-    crosses = (room_start >= 0) & (room_end < 0)
-    fraction = np.where(crosses, room_start / np.where(crosses, room_start - room_end, 1.0), 1.0)
-    along_end = along[..., 1::2].copy()
-    along_end[crosses] = (along[..., 0::2] + fraction * (along[..., 1::2] - along[..., 0::2]))[
-        crosses
-    ]
-    along_at = np.stack((along[..., 0::2], along_end), -1).reshape(along.shape)
-    on_span = (along_at >= -config.span) & (along_at <= length[None, :, None] + config.span)
+    # where the flow carries a corner across a segment's line between two samples (room ≥ 0
+    # at the first, < 0 at the next), its branches beyond the line count only if the crossing
+    # lies on the segment: a flow passing beside a short edge's end crosses its line, not the
+    # edge
+    room_k = room.reshape(*room.shape[:2], 4, samples)
+    along_k = along.reshape(room_k.shape)
+    along_at = along_k.copy()
+    crossing = np.full(room_k.shape[:-1], np.nan)  # [B, S, 4]: the latest crossing's along
+    for j in range(1, samples):
+        before, after = room_k[..., j - 1], room_k[..., j]
+        crosses = (before >= 0) & (after < 0)
+        fraction = before / np.where(crosses, before - after, 1.0)
+        here = along_k[..., j - 1] + fraction * (along_k[..., j] - along_k[..., j - 1])
+        crossing = np.where(crosses, here, crossing)
+        beyond = (after < 0) & ~np.isnan(crossing)
+        along_at[..., j] = np.where(beyond, crossing, along_k[..., j])
+    along_at = along_at.reshape(along.shape)
+    # ± span beyond an end only where the boundary is convex (a reflex end is an island's tip:
+    # the line beyond it runs across the road)
+    before_start = np.where(joints[:, 0], config.span, 0.0)[None, :, None]
+    after_end = (length + np.where(joints[:, 1], config.span, 0.0))[None, :, None]
+    on_span = (along_at >= -before_start) & (along_at <= after_end)
     near = reach[..., None] & on_span & (room <= config.radius)
     least = np.where(near, room, np.inf).min(-1, keepdims=True)
     used = near & (room <= least + config.active)
+    assert point.shape[1] == branches
     n_dot_e = normal @ heading.T  # [S, B]
-    d_speed = -rate8[:, None] * n_dot_e.T[:, :, None]  # [B, S, 8]
+    d_speed = -(point_speed[:, None] * normal[None, :, None]).sum(-1)  # [B, S, 4K]
     d_turn = -(point_turn[:, None] * normal[None, :, None]).sum(-1)
     lf = np.broadcast_to(-(speed[:, None] * n_dot_e.T)[..., None], room.shape)
     offset = lf + alpha * room
     lg = np.stack((d_speed, d_turn), -1)
-    return _compact(used.reshape(num, -1), lg.reshape(num, -1, 2), offset, room)
+    return _compact(
+        np.concatenate((used.reshape(num, -1), tip[0]), 1),
+        np.concatenate((lg.reshape(num, -1, 2), tip[1]), 1),
+        np.concatenate((offset.reshape(num, -1), tip[2]), 1),
+        np.concatenate((room.reshape(num, -1), tip[3]), 1),
+    )
+
+
+class _Flow(NamedTuple):
+    """The box centre along the backup arc at K samples σ = f σ_e (f evenly in [0, 1]), each
+    ``[B, K, 2]`` unless noted: centre c, ∂c/∂θ, heading e_φ (= ∂c/∂σ) and e_φ⊥ at the sample
+    (φ = θ + κσ), ∂σ/∂v ``[B, K]``."""
+
+    centre: np.ndarray
+    centre_turn: np.ndarray
+    head: np.ndarray
+    across: np.ndarray
+    d_sigma: np.ndarray
+
+
+def _flow(
+    pos: np.ndarray,
+    theta: np.ndarray,
+    kappa: np.ndarray,
+    travel: np.ndarray,
+    rate: np.ndarray,
+    samples: int,
+) -> _Flow:
+    """:class:`_Flow` of B agents (module docstring: c(σ) = p + σ S(κσ/2) e_{θ+κσ/2})."""
+    fraction = np.linspace(0.0, 1.0, samples)
+    sigma = travel[:, None] * fraction[None]  # [B, K]
+    half_turn = kappa[:, None] * sigma / 2
+    chord = sigma * np.sinc(half_turn / np.pi)  # |c(σ) − p| = 2 sin(κσ/2)/κ, σ at κ = 0
+    mid = theta[:, None] + half_turn  # the chord's direction
+    end = theta[:, None] + 2 * half_turn  # the heading at σ
+    unit = np.stack((np.cos(mid), np.sin(mid)), -1)  # [B, K, 2]
+    unit_turn = np.stack((-np.sin(mid), np.cos(mid)), -1)
+    return _Flow(
+        centre=pos[:, None] + chord[..., None] * unit,
+        centre_turn=chord[..., None] * unit_turn,
+        head=np.stack((np.cos(end), np.sin(end)), -1),
+        across=np.stack((-np.sin(end), np.cos(end)), -1),
+        d_sigma=rate[:, None] * fraction[None],
+    )
+
+
+def _flow_points(
+    flow: _Flow, extents: np.ndarray, kappa: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The box corners along the backup arc and their derivatives (module docstring), each
+    ``[B, 4K, 2]``, corner-major: the point q, ∂q/∂θ and ∂q/∂v."""
+    num, samples = flow.d_sigma.shape
+    head, across = flow.head, flow.across
+    signs = np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]], dtype=float)  # corners, body frame
+    body = signs[None] * (extents / 2)[:, None]  # [B, 4, 2]
+    bx, by = body[:, :, None, :1], body[:, :, None, 1:]  # [B, 4, 1, 1]
+    corner = bx * head[:, None] + by * across[:, None]  # R(θ + κσ) c_k: [B, 4, K, 2]
+    corner_turn = bx * across[:, None] - by * head[:, None]  # R(θ + κσ) c_k⊥
+    point = flow.centre[:, None] + corner
+    point_turn = flow.centre_turn[:, None] + corner_turn
+    # ∂q/∂σ = e_{θ+κσ} + κ R(θ + κσ) c_k⊥, times ∂σ/∂v
+    point_speed = flow.d_sigma[:, None, :, None] * (
+        head[:, None] + kappa[:, None, None, None] * corner_turn
+    )
+    shape = (num, 4 * samples, 2)
+    return point.reshape(shape), point_turn.reshape(shape), point_speed.reshape(shape)
+
+
+def _tip_rows(
+    tips: np.ndarray,
+    pos: np.ndarray,
+    extents: np.ndarray,
+    speed: np.ndarray,
+    theta: np.ndarray,
+    kappa: np.ndarray,
+    flow: _Flow,
+    alpha: float,
+    config: RoadConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Rows keeping each reflex vertex P (an island's tip, ``tips [V, 2]``) outside the box
+    along the flow. The room is P's distance to the box at the sample less d̲: with P's body
+    coordinates r = R(φ)ᵀ(P − c) and q = |r| − (L, W)/2, |max(q, 0)| outside the box (C¹ there:
+    no switching between faces) and max(q) inside; g, its gradient in r, is a unit vector and
+    n = R(φ) g. Since ∂r/∂φ = (r_y, −r_x) and ∂r/∂c = −R(φ)ᵀ,
+
+        ∂/∂θ = g·(r_y, −r_x) − n·∂c/∂θ,   ∂/∂σ = κ g·(r_y, −r_x) − n·e_φ,   L_f = −v n·e_θ.
+
+    Returns used ``[B, V·K]``, lg ``[B, V·K, 2]``, offset and room ``[B, V·K]``."""
+    num = flow.d_sigma.shape[0]
+    half = (extents / 2)[:, None, None]  # [B, 1, 1, 2]
+    head, across = flow.head[:, None], flow.across[:, None]  # [B, 1, K, 2]
+    rel = tips[None, :, None] - flow.centre[:, None]  # [B, V, K, 2]
+    r = np.stack(((rel * head).sum(-1), (rel * across).sum(-1)), -1)  # body frame
+    q = np.abs(r) - half
+    outside = np.maximum(q, 0.0)
+    gap = np.linalg.norm(outside, axis=-1)  # [B, V, K]
+    is_out = gap > 0
+    inner_face = q.argmax(-1)  # inside: the nearest face
+    g_in = np.eye(2)[inner_face] * np.sign(r)
+    g_out = outside / np.where(is_out, gap, 1.0)[..., None] * np.sign(r)
+    g = np.where(is_out[..., None], g_out, g_in)
+    room = np.where(is_out, gap, q.max(-1)) - config.d_min
+    normal = g[..., :1] * head + g[..., 1:] * across  # n = R(φ) g
+    d_phi = g[..., 0] * r[..., 1] - g[..., 1] * r[..., 0]
+    d_turn = d_phi - (normal * flow.centre_turn[:, None]).sum(-1)
+    d_speed = flow.d_sigma[:, None] * (kappa[:, None, None] * d_phi - (normal * head).sum(-1))
+    heading = np.stack((np.cos(theta), np.sin(theta)), -1)  # [B, 2]
+    lf = -speed[:, None, None] * (normal * heading[:, None, None]).sum(-1)
+    near = np.linalg.norm(tips[None] - pos[:, None], axis=-1) <= config.radius  # [B, V]
+    # the samples sample one continuous flow: h = min over it has the derivative of its
+    # minimiser (the envelope theorem), so each tip gets the row of its least sample alone
+    # (TIP_SAMPLES of them, closer than a box length, so that the least is beside the box
+    # where the distance is flat along the flow); the other samples' rows would ask a tip the
+    # box passes at 0.7 m to be approached no faster than α·d, braking a car that keeps its
+    # lane (tests/control/test_road.py)
+    least = room.argmin(-1)[..., None]  # [B, V, 1]
+    used = near[..., None] & (np.arange(room.shape[-1]) == least) & (room <= config.radius)
+    lg = np.stack((d_speed, d_turn), -1)
+    flat = (num, -1)
+    return (
+        used.reshape(flat),
+        lg.reshape(num, -1, 2),
+        (lf + alpha * room).reshape(flat),
+        (room.reshape(flat)),
+    )
+
+
+def route_curvature(
+    route: Route, states: np.ndarray, horizon: float, config: RoadConfig = RoadConfig()
+) -> np.ndarray:
+    """``[B]`` κ of each agent's backup arc: the route's mean curvature over the flow's
+    length, (ψ(s + σ_e) − ψ(s)) / σ_e with s the agent's projection on the route and ψ its
+    unwrapped heading (left positive; backwards along the route for σ_e < 0). σ_e is taken at
+    least ``MIN_CURVE_SPAN_M`` long and |κ| at most ``MAX_CURVATURE``; 0 without
+    ``config.follow_route``."""
+    if not config.follow_route:
+        return np.zeros(states.shape[0])
+    travel, _ = _backup_travel(states[:, 2], horizon, config.brake)
+    span = np.where(travel < 0, -1.0, 1.0) * np.maximum(np.abs(travel), MIN_CURVE_SPAN_M)
+    s, _, _ = route.project(states[:, :2])
+    turn = route.heading_at(s + span) - route.heading_at(s)
+    return np.clip(turn / span, -MAX_CURVATURE, MAX_CURVATURE)
+
+
+def backup_arcs(
+    route: Route, states: np.ndarray, horizon: float, config: RoadConfig = RoadConfig()
+) -> np.ndarray:
+    """``[B, C]`` the candidate backup arcs' κ for :func:`road_rows`: the straight flow, and
+    with ``config.follow_route`` the route's (:func:`route_curvature`)."""
+    straight = np.zeros((states.shape[0], 1))
+    if not config.follow_route:
+        return straight
+    return np.concatenate((straight, route_curvature(route, states, horizon, config)[:, None]), 1)
 
 
 def _backup_travel(
@@ -226,7 +520,7 @@ def _backup_travel(
 
 
 def _compact(used: np.ndarray, lg: np.ndarray, offset: np.ndarray, room: np.ndarray) -> RoadRows:
-    """The used branch rows ``[B, S·8]`` moved to the front (in order), padded to the most any
+    """The used branch rows ``[B, R]`` moved to the front (in order), padded to the most any
     agent uses: the QP never walks the unused ones."""
     num = used.shape[0]
     order = np.argsort(~used, axis=1, kind="stable")[:, : int(used.sum(1).max(initial=0))]

@@ -47,6 +47,19 @@ class Route:
             np.pad(kappa, (width // 2, width - 1 - width // 2), mode="edge"), kernel, mode="valid"
         )
 
+    @cached_property
+    def _segment_headings(self) -> tuple[np.ndarray, np.ndarray]:
+        """Each segment's midpoint arc length ``[P-1]`` and unwrapped heading ``[P-1]``."""
+        d = np.diff(self.points, axis=0)
+        mid = (self.arc_length[:-1] + self.arc_length[1:]) / 2
+        return mid, np.unwrap(arctan2(d[:, 1], d[:, 0]))
+
+    def heading_at(self, s: np.ndarray) -> np.ndarray:
+        """``[N]`` unwrapped heading at arc lengths ``s [N]`` (left turns increase it),
+        interpolated between segment midpoints and clamped at the route's ends."""
+        mid, heading = self._segment_headings
+        return np.interp(s, mid, heading)
+
     @property
     def length(self) -> float:
         return float(self.arc_length[-1])
