@@ -278,7 +278,7 @@ def test_segment_joints_tell_an_islands_tip_from_convex_corners():
 def test_a_flow_passing_below_an_islands_tip_gets_no_row_from_its_sides():
     """A car at 15 m/s passes 0.55 m below the island's tip: its swept box misses the island,
     and no row says otherwise; taking the tip as a convex corner (± span beyond it) would give
-    a row from a side's line, which runs across the road below the tip, 11 m deep."""
+    a row from a side's line, which runs across the road below the tip, metres deep."""
     seg = boundary_segments(SceneMap([ISLAND]))
     state = np.array([[14.0, 8.5, 15.0, 0.0]])
     swept = shapely.LineString([(14.0 - 2.25, 8.5), (29.0 + 2.25, 8.5)]).buffer(0.95, cap_style=2)
@@ -287,7 +287,7 @@ def test_a_flow_passing_below_an_islands_tip_gets_no_row_from_its_sides():
     rows = road_rows(state, EXTENT[None], seg, 2.0, 1.0, cfg, None, segment_joints(seg))
     assert float(rows.room[rows.mask].min()) > 0
     convex = road_rows(state, EXTENT[None], seg, 2.0, 1.0, cfg, None, np.ones((len(seg), 2), bool))
-    assert float(convex.room[convex.mask].min()) < -10
+    assert float(convex.room[convex.mask].min()) < -5
 
 
 def test_road_rows_take_the_backup_with_more_room_and_the_straight_one_off_road():
@@ -397,3 +397,20 @@ def test_tip_rows_match_finite_differences_of_the_distance_to_the_box():
     d_y = (gap(state + [0, eps, 0, 0]) - gap(state)) / eps
     drift = state[2] * (d_x * np.cos(state[3]) + d_y * np.sin(state[3]))
     assert np.isclose(offset[0, b], drift + 2.0 * room[0, b], atol=1e-3)
+
+
+def test_a_corner_inside_a_thin_wedge_is_as_deep_as_its_nearest_side():
+    """The box's front-left corner 0.2 m inside the island's wedge (near its left side, 2.2 m
+    from its right side), the tip outside the box: the rows' least room is the corner's depth
+    by shapely (its distance to the road) less d̲; the right side's half-plane, which would
+    say 2.2 m, is not the way out."""
+    seg = boundary_segments(SceneMap([ISLAND]))
+    state = np.array([[16.75, 15.05, 0.0, 0.0]])  # box x 14.5–19, y 14.1–16
+    box = box_at(state[0], 0.0)
+    corner = shapely.Point(19.0, 16.0)
+    road = shapely.Polygon(ISLAND)
+    assert not road.contains(corner) and not box.contains(shapely.Point(20.0, 10.0))
+    depth = road.exterior.distance(corner)
+    assert 0.15 < depth < 0.25
+    rows = road_rows(state, EXTENT[None], seg, 2.0, 1.0, RoadConfig(), None, segment_joints(seg))
+    assert np.isclose(float(rows.room[rows.mask].min()), -depth - 0.1, atol=0.03)

@@ -11,6 +11,7 @@ import signal
 import subprocess
 import sys
 import time
+import types
 from pathlib import Path
 
 import pytest
@@ -175,6 +176,34 @@ def test_interrupted_runs_exit_non_zero_and_keep_out_as_it_was(tmp_path, sig, co
     assert "Traceback" not in err
     assert not (tmp_path / "E").exists()
     assert [p.name for p in tmp_path.iterdir()] == []  # no lock, staging or .old left
+
+
+def test_a_signal_landing_inside_llvmlite_is_sent_again_not_lost():
+    """numba's compiler calls Python back from C (llvmlite), where a raised exception is
+    dropped: a Ctrl-C or SIGTERM landing there is sent again 0.2 s later; elsewhere it raises
+    at once (KeyboardInterrupt, Terminated)."""
+    from racbf.cli.app import Terminated, _on_sigterm
+
+    def here():
+        return sys._getframe()
+
+    inside = types.FunctionType(
+        here.__code__.replace(co_filename="/x/llvmlite/ffi.py"), {"sys": sys}
+    )()
+    got: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: got.append(signum))
+    try:
+        _on_sigterm(signal.SIGINT, inside)  # no exception: re-sent instead
+        deadline = time.time() + 5
+        while not got and time.time() < deadline:
+            time.sleep(0.05)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert got == [signal.SIGINT]
+    with pytest.raises(KeyboardInterrupt):
+        _on_sigterm(signal.SIGINT, sys._getframe())
+    with pytest.raises(Terminated):
+        _on_sigterm(signal.SIGTERM, sys._getframe())
 
 
 def test_concurrent_prepares_into_one_out_cannot_both_succeed(tmp_path):

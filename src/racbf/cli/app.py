@@ -48,14 +48,17 @@ _register_all()
 
 
 def _on_sigterm(signum: int, frame: FrameType | None) -> None:
-    """Raise :class:`Terminated` in the main thread. Python code called back from C through
-    ctypes (llvmlite, while numba compiles) drops exceptions, so a signal that lands there is
-    sent again 0.2 s later instead."""
+    """Raise :class:`Terminated` (SIGTERM) or KeyboardInterrupt (SIGINT) in the main thread.
+    Python code called back from C through ctypes (llvmlite, while numba compiles) drops
+    exceptions, so a signal that lands there is sent again 0.2 s later instead (a Ctrl-C
+    that landed there was lost and the run went on to finish with exit 0)."""
     if _in_llvmlite(frame):
-        timer = threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGTERM))
+        timer = threading.Timer(0.2, os.kill, (os.getpid(), signum))
         timer.daemon = True
         timer.start()
         return
+    if signum == signal.SIGINT:
+        raise KeyboardInterrupt
     raise Terminated()
 
 
@@ -138,6 +141,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     """Entry point: run the app behind the error boundary (module docstring)."""
     args = list(sys.argv[1:] if argv is None else argv)
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    previous_int = signal.signal(signal.SIGINT, _on_sigterm)
     try:
         code = app(args=args, prog_name="racbf", standalone_mode=False)
     except RacbfError as err:
@@ -164,6 +168,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         raise
     finally:
         signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGINT, previous_int)
     if code == 130:  # typer turns Ctrl-C into a return value when not standalone
         _fail(f"{_command(args)} interrupted (Ctrl-C); {_kept(_command(args))}", 130)
     if isinstance(code, int) and code != 0:

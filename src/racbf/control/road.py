@@ -345,6 +345,14 @@ def _arc_rows(
     after_end = (length + np.where(joints[:, 1], config.span, 0.0))[None, :, None]
     on_span = (along_at >= -before_start) & (along_at <= after_end)
     near = reach[..., None] & on_span & (room <= config.radius)
+    # a point beyond a segment's line is that deep off the road only where that segment is the
+    # nearest (of those it counts for): inside a thin sliver of non-road the nearest side is the
+    # way out, and a far side's half-plane overstates the depth
+    on_segment = np.clip(along / length[None, :, None], 0.0, 1.0)[..., None]
+    closest = start[None, :, None] + on_segment * (end - start)[None, :, None]
+    gap = np.where(near, np.linalg.norm(point[:, None] - closest, axis=-1), np.inf)
+    nearest = np.arange(gap.shape[1])[None, :, None] == gap.argmin(1)[:, None]
+    near &= (room >= 0) | nearest
     least = np.where(near, room, np.inf).min(-1, keepdims=True)
     used = near & (room <= least + config.active)
     assert point.shape[1] == branches
