@@ -402,8 +402,7 @@ def test_tip_rows_match_finite_differences_of_the_distance_to_the_box():
 def test_a_corner_inside_a_thin_wedge_is_as_deep_as_its_nearest_side():
     """The box's front-left corner 0.2 m inside the island's wedge (near its left side, 2.2 m
     from its right side), the tip outside the box: the rows' least room is the corner's depth
-    by shapely (its distance to the road) less d̲; the right side's half-plane, which would
-    say 2.2 m, is not the way out."""
+    by shapely (its distance to the road) less d̲, not the 2.2 m to the far side."""
     seg = boundary_segments(SceneMap([ISLAND]))
     state = np.array([[16.75, 15.05, 0.0, 0.0]])  # box x 14.5–19, y 14.1–16
     box = box_at(state[0], 0.0)

@@ -49,12 +49,12 @@ nonsmooth-CBF condition L_g d·u + L_f d + α d ≥ 0 is imposed for every *almo
 the branches within ``active`` metres of each segment's least one, whose point projects onto
 the segment (± ``span`` m beyond an end where the boundary is convex, none where it is reflex,
 e.g. an island's tip between two roads; the segment's line beyond its ends is not a road edge;
-for a flow
-that carries the corner across the segment's line between two samples, the point where it
-crosses), of segments
-the box centre is not already beyond (those edges belong to another road, e.g. the carriageway
-beside an on-ramp). The rows
-belong to the ego alone (a static boundary has no other agent to share with):
+for a flow that carries the corner across the segment's line between two samples, the point
+where it crosses), of segments the box centre is not already beyond (those edges belong to
+another road, e.g. the carriageway beside an on-ramp); a point beyond a segment's line counts
+for it only if that segment is the nearest to it of those it counts for (inside a thin sliver
+of non-road the nearest side is the way out; a far side's half-plane overstates the depth).
+The rows belong to the ego alone (a static boundary has no other agent to share with):
 
     ∂d/∂v = −(∂σ/∂v) n·(e_{θ+κσ} + κ R(θ+κσ) c_k⊥),
     ∂d/∂θ = −n·(σ S(κσ/2) e⊥_{θ+κσ/2} + R(θ+κσ) c_k⊥),      L_f d = −v n·e_θ,
