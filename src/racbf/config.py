@@ -67,9 +67,19 @@ def read_yaml(path: str | Path) -> object:
 
 def load_config(cls: type[C], path: str | Path) -> C:
     """Read the YAML file ``path`` (safe loader) as dataclass ``cls``; an empty file gives the
-    defaults. Raises :class:`RacbfError` naming the file (and key)."""
+    defaults. Raises :class:`RacbfError` naming the file (and key).
+
+    The keys read override ``cls()`` (:func:`replace_from_mapping`), so a nested section keeps
+    the field's own default for every key it leaves out — also where that default differs from
+    the nested class's (e.g. the evaluation's filter cost); a ``cls`` without defaults is
+    built from the file alone."""
     data = read_yaml(path)
-    return config_from_mapping(cls, {} if data is None else data, str(path))
+    mapping = {} if data is None else data
+    try:
+        base = cls()
+    except TypeError:  # required fields: nothing to override
+        return config_from_mapping(cls, mapping, str(path))
+    return validate_finite(replace_from_mapping(base, mapping, str(path)), str(path))
 
 
 def config_from_mapping(cls: type[C], data: object, source: str, prefix: str = "") -> C:

@@ -75,7 +75,10 @@ def reference_rows(states, ext, nbr, nbr_ext, mask, cfg, gamma):
 
 @pytest.mark.parametrize("mode", ["even_split", "learned"])
 def test_filter_equals_the_qp_of_rows_built_pair_by_pair(mode):
-    cfg = FilterConfig(mode=mode, cost="acceleration", heading_margin=0.03, solver="clarabel")
+    # the slack QP as it is: keep_braking re-solves some infeasible agents (test_keep_braking.py)
+    cfg = FilterConfig(
+        mode=mode, cost="acceleration", heading_margin=0.03, solver="clarabel", keep_braking=False
+    )
     kinked = 0
     for seed in SEEDS:
         states, ext, nbr, nbr_ext, mask, u_des = near_parallel_scene(seed)

@@ -270,3 +270,22 @@ def test_non_finite_defaults_are_refused_too():
         config_from_mapping(Unbounded, {}, "defaults.yaml")
     assert str(err.value) == "defaults.yaml: 'limit': must be a finite number, got inf"
     assert config_from_mapping(Unbounded, {"limit": 3.0}, "defaults.yaml").limit == 3.0
+
+
+def test_a_partial_nested_section_keeps_the_fields_own_default(tmp_path):
+    """A file naming one key of ``filter`` keeps the evaluation's filter default (its cost is
+    ``"acceleration"``, not FilterConfig's ``"input"``) for every other key."""
+    from racbf.pipelines.evaluate import EVAL_COST, EvaluationConfig
+
+    assert FilterConfig().cost != EVAL_COST  # the two defaults differ: the case at stake
+    (tmp_path / "e.yaml").write_text("filter:\n  keep_braking: false\nworkers: 3\n")
+    got = load_config(EvaluationConfig, tmp_path / "e.yaml")
+    assert got.filter.cost == EVAL_COST == "acceleration"
+    assert (got.filter.keep_braking, got.workers) == (False, 3)
+    assert got.filter.road == EvaluationConfig().filter.road
+    # a full config read back is the config (what every run writes to OUT/config.yaml)
+    (tmp_path / "full.yaml").write_text(config_to_yaml(got))
+    assert load_config(EvaluationConfig, tmp_path / "full.yaml") == got
+    (tmp_path / "bad.yaml").write_text("filter:\n  keep_brakin: false\n")
+    with pytest.raises(RacbfError, match="bad.yaml: unknown key 'filter.keep_brakin'"):
+        load_config(EvaluationConfig, tmp_path / "bad.yaml")

@@ -35,6 +35,17 @@ the units agree),
 
 with ``lateral_weight`` w_lat (1 = both directions of acceleration cost alike) and
 ``speed_floor`` v_floor > 0 so a car at rest still pays for yaw-rate changes.
+
+Where no input meets every row (the slack QP leaves some pair or road row violated), no input
+keeps the certificate, and the ℓ1 solution trades the rows against each other. A row of a car
+approaching from behind or beside, whose h grows with the ego's speed (L_{g_i}h has a positive
+acceleration part), then pulls the acceleration up past the driver's braking: on a simulated
+highway scene the ego, closing at 8 m/s on a car that brakes in front, braked at −2 m/s² on
+average while u_des braked at −8.4 m/s², because of the even-split row of a car overtaking in
+the next lane (the road edge kept it from swerving), and ran into the car in front.
+``keep_braking`` (default) makes the filter brake at least as hard as u_des there:
+a = max(min(a_QP, a_des), a_min), and ω is the same QP's solution on that line (its box with a
+fixed). Where every row can be met, nothing changes.
 """
 
 from __future__ import annotations
@@ -63,6 +74,9 @@ from racbf.control.rows import (
 )
 
 MODES = ("none", "worst_case", "even_split", "learned")
+# a row "needs slack" above this violation (its units: those of ḣ); far above the rounding of
+# rows met with equality, far below any violation that matters
+INFEASIBLE = 1e-6
 COSTS = ("input", "acceleration")
 __all__ = [  # the row functions live in racbf.control.rows; importable from here as before
     "COSTS",
@@ -101,6 +115,8 @@ class FilterConfig:
         heading_margin: rad; > 0 adds the rows at θ_i ± margin (module docstring).
         road: the road-boundary rows (:mod:`racbf.control.road`), built by the caller that has
             the map (:class:`racbf.agents.filtered.FilteredEgo`) and passed as ``road``.
+        keep_braking: where no input meets every row, brake at least as hard as u_des
+            (module docstring); False = the slack QP's input as it is.
     """
 
     mode: str = "even_split"
@@ -117,6 +133,7 @@ class FilterConfig:
     kink_margin: float = math.pi / 4 * 0.1
     heading_margin: float = 0.0
     road: RoadConfig = field(default_factory=RoadConfig)
+    keep_braking: bool = True
 
     def __post_init__(self) -> None:
         validate_finite(self)
@@ -212,7 +229,8 @@ class SafetyFilter:
             finite = np.isfinite(all_lg).all() and np.isfinite(all_offset).all()
             if not (finite and np.isfinite(u_np).all()):
                 raise ValueError("u_des, lg or offset contains NaN or inf in an unmasked row")
-            u, _, converged = solve_arrays(
+            weights = _weights(cfg, x[:, 2])
+            u, slack, converged = solve_arrays(
                 u_np,
                 all_lg,
                 all_offset,
@@ -220,8 +238,10 @@ class SafetyFilter:
                 bounds=cfg.bounds,
                 slack_penalty=cfg.slack_penalty,
                 solver=cfg.solver,
-                input_weights=_weights(cfg, x[:, 2]),
+                input_weights=weights,
             )
+            if cfg.keep_braking:
+                _keep_braking(u, slack, u_np, all_lg, all_offset, all_used, weights, cfg)
         value = np.where(used, (lg * u[:, None, None, :]).sum(-1) + offset, np.inf).min(-1)
         road_slack = None
         if road is not None:
@@ -238,6 +258,38 @@ class SafetyFilter:
             rows=as_rows(groups[0], m.shape, states),
             road_slack=None if road_slack is None else _tensor(road_slack, like),
         )
+
+
+def _keep_braking(
+    u: np.ndarray,
+    slack: np.ndarray,
+    u_des: np.ndarray,
+    lg: np.ndarray,
+    offset: np.ndarray,
+    used: np.ndarray,
+    weights: tuple[float, float] | np.ndarray,
+    config: FilterConfig,
+) -> None:
+    """Where some row needs slack at ``u`` and ``u_des`` brakes harder, fix a to a_des and
+    re-solve ω (in place; module docstring). Shapes: u, u_des ``[B, 2]``, slack, offset, used
+    ``[B, M]``, lg ``[B, M, 2]``."""
+    redo = np.flatnonzero((slack > INFEASIBLE).any(-1) & (u_des[:, 0] < u[:, 0]))
+    if redo.size == 0:
+        return
+    w = np.broadcast_to(np.asarray(weights, dtype=np.float64), u.shape)
+    for b in redo:  # a handful per step: each is one agent's 1-D problem in ω
+        a = float(max(u_des[b, 0], config.bounds.accel[0]))
+        fixed = InputBounds(accel=(a, a), yaw_rate=config.bounds.yaw_rate)
+        u[b] = solve_arrays(
+            u_des[b : b + 1],
+            lg[b : b + 1],
+            offset[b : b + 1],
+            used[b : b + 1],
+            bounds=fixed,
+            slack_penalty=config.slack_penalty,
+            solver=config.solver,
+            input_weights=w[b : b + 1],
+        )[0][0]
 
 
 def _stack(

@@ -87,8 +87,9 @@ class EvaluationConfig:
             right of way and the overlap depth below which a collision is left unclear.
         filter: base filter settings; each method sets its ``mode``. The default cost weighs
             longitudinal against lateral acceleration (a vs v·ω, both m/s²; w_lat = 1), the
-            road-boundary rows keep the ego on the road and the kink rows handle parallel
-            faces (:mod:`racbf.control.filter`, :mod:`racbf.control.road`); see
+            road-boundary rows keep the ego on the road, the kink rows handle parallel faces
+            and, where no input meets every row, the ego brakes at least as hard as u_des
+            (``keep_braking``; :mod:`racbf.control.filter`, :mod:`racbf.control.road`); see
             ``bench/experiments/filter_weights.py`` for the measured comparison.
     """
 
