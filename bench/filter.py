@@ -78,6 +78,21 @@ def per_agent(num: int, repeats: int) -> dict[str, float]:
     out["filter (fast, heading_margin)"] = median_us(
         lambda: margin(states, ext, nbr, nbr_ext, mask, u_des), repeats
     )
+    # keep_braking: off, and on with a driver braking fully (its second QP wherever a row
+    # needs slack)
+    plain = SafetyFilter(FilterConfig(keep_braking=False))
+    out["filter (fast, keep_braking off)"] = median_us(
+        lambda: plain(states, ext, nbr, nbr_ext, mask, u_des), repeats
+    )
+    braking = u_des.clone()
+    braking[:, 0] = cfg.bounds.accel[0]
+    default = SafetyFilter(cfg)
+    out["filter (fast, u_des braking fully)"] = median_us(
+        lambda: default(states, ext, nbr, nbr_ext, mask, braking), repeats
+    )
+    out["(rows needing slack, braking)"] = float(
+        (default(states, ext, nbr, nbr_ext, mask, braking).slack > 1e-6).sum()
+    )
     out.update(gamma_stand_in(states, nbr, repeats))
     reach = (rows.lg.abs() * cfg.bounds.upper(rows.offset)).sum(-1)  # symmetric box
     out["(rows crossing the box)"] = float(
