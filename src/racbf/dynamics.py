@@ -20,6 +20,15 @@ def drift(state: torch.Tensor) -> torch.Tensor:
     return torch.stack((v * torch.cos(theta), v * torch.sin(theta), zero, zero), dim=-1)
 
 
+def brake_floor(speed: float, dt: float) -> float:
+    """The hardest acceleration that does not reverse the car within one step of dt, m/s².
+
+    −max(v, 0)/dt: brakes bring a car moving forward to a stop, they do not drive it
+    backwards; a car already rolling backwards (v < 0) may slow, not speed up backwards.
+    """
+    return -max(float(speed), 0.0) / dt
+
+
 def step(state: torch.Tensor, control: torch.Tensor, dt: float) -> torch.Tensor:
     """One exact step with u held constant over dt (zero-order hold).
 

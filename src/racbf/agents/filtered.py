@@ -5,17 +5,30 @@ One policy for every method of Table 1: ``none`` (u_des unfiltered, clipped to t
 Every filtered mode also gets the road-boundary rows of :mod:`racbf.control.road` from the
 observed scene's map (in the same QP, also when no neighbour is near), their backup flow straight or along the
 ego's route, whichever leaves more room.
+
+Each neighbour turning faster than ``FilterConfig.chord_min_rate`` also gets the row of its
+*chord neighbour* (:mod:`racbf.agents.prediction`): the same car heading along the chord of the
+arc it would drive over the barrier's horizon at its observed yaw rate, beside the paper's
+straight (tangent) idle flow.
+
+The ego's input box is the filter's 𝒰 with the acceleration floor raised to
+:func:`racbf.dynamics.brake_floor` (−v/dt): like every driver of the traffic and the nominal
+driver, the filtered ego brakes to a stop and does not reverse. Without it the unicycle of
+eq. 10 rolls backwards under a ≤ −v/dt, and the worst case, braking at −9 m/s² away from a
+neighbour it must assume will come at it, backed across a simulated intersection at −4.5 m/s.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
 import torch
 
 from racbf.agents.base import EgoObservation, PolicyOutput
+from racbf.agents.prediction import chord_neighbours, yaw_rates
+from racbf.constraints import InputBounds
 from racbf.control.filter import FilterConfig, SafetyFilter
 from racbf.control.road import (
     RoadRows,
@@ -25,6 +38,7 @@ from racbf.control.road import (
     segment_joints,
 )
 from racbf.data.scene import SceneMap
+from racbf.dynamics import brake_floor
 from racbf.learn.annotate import GammaPredictor
 
 
@@ -82,12 +96,46 @@ class FilteredEgo:
         values = [self._held[n] for n in obs.neighbour_ids]
         return torch.tensor(values, dtype=torch.float64).unsqueeze(0)
 
-    def _road_only(self, obs: EgoObservation, u_des: torch.Tensor, road: RoadRows) -> PolicyOutput:
+    def ego_filter(self, obs: EgoObservation) -> SafetyFilter:
+        """The filter with the ego's box this step: 𝒰 with a ≥ brake_floor (module docstring)."""
+        bounds = self.filter.config.bounds
+        floor = max(bounds.accel[0], min(brake_floor(obs.ego_state[2], obs.dt), bounds.accel[1]))
+        if floor <= bounds.accel[0]:
+            return self.filter
+        box = InputBounds(accel=(floor, bounds.accel[1]), yaw_rate=bounds.yaw_rate)
+        return SafetyFilter(replace(self.filter.config, bounds=box))
+
+    def _neighbours(
+        self, obs: EgoObservation, gamma: torch.Tensor | None
+    ) -> tuple[np.ndarray, np.ndarray, torch.Tensor | None]:
+        """The neighbours' states ``[N', 4]``, extents ``[N', 2]`` and γ ``[1, N']``: the
+        observed ones, then the chord neighbours of the turning ones (each with its car's γ)."""
+        cfg = self.filter.config
+        states, extents = obs.neighbour_states, obs.neighbour_extents
+        if not cfg.chord_neighbours or len(obs.neighbour_ids) == 0:
+            return states, extents, gamma
+        # clipped to the box 𝒰_j the unicycle model allows (logged headings jitter: a pedestrian's
+        # read up to 15 rad/s on an AV2 log)
+        rates = np.clip(
+            yaw_rates(obs.scene, obs.step, obs.neighbour_ids), *cfg.other_bounds.yaw_rate
+        )
+        chords, source = chord_neighbours(states, rates, cfg.barrier.horizon, cfg.chord_min_rate)
+        if source.size == 0:
+            return states, extents, gamma
+        states = np.concatenate((states, chords))
+        extents = np.concatenate((extents, extents[source]))
+        if gamma is not None:
+            gamma = torch.cat((gamma, gamma[:, torch.from_numpy(source)]), 1)
+        return states, extents, gamma
+
+    def _road_only(
+        self, obs: EgoObservation, u_des: torch.Tensor, road: RoadRows, safety: SafetyFilter
+    ) -> PolicyOutput:
         """No neighbour: the QP with the road rows only (one masked placeholder slot)."""
         ego = torch.as_tensor(obs.ego_state, dtype=torch.float64).unsqueeze(0)
         extent = torch.as_tensor(obs.ego_extent, dtype=torch.float64).unsqueeze(0)
-        learned = self.filter.config.mode == "learned"
-        result = self.filter(
+        learned = safety.config.mode == "learned"
+        result = safety(
             ego,
             extent,
             ego.unsqueeze(1),
@@ -103,7 +151,8 @@ class FilteredEgo:
     def __call__(self, obs: EgoObservation) -> PolicyOutput:
         u_des = torch.as_tensor(obs.desired_input, dtype=torch.float64).unsqueeze(0)
         n = len(obs.neighbour_ids)
-        cfg = self.filter.config
+        safety = self.ego_filter(obs)
+        cfg = safety.config
         road = None
         if cfg.road.enabled and cfg.mode != "none" and obs.scene.map is not None:
             ego = np.asarray(obs.ego_state, dtype=float)[None]
@@ -119,21 +168,22 @@ class FilteredEgo:
                 joints,
             )
         if n == 0 and road is None:
-            bounds = self.filter.config.bounds
+            bounds = cfg.bounds
             u = torch.minimum(torch.maximum(u_des, bounds.lower(u_des)), bounds.upper(u_des))
             return PolicyOutput(u=u[0].numpy())
         gamma = self.gamma(obs) if self.predictor is not None and n > 0 else None
+        nbr_states, nbr_extents, nbr_gamma = self._neighbours(obs, gamma)
         if n == 0:  # the road rows alone: one masked placeholder neighbour
             assert road is not None
-            return self._road_only(obs, u_des, road)
-        result = self.filter(
+            return self._road_only(obs, u_des, road, safety)
+        result = safety(
             torch.as_tensor(obs.ego_state, dtype=torch.float64).unsqueeze(0),
             torch.as_tensor(obs.ego_extent, dtype=torch.float64).unsqueeze(0),
-            torch.as_tensor(obs.neighbour_states, dtype=torch.float64).unsqueeze(0),
-            torch.as_tensor(obs.neighbour_extents, dtype=torch.float64).unsqueeze(0),
-            torch.ones(1, n, dtype=torch.bool),
+            torch.as_tensor(nbr_states, dtype=torch.float64).unsqueeze(0),
+            torch.as_tensor(nbr_extents, dtype=torch.float64).unsqueeze(0),
+            torch.ones(1, len(nbr_states), dtype=torch.bool),
             u_des,
-            gamma,
+            nbr_gamma,
             road,
         )
         unconstrained = cfg.mode == "none"

@@ -29,6 +29,7 @@ from racbf.agents.base import EgoObservation, PolicyOutput
 from racbf.config import validate_finite
 from racbf.constraints import InputBounds
 from racbf.data.route import Route
+from racbf.dynamics import brake_floor
 
 
 @dataclass(frozen=True)
@@ -168,7 +169,7 @@ def nominal_input(
     v0 = desired_speed(route, s_ego, config)
     leader = leader_gap(state, extent, s_ego, neighbour_states, neighbour_extents, route, config)
     accel = idm_acceleration(float(state[2]), v0, leader, config)
-    accel = max(accel, -max(float(state[2]), 0.0) / dt)  # a human brakes to a stop, not beyond
+    accel = max(accel, brake_floor(state[2], dt))  # a human brakes to a stop, not beyond
     lo = (config.bounds.accel[0], config.bounds.yaw_rate[0])
     hi = (config.bounds.accel[1], config.bounds.yaw_rate[1])
     return np.clip(np.array([accel + config.extra_accel, omega]), lo, hi)

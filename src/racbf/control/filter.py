@@ -117,6 +117,10 @@ class FilterConfig:
             the map (:class:`racbf.agents.filtered.FilteredEgo`) and passed as ``road``.
         keep_braking: where no input meets every row, brake at least as hard as u_des
             (module docstring); False = the slack QP's input as it is.
+        chord_neighbours: every neighbour turning faster than ``chord_min_rate`` (rad/s) also
+            gets the row of its chord flow (:mod:`racbf.agents.prediction`; the yaw rate read
+            from its headings, clipped to ``other_bounds``), added by the caller that has the
+            neighbours' history (:class:`racbf.agents.filtered.FilteredEgo`).
     """
 
     mode: str = "even_split"
@@ -134,6 +138,8 @@ class FilterConfig:
     heading_margin: float = 0.0
     road: RoadConfig = field(default_factory=RoadConfig)
     keep_braking: bool = True
+    chord_neighbours: bool = True
+    chord_min_rate: float = 0.05
 
     def __post_init__(self) -> None:
         validate_finite(self)
@@ -149,6 +155,8 @@ class FilterConfig:
             raise ValueError(f"unknown cost {self.cost!r}; choose one of {COSTS}")
         if not (self.lateral_weight > 0 and self.speed_floor > 0):
             raise ValueError("lateral_weight and speed_floor must be > 0")
+        if not self.chord_min_rate >= 0:
+            raise ValueError("chord_min_rate must be >= 0")
 
     def weights(self, states: torch.Tensor) -> tuple[float, float] | np.ndarray:
         """Diagonal W of the QP cost for ``states [B, 4]``: a pair, or ``[B, 2]`` per agent."""

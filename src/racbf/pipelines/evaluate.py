@@ -89,7 +89,9 @@ class EvaluationConfig:
             longitudinal against lateral acceleration (a vs v·ω, both m/s²; w_lat = 1), the
             road-boundary rows keep the ego on the road, the kink rows handle parallel faces
             and, where no input meets every row, the ego brakes at least as hard as u_des
-            (``keep_braking``; :mod:`racbf.control.filter`, :mod:`racbf.control.road`); see
+            (``keep_braking``; :mod:`racbf.control.filter`, :mod:`racbf.control.road`); a
+            turning neighbour also gets the row of its chord flow (``chord_neighbours``,
+            :mod:`racbf.agents.prediction`) and the ego brakes to a stop, never reversing; see
             ``bench/experiments/filter_weights.py`` for the measured comparison.
     """
 
