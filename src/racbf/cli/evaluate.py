@@ -76,6 +76,7 @@ def evaluate(
         scenario_sources,
         write_evaluation,
     )
+    from racbf.pipelines.warmup import background_warmup
     from racbf.viz.report import table1_markdown
 
     chosen = None
@@ -97,7 +98,10 @@ def evaluate(
         raise RacbfError("--methods includes 'learned': pass --model RUN")
     positive(scenarios, "--scenarios")
     pairs = scenario_sources(source or [], path or [])
-    with atomic.output_dir(out, overwrite=overwrite, inputs=[model, *(path or [])]) as staging:
+    with (
+        atomic.output_dir(out, overwrite=overwrite, inputs=[model, *(path or [])]) as staging,
+        background_warmup(),  # compiles the kernels while the scenes are built or read
+    ):
         if pairs[0][0] == "sim":
             specs = scenario_set("sim", None, scenarios, cfg.seed)
         else:

@@ -54,8 +54,10 @@ def solve_batch(
         np.ascontiguousarray(a, np.float64),
         np.ascontiguousarray(b, np.float64),
         np.ascontiguousarray(mask, np.bool_),
-        np.ascontiguousarray(np.broadcast_to(lower, u_des.shape), np.float64),
-        np.ascontiguousarray(np.broadcast_to(upper, u_des.shape), np.float64),
+        # copies: a broadcast view of one row is read-only, another type to numba (and a
+        # second compilation of every function below)
+        np.array(np.broadcast_to(lower, u_des.shape), np.float64, order="C"),
+        np.array(np.broadcast_to(upper, u_des.shape), np.float64, order="C"),
         float(rho),
         out,
     )
@@ -148,7 +150,7 @@ def _candidates(t, a, b, lower, upper, rho):
     points = np.empty((1 + lines.shape[0] * (1 + 2 * (num + 1)), 2))
     points[0, 0] = min(max(t[0], lower[0]), upper[0])
     points[0, 1] = min(max(t[1], lower[1]), upper[1])
-    count = 1
+    count = np.int64(1)  # not the literal 1: _walk_line would be compiled for both types
     cross = np.empty(num)
     rows = np.empty(num, np.int64)
     for line in range(lines.shape[0]):

@@ -24,6 +24,7 @@ from racbf.learn.train import fit
 from racbf.pipelines.evaluate import EvaluationConfig, EvaluationResult, evaluate, write_evaluation
 from racbf.pipelines.forensics import ForensicsConfig, load_gamma, run_forensics, with_model
 from racbf.pipelines.surfaces import plot_surfaces
+from racbf.pipelines.warmup import background_warmup
 from racbf.sim.scenarios import make_scenario_set
 from racbf.viz.report import ReportContent, write_report
 
@@ -88,7 +89,8 @@ def run_demo(
     returns the closed-loop summary."""
     console = console or Console()
     steps = _Steps(console)
-    with atomic.output_dir(out, overwrite=overwrite) as d:
+    # the kernels compile in a second process while the demonstrations are simulated
+    with atomic.output_dir(out, overwrite=overwrite) as d, background_warmup():
         (d / "figures").mkdir()
         atomic.write_text(d / "config.yaml", config_to_yaml(config))
         _prepare(d, config, steps)

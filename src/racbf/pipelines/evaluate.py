@@ -41,6 +41,7 @@ from racbf.agents.filtered import FilteredPolicyFactory, load_predictor
 from racbf.agents.nominal import NominalConfig
 from racbf.config import config_to_yaml, validate_finite
 from racbf.control.filter import MODES, FilterConfig
+from racbf.data.parallel import ray_map
 from racbf.data.scene import Scene
 from racbf.errors import RacbfError
 from racbf.forensics import NOT_APPLICABLE, analyze_crash, even_split, find_crashes, rss_verdict
@@ -54,9 +55,9 @@ from racbf.sim.metrics import (
     fault_rates,
     rollout_metrics,
 )
-from racbf.sim.rollout import RolloutConfig, RolloutResult, run_scenarios
+from racbf.sim.rollout import RolloutConfig, RolloutResult, run_grid
 from racbf.sim.scenarios import ScenarioSpec
-from racbf.viz.animation import animate_rollout
+from racbf.viz.animation import rollout_gif
 from racbf.viz.report import table1_markdown
 
 DT = 0.1  # control period of the closed loop, s (10 Hz)
@@ -136,27 +137,28 @@ def evaluate_methods(
     rollout_config = RolloutConfig(
         neighbour_radius=config.neighbour_radius, dt=DT, duration_s=HORIZON_S
     )
-    results = {}
-    for method in config.methods:
-        factory = FilteredPolicyFactory(
+    factories = {
+        method: FilteredPolicyFactory(
             replace(config.filter, mode=method),
             None if model_dir is None else str(model_dir),
             config.gamma_every,
         )
-        if progress:
-            print(f"closed loop: {method} ({len(scenarios)} scenarios)", flush=True)
-        results[method] = run_scenarios(
-            scenarios,
-            factory,
-            workers=config.workers,
-            ray_address=config.ray_address,
-            seed=config.seed,
-            others=config.others,
-            config=rollout_config,
-            nominal=config.nominal,
-            progress=progress,
-        )
-    return results
+        for method in config.methods
+    }
+    if progress:
+        names = ", ".join(config.methods)
+        print(f"closed loop: {names} ({len(scenarios)} scenarios each)", flush=True)
+    return run_grid(
+        scenarios,
+        factories,
+        workers=config.workers,
+        ray_address=config.ray_address,
+        seed=config.seed,
+        others=config.others,
+        config=rollout_config,
+        nominal=config.nominal,
+        progress=progress,
+    )
 
 
 @dataclass(frozen=True)
@@ -593,12 +595,30 @@ def write_evaluation(result: EvaluationResult, out_dir: Path) -> None:
     if result.config.gifs == 0:
         return
     (out_dir / "animations").mkdir(exist_ok=True)
-    for method, k in pick_animations(result.results, result.config.gifs):
-        r = result.results[method][k]
-        animate_rollout(
-            r.scene,
-            out_dir / "animations" / f"{method}_{r.scenario_id}.gif",
-            title=f"{method}: {r.scenario_id}",
-            collision_time=r.collision_time,
-            ego_id=r.scene.ego_id,
-        )
+    picked = [
+        (method, result.results[method][k])
+        for method, k in pick_animations(result.results, result.config.gifs)
+    ]
+    jobs = [
+        _GifJob(r.scene, f"{method}: {r.scenario_id}", r.collision_time) for method, r in picked
+    ]
+    config = result.config
+    if config.workers > 1 or config.ray_address is not None:  # drawn on the rollouts' workers
+        gifs = ray_map(_draw_gif, jobs, config.workers, config.ray_address)
+    else:
+        gifs = [_draw_gif(job) for job in jobs]
+    for (method, r), gif in zip(picked, gifs, strict=True):
+        atomic.write_bytes(out_dir / "animations" / f"{method}_{r.scenario_id}.gif", gif)
+
+
+@dataclass(frozen=True)
+class _GifJob:
+    scene: Scene
+    title: str
+    collision_time: float | None
+
+
+def _draw_gif(job: _GifJob) -> bytes:
+    return rollout_gif(
+        job.scene, title=job.title, collision_time=job.collision_time, ego_id=job.scene.ego_id
+    )

@@ -5,13 +5,14 @@ u_des (:mod:`racbf.agents.nominal`), calls ``policy(obs) -> PolicyOutput`` with 
 :class:`~racbf.agents.base.EgoObservation`, moves the ego with our unicycle model
 (:func:`racbf.dynamics.step`, eq. 10) and then lets the traffic react and move.
 :func:`run_scenarios` runs many rollouts, serially or on Ray, with identical results for a
-fixed seed.
+fixed seed; :func:`run_grid` runs them for several policies in one queue.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
@@ -297,8 +298,16 @@ def _run_job_in_worker(job: _Job) -> RolloutResult:
 
 
 def run_scenarios(
+    scenarios: Sequence[ScenarioSpec | Scene], policy_factory: PolicyFactory, **options: Any
+) -> list[RolloutResult]:
+    """Roll out every scenario under one policy, in order: :func:`run_grid` with one factory
+    (``options``: its keyword arguments)."""
+    return run_grid(scenarios, {"": policy_factory}, **options)[""]
+
+
+def run_grid(
     scenarios: Sequence[ScenarioSpec | Scene],
-    policy_factory: PolicyFactory,
+    factories: Mapping[str, PolicyFactory],
     *,
     workers: int = 1,
     ray_address: str | None = None,
@@ -308,15 +317,21 @@ def run_scenarios(
     config: RolloutConfig = RolloutConfig(),
     nominal: NominalConfig | None = None,
     progress: bool = True,
-) -> list[RolloutResult]:
-    """Roll out every scenario, in order; on Ray when ``workers > 1`` or ``ray_address``.
+) -> dict[str, list[RolloutResult]]:
+    """Roll out every scenario under every named policy: ``{name: [result per scenario, in
+    order]}``; serially, or on Ray when ``workers > 1`` or ``ray_address``, all rollouts in one
+    queue (no worker waits for the last rollout of one policy before the next policy starts).
 
-    ``policy_factory()`` builds a fresh policy for each rollout, inside the worker, so
-    it must be picklable (e.g. a frozen dataclass with ``__call__``); results do not depend on
-    the number of workers. Ray: an existing cluster at ``ray_address``, else a local one with
-    ``workers`` CPUs (started once per process and kept for later calls).
+    Each ``factory()`` builds a fresh policy for each rollout, inside the worker, so it must be
+    picklable (e.g. a frozen dataclass with ``__call__``); results do not depend on the number
+    of workers or on the other factories. Ray: an existing cluster at ``ray_address``, else a
+    local one with ``workers`` CPUs (started once per process and kept for later calls).
     """
-    jobs = [_Job(s, policy_factory, seed, others, ego_id, config, nominal) for s in scenarios]
+    jobs = [
+        _Job(s, factory, seed, others, ego_id, config, nominal)
+        for factory in factories.values()
+        for s in scenarios
+    ]
     with _Progress(progress, len(jobs)) as advance:
         if workers <= 1 and ray_address is None:
             threads = torch.get_num_threads()
@@ -328,8 +343,10 @@ def run_scenarios(
                     advance()
             finally:
                 torch.set_num_threads(threads)
-            return results
-        return _run_on_ray(jobs, max(workers, 1), ray_address, advance)
+        else:
+            results = _run_on_ray(jobs, max(workers, 1), ray_address, advance)
+    count = len(scenarios)
+    return {name: results[k * count : (k + 1) * count] for k, name in enumerate(factories)}
 
 
 def _run_on_ray(

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-from pathlib import Path
+import io
 
 import numpy as np
-import numpy.typing as npt
 
 from racbf.data.scene import Scene
 from racbf.geometry import box_corners_np
@@ -14,18 +13,25 @@ from racbf.viz.drawing import ANIMATION_STYLE, draw_map
 EGO_COLOR, OTHER_COLOR, CRASH_COLOR = "#f2b01e", "#3b6fb6", "#d62728"
 
 
-def animate_rollout(
+def rollout_gif(
     scene: Scene,
-    path: Path,
     *,
     title: str = "",
     ego_id: str = "ego",
     collision_time: float | None = None,
     view_m: float = 60.0,
     fps: int = 10,
-) -> Path:
-    """Write a GIF following the ego through ``scene`` (one frame per step)."""
-    import imageio.v2 as imageio
+) -> bytes:
+    """A looping GIF following the ego through ``scene``, one frame per step (the ego red from
+    ``collision_time`` on): its bytes."""
+    frames = _frames(scene, title, ego_id, collision_time, view_m)
+    return _encode_gif(frames, fps)
+
+
+def _frames(
+    scene: Scene, title: str, ego_id: str, collision_time: float | None, view_m: float
+) -> list[np.ndarray]:
+    """``[T]`` RGB frames ``[H, W, 3]`` uint8 drawn with matplotlib's Agg canvas."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -46,7 +52,7 @@ def animate_rollout(
     ax.set_yticks([])
     (trail,) = ax.plot([], [], color=EGO_COLOR, lw=1.5)
     label = ax.set_title(title, fontsize=8)
-    frames: list[npt.ArrayLike] = []  # the element type imageio.mimsave declares
+    frames = []
     for t in range(scene.num_steps):
         for a, patch in enumerate(patches):
             visible = bool(scene.valid[a, t])
@@ -66,5 +72,29 @@ def animate_rollout(
         # the Agg canvas (matplotlib.use above) has buffer_rgba; FigureCanvasBase's stub lacks it
         frames.append(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy())  # type: ignore[attr-defined]
     plt.close(fig)
-    imageio.mimsave(path, frames, duration=1000 / fps, loop=0)
-    return path
+    return frames
+
+
+def _encode_gif(frames: list[np.ndarray], fps: int) -> bytes:
+    """GIF bytes of ``frames`` on one shared palette of at most 255 colours, taken from every
+    10th frame and the last (where a crash shows), mapped without dithering: the few flat colours
+    of these drawings come through, and it is several times faster than a palette per frame."""
+    from PIL import Image
+
+    sample = np.concatenate([*frames[::10], frames[-1]], axis=0)
+    palette = Image.fromarray(sample).quantize(
+        colors=255, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE
+    )
+    images = [
+        Image.fromarray(f).quantize(palette=palette, dither=Image.Dither.NONE) for f in frames
+    ]
+    buffer = io.BytesIO()
+    images[0].save(
+        buffer,
+        format="GIF",
+        save_all=True,
+        append_images=images[1:],
+        duration=round(1000 / fps),
+        loop=0,
+    )
+    return buffer.getvalue()

@@ -1,0 +1,83 @@
+"""Compiling the numba kernels ahead of their first use, in a background process.
+
+numba compiles :mod:`racbf.barrier_kernel` and :mod:`racbf.control.fast_qp` on their first call
+and keeps the machine code in its on-disk cache (``cache=True``, written atomically). On a fresh
+copy of the code that first call costs about 25 s of one CPU (measured on the 2-core machine:
+barrier kernel 9 + 2 s, QP 14 s), paid by the first process that needs each kernel and again by
+every Ray worker that starts before the cache is written. ``racbf demo`` and ``racbf evaluate``
+run inside :func:`background_warmup`: this module, run as a script, calls every kernel once on a
+tiny input while the command does its first, single-threaded work (simulating or loading scenes),
+so the processes that follow load the kernels from the cache. Nothing waits for it and nothing
+depends on it: a process that calls a kernel before the cache holds it compiles it itself, with
+identical results. With a warm cache the script only loads the kernels (a few seconds of one CPU).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import subprocess
+import sys
+from collections.abc import Iterator
+
+import numpy as np
+
+
+def warm_kernels() -> None:
+    """Call each compiled kernel once with the argument types the library passes them (float64
+    arrays, Python ints and floats): the barrier kernel's serial and threaded loops and the QP."""
+    from racbf.barrier import BarrierConfig
+    from racbf.barrier_kernel import PARALLEL_MIN_PAIRS, barrier_terms_packed
+    from racbf.control import fast_qp
+
+    config = BarrierConfig()
+    for pairs in (1, PARALLEL_MIN_PAIRS):  # below the threshold serial, at it threaded
+        xi = np.tile([0.0, 0.0, 0.0, 10.0], (pairs, 1))
+        xj = np.tile([20.0, 0.0, 0.0, 5.0], (pairs, 1))
+        extent = np.tile([4.5, 1.9], (pairs, 1))
+        barrier_terms_packed(
+            xi,
+            xj,
+            extent,
+            extent,
+            config.num_samples - 1,
+            config.dt,
+            config.d_min,
+            config.softmin_kappa,
+            config.saturation,
+        )
+    a = np.array([[[1.0, 0.5], [-0.2, 1.0]]])
+    fast_qp.solve_batch(
+        np.zeros((1, 2)),
+        a,
+        np.array([[-1.0, 0.5]]),
+        np.ones((1, 2), bool),
+        np.array([-9.0, -0.5]),
+        np.array([3.0, 0.5]),
+        1.0e3,
+    )
+
+
+@contextlib.contextmanager
+def background_warmup() -> Iterator[subprocess.Popen | None]:
+    """Run :func:`warm_kernels` in a child process (``python -m racbf.pipelines.warmup``, output
+    discarded) while the body runs; the child is stopped if it is still running at the end.
+    Yields the child, or None where it could not be started (the body runs all the same)."""
+    try:
+        child = subprocess.Popen(
+            [sys.executable, "-m", "racbf.pipelines.warmup"],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+    except OSError:
+        child = None
+    try:
+        yield child
+    finally:
+        if child is not None and child.poll() is None:
+            child.kill()
+            child.wait()
+
+
+if __name__ == "__main__":
+    warm_kernels()
