@@ -25,7 +25,8 @@ from racbf.errors import RacbfError
 
 app = typer.Typer(
     name="racbf",
-    help="Responsibility-aware control barrier functions: data, learning, filtering, forensics.",
+    help="Responsibility-aware control barrier functions for driving.\n\n"
+    "Data, learning γ, the safety filter, closed-loop evaluation and forensics.",
     no_args_is_help=True,
     pretty_exceptions_enable=False,
     add_completion=False,

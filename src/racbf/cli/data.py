@@ -54,10 +54,13 @@ def register(app: typer.Typer) -> None:
             str | None, typer.Option("--ray-address", help="existing Ray cluster")
         ] = None,
     ) -> None:
-        """Load SOURCE, fit states and inputs, find pairs, write --out atomically.
+        """Fit states and inputs of a source and find its pairs.
 
-        Recordings (files, logs) are prepared one by one, WORKERS at a time; an interrupted
-        run resumes when the same command is run again."""
+        Loads SOURCE, fits states and inputs, finds the interacting pairs and
+        writes --out atomically (D/scenes/*.npz, D/summary.json). Recordings
+        (files, logs) are prepared one by one, WORKERS at a time; an interrupted
+        run resumes when the same command is run again.
+        """
         from racbf.pipelines.prepare import run_prepare
 
         fit = fit_config(fit_degree, fit_window)
@@ -95,8 +98,11 @@ def register(app: typer.Typer) -> None:
         fit_degree: Annotated[int, typer.Option(help="Bézier degree of the fits")] = 3,
         fit_window: Annotated[float, typer.Option(help="sliding fit window, s")] = 2.0,
     ) -> None:
-        """Draw the map (lanes with their direction of travel), boxes and fitted trajectories
-        of one scene, and its v, a, ω."""
+        """Draw one scene: map, boxes and fitted trajectories.
+
+        The map shows lanes with their direction of travel; the panels beside it
+        the fitted v, a and ω of each agent.
+        """
         from racbf.pipelines.prepare import load
         from racbf.viz.scene_figure import write_figure
 

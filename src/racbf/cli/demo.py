@@ -18,9 +18,11 @@ def demo(
     out: Annotated[Path, typer.Option("--out", help="Output folder D.")] = Path("racbf-demo"),
     quick: Annotated[bool, typer.Option("--quick", help="Fewer scenarios and epochs.")] = False,
     workers: Annotated[
-        int | None, typer.Option("--workers", help="Parallel rollouts (Ray) [default: 2].")
+        int | None, typer.Option("--workers", help="Parallel rollouts (Ray).", show_default="2")
     ] = None,
-    seed: Annotated[int | None, typer.Option("--seed", help="[default: 0]")] = None,
+    seed: Annotated[
+        int | None, typer.Option("--seed", help="Scenario and training seed.", show_default="0")
+    ] = None,
     scenarios: Annotated[
         int | None, typer.Option("--scenarios", help="Override the scenario count.")
     ] = None,
@@ -30,8 +32,11 @@ def demo(
     config: ConfigOption = None,
     overwrite: OverwriteOption = False,
 ) -> None:
-    """Simulated traffic → data → trained γ → closed loop → forensics → surfaces →
-    D/report.html (and D/config.yaml)."""
+    """Run the whole pipeline on embedded simulated traffic.
+
+    Simulated traffic → data → trained γ → closed loop → forensics → surfaces
+    → D/report.html (and D/config.yaml).
+    """
     from racbf.errors import RacbfError
     from racbf.pipelines.demo import DemoConfig, run_demo
 

@@ -63,10 +63,14 @@ def evaluate(
     config: ConfigOption = None,
     overwrite: OverwriteOption = False,
 ) -> None:
-    """Closed-loop comparison: writes E/closed_loop.json, E/closed_loop.md, E/scenarios.csv,
-    E/collisions.json, E/animations/*.gif and E/config.yaml. Every first ego collision is
-    judged (RA-CBF culpability with the γ of --model, the even split without one; and RSS).
-    On logs, the recorded ego of each window is replaced by the filtered ego."""
+    """Compare the filters in closed loop (paper Table 1).
+
+    Writes E/closed_loop.json, E/closed_loop.md, E/scenarios.csv,
+    E/collisions.json, E/animations/*.gif and E/config.yaml. Every first ego
+    collision is judged (RA-CBF culpability with the γ of --model, the even
+    split without one; and RSS). On logs, the recorded ego of each window is
+    replaced by the filtered ego.
+    """
     from racbf import atomic
     from racbf.pipelines.evaluate import (
         EvaluationConfig,

@@ -39,27 +39,31 @@ def forensics(
     path: Annotated[str, typer.Option("--path", help="Log or directory the source reads.")],
     out: Annotated[Path, typer.Option("--out", help="Folder for forensics.json and the figures.")],
     window: Annotated[
-        float | None, typer.Option(help="Seconds before first contact examined [default: 3].")
+        float | None, typer.Option(help="Seconds before first contact examined.", show_default="3")
     ] = None,
     unclear_margin: Annotated[
         float | None,
-        typer.Option(help="Relative margin below which the verdict is 'unclear' [default: 0.2]."),
+        typer.Option(
+            help="Relative margin below which the verdict is 'unclear'.", show_default="0.2"
+        ),
     ] = None,
     min_depth: Annotated[
         float | None,
         typer.Option(
-            help="Ignore overlaps shallower than this, m (box annotation noise) [default: 0]."
+            help="Ignore overlaps shallower than this, m (box annotation noise).", show_default="0"
         ),
     ] = None,
     priority: Annotated[
         str | None,
         typer.Option(
             help="Right of way for RSS at intersections: 'infer' (a car that stopped yields) or "
-            "'same' [default: infer]."
+            "'same'.",
+            show_default="infer",
         ),
     ] = None,
     rss: Annotated[
-        bool | None, typer.Option("--rss/--no-rss", help="Add the ad-rss verdict [default: on].")
+        bool | None,
+        typer.Option("--rss/--no-rss", help="Add the ad-rss verdict.", show_default="on"),
     ] = None,
     progress: Annotated[
         bool, typer.Option("--progress/--no-progress", help="Show progress.")
@@ -67,9 +71,12 @@ def forensics(
     config: ConfigOption = None,
     overwrite: OverwriteOption = False,
 ) -> None:
-    """Find the crashes of a log or rollout and judge each with γ and the RA-CBF constraint
-    (paper Sec. V-D), beside RSS's verdict: writes OUT/forensics.json, one figure per crash and
-    OUT/config.yaml."""
+    """Find the crashes of a log and judge who was culpable.
+
+    Each crash of a log or rollout is judged with γ and the RA-CBF constraint
+    (paper Sec. V-D), beside RSS's verdict: writes OUT/forensics.json, one
+    figure per crash and OUT/config.yaml.
+    """
     from racbf import atomic
     from racbf.data import load_scenes
     from racbf.pipelines.forensics import ForensicsConfig, load_gamma, run_forensics, with_model
@@ -116,11 +123,13 @@ def surface(
     ],
     out: Annotated[Path, typer.Option("--out", help="Folder for the figures.")],
     speeds: Annotated[
-        str | None, typer.Option(help="Comma-separated speeds, m/s [default: 0,5,10,15].")
+        str | None, typer.Option(help="Comma-separated speeds, m/s.", show_default="0,5,10,15")
     ] = None,
-    resolution: Annotated[float | None, typer.Option(help="Grid spacing, m [default: 1].")] = None,
+    resolution: Annotated[
+        float | None, typer.Option(help="Grid spacing, m.", show_default="1")
+    ] = None,
     half_width: Annotated[
-        float | None, typer.Option(help="Grid half width, m [default: 25].")
+        float | None, typer.Option(help="Grid half width, m.", show_default="25")
     ] = None,
     progress: Annotated[
         bool, typer.Option("--progress/--no-progress", help="Show progress.")
@@ -128,8 +137,12 @@ def surface(
     config: ConfigOption = None,
     overwrite: OverwriteOption = False,
 ) -> None:
-    """Responsibility surfaces (paper Fig. 3): γ(ego) over the other car's position for
-    several speeds, in a two-lane road and two four-way-intersection scenes."""
+    """Draw responsibility surfaces (paper Fig. 3).
+
+    γ(ego) over the other car's position for several speeds, in a two-lane
+    road and two four-way-intersection scenes; DIR/config.yaml beside the
+    figures.
+    """
     from racbf import atomic
     from racbf.pipelines.forensics import load_gamma
     from racbf.pipelines.surfaces import plot_surfaces

@@ -1,4 +1,4 @@
-"""``racbf version``: print the package version and the devices torch can see."""
+"""``racbf version``: print the package and torch versions and whether CUDA works."""
 
 from __future__ import annotations
 
@@ -8,7 +8,10 @@ import typer
 def register(app: typer.Typer) -> None:
     @app.command("version")
     def version() -> None:
-        """Print the racbf version, the torch version and whether CUDA is available."""
+        """Print the racbf and torch versions and whether CUDA works.
+
+        One line: racbf X  torch Y  cuda=True|False.
+        """
         import torch
 
         import racbf

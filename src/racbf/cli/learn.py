@@ -46,9 +46,13 @@ def train(
         bool, typer.Option("--overwrite", help="Replace a non-empty --out (never an input).")
     ] = False,
 ) -> None:
-    """Learn the responsibility allocation γ (paper Sec. IV, V-B): writes RUN/model.pt,
-    RUN/config.yaml and RUN/metrics.json (held-out constraint violation rates, Table 1 row 1,
-    overall and per source: the source of each --data is its summary.json's "source")."""
+    """Learn the responsibility allocation γ from prepared data.
+
+    Paper Sec. IV, V-B. Writes RUN/model.pt, RUN/config.yaml and
+    RUN/metrics.json (held-out constraint violation rates, Table 1 row 1,
+    overall and per source: the source of each --data is its summary.json's
+    "source").
+    """
     from racbf import atomic
     from racbf.learn.config import TrainConfig, load_train_config
     from racbf.learn.train import fit
@@ -179,8 +183,11 @@ def responsibility(
     theta_max: Annotated[float, typer.Option("--theta-max", help="Pair θ_max, deg.")] = 100.0,
     radius: Annotated[float, typer.Option("--radius", help="Pair radius, m.")] = 30.0,
 ) -> None:
-    """Annotate every interacting pair and step of a log with learned γ, h and the RA-CBF,
-    even-split and worst-case constraint values (one CSV row per pair and step)."""
+    """Annotate each pair and step of a log with γ and h.
+
+    One CSV row per interacting pair and step: the learned γ, h and the
+    RA-CBF, even-split and worst-case constraint values.
+    """
     from rich.progress import Progress
 
     from racbf.data import load_scenes, pairs
