@@ -35,7 +35,9 @@ class BarrierConfig:
     """Parameters of h (paper Sec. V-A: T = 1 s, 100 Hz samples, d̲ = 0.4 m).
 
     Attributes:
-        horizon: T, s.      dt: sample spacing, s.     d_min: d̲, m.
+        horizon: T, s.
+        dt: sample spacing, s.
+        d_min: d̲, m.
         softmin_kappa: κ of the log-sum-exp soft-min.
         saturation: S of h = S tanh(h_raw / 2S), as in the authors' released configuration; 0 = off.
         chunk_size: pairs processed at once by the torch path (memory stays linear in pairs).
@@ -76,9 +78,12 @@ class BarrierTerms:
     """h and its derivatives for a batch of pairs (i, j); every field has leading dims ``[...]``.
 
     Attributes:
-        h: ``[...]``.   grad_i, grad_j: ∂h/∂x_i, ∂h/∂x_j ``[..., 4]``.
+        h: ``[...]``.
+        grad_i: ∂h/∂x_i ``[..., 4]``.
+        grad_j: ∂h/∂x_j ``[..., 4]``.
         lf_h: L_f h = ∂h/∂x_i f(x_i) + ∂h/∂x_j f(x_j) ``[...]``.
-        lg_i_h, lg_j_h: L_{g_i}h = ∂h/∂x_i g(x_i) and likewise for j, ``[..., 2]``.
+        lg_i_h: L_{g_i}h = ∂h/∂x_i g(x_i) ``[..., 2]``.
+        lg_j_h: L_{g_j}h = ∂h/∂x_j g(x_j) ``[..., 2]``.
     """
 
     h: torch.Tensor

@@ -149,6 +149,7 @@ class FilteredEgo:
         return PolicyOutput(u=result.u[0].numpy(), slack=float(result.road_slack.sum()))
 
     def __call__(self, obs: EgoObservation) -> PolicyOutput:
+        """The filtered input (a, ω) for one observation, with the slack it needed and γ."""
         u_des = torch.as_tensor(obs.desired_input, dtype=torch.float64).unsqueeze(0)
         n = len(obs.neighbour_ids)
         safety = self.ego_filter(obs)
