@@ -1,4 +1,4 @@
-"""Does an image encoder earn its place on real data (issue 13)? State-only vs the small CNN vs
+"""Does an image encoder earn its place on real data? State-only vs the small CNN vs
 the paper's ResNet-18 preset, trained and held out on the same subset of the real corpus.
 
 ResNet-18 on the paper's 224 px raster trains at ~20 pairs/s on 2 CPU cores (``bench/train.py``),

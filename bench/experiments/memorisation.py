@@ -1,4 +1,4 @@
-"""Why did a γ trained on one 15 s AV2 log give the *leader* the larger share (issue 13)?
+"""Why did a γ trained on one 15 s AV2 log give the *leader* the larger share?
 
 Two explanations are tested, on the shared AV2 data:
 

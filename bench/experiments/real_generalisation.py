@@ -1,5 +1,5 @@
 """Leave-one-source-out: does a γ learned on real data hold the paper's claims on a source it
-never saw (issue 13)?
+never saw?
 
 For each prepared dataset S given (``racbf data prepare``; its source is its summary.json's
 ``"source"``), train on all the others (``racbf.learn.train.fit``, whose own validation split

@@ -1,4 +1,4 @@
-"""The CLI's error boundary and output policy, tried as a hostile user would (issue 11).
+"""The CLI's error boundary and output policy, tried as a hostile user would.
 
 Each case runs the real ``racbf`` command in a subprocess and asserts the exit status, that
 stderr is one line naming the option or file, and what was (not) written or deleted.

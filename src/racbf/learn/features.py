@@ -1,4 +1,4 @@
-"""The non-image inputs of γ(i, x) for a pair seen from agent i (paper Sec. V-B, plus issue 13).
+"""The non-image inputs of γ(i, x) for a pair seen from agent i (paper Sec. V-B, plus lanes).
 
 Always :data:`racbf.learn.model.STATE_FEATURES` (the paper's relative vehicle states) first, then,
 when the model asks for them:
