@@ -2,6 +2,28 @@
 
 Implements Cosner, Chen, Leung, Pavone, *Learning Responsibility Allocations for Safe
 Human-Robot Interaction with Applications to Autonomous Driving* (ICRA 2023).
+
+The γ interface is importable from here (:class:`GammaModel`, :class:`FeatureSpec`,
+:func:`load_gamma_model`); names are imported on first use, so ``import racbf`` imports
+neither torch nor onnxruntime.
 """
 
+from __future__ import annotations
+
+from importlib import import_module
+
 __version__ = "0.1.0"
+
+_EXPORTS = {
+    "FeatureSpec": "racbf.gamma",
+    "GammaModel": "racbf.gamma",
+    "OnnxGammaModel": "racbf.gamma",
+    "load_gamma_model": "racbf.learn.deploy",
+}
+__all__ = ["FeatureSpec", "GammaModel", "OnnxGammaModel", "__version__", "load_gamma_model"]
+
+
+def __getattr__(name: str):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'racbf' has no attribute {name!r}")
+    return getattr(import_module(_EXPORTS[name]), name)

@@ -24,6 +24,7 @@ LAYERS = (
             "barrier_kernel",
             "barrier",
             "constraints",
+            "gamma",
         ),
     ),
     ("data", ("data",)),

@@ -38,9 +38,9 @@ class Terminated(BaseException):
 
 
 def _register_all() -> None:
-    from racbf.cli import data, demo, evaluate, forensics, info, learn
+    from racbf.cli import data, demo, evaluate, export, forensics, info, learn
 
-    for module in (info, data, learn, evaluate, forensics, demo):
+    for module in (info, data, learn, evaluate, forensics, demo, export):
         module.register(app)
 
 

@@ -19,12 +19,11 @@ from racbf import atomic
 from racbf.data.lanes import LaneIndex
 from racbf.data.raster import MapBitmap
 from racbf.data.scene import Scene
-from racbf.errors import RacbfError
-from racbf.learn.checkpoint import load_state_dict
-from racbf.learn.config import TrainConfig, load_train_config
+from racbf.learn.config import TrainConfig
 from racbf.learn.dataset import quantize_raster, scene_samples
 from racbf.learn.features import pair_features
 from racbf.learn.model import GammaNet
+from racbf.learn.torch_gamma import TorchGammaModel, load_run
 
 #: extra map drawn around a closed-loop scene's agents, m (about 10 s of highway driving)
 MAP_MARGIN_M = 300.0
@@ -60,8 +59,9 @@ class GammaPredictor:
     def __init__(
         self, net: GammaNet, config: TrainConfig, device: str = "cpu", chunk_pairs: int = 1024
     ):
-        self.net = net.to(device).eval()
-        self.config, self.device, self.chunk_pairs = config, torch.device(device), chunk_pairs
+        self.model = TorchGammaModel(net, config, device)
+        self.net, self.config, self.device = self.model.net, config, self.model.device
+        self.chunk_pairs = chunk_pairs
         self._lane_cache: tuple[object, LaneIndex] | None = None
         self._map_cache: tuple[object, MapBitmap | None] | None = None
 
@@ -69,12 +69,7 @@ class GammaPredictor:
     def from_run(cls, run: str | Path, device: str = "cpu") -> GammaPredictor:
         """Load ``run/config.yaml`` and the tensors-only ``run/model.pt`` (RacbfError for a
         model file that is not tensors only, does not match the config or holds NaN / inf)."""
-        run = Path(run)
-        if not run.is_dir():
-            raise RacbfError(f"{run}: not a training run directory (run `racbf train`)")
-        config = load_train_config(run / "config.yaml")
-        net = GammaNet(config.model, len(config.raster.channels))
-        return cls(load_state_dict(net, run / "model.pt"), config, device)
+        return cls(*load_run(run), device)
 
     @torch.no_grad()
     def predict(self, scene: Scene, t_idx, i_idx, j_idx) -> tuple[torch.Tensor, torch.Tensor]:
@@ -119,16 +114,14 @@ class GammaPredictor:
 
     def _chunk(self, scene, rasterizer, lanes, t, i, j) -> tuple[torch.Tensor, torch.Tensor]:
         feats_i, feats_j = pair_features(scene, i, j, t, self.config.model, lanes)
+        if rasterizer is None:
+            return self.model.tensors(feats_i, feats_j)
         feats_i = feats_i.to(torch.float32).to(self.device)
         feats_j = feats_j.to(torch.float32).to(self.device)
-        rasters, idx = None, torch.zeros(2 * t.shape[0], dtype=torch.long)
-        if rasterizer is not None:
-            steps = int(t.max()) + 1
-            keys, idx = torch.unique(
-                torch.cat((i, j)) * steps + torch.cat((t, t)), return_inverse=True
-            )
-            rasters = rasterizer.render((keys // steps).numpy(), (keys % steps).numpy())
-            rasters = (quantize_raster(rasters).to(torch.float32) / 255.0).to(self.device)
+        steps = int(t.max()) + 1
+        keys, idx = torch.unique(torch.cat((i, j)) * steps + torch.cat((t, t)), return_inverse=True)
+        rasters = rasterizer.render((keys // steps).numpy(), (keys % steps).numpy())
+        rasters = (quantize_raster(rasters).to(torch.float32) / 255.0).to(self.device)
         idx = idx.to(self.device)
         n = t.shape[0]
         gamma_i, gamma_j = self.net(rasters, idx[:n], idx[n:], feats_i, feats_j)
