@@ -6,6 +6,7 @@ is compared with the torch network of the run and with a numpy forward pass of `
 
 from __future__ import annotations
 
+import csv
 import hashlib
 import json
 import subprocess
@@ -243,3 +244,41 @@ def test_export_refuses_a_raster_model(tmp_path):
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and str(run) in lines[0] and "small_cnn" in lines[0]
     assert not (tmp_path / "out").exists()
+
+
+def test_gamma_predictor_of_an_export_runs_onnx_and_matches_the_run(exported):
+    """GammaPredictor.from_run on the export folder (the route of `--model` in forensics,
+    evaluate and responsibility) scores with onnxruntime, with the run's training config."""
+    from racbf.gamma import OnnxGammaModel
+    from racbf.learn.annotate import GammaPredictor, annotate
+
+    run, out, config = exported
+    predictor = GammaPredictor.from_run(out)
+    assert isinstance(predictor.model, OnnxGammaModel) and predictor.config == config
+    scene = traffic_scene(8, agents=5, steps=15)
+    rows = pairs(scene)
+    onnx_table = annotate(predictor, scene, rows)
+    torch_table = annotate(GammaPredictor.from_run(run), scene, rows)
+    for key in ("gamma_i", "gamma_j", "constraint_i", "constraint_j"):
+        assert np.abs(onnx_table[key] - torch_table[key]).max() <= 1e-5
+    assert np.array_equal(onnx_table["h"], torch_table["h"])
+
+
+def test_responsibility_cli_takes_an_export_on_real_data(exported, tmp_path, shared_data):
+    run, out, _ = exported
+    scenario = shared_data / "av2" / "motion_forecasting"
+    tables = {}
+    for name, model in (("run", run), ("export", out)):
+        target = tmp_path / f"{name}.csv"
+        done = cli(
+            "responsibility", "--model", str(model), "--source", "av2",
+            "--path", str(scenario), "--out", str(target),
+        )  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        with target.open() as handle:
+            tables[name] = list(csv.DictReader(handle))
+    assert len(tables["run"]) == len(tables["export"]) > 100
+    for key in ("gamma_i", "gamma_j"):
+        a = np.array([float(r[key]) for r in tables["run"]])
+        b = np.array([float(r[key]) for r in tables["export"]])
+        assert np.abs(a - b).max() <= 1e-5 and np.ptp(a) > 0.1

@@ -19,7 +19,8 @@ from racbf import atomic
 from racbf.data.lanes import LaneIndex
 from racbf.data.raster import MapBitmap
 from racbf.data.scene import Scene
-from racbf.learn.config import TrainConfig
+from racbf.gamma import MANIFEST, GammaModel, OnnxGammaModel
+from racbf.learn.config import TrainConfig, export_train_config
 from racbf.learn.dataset import quantize_raster, scene_samples
 from racbf.learn.features import pair_features
 from racbf.learn.model import GammaNet
@@ -50,25 +51,37 @@ class GammaPredictor:
     """γ(i, x) and γ(j, x) for pairs of a scene, from a trained network.
 
     Args:
-        net: the network (put in eval mode here).
+        net: the network (put in eval mode here), or the :class:`racbf.gamma.GammaModel` of a
+            state-only model (e.g. the onnxruntime one of a ``racbf export`` folder).
         config: the configuration it was trained with (features, raster, α).
         device: torch device for the network.
         chunk_pairs: pairs scored per forward pass (bounds memory).
     """
 
     def __init__(
-        self, net: GammaNet, config: TrainConfig, device: str = "cpu", chunk_pairs: int = 1024
+        self,
+        net: GammaNet | GammaModel,
+        config: TrainConfig,
+        device: str = "cpu",
+        chunk_pairs: int = 1024,
     ):
-        self.model = TorchGammaModel(net, config, device)
-        self.net, self.config, self.device = self.model.net, config, self.model.device
-        self.chunk_pairs = chunk_pairs
+        self.model = TorchGammaModel(net, config, device) if isinstance(net, GammaNet) else net
+        self.net = self.model.net if isinstance(self.model, TorchGammaModel) else None
+        if self.net is None and self.model.spec.uses_rasters:
+            raise ValueError("a raster model needs its torch network")
+        self.config, self.device, self.chunk_pairs = config, torch.device(device), chunk_pairs
         self._lane_cache: tuple[object, LaneIndex] | None = None
         self._map_cache: tuple[object, MapBitmap | None] | None = None
 
     @classmethod
     def from_run(cls, run: str | Path, device: str = "cpu") -> GammaPredictor:
         """Load ``run/config.yaml`` and the tensors-only ``run/model.pt`` (RacbfError for a
-        model file that is not tensors only, does not match the config or holds NaN / inf)."""
+        model file that is not tensors only, does not match the config or holds NaN / inf);
+        for a ``racbf export`` folder, its ``gamma.onnx`` (onnxruntime) and the training
+        config in its ``model.json``."""
+        if (Path(run) / MANIFEST).exists():
+            model = OnnxGammaModel(run)
+            return cls(model, export_train_config(model.manifest, Path(run) / MANIFEST), device)
         return cls(*load_run(run), device)
 
     @torch.no_grad()
@@ -82,7 +95,7 @@ class GammaPredictor:
         )
         if not t.shape == i.shape == j.shape:
             raise ValueError("t_idx, i_idx and j_idx must have the same length")
-        rasterizer = self._rasterizer(scene) if self.net.uses_rasters else None
+        rasterizer = self._rasterizer(scene) if self.model.spec.uses_rasters else None
         lanes = self._lanes(scene) if self.config.model.lane_features else None
         out_i, out_j = [], []
         for lo in range(0, t.shape[0], self.chunk_pairs):
@@ -115,7 +128,10 @@ class GammaPredictor:
     def _chunk(self, scene, rasterizer, lanes, t, i, j) -> tuple[torch.Tensor, torch.Tensor]:
         feats_i, feats_j = pair_features(scene, i, j, t, self.config.model, lanes)
         if rasterizer is None:
-            return self.model.tensors(feats_i, feats_j)
+            if isinstance(self.model, TorchGammaModel):
+                return self.model.tensors(feats_i, feats_j)
+            gamma_i, gamma_j = self.model(feats_i.numpy(), feats_j.numpy())
+            return torch.from_numpy(gamma_i), torch.from_numpy(gamma_j)
         feats_i = feats_i.to(torch.float32).to(self.device)
         feats_j = feats_j.to(torch.float32).to(self.device)
         steps = int(t.max()) + 1
@@ -124,6 +140,7 @@ class GammaPredictor:
         rasters = (quantize_raster(rasters).to(torch.float32) / 255.0).to(self.device)
         idx = idx.to(self.device)
         n = t.shape[0]
+        assert self.net is not None  # a raster model is a torch one (__init__)
         gamma_i, gamma_j = self.net(rasters, idx[:n], idx[n:], feats_i, feats_j)
         return gamma_i.double().cpu(), gamma_j.double().cpu()
 

@@ -17,11 +17,18 @@ from pathlib import Path
 from racbf.barrier import BarrierConfig
 from racbf.config import config_from_mapping, config_to_yaml, load_config, validate_finite
 from racbf.data.raster import RasterConfig
+from racbf.errors import RacbfError
 from racbf.learn.loss import LossConfig
 from racbf.learn.model import ModelConfig
 
 # the generic loader used to live here; these names stay importable from this module
-__all__ = ["TrainConfig", "config_from_mapping", "config_to_yaml", "load_train_config"]
+__all__ = [
+    "TrainConfig",
+    "config_from_mapping",
+    "config_to_yaml",
+    "export_train_config",
+    "load_train_config",
+]
 
 
 @dataclass(frozen=True)
@@ -98,3 +105,24 @@ class TrainConfig:
 def load_train_config(path: str | Path) -> TrainConfig:
     """Read a YAML training configuration (see the module docstring)."""
     return load_config(TrainConfig, path)
+
+
+def export_train_config(manifest: dict, source: str | Path) -> TrainConfig:
+    """The training configuration under ``"train"`` of a ``racbf export`` manifest (read by
+    :func:`racbf.gamma.read_manifest`), checked against its feature spec; RacbfError naming
+    ``source``."""
+    from racbf.learn.model import feature_names
+
+    if "train" not in manifest:
+        raise RacbfError(f"{source}: missing key 'train'")
+    config = config_from_mapping(TrainConfig, manifest["train"], str(source), "train.")
+    validate_finite(config, str(source))
+    spec, model = manifest["features"], config.model
+    if (spec.names, spec.position_scale, spec.speed_scale, spec.encoder) != (
+        feature_names(model),
+        model.position_scale,
+        model.speed_scale,
+        model.encoder,
+    ):
+        raise RacbfError(f"{source}: 'features' do not match the model of 'train'")
+    return config

@@ -8,8 +8,11 @@ From a ``racbf train`` run folder (state-only model, ``encoder: none``), writes 
                   ``gamma_j`` float32 [P], P dynamic)
     model.json    :data:`racbf.gamma.FORMAT`: the feature spec, the :class:`FilterConfig` γ is
                   meant for (mode ``learned``, the run's α and barrier), the barrier config, the
-                  racbf version, the sha256 of the run's ``model.pt`` and of ``gamma.onnx``, and
-                  the export-time check of the graph against the torch network
+                  racbf version, the sha256 of the run's ``model.pt`` and of ``gamma.onnx``, the
+                  run's full training config (``train``: so
+                  :meth:`racbf.learn.annotate.GammaPredictor.from_run`, and every ``--model``
+                  that goes through it, takes the folder) and the export-time check of the
+                  graph against the torch network
     config.yaml   the :class:`ExportConfig` used
 
 :func:`racbf.load_gamma_model` reads the folder back (:class:`racbf.gamma.OnnxGammaModel`).
@@ -111,6 +114,7 @@ def export_model(
             "pair_output": train.model.pair_output,
             "filter": config_to_mapping(filter_config),
             "barrier": config_to_mapping(train.barrier),
+            "train": config_to_mapping(train),
             "sha256": digests,
             "check": None,
         }
