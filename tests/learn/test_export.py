@@ -264,8 +264,11 @@ def test_gamma_predictor_of_an_export_runs_onnx_and_matches_the_run(exported):
     assert np.array_equal(onnx_table["h"], torch_table["h"])
 
 
-def test_responsibility_cli_takes_an_export_on_real_data(exported, tmp_path, shared_data):
-    run, out, _ = exported
+def test_responsibility_cli_takes_an_export_on_real_data(tmp_path, shared_data):
+    from racbf.pipelines.export import export_model
+
+    run = seeded_run(tmp_path / "run", RUN_CONFIGS["projected"])
+    out = export_model(run, tmp_path / "out").out
     scenario = shared_data / "av2" / "motion_forecasting"
     tables = {}
     for name, model in (("run", run), ("export", out)):
