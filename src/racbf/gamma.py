@@ -227,9 +227,9 @@ class OnnxGammaModel:
                 f"{path}: sha256 {digest[:12]}… does not match the "
                 f"{self.manifest['sha256'][ONNX_FILE][:12]}… in {MANIFEST}; refused"
             )
-        self._session = _session(data, threads, path)
-        names = tuple(i.name for i in self._session.get_inputs())
-        widths = [i.shape[-1] for i in self._session.get_inputs()]
+        self._runtime = _inference(data, threads, path)
+        names = tuple(i.name for i in self._runtime.get_inputs())
+        widths = [i.shape[-1] for i in self._runtime.get_inputs()]
         if names != INPUTS or widths != [self._spec.size] * 2:
             raise RacbfError(
                 f"{path}: inputs {list(names)} of width {widths} do not match {MANIFEST} "
@@ -247,14 +247,14 @@ class OnnxGammaModel:
         f_i, f_j = check_features(self._spec, features_i, features_j, str(self.folder))
         if f_i.shape[0] == 0:
             return np.zeros(0), np.zeros(0)
-        gamma_i, gamma_j = self._session.run(
+        gamma_i, gamma_j = self._runtime.run(
             list(OUTPUTS), dict(zip(INPUTS, (f_i, f_j), strict=True))
         )
         return np.asarray(gamma_i, dtype=np.float64), np.asarray(gamma_j, dtype=np.float64)
 
 
-def _session(data: bytes, threads: int, path: Path):
-    """An onnxruntime CPU session of the model bytes ``data``."""
+def _inference(data: bytes, threads: int, path: Path):
+    """An onnxruntime CPU inference of the model bytes ``data``."""
     try:
         import onnxruntime as ort
     except ImportError as err:
