@@ -2,7 +2,9 @@
 
 Each block is executed on its own, in a fresh namespace, from an empty working folder that has
 ``../shared`` beside it (the repository's layout), so the blocks' relative data paths resolve.
-A block preceded by ``<!-- needs: shared-data -->`` reads the shared data and skips without it.
+A block preceded by ``<!-- needs: shared-data -->`` reads the shared data and skips without it;
+one preceded by ``<!-- needs: export -->`` finds a ``racbf export`` folder named ``export`` in
+its working folder (a seeded random state-only γ, exported by the real pipeline).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ BLOCK = re.compile(
     r"^(?P<marker><!-- needs: (?P<needs>[\w-]+) -->\n)?```python\n(?P<code>.*?)^```$",
     re.MULTILINE | re.DOTALL,
 )
-NEEDS = {"shared-data"}
+NEEDS = {"shared-data", "export"}
 
 
 def python_blocks(page: Path) -> list[tuple[str, str | None]]:
@@ -55,6 +57,12 @@ def test_block_runs(code, needs, tmp_path, monkeypatch):
     work.mkdir()
     if SHARED_DATA.is_dir():
         (tmp_path / "shared").symlink_to(SHARED_DATA.parent, target_is_directory=True)
+    if needs == "export":
+        from racbf.learn.config import TrainConfig
+        from racbf.pipelines.export import export_model
+        from tests.learn.test_export import seeded_run
+
+        export_model(seeded_run(tmp_path / "run", TrainConfig()), work / "export")
     monkeypatch.chdir(work)
     # the page's own code, run as a reader would paste it
     exec(compile(code, "<docs block>", "exec"), {"__name__": "__docs__"})  # noqa: S102
