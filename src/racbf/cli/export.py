@@ -22,9 +22,11 @@ def export(
     config: ConfigOption = None,
     overwrite: OverwriteOption = False,
 ) -> None:
-    """Export the γ network of a state-only training run (encoder: none) to ONNX: writes
-    OUT/gamma.onnx, OUT/model.json (feature spec, filter and barrier configs, sha256 of the
-    weights and of the graph) and OUT/config.yaml; load it with racbf.load_gamma_model(OUT)."""
+    """Export a trained γ to ONNX, to run without PyTorch.
+
+    The run must be state-only (encoder: none). Writes OUT/gamma.onnx, OUT/model.json
+    (feature spec, filter and barrier configs, sha256 of the weights and of the graph) and
+    OUT/config.yaml; load it with racbf.load_gamma_model(OUT)."""
     from racbf.pipelines.export import ExportConfig, export_model
 
     result = export_model(model, out, load_or_default(ExportConfig, config), overwrite)
