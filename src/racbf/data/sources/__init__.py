@@ -3,6 +3,14 @@
 Every adapter ends in :func:`scene_from_tracks`: raw positions and headings on a uniform time
 grid are fitted (:mod:`racbf.data.fitting`) into the states and inputs of eq. 10. The helpers
 here are the checks all adapters share, so every bad file is reported the same way.
+
+Plausibility bounds (:func:`check_plausible`, applied by every adapter through
+:func:`scene_from_tracks`'s ``source``): a finite but absurd value (a coordinate of 1e308 m, a
+box of 1e308 m, a step of 1e-300 s) would overflow the fit into inf, so it is refused. Positions
+lie within ±:data:`MAX_COORDINATE_M` m (UTM coordinates stay below 1e7 m), lengths and widths
+in (0, :data:`MAX_EXTENT_M`] m, the time step in [:data:`MIN_DT_S`, :data:`MAX_DT_S`] s, and a
+scene's dense arrays hold at most :data:`MAX_SCENE_CELLS` agent-steps
+(:func:`check_scene_size`, before they are allocated).
 """
 
 from __future__ import annotations
@@ -15,6 +23,11 @@ from racbf.data.fitting import FitConfig, fit_tracks
 from racbf.data.scene import Scene, SceneMap
 from racbf.errors import RacbfError
 from racbf.geometry import arctan2
+
+MAX_COORDINATE_M = 1e7  # m, |x| and |y| of a position
+MAX_EXTENT_M = 100.0  # m, a box's length or width
+MIN_DT_S, MAX_DT_S = 1e-3, 10.0  # s, the time step
+MAX_SCENE_CELLS = 10_000_000  # agents × time steps of one scene (about 2 GB once fitted)
 
 
 def fit_config(fit: FitConfig | dict | None) -> FitConfig:
@@ -41,15 +54,20 @@ def scene_from_tracks(
     scene_map: SceneMap | None = None,
     fit: FitConfig | None = None,
     ego_id: str = "ego",
+    source: str | None = None,
 ) -> Scene:
     """Fit raw tracks into a :class:`Scene`; agents never valid are dropped.
 
     Args:
+        source: the file the tracks were read from; when given, :func:`check_plausible`
+            checks them first and names it.
         positions: ``[A, T, 2]`` observed box centres in the scene frame, m.
         yaw: ``[A, T]`` observed headings, rad.
         valid: ``[A, T]`` bool, observed samples.
         extents: ``[A, 2]`` (length, width), m.
     """
+    if source is not None:
+        check_plausible(source, dt, positions, valid, extents, agent_ids)
     keep = np.asarray(valid, dtype=bool).any(axis=1)
     valid = np.asarray(valid, dtype=bool)[keep]
     fitted = fit_tracks(positions[keep], yaw[keep], valid, dt, fit or FitConfig())
@@ -115,6 +133,67 @@ def check_positive(
         k = int(np.argmax(bad))
         row = k if rows is None else int(rows[k])
         raise RacbfError(f"{path}: row {row}, column {column!r}: must be positive ({values[k]})")
+
+
+def check_dt(path: str, dt: float, field: str = "dt") -> float:
+    """``dt`` (s) as a float; a RacbfError naming ``field`` unless in [MIN_DT_S, MAX_DT_S]."""
+    try:
+        value = float(dt)
+    except (TypeError, ValueError):
+        value = float("nan")
+    if not MIN_DT_S <= value <= MAX_DT_S:
+        raise RacbfError(
+            f"{path}: {field} {dt!r}: the time step must lie in [{MIN_DT_S:g}, {MAX_DT_S:g}] s"
+        )
+    return value
+
+
+def check_scene_size(path: str, num_agents: int, num_steps: int) -> None:
+    """Raise a RacbfError when ``num_agents × num_steps`` dense samples exceed
+    :data:`MAX_SCENE_CELLS` (call before allocating them)."""
+    if num_agents * num_steps > MAX_SCENE_CELLS:
+        raise RacbfError(
+            f"{path}: {num_agents} agent(s) × {num_steps} time steps exceed the "
+            f"{MAX_SCENE_CELLS:.0e} samples a scene may hold (time steps out of range?)"
+        )
+
+
+def check_plausible(
+    path: str,
+    dt: float,
+    positions: np.ndarray,
+    valid: np.ndarray,
+    extents: np.ndarray,
+    agent_ids: Sequence[str],
+) -> None:
+    """Raise a RacbfError naming the file, agent and field of the first implausible value
+    (the module docstring's bounds; NaN fails too).
+
+    Args:
+        dt: time step, s.
+        positions: ``[A, T, 2]`` box centres, m (checked where ``valid [A, T]``).
+        extents: ``[A, 2]``, or per sample ``[A, T, 2]`` (length, width), m.
+    """
+    check_dt(path, dt)
+    valid = np.asarray(valid, dtype=bool)
+    xy = np.asarray(positions, dtype=np.float64)
+    far = valid & ~(np.abs(xy) <= MAX_COORDINATE_M).all(axis=-1)
+    if far.any():
+        a, k = np.argwhere(far)[0]
+        raise RacbfError(
+            f"{path}: agent {agent_ids[a]}, step {k}: position ({xy[a, k, 0]:g}, "
+            f"{xy[a, k, 1]:g}) m: coordinates must lie within ±{MAX_COORDINATE_M:g} m"
+        )
+    size = np.asarray(extents, dtype=np.float64)
+    used = valid if size.ndim == 3 else valid.any(axis=1)
+    wrong = used & ~((size > 0) & (size <= MAX_EXTENT_M)).all(axis=-1)
+    if wrong.any():
+        at = tuple(np.argwhere(wrong)[0])
+        length, width = size[at]
+        raise RacbfError(
+            f"{path}: agent {agent_ids[at[0]]}: extent (length {length:g}, width {width:g}) m "
+            f"must lie in (0, {MAX_EXTENT_M:g}] m"
+        )
 
 
 def check_columns(path: str, found: Sequence[str], expected: Sequence[str], extra_ok: bool) -> None:

@@ -431,6 +431,7 @@ def load_log(
         read_map(_map_file(log_dir / "map")),
         fit,
         ego_id=EGO_ID,
+        source=str(file),
     )
 
 
@@ -597,6 +598,7 @@ def load_scenario(
         read_map(_map_file(file.parent)),
         fit,
         ego_id=EGO_ID,
+        source=str(file),
     )
 
 

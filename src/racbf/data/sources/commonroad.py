@@ -1,7 +1,12 @@
 """``commonroad`` source: CommonRoad benchmark scenarios (XML, format versions 2018b and 2020a).
 
 A path is one scenario file or a folder searched recursively for ``*.xml`` (sorted). Files are
-read with commonroad-io's ``CommonRoadFileReader`` (imported only here). In a folder, a file
+read with commonroad-io's ``CommonRoadFileReader`` (imported only here), through
+:class:`GrowingReads`: expat re-scans a token cut by a read boundary from its start, so fixed
+64 KiB reads made a huge comment or tag quadratic (16 MB: 7 s, and a signal waited for the
+whole parse); reads that grow with what was read keep it linear, and a signal is handled
+between them. A file over :data:`MAX_FILE_MIB` MiB is refused before it is read (the largest
+shared scenario is 2.6 MB; a parsed tree takes about ten times its file). In a folder, a file
 that cannot be used (malformed or truncated XML, an unsupported format version, bad values: any
 :class:`RacbfError` below) is reported in one warning line of this module's logger (:data:`LOG`)
 and skipped; a folder without one usable scenario, or a single file given directly that fails,
@@ -45,7 +50,10 @@ consecutive repeated points dropped), ``lane_id`` = the lanelet id. Drivable are
 lanelets' polygons; crossings = the polygons of ``crosswalk`` lanelets (2018b files have no
 lanelet types, so no crossings).
 
-Checks (each a RacbfError naming the file): positions and orientations finite, no repeated
+Checks (each a RacbfError naming the file): the file's size, ``timeStepSize`` in the
+plausible range and the plausibility bounds of :mod:`racbf.data.sources` (positions,
+extents, lanelet vertices), at most :data:`MAX_DURATION_S` s of time steps and the dense
+arrays' size bound (both before allocating), positions and orientations finite, no repeated
 time step in a track, headings that agree with the direction of motion (radians), at least one
 vehicle, lanelet vertices finite, and every successor / predecessor / adjacent reference to an
 existing lanelet (commonroad-io accepts dangling references silently; they mean a cut or
@@ -64,12 +72,23 @@ import warnings
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Self
 
 import numpy as np
 
 from racbf.data.fitting import FitConfig
 from racbf.data.scene import Lane, Scene, SceneMap
-from racbf.data.sources import check_heading_matches_motion, fit_config, scene_from_tracks
+from racbf.data.sources import (
+    MAX_COORDINATE_M,
+    MAX_DT_S,
+    MIN_DT_S,
+    check_dt,
+    check_heading_matches_motion,
+    check_plausible,
+    check_scene_size,
+    fit_config,
+    scene_from_tracks,
+)
 from racbf.errors import RacbfError
 from racbf.geometry import wrap_angle
 
@@ -80,6 +99,9 @@ EGO_RADIUS_M = 30.0  # m, as the default pair radius of ``racbf data prepare``
 EGO_MIN_TRAVEL_M = 5.0  # m from the first recorded centre: a parked car's jitter stays far below
 EGO_MIN_ON_LANES = 0.5  # share of recorded centres on a lanelet: a driving car's is about 1
 STAMP_TOLERANCE = 1e-6  # in native steps: a grid time this close to a stamp is that stamp
+MAX_FILE_MIB = 64  # MiB, the largest scenario file read
+MAX_DURATION_S = 3600.0  # s, from the earliest to the latest time step of a scenario
+FIRST_READ_BYTES = 64 * 1024  # then each read is as long as all before it
 
 AGENT_TYPES = {  # CommonRoad ObstacleType value -> Scene type; any other value -> "other"
     **dict.fromkeys(("car", "truck", "bus", "priorityVehicle", "taxi", "parkedVehicle"), "vehicle"),
@@ -180,8 +202,15 @@ def parse_dt(dt: float | str) -> float | None:
     """The ``dt`` option -> output step in s, or None for the file's own step."""
     if isinstance(dt, str) and dt.strip().lower() == "native":
         return None
-    if isinstance(dt, bool) or not isinstance(dt, int | float) or not np.isfinite(dt) or dt < 0:
-        raise RacbfError(f"dt: expected a step in seconds (> 0), 0 or 'native', got {dt!r}")
+    if (
+        isinstance(dt, bool)
+        or not isinstance(dt, int | float)
+        or not (dt == 0 or MIN_DT_S <= dt <= MAX_DT_S)
+    ):
+        raise RacbfError(
+            f"dt: expected a step in seconds ({MIN_DT_S:g} to {MAX_DT_S:g}), 0 or 'native', "
+            f"got {dt!r}"
+        )
     return float(dt) if dt > 0 else None
 
 
@@ -195,7 +224,12 @@ def load_scenario(file: Path, fit: FitConfig, dt: float | None, radius: float) -
     """One scenario file -> Scene (see the module docstring)."""
     scenario = read_scenario(file)
     tracks = read_tracks(file, scenario)
+    check_plausible(
+        str(file), tracks.dt, tracks.positions, tracks.valid, tracks.extents, tracks.agent_ids
+    )
     scene_map = read_map(file, scenario.lanelet_network)
+    if dt is not None:
+        check_scene_size(str(file), len(tracks.agent_ids), grid_steps(tracks, dt))
     out = tracks if dt is None else resample(tracks, dt)
     ego = pick_ego(tracks, radius, candidates=ego_candidates(tracks, scene_map, out.valid))
     if ego is None:
@@ -250,7 +284,13 @@ def read_scenario(file: Path):
         level = quiet.level
         quiet.setLevel(logging.ERROR)
         try:
-            scenario, _ = CommonRoadFileReader(str(file)).open()
+            with GrowingReads(file) as reads:
+                # the reader hands its argument to ElementTree.parse, which takes a file object
+                scenario, _ = CommonRoadFileReader(reads).open()  # type: ignore[arg-type]
+        except RacbfError:
+            raise
+        except OSError as err:
+            raise RacbfError(f"{file}: cannot be read ({err.strerror or err})") from err
         except Exception as err:  # the reader raises many types (ParseError, AssertionError, ...)
             # the reader's messages repeat the whole path: the line names it once already
             reason = " ".join(str(err).replace(str(file), file.name).split())[:200]
@@ -263,13 +303,54 @@ def read_scenario(file: Path):
 
 
 def benchmark_id(file: Path) -> str | None:
-    """The ``benchmarkID`` attribute of the root element (read from the first tag only)."""
+    """The ``benchmarkID`` attribute of the root element (read up to the first tag only)."""
+    parser: ET.XMLPullParser = ET.XMLPullParser(events=("start",))
     try:
-        for _, element in ET.iterparse(file, events=("start",)):
-            return element.get("benchmarkID")
-    except ET.ParseError:
+        with GrowingReads(file) as reads:
+            while data := reads.read(FIRST_READ_BYTES):
+                parser.feed(data)
+                for event in parser.read_events():  # only "start": (event, Element)
+                    return event[1].get("benchmarkID")  # type: ignore[misc, union-attr]
+    except (ET.ParseError, OSError):
         return None
     return None
+
+
+class GrowingReads:
+    """``file`` opened for reading (binary) in reads that grow with what was read: the first
+    :data:`FIRST_READ_BYTES`, then each as long as all before it (so a file takes about
+    log2 of its size / 64 KiB reads). A file over :data:`MAX_FILE_MIB` MiB is a RacbfError.
+
+    expat (ElementTree's parser) re-scans a token that a read boundary cuts from the token's
+    start at every read: fixed reads make a token of n bytes cost n² / read size, growing
+    reads about 2 n. Use as a context manager (it closes the file).
+    """
+
+    def __init__(self, file: Path) -> None:
+        size = file.stat().st_size
+        if size > MAX_FILE_MIB * 2**20:
+            raise RacbfError(
+                f"{file}: {size / 2**20:.0f} MiB, over the {MAX_FILE_MIB} MiB limit of a "
+                "CommonRoad scenario file"
+            )
+        self.name = str(file)
+        self._handle = open(file, "rb")  # noqa: SIM115 (closed by __exit__)
+        self._done = 0
+
+    def read(self, size: int = -1) -> bytes:
+        """At least ``size`` bytes (all when negative) unless the file ends first."""
+        data = self._handle.read(-1 if size < 0 else max(size, self._done))
+        self._done += len(data)
+        return data
+
+    def __str__(self) -> str:  # commonroad-io's messages name the file by it
+        return self.name
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._handle.close()
 
 
 def read_tracks(file: Path, scenario) -> Tracks:
@@ -278,8 +359,15 @@ def read_tracks(file: Path, scenario) -> Tracks:
     samples = [_samples(file, ob) for ob in obstacles]
     if not samples:
         raise RacbfError(f"{file}: no dynamic obstacles")
+    dt = check_dt(str(file), scenario.dt, "timeStepSize")
     first = min(int(s[0].min()) for s in samples)
     num_steps = max(int(s[0].max()) for s in samples) - first + 1
+    if (num_steps - 1) * dt > MAX_DURATION_S:
+        raise RacbfError(
+            f"{file}: time steps {first} to {first + num_steps - 1} of {dt:g} s span "
+            f"{(num_steps - 1) * dt:g} s, over the {MAX_DURATION_S:g} s a scenario may last"
+        )
+    check_scene_size(str(file), len(samples), num_steps)
     positions = np.zeros((len(samples), num_steps, 2))
     yaw = np.zeros((len(samples), num_steps))
     valid = np.zeros((len(samples), num_steps), dtype=bool)
@@ -290,12 +378,12 @@ def read_tracks(file: Path, scenario) -> Tracks:
     if "vehicle" not in types:
         raise RacbfError(f"{file}: no vehicles among its {len(obstacles)} dynamic obstacle(s)")
     motion = np.zeros_like(positions)  # forward differences, for the heading check
-    motion[:, :-1] = np.diff(positions, axis=1) / scenario.dt
+    motion[:, :-1] = np.diff(positions, axis=1) / dt
     check_heading_matches_motion(
         str(file), yaw[:, :-1], motion[:, :-1], valid[:, :-1] & valid[:, 1:]
     )
     return Tracks(
-        float(scenario.dt),
+        dt,
         positions,
         yaw,
         valid,
@@ -372,6 +460,10 @@ def read_map(file: Path, network) -> SceneMap:
         ]
         if not all(np.isfinite(line).all() for line in lines):
             raise RacbfError(f"{file}: lanelet {ll.lanelet_id}: vertices not finite")
+        if not all((np.abs(line) <= MAX_COORDINATE_M).all() for line in lines):
+            raise RacbfError(
+                f"{file}: lanelet {ll.lanelet_id}: vertices must lie within ±{MAX_COORDINATE_M:g} m"
+            )
         lines = [_without_repeats(line) for line in lines]
         polygon = np.asarray(ll.polygon.vertices, dtype=np.float64)
         types = {t.value for t in ll.lanelet_type}
@@ -390,10 +482,15 @@ def _without_repeats(line: np.ndarray) -> np.ndarray:
     return line[keep]
 
 
+def grid_steps(tracks: Tracks, dt: float) -> int:
+    """The number of steps of the grid of step ``dt`` (s) over the span of ``tracks``."""
+    return int(np.floor((tracks.valid.shape[1] - 1) * tracks.dt / dt + STAMP_TOLERANCE)) + 1
+
+
 def resample(tracks: Tracks, dt: float) -> Tracks:
     """``tracks`` on a grid of step ``dt`` (s), interpolated as in the module docstring."""
     num_native = tracks.valid.shape[1]
-    num_steps = int(np.floor((num_native - 1) * tracks.dt / dt + STAMP_TOLERANCE)) + 1
+    num_steps = grid_steps(tracks, dt)
     u = np.arange(num_steps) * (dt / tracks.dt)  # grid times in native steps
     near = np.round(u)
     u = np.where(np.abs(u - near) < STAMP_TOLERANCE, near, u)

@@ -208,6 +208,7 @@ def scenes_of_table(
                 sizes,
                 None,
                 fit,
+                source=str(path),
             )
         )
     return scenes

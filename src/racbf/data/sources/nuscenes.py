@@ -245,6 +245,7 @@ def _scene(nusc, scene: dict, dt: float, include_static: bool, ego_extent, maps,
         np.array(extents),
         scene_map,
         fit,
+        source=f"{nusc.dataroot} (scene {scene['name']})",
     )
 
 

@@ -210,6 +210,7 @@ def read_scene(file: Path, fit: FitConfig, half_width: float) -> Scene:
         read_map(file, features, half_width) if features else None,
         fit,
         ego_id,
+        source=str(file),
     )
     return replace(scene, dataset=dataset)
 
