@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from racbf.cli.options import ConfigOption, OverwriteOption, load_or_default, override, positive
+from racbf.cli.options import ConfigOption, OverwriteOption, load_or_default, override
 from racbf.errors import RacbfError
 
 
@@ -24,8 +24,9 @@ def evaluate(
         int,
         typer.Option(
             "--scenarios",
-            help="Number of scenarios; on logs the first N windows in a fixed order "
-            "(the sources as given, each recording's 10 s windows by start), all when fewer.",
+            help="Number of scenarios (1 to 100000); on logs the first N windows in a fixed "
+            "order (the sources as given, each recording's 10 s windows by start), all when "
+            "fewer.",
         ),
     ] = 120,
     source: Annotated[
@@ -70,6 +71,7 @@ def evaluate(
     from racbf import atomic
     from racbf.pipelines.evaluate import (
         EvaluationConfig,
+        check_scenario_count,
         evaluate,
         log_scenarios,
         scenario_set,
@@ -96,7 +98,7 @@ def evaluate(
     )
     if "learned" in cfg.methods and model is None:
         raise RacbfError("--methods includes 'learned': pass --model RUN")
-    positive(scenarios, "--scenarios")
+    check_scenario_count(scenarios)
     pairs = scenario_sources(source or [], path or [])
     with (
         atomic.output_dir(out, overwrite=overwrite, inputs=[model, *(path or [])]) as staging,

@@ -63,6 +63,7 @@ from racbf.viz.report import table1_markdown
 DT = 0.1  # control period of the closed loop, s (10 Hz)
 HORIZON_S = 10  # closed-loop horizon, s
 EVAL_COST = "acceleration"  # the filter's QP cost: a vs lateral v·ω, both m/s² (see below)
+MAX_SCENARIOS = 100_000  # --scenarios: 800x Table 1's 120 (days of rollouts), not 10⁹ specs
 
 
 @dataclass(frozen=True)
@@ -468,11 +469,17 @@ def scenario_sources(sources: Sequence[str], paths: Sequence[str]) -> list[tuple
     return list(zip(sources, paths, strict=True))
 
 
+def check_scenario_count(count: int) -> int:
+    """``count`` (``--scenarios``); a RacbfError unless 1 <= count <= :data:`MAX_SCENARIOS`."""
+    if not 1 <= count <= MAX_SCENARIOS:
+        raise RacbfError(f"--scenarios must be 1 to {MAX_SCENARIOS}, got {count}")
+    return count
+
+
 def scenario_set(source: str, path: str | None, count: int, seed: int) -> list:
     """Simulated scenario specs (``source`` ``"sim"``), or :func:`log_scenarios` of one
     source."""
-    if count < 1:
-        raise RacbfError(f"--scenarios must be at least 1, got {count}")
+    check_scenario_count(count)
     if source == "sim":
         from racbf.sim.scenarios import make_scenario_set
 
@@ -494,8 +501,7 @@ def log_scenarios(sources: Sequence[tuple[str, str | None]], count: int) -> list
     a recording of at most 10 s stays whole). Recordings are loaded one at a time, so only
     as many as the ``count`` windows need are read.
     """
-    if count < 1:
-        raise RacbfError(f"--scenarios must be at least 1, got {count}")
+    check_scenario_count(count)
     scenes: list[Scene] = []
     for source, path in sources:
         for scene in _log_windows(source, path):

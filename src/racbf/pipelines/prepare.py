@@ -11,7 +11,9 @@ resumed by running the same command again: it skips the recordings already store
 input (a RacbfError) ends the run and removes the staging folder, since a rerun would fail the
 same way; any other failure keeps it. The output is the same, byte for byte, whatever the
 number of workers, and the same as :func:`~racbf.data.prepared.save_prepared` of
-:func:`~racbf.data.load_scenes` of the whole path.
+:func:`~racbf.data.load_scenes` of the whole path. Every scene is checked finite
+(:func:`check_finite_output`) before anything of its recording is stored: a value the fit
+overflowed is that recording's RacbfError, never an inf in the output.
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ import logging
 from collections.abc import Callable, Generator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 from racbf.data import load_scenes
 from racbf.data.fitting import FitConfig
@@ -82,6 +86,8 @@ def prepare_recording(job: RecordingJob) -> RecordingResult:
         register_source(job.source, job.target)
     try:
         scenes = load_scenes(job.source, job.recording, **job.options)
+        for scene in scenes:
+            check_finite_output(job.recording, scene)
     except RacbfError as err:
         return (
             RecordingResult(skipped=str(err)) if job.skip_bad else RecordingResult(error=str(err))
@@ -90,6 +96,29 @@ def prepare_recording(job: RecordingJob) -> RecordingResult:
         return RecordingResult([scene_file(scene, job.pairs_options) for scene in scenes])
     except RacbfError as err:
         return RecordingResult(error=str(err))
+
+
+def check_finite_output(recording: str | None, scene: Scene) -> None:
+    """Raise a RacbfError naming ``recording``, the scene and the field when a number the
+    prepared output would hold (time stamps, extents, valid states and inputs, map
+    vertices) is NaN or infinite."""
+    m = scene.map
+    lines: list[np.ndarray | None] = [] if m is None else [*m.drivable_areas, *m.crossings]
+    for lane in [] if m is None else m.lanes:
+        lines += [lane.centerline, lane.left_boundary, lane.right_boundary]
+    fields = {
+        "timestamps": scene.timestamps,
+        "extents": scene.extents,
+        "states": scene.states[scene.valid],
+        "inputs": scene.inputs[scene.valid],
+        "map vertices": np.concatenate([np.ravel(p) for p in lines if p is not None] + [[]]),
+    }
+    for name, values in fields.items():
+        if not np.isfinite(np.asarray(values, dtype=np.float64)).all():
+            raise RacbfError(
+                f"{recording}: scene {scene.scene_id}: the prepared {name} are not finite "
+                "(the input's magnitudes overflow the fit)"
+            )
 
 
 def run_prepare(

@@ -41,6 +41,7 @@ TITLES = {
     "intersection_ahead_behind": "Scene 2: ego stopped at an intersection, other car ahead/behind",
     "intersection_crossing": "Scene 3: ego stopped at an intersection, other car crossing",
 }
+MAX_GRID_POINTS = 500_000  # per panel (±25 m at 0.1 m is 501² = 251 001; the default 51²)
 
 
 @dataclass(frozen=True)
@@ -50,7 +51,7 @@ class SurfaceConfig:
     Attributes:
         speeds: one panel per speed, m/s.
         half_width: the grid spans ±half_width m around the ego in x and y.
-        resolution: grid spacing, m.
+        resolution: grid spacing, m; the grid has at most :data:`MAX_GRID_POINTS` points.
         lane_width: m.  car: (length, width) of both cars, m.  dt: the scoring scene's step, s.
     """
 
@@ -73,6 +74,13 @@ class SurfaceConfig:
             and min(self.car) > 0
         ):
             raise ValueError("half_width, resolution, lane_width, dt and car must be > 0")
+        side = (2 * self.half_width + self.resolution / 2) / self.resolution  # as np.arange
+        if side * side > MAX_GRID_POINTS:
+            raise ValueError(
+                f"half_width {self.half_width:g} m at resolution {self.resolution:g} m makes "
+                f"{side:.3g} × {side:.3g} grid points, over {MAX_GRID_POINTS}: raise "
+                "--resolution or lower --half-width"
+            )
 
 
 @dataclass(frozen=True)
