@@ -15,6 +15,7 @@ import xml.etree.ElementTree as ET
 from dataclasses import asdict
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from racbf.data import load_scenes, save_prepared
@@ -248,3 +249,27 @@ def test_a_different_run_starts_afresh(tmp_path, counted, monkeypatch):
     summary = prepare("counted", folder, tmp_path / "d", window_s=5.0)  # other options
     assert counted() == names[:2] + names
     assert summary["options"]["window_s"] == 5.0
+
+
+def overflowing(path: str | None, fit: FitConfig | dict | None = None) -> list:
+    """One scene of finite tracks near the float limit (x from 1e307 m, y = 1e308 m), fitted
+    as a source that skips the readers' plausibility bounds would: the fit overflows."""
+    from racbf.data.sources import scene_from_tracks
+
+    steps = np.arange(30)
+    xy = np.stack([np.stack([1e307 + 1e306 * steps, np.full(30, 1e308)], -1), np.zeros((30, 2))])
+    xy[1, :, 0] = steps  # the other car, 1 m per step
+    ones = np.ones((2, 30), dtype=bool)
+    extents = np.full((2, 2), 2.0)
+    return [
+        scene_from_tracks("far", 0.1, xy, np.zeros((2, 30)), ones, "ab", ["vehicle"] * 2, extents)
+    ]
+
+
+def test_a_fit_that_overflows_ends_the_run_before_anything_is_written(tmp_path, monkeypatch):
+    monkeypatch.setitem(SOURCES, "overflowing", f"{__name__}:overflowing")
+    (scene,) = overflowing(None)
+    assert not np.isfinite(scene.states[scene.valid]).all()  # what would have been written
+    with pytest.raises(RacbfError, match="scene far: the prepared states are not finite"):
+        prepare("overflowing", None, tmp_path / "P")
+    assert list(tmp_path.iterdir()) == []

@@ -47,6 +47,13 @@ def listing(folder: Path) -> dict[str, bytes]:
         (("teleport",), "teleport"),
         (("data", "prepare", "--out", "P", "--fit-degree", "-1"), "--fit-degree"),
         (("evaluate", "--out", "E", "--scenarios", "0", "--methods", "none"), "--scenarios"),
+        (("evaluate", "--out", "E", "--scenarios", "1000000000", "--methods", "none"), "100000"),
+        (("evaluate", "--out", "E", "--scenarios", "1e9", "--methods", "none"), "--scenarios"),
+        (
+            ("plot", "surface", "--model", "even-split", "--out", "S", "--resolution", "1e-4")
+            + ("--half-width", "1000"),
+            "raise --resolution or lower --half-width",
+        ),
         (("evaluate", "--out", "E", "--methods", ","), "--methods"),
         (("evaluate", "--out", "E", "--methods", "none", "--gifs", "-1"), "gifs"),
         (("data", "prepare", "--out", "P", "-o", "window_s=-3"), "window_s"),
@@ -233,3 +240,24 @@ def test_sigterm_on_train_exits_143_and_keeps_the_run_resumable(tmp_path):
     assert "Traceback" not in err
     assert "racbf train terminated" in err.splitlines()[-1] and "--resume" in err
     assert (tmp_path / "R" / "config.yaml").exists() and not (tmp_path / "R" / "model.pt").exists()
+
+
+def test_finite_but_absurd_coordinates_are_one_line_and_write_nothing(tmp_path):
+    """Coordinates of 1e307-1e308 m are finite, but the fit overflows them: ``racbf data
+    prepare`` wrote inf and exited 0. The plausibility bounds refuse them, naming the field."""
+    from tests.data.test_csv import good_rows, replace_row, write
+
+    rows = good_rows()
+    for k in range(119):  # every row of track 1
+        rows = replace_row(
+            replace_row(rows, k, "x", f"{1e307 * (1 + k / 100):.6e}"), k, "y", "1e308"
+        )
+    file = write(tmp_path / "in", rows)
+    done = run(
+        "data", "prepare", "--source", "csv", "--path", str(file), "--out", str(tmp_path / "P")
+    )
+    assert done.returncode == 1, done.stderr
+    line = one_line(done)
+    assert f"{file}: agent 1, step 0: position (1e+307, 1e+308) m" in line, line
+    assert "within ±1e+07 m" in line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in"]

@@ -8,14 +8,21 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import re
+import signal
 import subprocess
 import sys
+import time
 from importlib.util import find_spec
+from itertools import pairwise
+from pathlib import Path
 
 import pytest
 
 from racbf.data import load_scenes
+from racbf.data.sources import MAX_SCENE_CELLS
+from racbf.data.sources.commonroad import MAX_FILE_MIB, GrowingReads
 from racbf.errors import RacbfError
 from tests.data.test_commonroad import (
     ROAD,
@@ -58,6 +65,23 @@ def unknown_successor() -> str:
     return scenario_xml(GOOD, [broken, ROAD[1]])
 
 
+def far_away() -> str:
+    """Finite coordinates near the float limit: the fit would overflow them into inf."""
+    rows = [(k, 1e307 + 0.0 * k, 1e308, 0.0, 10.0) for k in range(20)]
+    return scenario_xml([obstacle(10, "car", rows), GOOD[1]])
+
+
+def far_lanelet() -> str:
+    far = lanelet(1, [(0, 2), (1e308, 2)], ROAD[0]["right"], successors=[2])
+    return scenario_xml(GOOD, [far, ROAD[1]])
+
+
+def late_step() -> str:
+    """A time step of 2e9 (0.1 s: 6 years): dense arrays of 2e9 steps would take 89 GiB."""
+    rows = [(0, 0.0, 0.0, 0.0, 10.0), (1, 1.0, 0.0, 0.0, 10.0), (2_000_000_000, 2.0, 0.0, 0.0, 1)]
+    return scenario_xml([obstacle(10, "car", rows), GOOD[1]])
+
+
 def no_vehicles() -> str:
     walker = obstacle(
         20, "pedestrian", [(k, 1.0, 0.1 * k, 1.57, 1.0) for k in range(9)], shape=("circle", 0.3)
@@ -80,6 +104,20 @@ CASES = {
     "bad_ref.xml": (unknown_successor(), "lanelet 1: successor refers to unknown lanelet 99"),
     "no_vehicles.xml": (no_vehicles(), r"no vehicles among its 1 dynamic obstacle\(s\)"),
     "no_obstacles.xml": (scenario_xml([]), "no dynamic obstacles"),
+    "nan_dt.xml": (scenario_xml(GOOD, dt="nan"), r"timeStepSize nan: the time step must lie in"),
+    "tiny_dt.xml": (scenario_xml(GOOD, dt="1e-300"), r"timeStepSize 1e-300: .* \[0.001, 10\] s"),
+    "slow_dt.xml": (scenario_xml(GOOD, dt="3600"), r"timeStepSize 3600: .* \[0.001, 10\] s"),
+    "late_step.xml": (late_step(), r"time steps 0 to 2000000000 of 0.1 s span 2e\+08 s, over"),
+    "far.xml": (far_away(), r"agent 10, step 0: position \(1e\+307, 1e\+308\) m: .*±1e\+07 m"),
+    "far_lanelet.xml": (far_lanelet(), r"lanelet 1: vertices must lie within ±1e\+07 m"),
+    "huge_box.xml": (
+        scenario_xml([straight(10, shape=("rectangle", 1e308, 1.8)), GOOD[1]]),
+        r"agent 10: extent \(length 1e\+308, width 1.8\) m must lie in \(0, 100\] m",
+    ),
+    "wide_box.xml": (
+        scenario_xml([straight(10, shape=("rectangle", 4.5, 120.0)), GOOD[1]]),
+        r"agent 10: extent \(length 4.5, width 120\) m",
+    ),
 }
 
 
@@ -148,3 +186,97 @@ def test_prepare_writes_nothing_and_says_one_line(tmp_path):
                 assert sum(str(all_bad / name) in line for line in lines[:-1]) == 1, stderr
         else:
             assert len(lines) == 1, stderr
+
+
+def test_a_file_over_the_size_limit_is_refused_before_it_is_read(tmp_path):
+    file = tmp_path / "huge.xml"
+    with open(file, "wb") as handle:  # sparse: no disk space used
+        handle.truncate(MAX_FILE_MIB * 2**20 + 1)
+    with pytest.raises(RacbfError, match=f"over the {MAX_FILE_MIB} MiB limit") as err:
+        load_scenes("commonroad", str(file))
+    assert str(err.value).startswith(str(file)) and "\n" not in str(err.value)
+    write_xml(tmp_path / "good.xml", good_text())  # in a folder: skipped, the rest is read
+    assert [s.scene_id for s in load_scenes("commonroad", str(tmp_path))] == ["ZAM_Test-1_1_T-1"]
+
+
+def with_comment(text: str, size: int) -> str:
+    """``text`` with a comment of ``size`` bytes before its root element (one expat token)."""
+    head, rest = text.split("\n", 1)
+    return f"{head}\n<!--{'x' * size}-->\n{rest}"
+
+
+def test_reads_grow_so_a_huge_token_is_parsed_in_linear_time(tmp_path):
+    """expat re-scans a token cut by a read boundary from its start: with fixed 64 KiB reads a
+    comment of n bytes costs n² / 64 KiB (bench/data.py times it); reads that double keep the
+    re-scanned bytes below 2 n."""
+    file = write_xml(tmp_path / "comment.xml", with_comment(good_text(), 8 << 20))
+    sizes = []
+    with GrowingReads(file) as reads:
+        while data := reads.read(64 * 1024):
+            sizes.append(len(data))
+    assert sum(sizes) == file.stat().st_size
+    assert sizes[:3] == [64 * 1024, 64 * 1024, 128 * 1024]
+    assert all(b == 2 * a for a, b in pairwise(sizes[1:-1]))  # the last one: the rest
+    assert len(sizes) <= 2 + math.ceil(math.log2(file.stat().st_size / (64 * 1024)))
+    (scene,) = load_scenes("commonroad", str(file))  # the comment changes nothing
+    (plain,) = load_scenes("commonroad", str(write_xml(tmp_path / "plain.xml", good_text())))
+    assert scene.scene_id == plain.scene_id and (scene.states == plain.states).all()
+
+
+def test_the_output_grid_is_bounded_before_resampling(tmp_path):
+    """3 agents over 3600 s: 108 003 samples on the file's 0.1 s grid, 1.08e7 at dt = 1 ms."""
+    rows = [(0, 0.0, 0.0, 0.0, 10.0), (36_000, 10.0, 0.0, 0.0, 0.0)]
+    three = [straight(10), straight(11, x0=-15.0, y=3.5), obstacle(12, "car", rows)]
+    file = write_xml(tmp_path / "long.xml", scenario_xml(three))
+    cells = re.escape(f"3 agent(s) × 3600001 time steps exceed the {MAX_SCENE_CELLS:.0e}")
+    with pytest.raises(RacbfError, match=cells):
+        load_scenes("commonroad", str(file), dt=0.001)
+    for bad in (1e-4, 11.0):
+        with pytest.raises(RacbfError, match="dt: expected a step in seconds"):
+            load_scenes("commonroad", str(file), dt=bad)
+
+
+def _reading(pid: int, file: Path) -> bool:
+    """Whether process ``pid`` has ``file`` open."""
+    try:
+        links = [os.readlink(fd) for fd in Path(f"/proc/{pid}/fd").iterdir()]
+    except OSError:
+        return False
+    return str(file.resolve()) in links
+
+
+@pytest.mark.skipif(not Path("/proc/self/fd").is_dir(), reason="needs /proc")
+@pytest.mark.parametrize(
+    "sig, code, said",
+    [(signal.SIGINT, 130, "interrupted (Ctrl-C)"), (signal.SIGTERM, 143, "terminated (SIGTERM)")],
+)
+def test_a_signal_during_the_xml_parse_stops_the_run(tmp_path, sig, code, said):
+    """The signal is sent while ``racbf data prepare`` has the file open (reading and parsing
+    it); a 60 MB comment took fixed 64 KiB reads minutes, and the signal waited for them."""
+    file = write_xml(tmp_path / "big.xml", with_comment(good_text(), 60 << 20))
+    out = tmp_path / "P"
+    cmd = [
+        *CLI,
+        "data",
+        "prepare",
+        "--source",
+        "commonroad",
+        "--path",
+        str(file),
+        "--out",
+        str(out),
+    ]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        while proc.poll() is None and not _reading(proc.pid, file):
+            time.sleep(0.002)
+        assert proc.poll() is None, "the run ended before the signal"
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert proc.returncode == code, err
+    assert len(lines) == 1 and f"racbf data prepare {said}" in lines[0], err
+    assert not out.exists()  # only the resumable staging of the prepare stays beside it
+    assert {p.name for p in tmp_path.iterdir()} <= {"big.xml", ".P.resume"}

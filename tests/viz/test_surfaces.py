@@ -13,6 +13,7 @@ from racbf.atomic import output_dir
 from racbf.config import load_config
 from racbf.pipelines.surfaces import plot_surfaces
 from racbf.viz.surfaces import (
+    MAX_GRID_POINTS,
     SURFACE_SCENES,
     SurfaceConfig,
     responsibility_surface,
@@ -62,6 +63,27 @@ def test_grid_points_are_on_the_road_and_clear_of_the_ego(name):
     assert np.allclose(scene.states[0, :, 2], 5.0 if name == "two_lane" else 0.0)
     heading = -np.pi / 2 if name == "intersection_crossing" else 0.0
     assert np.allclose(scene.states[1, :, 3], heading)
+
+
+@pytest.mark.parametrize(
+    "half_width, resolution",
+    [(25.0, 1.0), (35.0, 0.1), (35.4, 0.1), (1000.0, 1e-4), (1e300, 1e-300)],
+)
+def test_the_grid_is_bounded_before_it_is_allocated(half_width, resolution):
+    """A config is accepted exactly when its grid (np.arange per axis, as surface_scene lays
+    it out) has at most MAX_GRID_POINTS points; ±1000 m at 0.1 mm would be 4e14 points."""
+    side = np.ceil((2 * half_width + resolution / 2) / resolution)  # np.arange's length
+    if side < 1e6:
+        side = len(np.arange(-half_width, half_width + resolution / 2, resolution))
+    if side**2 > MAX_GRID_POINTS:
+        match = f"over {MAX_GRID_POINTS}: raise --resolution or lower --half-width"
+        with pytest.raises(ValueError, match=match):
+            SurfaceConfig(half_width=half_width, resolution=resolution)
+        return
+    config = SurfaceConfig(speeds=(5.0,), half_width=half_width, resolution=resolution)
+    if side <= 100:  # the layout itself (a grid near the bound takes seconds to mask)
+        scene, xs, ys = surface_scene("two_lane", 5.0, config)
+        assert len(xs) == len(ys) == side and scene.num_steps == side**2
 
 
 def test_surface_values_follow_the_grid():

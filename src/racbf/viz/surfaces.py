@@ -20,6 +20,7 @@ masked (NaN).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,11 +75,12 @@ class SurfaceConfig:
             and min(self.car) > 0
         ):
             raise ValueError("half_width, resolution, lane_width, dt and car must be > 0")
-        side = (2 * self.half_width + self.resolution / 2) / self.resolution  # as np.arange
+        side = (2 * self.half_width + self.resolution / 2) / self.resolution
+        side = math.ceil(side) if side < 2**53 else side  # points per axis, as np.arange
         if side * side > MAX_GRID_POINTS:
             raise ValueError(
                 f"half_width {self.half_width:g} m at resolution {self.resolution:g} m makes "
-                f"{side:.3g} × {side:.3g} grid points, over {MAX_GRID_POINTS}: raise "
+                f"{side:g} × {side:g} grid points, over {MAX_GRID_POINTS}: raise "
                 "--resolution or lower --half-width"
             )
 

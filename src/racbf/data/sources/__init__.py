@@ -138,12 +138,12 @@ def check_positive(
 def check_dt(path: str, dt: float, field: str = "dt") -> float:
     """``dt`` (s) as a float; a RacbfError naming ``field`` unless in [MIN_DT_S, MAX_DT_S]."""
     try:
-        value = float(dt)
+        value, shown = float(dt), f"{float(dt):g}"
     except (TypeError, ValueError):
-        value = float("nan")
+        value, shown = float("nan"), repr(dt)
     if not MIN_DT_S <= value <= MAX_DT_S:
         raise RacbfError(
-            f"{path}: {field} {dt!r}: the time step must lie in [{MIN_DT_S:g}, {MAX_DT_S:g}] s"
+            f"{path}: {field} {shown}: the time step must lie in [{MIN_DT_S:g}, {MAX_DT_S:g}] s"
         )
     return value
 
@@ -154,7 +154,7 @@ def check_scene_size(path: str, num_agents: int, num_steps: int) -> None:
     if num_agents * num_steps > MAX_SCENE_CELLS:
         raise RacbfError(
             f"{path}: {num_agents} agent(s) × {num_steps} time steps exceed the "
-            f"{MAX_SCENE_CELLS:.0e} samples a scene may hold (time steps out of range?)"
+            f"{MAX_SCENE_CELLS:.0e} samples a scene may hold"
         )
 
 

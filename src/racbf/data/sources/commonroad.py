@@ -274,6 +274,9 @@ def read_scenario(file: Path):
         # commonroad-io warns about tags and values it does not know (and on its own imports):
         # none of it matters here
         warnings.filterwarnings("ignore", module=r"commonroad(\.|$)")
+        # and overflows in its geometry (shapely) from huge vertices, which the checks below
+        # name as such
+        warnings.filterwarnings("ignore", category=RuntimeWarning)
         try:
             from commonroad.common.file_reader import CommonRoadFileReader
         except ImportError as err:
