@@ -118,7 +118,10 @@ def surface(
     speeds: Annotated[
         str | None, typer.Option(help="Comma-separated speeds, m/s [default: 0,5,10,15].")
     ] = None,
-    resolution: Annotated[float | None, typer.Option(help="Grid spacing, m [default: 1].")] = None,
+    resolution: Annotated[
+        float | None,
+        typer.Option(help="Grid spacing, m [default: 1]; at most 500000 grid points a panel."),
+    ] = None,
     half_width: Annotated[
         float | None, typer.Option(help="Grid half width, m [default: 25].")
     ] = None,
