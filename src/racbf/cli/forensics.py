@@ -126,7 +126,8 @@ def surface(
         str | None, typer.Option(help="Comma-separated speeds, m/s.", show_default="0,5,10,15")
     ] = None,
     resolution: Annotated[
-        float | None, typer.Option(help="Grid spacing, m.", show_default="1")
+        float | None,
+        typer.Option(help="Grid spacing, m; at most 500000 grid points a panel.", show_default="1"),
     ] = None,
     half_width: Annotated[
         float | None, typer.Option(help="Grid half width, m.", show_default="25")
