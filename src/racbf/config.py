@@ -11,13 +11,23 @@ refused, and :func:`validate_finite` applies the same rule to a config built in 
 problem is one :class:`RacbfError` line naming the source (usually the file) and the dotted key::
 
     run.yaml: 'loss.lambda1': must be a finite number, got inf
+
+A config file is read with bounds a hostile file cannot get past: it must be a regular file
+(a FIFO or device is refused without being opened) of at most :data:`MAX_CONFIG_BYTES`, its
+nesting at most :data:`MAX_CONFIG_DEPTH` levels deep, and its anchors and aliases (``<<: *base``
+merges are allowed) may expand to at most :data:`MAX_CONFIG_NODES` nodes, so an alias bomb
+("billion laughs") is one error line instead of gigabytes of memory.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import io
 import math
 import numbers
+import os
+import reprlib
+import stat
 import types
 import typing
 from collections.abc import Hashable, Mapping
@@ -33,10 +43,38 @@ if TYPE_CHECKING:
 
 C = TypeVar("C", bound="DataclassInstance")
 
+MAX_CONFIG_BYTES = 1 << 20  # 1 MiB: a config file is a few hundred bytes
+MAX_CONFIG_DEPTH = 64  # nesting levels of mappings and lists
+MAX_CONFIG_NODES = 100_000  # nodes of the document with every alias expanded
+
 
 class _UniqueKeyLoader(yaml.SafeLoader):
-    """``yaml.SafeLoader`` that refuses a key written twice in one mapping: plain
-    ``safe_load`` keeps the last one silently, so a duplicated setting would be half-applied."""
+    """``yaml.SafeLoader`` that refuses a key written twice in one mapping (plain
+    ``safe_load`` keeps the last one silently, so a duplicated setting would be half-applied),
+    nesting deeper than :data:`MAX_CONFIG_DEPTH` and documents whose aliases expand beyond
+    :data:`MAX_CONFIG_NODES` nodes (checked on the node graph, before anything is built)."""
+
+    _depth = 0
+
+    def compose_node(self, parent, index):
+        self._depth += 1
+        try:
+            if self._depth > MAX_CONFIG_DEPTH:
+                raise yaml.composer.ComposerError(
+                    None,
+                    None,
+                    f"nested deeper than {MAX_CONFIG_DEPTH} levels",
+                    self.peek_event().start_mark,
+                )
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def get_single_node(self):
+        node = super().get_single_node()
+        if node is not None:
+            _expanded_size(node, {}, set())
+        return node
 
     def construct_mapping(self, node, deep=False):
         seen = set()
@@ -52,16 +90,68 @@ class _UniqueKeyLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep)
 
 
-def read_yaml(path: str | Path) -> object:
-    """The parsed YAML of ``path`` (safe loader, duplicate keys refused; empty file: None).
-    Raises :class:`RacbfError` naming the file."""
+def _expanded_size(node: yaml.Node, sizes: dict[int, int], open_: set[int]) -> int:
+    """Nodes under ``node`` (itself included) with every alias expanded, memoised on the node
+    graph (``sizes``), so that a bomb is measured without being built; raises a YAML error
+    beyond :data:`MAX_CONFIG_NODES` or for an alias inside its own anchor."""
+    key = id(node)
+    if key in sizes:
+        return sizes[key]
+    if key in open_:
+        raise yaml.composer.ComposerError(
+            None, None, "an alias refers to a node that contains it", node.start_mark
+        )
+    open_.add(key)
+    children: list[yaml.Node] = []
+    if isinstance(node, yaml.SequenceNode):
+        children = list(node.value)
+    elif isinstance(node, yaml.MappingNode):
+        children = [part for pair in node.value for part in pair]
+    size = 1 + sum(_expanded_size(child, sizes, open_) for child in children)
+    open_.discard(key)
+    if size > MAX_CONFIG_NODES:
+        raise yaml.composer.ComposerError(
+            None,
+            None,
+            f"its aliases expand to more than {MAX_CONFIG_NODES} nodes",
+            node.start_mark,
+        )
+    sizes[key] = size
+    return size
+
+
+def read_text_bounded(path: str | Path, limit: int = MAX_CONFIG_BYTES) -> str:
+    """The UTF-8 text of the regular file ``path``, at most ``limit`` bytes. A FIFO, device or
+    folder is refused from its ``stat`` (never opened, so a FIFO cannot block), and the file
+    is opened non-blocking and checked again, in case it was swapped in between."""
+    path = Path(path)
     try:
-        text = Path(path).read_text(encoding="utf-8")
-        return yaml.load(text, Loader=_UniqueKeyLoader)  # a SafeLoader: builds no objects
+        if not stat.S_ISREG(os.stat(path).st_mode):
+            raise RacbfError(f"{path}: not a regular file")
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     except FileNotFoundError as err:
         raise RacbfError(f"{path}: config file not found") from err
+    except OSError as err:
+        raise RacbfError(f"{path}: not a readable file ({err.strerror or err})") from err
+    with os.fdopen(fd, "rb") as handle:
+        if not stat.S_ISREG(os.fstat(handle.fileno()).st_mode):
+            raise RacbfError(f"{path}: not a regular file")
+        data = handle.read(limit + 1)
+    if len(data) > limit:
+        raise RacbfError(f"{path}: larger than the {limit} bytes a config file may have")
+    return data.decode("utf-8")
+
+
+def read_yaml(path: str | Path) -> object:
+    """The parsed YAML of ``path`` (safe loader, duplicate keys refused; empty file: None),
+    read within the bounds of the module docstring. Raises :class:`RacbfError` naming the
+    file."""
+    try:
+        stream = io.StringIO(read_text_bounded(path))
+        stream.name = str(path)  # type: ignore[misc]  # for the marks of YAML errors
+        return yaml.load(stream, Loader=_UniqueKeyLoader)  # a SafeLoader: builds no objects
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
-        reason = " ".join(str(err).split())
+        reason = " ".join(str(err).split())[:300]
         raise RacbfError(f"{path}: not a readable YAML file ({reason})") from err
 
 
@@ -173,7 +263,8 @@ def _check_keys(cls: type, data: object, source: str, prefix: str) -> Mapping[An
     unknown = sorted(str(k) for k in data if k not in known)
     if unknown:
         raise RacbfError(
-            f"{source}: unknown key '{prefix}{unknown[0]}' (known: {', '.join(sorted(known))})"
+            f"{source}: unknown key '{prefix}{_clip(unknown[0])}' "
+            f"(known: {', '.join(sorted(known))})"
         )
     return data
 
@@ -272,10 +363,19 @@ def _plain(value: Any) -> Any:
     return value
 
 
+_SHORT = reprlib.Repr()
+_SHORT.maxlevel, _SHORT.maxstring, _SHORT.maxother, _SHORT.maxlong = 2, 60, 60, 60
+_SHORT.maxdict = _SHORT.maxlist = _SHORT.maxtuple = _SHORT.maxset = 6
+
+
 def _show(value: object) -> str:
-    """A short repr for error lines."""
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
+    """A short repr for error lines, built within bounds (:mod:`reprlib`: a huge or deeply
+    nested value is never rendered whole)."""
+    return _clip(_SHORT.repr(value))
+
+
+def _clip(text: str, limit: int = 60) -> str:
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _one_line(err: Exception) -> str:

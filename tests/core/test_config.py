@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -13,10 +14,12 @@ import yaml
 
 from racbf.barrier import BarrierConfig
 from racbf.config import (
+    _show,
     config_from_mapping,
     config_to_mapping,
     config_to_yaml,
     load_config,
+    read_yaml,
     replace_from_mapping,
     validate_finite,
 )
@@ -289,3 +292,66 @@ def test_a_partial_nested_section_keeps_the_fields_own_default(tmp_path):
     (tmp_path / "bad.yaml").write_text("filter:\n  keep_brakin: false\n")
     with pytest.raises(RacbfError, match="bad.yaml: unknown key 'filter.keep_brakin'"):
         load_config(EvaluationConfig, tmp_path / "bad.yaml")
+
+
+def billion_laughs(levels: int = 9) -> str:
+    """The classic alias bomb: ``levels`` lists of nine aliases of the one before (9**levels
+    strings once expanded) in a few hundred bytes."""
+    lines = ['a: &a ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]']
+    names = "abcdefghijklmnopqrstuvwxyz"
+    for k in range(1, levels):
+        lines.append(f"{names[k]}: &{names[k]} [{', '.join([f'*{names[k - 1]}'] * 9)}]")
+    lines.append(f"alpha: *{names[levels - 1]}")
+    return "\n".join(lines) + "\n"
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (billion_laughs(), "its aliases expand to more than 100000 nodes"),
+        ("alpha: " + "[" * 20_000 + "]" * 20_000 + "\n", "nested deeper than 64 levels"),
+        ("a: &a [1, *a]\n", "an alias refers to a node that contains it"),
+        ("alpha: " + "x" * (1 << 20) + "\n", "larger than the 1048576 bytes a config file"),
+    ],
+    ids=["alias-bomb", "deep", "recursive-alias", "oversized"],
+)
+def test_hostile_yaml_is_one_line_refused_within_bounds(tmp_path, text, message):
+    file = tmp_path / "hostile.yaml"
+    file.write_text(text)
+    with pytest.raises(RacbfError) as err:
+        load_config(FilterConfig, file)
+    assert str(err.value).startswith(f"{file}: ")
+    assert message in str(err.value)
+    assert "\n" not in str(err.value) and len(str(err.value)) < 500
+
+
+def test_aliases_within_the_bound_and_merge_keys_still_work(tmp_path):
+    file = tmp_path / "merge.yaml"
+    file.write_text(
+        "base: &base {horizon: 2.0, d_min: 0.5}\nalpha: 1.5\nx: {<<: *base, d_min: 0.7}\n"
+    )
+    data = read_yaml(file)
+    assert data["x"] == {"horizon": 2.0, "d_min": 0.7}
+    file.write_text(billion_laughs(levels=4))  # 9**4 strings in alpha and in d: within bounds
+    assert len(read_yaml(file)["alpha"]) == 9
+
+
+def test_error_lines_never_render_a_huge_value_whole(tmp_path):
+    """A wrong-typed value of 10**5 elements is shown as a bounded repr."""
+    file = tmp_path / "list.yaml"
+    file.write_text("alpha: &l [" + ", ".join(["1"] * 30_000) + "]\n")
+    with pytest.raises(RacbfError) as err:
+        load_config(FilterConfig, file)
+    assert str(err.value).startswith(f"{file}: 'alpha': expected float, got [1, 1, 1")
+    assert len(str(err.value)) < 200
+    deep = [[[[[[list(range(10**5))]]]]]]
+    assert _show(deep) == "[[[...]]]"
+
+
+def test_only_regular_files_are_read(tmp_path):
+    fifo = tmp_path / "fifo.yaml"
+    os.mkfifo(fifo)  # reading it would block for ever
+    for path in (fifo, Path("/dev/zero"), tmp_path):
+        with pytest.raises(RacbfError) as err:
+            load_config(FilterConfig, path)
+        assert str(err.value) == f"{path}: not a regular file"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import hashlib
 
 import numpy as np
 import pytest
@@ -202,11 +203,18 @@ def test_cli_on_the_shared_av2_scenario(runs, tmp_path, shared_data):
         assert float(record["t"]) == float(scene.timestamps[int(record["step"])])
 
 
+def record_checksum(model):
+    """``model.pt.sha256`` for the file ``model`` as it is now."""
+    digest = hashlib.sha256(model.read_bytes()).hexdigest()
+    model.with_name(model.name + ".sha256").write_text(f"{digest}  {model.name}\n")
+
+
 def test_cli_refuses_a_model_file_that_is_not_tensors(runs, tmp_path):
     import shutil
 
     shutil.copytree(runs / "mlp", tmp_path / "run")
     torch.save({"net": torch.nn.Linear(2, 2)}, tmp_path / "run" / "model.pt")
+    record_checksum(tmp_path / "run" / "model.pt")  # a well-formed file, just not tensors
     done = cli(
         "responsibility",
         "--model",
@@ -247,6 +255,7 @@ def test_a_model_with_non_finite_weights_is_refused(runs, tmp_path):
     state = torch.load(tmp_path / "run" / "model.pt", weights_only=True)
     state["head.0.bias"][5] = float("nan")
     torch.save(state, tmp_path / "run" / "model.pt")
+    record_checksum(tmp_path / "run" / "model.pt")  # an intact file of non-finite weights
     with pytest.raises(RacbfError) as err:
         GammaPredictor.from_run(tmp_path / "run")
     assert str(err.value) == (

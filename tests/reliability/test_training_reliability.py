@@ -4,6 +4,7 @@ directories leave nothing behind; a diverging loss stops the run without a model
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from dataclasses import replace
@@ -281,3 +282,30 @@ def test_cli_divergence_exits_1_without_a_model(prepared, tmp_path):
     assert "no model.pt" in lines[0]
     assert not (tmp_path / "run" / "model.pt").exists()
     assert not (tmp_path / "run" / "metrics.json").exists()
+
+
+def test_cli_hostile_config_files_are_one_line_refusals(prepared, tmp_path, capsys):
+    from tests.core.test_config import billion_laughs
+
+    configs = tmp_path / "configs"
+    configs.mkdir()
+    (configs / "bomb.yaml").write_text(billion_laughs())
+    (configs / "deep.yaml").write_text("epochs: " + "[" * 20_000 + "]" * 20_000 + "\n")
+    (configs / "workers.yaml").write_text("model: {encoder: none}\nnum_workers: 100000\n")
+    os.mkfifo(configs / "fifo.yaml")
+    cases = {
+        configs / "bomb.yaml": "its aliases expand to more than 100000 nodes",
+        configs / "deep.yaml": "nested deeper than 64 levels",
+        configs / "fifo.yaml": "not a regular file",
+        Path("/dev/zero"): "not a regular file",
+        configs / "workers.yaml": "num_workers must be ≤ 64 (DataLoader worker processes), "
+        "got 100000",
+    }
+    for config, message in cases.items():
+        out = tmp_path / "run"
+        code, err = in_process_cli(
+            capsys, "train", "--data", str(prepared), "--out", str(out), "--config", str(config)
+        )
+        assert code == 1 and len(err.splitlines()) == 1, err
+        assert err.startswith(f"racbf: error: {config}: ") and message in err
+        assert not out.exists()

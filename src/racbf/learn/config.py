@@ -20,8 +20,16 @@ from racbf.data.raster import RasterConfig
 from racbf.learn.loss import LossConfig
 from racbf.learn.model import ModelConfig
 
+MAX_NUM_WORKERS = 64  # DataLoader workers of one process: beyond this, a typo, not a machine
+
 # the generic loader used to live here; these names stay importable from this module
-__all__ = ["TrainConfig", "config_from_mapping", "config_to_yaml", "load_train_config"]
+__all__ = [
+    "MAX_NUM_WORKERS",
+    "TrainConfig",
+    "config_from_mapping",
+    "config_to_yaml",
+    "load_train_config",
+]
 
 
 @dataclass(frozen=True)
@@ -38,7 +46,8 @@ class TrainConfig:
         learning_rate, weight_decay: Adam settings.
         seed: seeds weights, shuffling and the validation split.
         val_fraction: held-out share of scenes (of the time span when there is one scene).
-        num_workers: DataLoader worker processes (rasters are rendered in them).
+        num_workers: DataLoader worker processes (rasters are rendered in them), at most
+            :data:`MAX_NUM_WORKERS`.
         raster_cache_mb: rendered rasters kept (uint8) for later epochs, MiB per process.
         accelerator, devices, strategy, num_nodes: Lightning Trainer settings (CPU by default).
         checkpoint_every_steps: also checkpoint every this many optimizer steps (0: per epoch).
@@ -75,6 +84,11 @@ class TrainConfig:
         for name in ("num_workers", "checkpoint_every_steps"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be ≥ 0, got {getattr(self, name)}")
+        if self.num_workers > MAX_NUM_WORKERS:
+            raise ValueError(
+                f"num_workers must be ≤ {MAX_NUM_WORKERS} (DataLoader worker processes), "
+                f"got {self.num_workers}"
+            )
         if not 0.0 < self.val_fraction < 1.0:
             raise ValueError(f"val_fraction must lie in (0, 1), got {self.val_fraction}")
         if not self.learning_rate > 0:
