@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from dataclasses import replace
@@ -18,7 +19,7 @@ from racbf.data import pairs
 from racbf.data.prepared import save_prepared
 from racbf.errors import RacbfError
 from racbf.learn.config import TrainConfig, load_train_config
-from racbf.learn.model import ModelConfig
+from racbf.learn.model import GammaNet, ModelConfig
 from racbf.learn.train import fit
 from tests.learn.scenes import traffic_scene
 
@@ -309,3 +310,76 @@ def test_cli_hostile_config_files_are_one_line_refusals(prepared, tmp_path, caps
         assert code == 1 and len(err.splitlines()) == 1, err
         assert err.startswith(f"racbf: error: {config}: ") and message in err
         assert not out.exists()
+
+
+class FirstEpoch(L.Callback):
+    """Records the epoch a (resumed) fit starts at."""
+
+    def __init__(self):
+        self.first: int | None = None
+
+    def on_train_epoch_start(self, trainer, module):
+        if self.first is None:
+            self.first = trainer.current_epoch
+
+
+@pytest.mark.parametrize("links", ["dereferenced", "kept", "dangling"])
+def test_a_copied_run_resumes_from_its_newest_checkpoint_every_time(tmp_path, links):
+    """A run folder copied elsewhere (``cp -rL``: last.ckpt a copy; ``cp -a``: a link; or a
+    link to where the run used to be) resumes twice and ends where an uninterrupted run ends,
+    with one checkpoint and last.ckpt linked to it."""
+    scenes, rows = data()
+    config = replace(STATE_ONLY, epochs=4)
+    straight = fit(scenes, rows, tmp_path / "straight", config, progress=False)
+    with pytest.raises(RuntimeError, match="killed"):
+        fit(scenes, rows, tmp_path / "a", config, progress=False, callbacks=[KillAtEpoch(1)])
+    copy = tmp_path / "copy"
+    shutil.copytree(tmp_path / "a", copy, symlinks=links != "dereferenced")
+    if links == "dangling":
+        last = copy / "checkpoints" / "last.ckpt"
+        last.unlink()
+        last.symlink_to(tmp_path / "gone" / "checkpoints" / "epoch=0-step=5.ckpt")
+    for kill_at, expected_start in ((2, 1), (3, 2)):
+        started = FirstEpoch()
+        with pytest.raises(RuntimeError, match="killed"):
+            fit(
+                scenes,
+                rows,
+                copy,
+                resume=True,
+                progress=False,
+                callbacks=[started, KillAtEpoch(kill_at)],
+            )
+        assert started.first == expected_start  # continued, never from epoch 0
+        names = sorted(p.name for p in (copy / "checkpoints").iterdir())
+        assert names == [f"epoch={kill_at - 1}-step={5 * kill_at}.ckpt", "last.ckpt"]
+        assert os.readlink(copy / "checkpoints" / "last.ckpt") == names[0]
+    assert fit(scenes, rows, copy, resume=True, progress=False) == straight
+    w1 = torch.load(tmp_path / "straight" / "model.pt", weights_only=True)
+    w2 = torch.load(copy / "model.pt", weights_only=True)
+    assert all(torch.equal(w1[k], w2[k]) for k in w1)
+    assert sorted(p.name for p in (tmp_path / "a" / "checkpoints").iterdir()) == [
+        "epoch=0-step=5.ckpt",
+        "last.ckpt",
+    ]  # the original is untouched
+
+
+def test_resuming_with_another_models_checkpoint_is_one_line(tmp_path):
+    scenes, rows = data()
+    other = replace(STATE_ONLY, model=ModelConfig(encoder="none", hidden=(32, 32)))
+    for name, config in (("run", STATE_ONLY), ("other", other)):
+        with pytest.raises(RuntimeError, match="killed"):
+            fit(scenes, rows, tmp_path / name, config, progress=False, callbacks=[KillAtEpoch(1)])
+    checkpoint = tmp_path / "run" / "checkpoints" / "epoch=0-step=5.ckpt"
+    shutil.copy(tmp_path / "other" / "checkpoints" / "epoch=0-step=5.ckpt", checkpoint)
+    before = snapshot(tmp_path / "run")
+    with pytest.raises(RacbfError) as err:
+        fit(scenes, rows, tmp_path / "run", resume=True, progress=False)
+    features = GammaNet(STATE_ONLY.model, 6).head[0].in_features
+    assert str(err.value) == (
+        f"{checkpoint}: the checkpoint does not match the run's model and config.yaml (tensor "
+        f"'net.head.0.weight' has shape (32, {features}), the configured network needs "
+        f"(128, {features})); it belongs to another run: start a new one or restore this "
+        "run's checkpoints"
+    )
+    assert snapshot(tmp_path / "run") == before

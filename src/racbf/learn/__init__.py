@@ -9,7 +9,8 @@ Modules, in the order data flows:
 * :mod:`~racbf.learn.loss`: eq. 11 with the maximum-likelihood regulariser.
 * :mod:`~racbf.learn.config`: :class:`TrainConfig` and its YAML loader.
 * :mod:`~racbf.learn.train`: the Lightning module and :func:`fit` (``racbf train``).
-* :mod:`~racbf.learn.checkpoint`: tensors-only ``model.pt``.
+* :mod:`~racbf.learn.checkpoint`: tensors-only ``model.pt`` and its checksum.
+* :mod:`~racbf.learn.resume`: the run's Lightning checkpoints, for ``--resume``.
 * :mod:`~racbf.learn.annotate`: :class:`GammaPredictor` and ``racbf responsibility`` rows.
 * :mod:`~racbf.learn.identifiability`: QP demonstrators with a known γ*, recovery metrics.
 

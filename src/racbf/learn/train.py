@@ -5,9 +5,13 @@
     config.yaml           the full TrainConfig used (written once every option, the data and
                           the hardware settings are checked; --resume reads it back)
     data.json             fingerprint of the training data (--resume must get the same data)
-    checkpoints/last.ckpt Lightning checkpoint after every epoch (resume after a kill)
+    checkpoints/last.ckpt Lightning checkpoint after every epoch (resume after a kill; a
+                          link to the newest ``epoch=E-step=S.ckpt``, see
+                          :mod:`racbf.learn.resume`)
     logs/csv/...          CSVLogger metrics          logs/tensorboard/...  TensorBoard events
     model.pt              tensors-only state dict of the network (written at the end)
+    model.pt.sha256       its SHA-256 (``sha256sum`` format), checked on every load
+                          (:mod:`racbf.learn.checkpoint`)
     metrics.json          held-out constraint violation rates (Table 1, row 1) and losses,
                           overall, per source and per agent-type pair
                           (:mod:`racbf.learn.heldout`), and the held-out recordings
@@ -51,6 +55,14 @@ from racbf.learn.dataset import (
 from racbf.learn.heldout import following_roles, grouped_figures, type_pair
 from racbf.learn.loss import responsibility_loss, violation_counts
 from racbf.learn.model import GammaNet, ModelConfig
+from racbf.learn.resume import (
+    CHECKPOINTS,
+    RunCheckpoint,
+    check_fits,
+    latest_checkpoint,
+    point_last_at,
+    reached_epochs,
+)
 
 COUNT_KEYS = ("learned", "even_split", "worst_case", "sum_negative", "constraints")
 DATA_RECORD = "data.json"
@@ -268,15 +280,17 @@ def evaluate_run(
 
 def plan_run(
     out: Path, config: TrainConfig, resume: bool, overrides: dict, fingerprint: str
-) -> TrainConfig:
+) -> tuple[TrainConfig, tuple[Path, dict] | None]:
     """Check ``out`` for a new run or a resume and return the config to train with (the saved
-    one when resuming, with ``overrides`` applied). Reads only: nothing is written here."""
+    one when resuming, with ``overrides`` applied) and, when resuming, the checkpoint to
+    resume from and its contents (:func:`racbf.learn.resume.latest_checkpoint`). Reads only:
+    nothing is written here."""
     if out.exists() and not out.is_dir():
         raise RacbfError(f"{out}: exists and is not a directory")
-    last = out / "checkpoints" / "last.ckpt"
     if resume:
-        if not last.is_file():
-            raise RacbfError(f"{out}: nothing to resume (no checkpoints/last.ckpt)")
+        latest = latest_checkpoint(out)
+        if latest is None:
+            raise RacbfError(f"{out}: nothing to resume (no checkpoint in {CHECKPOINTS}/)")
         config = _override(load_train_config(out / "config.yaml"), overrides)
         recorded = _recorded_fingerprint(out)
         if recorded != fingerprint:
@@ -285,21 +299,21 @@ def plan_run(
                 f"(data.json records {recorded}, the data given is {fingerprint})"
                 "; pass the same --data or start a new run"
             )
-        reached = _checkpoint_epoch(last)
+        reached = reached_epochs(latest[1])
         if config.epochs < reached:
             raise RacbfError(
                 f"{out}: the run's last checkpoint is from epoch {reached}; "
                 f"--epochs {config.epochs} is fewer (pass --epochs ≥ {reached})"
             )
-        return config
+        return config, latest
     config = _override(config, overrides)
     if (out / "model.pt").exists():
         raise RacbfError(f"{out}: already holds a trained model (choose another --out)")
-    if last.exists():
+    if any((out / CHECKPOINTS).glob("*.ckpt")):
         raise RacbfError(f"{out}: holds an unfinished run (pass --resume to continue it)")
     if (out / "config.yaml").exists() and not _same_run(out, config, fingerprint):
         raise RacbfError(f"{out}: holds the config.yaml of another run (choose another --out)")
-    return config
+    return config, None
 
 
 def _same_run(out: Path, config: TrainConfig, fingerprint: str) -> bool:
@@ -326,16 +340,6 @@ def _recorded_fingerprint(out: Path) -> str:
         raise RacbfError(f"{file}: not a data record of `racbf train` ({err})") from err
 
 
-def _checkpoint_epoch(last: Path) -> int:
-    """Epochs a Lightning checkpoint has reached (1 = saved during or after the first)."""
-    try:
-        state = torch.load(last, map_location="cpu", weights_only=True, mmap=True)
-        return int(state["epoch"]) + 1
-    except Exception as err:  # any failure of the safe loader: the checkpoint is unusable
-        first = " ".join(str(err).split())[:200] or type(err).__name__
-        raise RacbfError(f"{last}: not a readable training checkpoint ({first})") from err
-
-
 def write_run_files(out: Path, config: TrainConfig, samples: PairSamples, fingerprint: str) -> None:
     """``config.yaml`` and ``data.json`` of the run (rewritten only when they change: a resume
     that raises the epochs or changes the hardware)."""
@@ -357,7 +361,7 @@ def _trainer(out: Path, config: TrainConfig, progress: bool, callbacks: list) ->
     RacbfError."""
     import logging
 
-    from lightning.pytorch.callbacks import ModelCheckpoint, RichProgressBar
+    from lightning.pytorch.callbacks import RichProgressBar
     from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
 
     # keep Lightning's banner lines (hardware summary, advertising tips) out of the output
@@ -365,8 +369,9 @@ def _trainer(out: Path, config: TrainConfig, progress: bool, callbacks: list) ->
 
     # Lightning writes last.ckpt only after a regular checkpoint: keep the newest one (top_k = 1
     # without a monitor) and link last.ckpt to it
-    checkpoint = ModelCheckpoint(
-        dirpath=out / "checkpoints",
+    checkpoint = RunCheckpoint(
+        dirpath=out / CHECKPOINTS,
+        enable_version_counter=False,  # a name written again is the same epoch and step
         save_last="link",
         save_top_k=1,
         every_n_train_steps=config.checkpoint_every_steps or None,
@@ -418,7 +423,7 @@ def fit(
     the first file is written, so a refused run leaves ``out`` as it was.
 
     Args:
-        resume: continue the run in ``out`` from ``checkpoints/last.ckpt`` with its saved
+        resume: continue the run in ``out`` from its newest checkpoint with its saved
             config (``epochs`` may raise the epoch count); the data must be the same
             (``out/data.json`` holds their fingerprint).
         epochs: overrides ``config.epochs``.
@@ -444,7 +449,7 @@ def fit(
         raise RacbfError("no scenes to train on")
     fingerprint = data_fingerprint(scenes, rows)
     overrides = {**(trainer_overrides or {}), **({} if epochs is None else {"epochs": epochs})}
-    config = plan_run(out, config or TrainConfig(), resume, overrides, fingerprint)
+    config, latest = plan_run(out, config or TrainConfig(), resume, overrides, fingerprint)
     L.seed_everything(config.seed, workers=True, verbose=False)
     rows = [strided(r, config.step_stride) for r in rows]
     samples = build_samples(scenes, rows, config.model, config.barrier, config.loss.alpha)
@@ -471,10 +476,13 @@ def fit(
     train_loader = make_loader(samples.subset(train_idx), scenes, config, True)
     val_loader = make_loader(samples.subset(val_idx), scenes, config, False)
     module = GammaModule(config)
+    if latest is not None:
+        check_fits(latest[0], latest[1], module)
     trainer = _trainer(out, config, progress, list(callbacks))
     created = not out.exists()
     write_run_files(out, config, samples, fingerprint)
-    _train(trainer, module, train_loader, val_loader, out, resume, created)
+    start = None if latest is None else point_last_at(out, latest[0])
+    _train(trainer, module, train_loader, val_loader, out, start, created)
     if not trainer.is_global_zero:
         return None
     bad = first_non_finite(module.net.state_dict())
@@ -508,10 +516,11 @@ def _train(
     train_loader,
     val_loader,
     out: Path,
-    resume: bool,
+    start: Path | None,
     created: bool,
 ) -> None:
-    """``trainer.fit`` with divergence and late configuration errors as RacbfError."""
+    """``trainer.fit`` (from the checkpoint ``start``, if any) with divergence and late
+    configuration errors as RacbfError."""
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", ".*does not have many workers.*")
         warnings.filterwarnings("ignore", ".*LeafSpec.*")
@@ -521,7 +530,7 @@ def _train(
                 module,
                 train_loader,
                 val_loader,
-                ckpt_path=out / "checkpoints" / "last.ckpt" if resume else None,
+                ckpt_path=start,
                 weights_only=True,
             )
         except TrainingDiverged as err:
