@@ -248,3 +248,31 @@ def test_a_different_run_starts_afresh(tmp_path, counted, monkeypatch):
     summary = prepare("counted", folder, tmp_path / "d", window_s=5.0)  # other options
     assert counted() == names[:2] + names
     assert summary["options"]["window_s"] == 5.0
+
+
+def test_an_input_edited_to_the_same_size_and_an_older_date_is_prepared_again(
+    tmp_path, counted, monkeypatch
+):
+    """A recording already prepared, then edited in place (same size, its date set back): the
+    rerun prepares it again instead of reusing its stale scene."""
+    folder = commonroad_folder(tmp_path, count=3)
+    names = sorted(p.name for p in folder.iterdir())
+    edited = folder / names[0]
+    text = edited.read_text()
+    edited.unlink()
+    edited.write_text(text)  # a file of its own (the shared data is never written)
+    old = 1_500_000_000 * 10**9
+    os.utime(edited, ns=(old, old))
+    monkeypatch.setenv(STOP_AT, names[1])
+    with pytest.raises(KeyboardInterrupt):
+        prepare("counted", folder, tmp_path / "d")
+    first_id = ET.fromstring(text).get("benchmarkID")
+    assert first_id is not None and first_id.endswith("-1")
+    edited.write_text(text.replace(f'benchmarkID="{first_id}"', f'benchmarkID="{first_id[:-1]}9"'))
+    assert len(edited.read_bytes()) == len(text.encode())
+    os.utime(edited, ns=(old - 10**9, old - 10**9))
+    monkeypatch.delenv(STOP_AT)
+    summary = prepare("counted", folder, tmp_path / "d")
+    assert counted() == names[:2] + names  # started afresh: the edited file was read again
+    assert summary["files"][0]["scene_id"] == first_id[:-1] + "9"
+    assert contents(tmp_path / "d") == reference("counted", folder, tmp_path / "ref")

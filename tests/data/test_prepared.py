@@ -2,14 +2,21 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
 import zipfile
 
 import numpy as np
 import pytest
 
 from racbf.data import Lane, Scene, SceneMap, load_prepared, pairs, save_prepared
-from racbf.data.prepared import load_prepared_pairs, read_summary, scene_arrays
+from racbf.data.prepared import (
+    input_fingerprint,
+    load_prepared_pairs,
+    read_summary,
+    scene_arrays,
+)
 from racbf.errors import RacbfError
 
 
@@ -191,3 +198,31 @@ def test_not_a_directory(tmp_path):
     )
     with pytest.raises(RacbfError, match="format version 99"):
         load_prepared(tmp_path / "d")
+
+
+def test_input_fingerprint_follows_contents_not_dates(tmp_path):
+    folder = tmp_path / "input"
+    (folder / "sub").mkdir(parents=True)
+    (folder / "a.csv").write_bytes(b"1,2,3\n")
+    (folder / "sub" / "b.csv").write_bytes(b"4,5,6\n")
+    first = input_fingerprint(folder)
+    expected = hashlib.sha256()
+    for name, data in (("a.csv", b"1,2,3\n"), ("sub/b.csv", b"4,5,6\n")):
+        content = hashlib.sha256(data).hexdigest()
+        expected.update(f"{len(name)}:{name}:{len(data)}:{content};".encode())
+    assert first == f"sha256:{expected.hexdigest()}"
+    stat = (folder / "a.csv").stat()
+    os.utime(folder / "a.csv", ns=(stat.st_atime_ns, stat.st_mtime_ns - 10**9))
+    assert input_fingerprint(folder) == first  # a date alone is no change
+    (folder / "a.csv").write_bytes(b"1,2,4\n")  # same size ...
+    os.utime(folder / "a.csv", ns=(stat.st_atime_ns, stat.st_mtime_ns - 10**9))  # ... older
+    assert input_fingerprint(folder) != first
+    (folder / "a.csv").write_bytes(b"1,2,3\n")
+    (folder / "sub" / "b.csv").rename(folder / "b.csv")  # a file moved is another input
+    assert input_fingerprint(folder) != first
+    single = f"0::6:{hashlib.sha256(b'1,2,3' + bytes([10])).hexdigest()};"
+    assert (
+        input_fingerprint(folder / "a.csv")
+        == f"sha256:{hashlib.sha256(single.encode()).hexdigest()}"
+    )
+    assert input_fingerprint(None) is None

@@ -41,11 +41,14 @@ hidden folder ``.<name>.resume`` beside ``D``, one recording ``i`` of the source
 
 A recording counts as done only when its record reads back and every file it lists has the
 listed size (each file and record is written atomically), so an interrupted run loses at most
-the recordings it was preparing. A rerun whose manifest differs starts afresh.
+the recordings it was preparing. A rerun whose manifest differs starts afresh; the manifest
+holds the SHA-256 of the input's contents (:func:`input_fingerprint`), so an input edited in
+any way (even to the same size with an older modification time) is prepared again.
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
@@ -387,6 +390,28 @@ def _check_scene(file: Path, scene: Scene, scene_pairs: np.ndarray) -> None:
     limits = np.array([scene.num_agents, scene.num_agents, scene.num_steps])
     if len(scene_pairs) and ((scene_pairs < 0) | (scene_pairs >= limits)).any():
         raise RacbfError(f"{file}: pairs index agents or steps out of range")
+
+
+def input_fingerprint(path: str | Path | None) -> str | None:
+    """``"sha256:<hex>"`` of everything under ``path`` (a file or a folder, links followed):
+    each regular file's path relative to ``path``, size and contents, in sorted order, each
+    file streamed through :func:`hashlib.file_digest` (bounded memory; reading the input once
+    costs far less than preparing it). None for no path. RacbfError naming a file that cannot be read."""
+    if path is None:
+        return None
+    root = Path(path)
+    files = [root] if root.is_file() else sorted(f for f in root.rglob("*") if f.is_file())
+    digest = hashlib.sha256()
+    for file in files:
+        name = "" if file == root else file.relative_to(root).as_posix()
+        try:
+            with file.open("rb") as handle:
+                size = os.fstat(handle.fileno()).st_size
+                content = hashlib.file_digest(handle, "sha256").hexdigest()  # streamed
+        except OSError as err:
+            raise RacbfError(f"{file}: cannot be read ({err.strerror or err})") from err
+        digest.update(f"{len(name)}:{name}:{size}:{content};".encode())
+    return f"sha256:{digest.hexdigest()}"
 
 
 class PrepareRun:

@@ -31,7 +31,7 @@ from racbf.data.loader import (
     register_source,
     skips_bad_recordings,
 )
-from racbf.data.prepared import PrepareRun, scene_file
+from racbf.data.prepared import PrepareRun, input_fingerprint, scene_file
 from racbf.data.scene import Scene
 from racbf.errors import RacbfError
 
@@ -203,19 +203,6 @@ def _results(
     ) as finished:
         for k, result in finished:
             yield order[k], result
-
-
-def input_fingerprint(path: str | None) -> list[int] | None:
-    """(files, bytes, newest modification time in ns) of everything under ``path``: a rerun
-    after the input changed starts afresh."""
-    if path is None:
-        return None
-    stats = [f.stat() for f in _files(Path(path))]
-    return [
-        len(stats),
-        sum(s.st_size for s in stats),
-        max((s.st_mtime_ns for s in stats), default=0),
-    ]
 
 
 def _size(recording: str | None) -> int:
