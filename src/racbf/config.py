@@ -136,7 +136,10 @@ def read_text_bounded(path: str | Path, limit: int = MAX_CONFIG_BYTES) -> str:
     with os.fdopen(fd, "rb") as handle:
         if not stat.S_ISREG(os.fstat(handle.fileno()).st_mode):
             raise RacbfError(f"{path}: not a regular file")
-        data = handle.read(limit + 1)
+        try:
+            data = handle.read(limit + 1)
+        except OSError as err:
+            raise RacbfError(f"{path}: not a readable file ({err.strerror or err})") from err
     if len(data) > limit:
         raise RacbfError(f"{path}: larger than the {limit} bytes a config file may have")
     return data.decode("utf-8")
@@ -147,12 +150,22 @@ def read_yaml(path: str | Path) -> object:
     read within the bounds of the module docstring. Raises :class:`RacbfError` naming the
     file."""
     try:
-        stream = io.StringIO(read_text_bounded(path))
-        stream.name = str(path)  # type: ignore[misc]  # for the marks of YAML errors
+        text = read_text_bounded(path)
+    except UnicodeDecodeError as err:
+        raise RacbfError(f"{path}: not a readable YAML file ({_one_line(err)[:300]})") from err
+    return parse_yaml(text, str(path))
+
+
+def parse_yaml(text: str, source: str) -> object:
+    """``text`` parsed like a config file (:func:`read_yaml`'s loader and bounds, e.g. for a
+    YAML value given on the command line); RacbfError naming ``source``."""
+    stream = io.StringIO(text)
+    stream.name = source  # type: ignore[misc]  # for the marks of YAML errors
+    try:
         return yaml.load(stream, Loader=_UniqueKeyLoader)  # a SafeLoader: builds no objects
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
-        reason = " ".join(str(err).split())[:300]
-        raise RacbfError(f"{path}: not a readable YAML file ({reason})") from err
+    except yaml.YAMLError as err:
+        reason = _one_line(err)[:300]
+        raise RacbfError(f"{source}: not a readable YAML file ({reason})") from err
 
 
 def load_config(cls: type[C], path: str | Path) -> C:
