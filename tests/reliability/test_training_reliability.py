@@ -383,3 +383,8 @@ def test_resuming_with_another_models_checkpoint_is_one_line(tmp_path):
         "run's checkpoints"
     )
     assert snapshot(tmp_path / "run") == before
+    checkpoint.write_bytes(b"PK not a checkpoint")
+    with pytest.raises(RacbfError) as err:
+        fit(scenes, rows, tmp_path / "run", resume=True, progress=False)
+    assert str(err.value).startswith(f"{checkpoint}: not a readable training checkpoint (")
+    assert "\n" not in str(err.value)

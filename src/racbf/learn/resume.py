@@ -39,7 +39,9 @@ def read_checkpoint(path: Path) -> dict[str, Any]:
     RacbfError naming the file when it is not one."""
     try:
         state = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
-        int(state["epoch"]), int(state["global_step"]), dict(state["state_dict"])
+        for key, kind in (("epoch", int), ("global_step", int), ("state_dict", dict)):
+            if not isinstance(state[key], kind):
+                raise TypeError(f"{key!r} is a {type(state[key]).__name__}")
     except Exception as err:  # any failure of the safe loader: the checkpoint is unusable
         first = " ".join(str(err).split())[:200] or type(err).__name__
         raise RacbfError(f"{path}: not a readable training checkpoint ({first})") from err
