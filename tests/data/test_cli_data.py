@@ -52,6 +52,17 @@ def test_prepare_writes_a_loadable_dataset(tmp_path, tracks):
     assert again.returncode == 1 and "exists and is not empty" in again.stderr
 
 
+#: a "billion laughs" value: 9 levels of 9 aliases each, 9**9 nodes once expanded
+ALIAS_BOMB = (
+    "["
+    + ", ".join(
+        [f"&a0 [{', '.join(['x'] * 9)}]"]
+        + [f"&a{k} [{', '.join([f'*a{k - 1}'] * 9)}]" for k in range(1, 9)]
+    )
+    + "]"
+)
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [
@@ -59,6 +70,8 @@ def test_prepare_writes_a_loadable_dataset(tmp_path, tracks):
         (["--source", "csv", "-o", "colour=red"], "unexpected keyword argument 'colour'"),
         (["--source", "csv", "-o", "novalue"], "expected KEY=VALUE"),
         (["--source", "csv", "--workers", "0"], "--workers must be at least 1, got 0"),
+        (["--source", "csv", "-o", "x=" + ALIAS_BOMB], "-o x: not a readable YAML file"),
+        (["--source", "csv", "-o", "x=" + "[" * 5000], "-o x: not a readable YAML file"),
     ],
 )
 def test_prepare_errors_are_one_line(tmp_path, tracks, args, message):

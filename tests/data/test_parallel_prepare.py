@@ -273,6 +273,8 @@ def test_a_fit_that_overflows_ends_the_run_before_anything_is_written(tmp_path, 
     with pytest.raises(RacbfError, match="scene far: the prepared states are not finite"):
         prepare("overflowing", None, tmp_path / "P")
     assert list(tmp_path.iterdir()) == []
+
+
 def test_an_input_edited_to_the_same_size_and_an_older_date_is_prepared_again(
     tmp_path, counted, monkeypatch
 ):

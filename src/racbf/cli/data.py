@@ -118,20 +118,17 @@ def register(app: typer.Typer) -> None:
 
 
 def parse_options(items: list[str]) -> dict:
-    """``KEY=VALUE`` strings -> dict (values parsed with yaml.safe_load)."""
-    import yaml
+    """``KEY=VALUE`` strings -> dict (values parsed as YAML with the config files' loader and
+    bounds, :func:`racbf.config.parse_yaml`)."""
+    from racbf.config import parse_yaml
 
     options = {}
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise RacbfError(f"--option {item!r}: expected KEY=VALUE")
-        try:
-            options[key.strip()] = yaml.safe_load(value) if value.strip() else None
-        except yaml.YAMLError as err:
-            raise RacbfError(
-                f"--option {item!r}: bad value ({' '.join(str(err).split())})"
-            ) from err
+            raise RacbfError(f"--option {item[:80]!r}: expected KEY=VALUE")
+        key = key.strip()
+        options[key] = parse_yaml(value, f"-o {key[:80]}") if value.strip() else None
     return options
 
 
