@@ -252,3 +252,11 @@ def test_scenario_headings_in_degrees(scenario):
     assert scene.agent_ids.count("ego") == 1
     edit(scenario, lambda t: headed(t, float(np.degrees(0.3))))
     one_line_error(scenario, scenario, "headings disagree with the direction of motion")
+
+
+def test_map_json_nested_too_deeply(log):
+    """JSON nested 200,000 deep (json's decoder recurses per level): one line, no traceback."""
+    log_dir, _ = log
+    (map_file,) = (log_dir / "map").glob("log_map_archive_*.json")
+    map_file.write_text("[" * 200_000 + "]" * 200_000)
+    one_line_error(log_dir, map_file, "nested too deeply")

@@ -191,3 +191,27 @@ def test_safe_pickle_allows_numpy_and_containers(tmp_path):
         loaded = load_pickle(file)
         assert np.array_equal(loaded["a"], value["a"]) and loaded["a"].dtype == np.float32
         assert loaded["c"] == value["c"] and loaded["d"] == 1.5 and loaded["e"] == 3
+
+
+@pytest.mark.parametrize(
+    ("summary", "mapping"),
+    [
+        ({"../../etc/x.pkl": {}}, None),
+        ({"/etc/x.pkl": {}}, None),
+        ({"x.pkl": {}}, {"x.pkl": "../outside"}),
+        ({"x.pkl": {}}, {"x.pkl": "inner/../../outside"}),
+    ],
+)
+def test_an_index_entry_outside_the_dataset_folder_is_refused(tmp_path, summary, mapping):
+    """Only files inside the dataset folder are read, whatever the index files say."""
+    (tmp_path / "outside").mkdir()
+    write_pickle(tmp_path / "outside" / "x.pkl", scene_dict())  # readable, but not in --path
+    dataset = tmp_path / "dataset"
+    (dataset / "inner").mkdir(parents=True)
+    write_pickle(dataset / "dataset_summary.pkl", summary)
+    index = dataset / "dataset_summary.pkl"
+    if mapping is not None:
+        write_pickle(dataset / "dataset_mapping.pkl", mapping)
+        index = dataset / "dataset_mapping.pkl"
+    message = one_line_error(dataset, "is outside .*only files inside the dataset folder", index)
+    assert str(dataset) in message

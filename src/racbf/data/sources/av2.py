@@ -29,6 +29,9 @@ rotation; AV2 files hold unit quaternions up to rounding). It is scaled by its l
 component first so that e.g. 1e200 or 1e-200 entries do not overflow or underflow the norm;
 a zero quaternion is an error.
 
+Maps: ``log_map_archive_*.json`` is read with the av2 API; a file that is not JSON, JSON nested
+deeper than the decoder recurses, or JSON that is not an AV2 vector map is an error naming it.
+
 Scenarios carry no box sizes: :data:`SCENARIO_EXTENTS` gives one per object type; the ``AV``
 track is the recording car, renamed ``"ego"`` and placed like in the logs. All steps (observed
 history and future) are used. Scenarios also store velocities, so their headings are checked
@@ -359,6 +362,8 @@ def read_map(path: Path | None) -> SceneMap | None:
         crossings = [c.polygon[:, :2] for c in static.vector_pedestrian_crossings.values()]
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise RacbfError(f"{path}: not valid JSON ({err})") from err
+    except RecursionError as err:  # json's decoder recurses once per nesting level
+        raise RacbfError(f"{path}: not an AV2 vector map (JSON nested too deeply)") from err
     except (KeyError, TypeError, ValueError, AttributeError, IndexError) as err:
         raise RacbfError(f"{path}: not an AV2 vector map ({type(err).__name__}: {err})") from err
     return SceneMap(areas, lanes, crossings)

@@ -3,7 +3,9 @@
 A path is one scene pickle, or a folder searched recursively for ``*.pkl``. A folder holding
 ScenarioNet's ``dataset_summary.pkl`` takes its scene list from it instead: the summary's keys
 are scene file names, ``dataset_mapping.pkl`` (optional) maps a file name to its sub-folder
-relative to the summary's folder. The two index files are never read as scenes. Files are
+relative to the summary's folder; a name or sub-folder that leads outside that folder (an
+absolute path, ``..`` above it) is an error: only files inside the dataset folder are read. The
+two index files are never read as scenes. Files are
 loaded in sorted path order. Every pickle goes through the restricted unpickler of
 :mod:`racbf.data.safe_pickle`; ScenarioNet's ``ScenarioDescription`` (a ``dict`` subclass) is
 read as a plain ``dict``.
@@ -52,6 +54,7 @@ Data: whatever the user converted; nothing is downloaded.
 
 from __future__ import annotations
 
+import os
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
@@ -160,13 +163,27 @@ def _from_summary(folder: Path) -> list[Path]:
         raise RacbfError(f"{mapping_file}: expected a dict of file name -> sub-folder")
     files = []
     for name in summary:
-        file = folder / mapping.get(name, "") / name
+        file = folder / _inside(folder, mapping.get(name, ""), name)
         if not file.is_file():
             raise RacbfError(f"{summary_file}: lists {name!r}, but {file} does not exist")
         files.append(file)
     if not files:
         raise RacbfError(f"{summary_file}: lists no scenes")
     return sorted(set(files))
+
+
+def _inside(folder: Path, sub: str, name: str) -> Path:
+    """``sub/name`` relative to ``folder``, refused (naming the index file) when it leads
+    outside it: an absolute path or ``..`` above it (checked on the names, not on where
+    symbolic links point)."""
+    relative = Path(os.path.normpath(Path(sub) / name))
+    if relative.is_absolute() or relative.parts[:1] in ((), ("..",)):
+        index = folder / (MAPPING_FILE if sub else SUMMARY_FILE)
+        raise RacbfError(
+            f"{index}: scene {name!r} (sub-folder {sub!r}) is outside {folder}; only files "
+            f"inside the dataset folder are read"
+        )
+    return relative
 
 
 def read_scene(file: Path, fit: FitConfig, half_width: float) -> Scene:
