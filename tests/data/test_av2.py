@@ -188,6 +188,24 @@ def mining(shared_data):
     return scene, raw, pd.read_feather(log_dir / "city_SE3_egovehicle.feather")
 
 
+def wrapped(values: np.ndarray) -> np.ndarray:
+    """``values [N, 3]`` (x, y, yaw differences) with the yaw column wrapped to (-π, π]."""
+    return np.column_stack([values[:, :2], np.angle(np.exp(1j * values[:, 2]))])
+
+
+def on_grid(
+    t: np.ndarray, step: np.ndarray, dt: float, xy: np.ndarray, yaw: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """One track's samples (x, y ``[N, 2]``, yaw ``[N]`` at sorted times ``t [N]``, s) at their
+    grid times ``step·dt`` by ``np.interp`` (yaw unwrapped): ``([N, 3], inner [N])``, inner
+    where both neighbouring steps are samples of the track (ends extrapolate instead)."""
+    grid = step * dt
+    line = [np.interp(grid, t, v) for v in (xy[:, 0], xy[:, 1], np.unwrap(yaw))]
+    inner = np.zeros(len(t), dtype=bool)
+    inner[1:-1] = (np.diff(step)[:-1] == 1) & (np.diff(step)[1:] == 1)
+    return np.column_stack(line), inner
+
+
 def city_frame(raw: pd.DataFrame, poses: pd.DataFrame):
     """Each cuboid composed with the nearest ego pose: (city centre ``[R, 3]``, yaw ``[R]``,
     ego rear-axle position ``[R, 2]`` and forward axis ``[R, 2]``), with scipy."""
@@ -214,8 +232,14 @@ def test_real_scenario_mining_states_match_raw_cuboids(mining):
     objects = (~raw["category"].isin([*MINING_STATIC, "EGO_VEHICLE"])).to_numpy()
     agent = np.array([scene.agent_ids.index(u) for u in raw["track_uuid"][objects]])
     got = scene.states[agent, step[objects]]
-    assert np.abs(got[:, :2] - centre[objects, :2]).max() < 1e-6
-    assert np.abs(np.angle(np.exp(1j * (got[:, 3] - yaw[objects])))).max() < 1e-6
+    t = (stamps - stamps.min()) / 1e9
+    for a in np.unique(agent):  # each sample moved from its sweep to its grid time
+        rows = np.flatnonzero(objects)[agent == a]
+        rows = rows[np.argsort(t[rows])]
+        expected, inner = on_grid(t[rows], step[rows], scene.dt, centre[rows, :2], yaw[rows])
+        mine = scene.states[a, step[rows]][:, [0, 1, 3]]
+        assert np.abs(wrapped(mine - expected)[inner]).max(initial=0.0) < 1e-6
+    assert np.abs(got[:, :2] - centre[objects, :2]).max() < 0.05  # sweeps are ms off the grid
     valid = np.zeros_like(scene.valid)
     valid[agent, step[objects]] = True
     ego = scene.agent_ids.index("ego")
@@ -239,7 +263,11 @@ def test_real_scenario_mining_ego_is_present_once(mining):
     k = scene.agent_ids.index("ego")
     assert scene.valid[k].sum() == is_ego.sum() == 157
     expected = rear + EGO_REAR_AXLE_TO_CENTER_M * forward
-    assert np.abs(scene.states[k, step, :2] - expected).max() < 1e-6
+    t = (stamps[is_ego] - stamps.min()) / 1e9
+    heading = np.arctan2(forward[:, 1], forward[:, 0])
+    line, inner = on_grid(t, step, scene.dt, expected, heading)
+    assert np.abs(scene.states[k, step, :2] - line[:, :2])[inner].max() < 1e-6
+    assert np.abs(scene.states[k, step, :2] - expected).max() < 0.05  # sweeps are ms off the grid
     assert tuple(scene.extents[k]) == (4.877, 2.0)
     assert scene.agent_types[k] == "vehicle"
     assert scene.agent_types.count("vehicle") == 89  # 88 annotated vehicles + the ego

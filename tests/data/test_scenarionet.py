@@ -154,17 +154,28 @@ def test_corpus_counts_match_the_readme(corpus):
 
 
 @pytest.mark.parametrize("name", FILES)
-def test_states_are_the_recorded_values(corpus, name):
-    """With an interpolating fit, states at valid steps are the file's positions and headings;
-    masks are the file's ``valid``; invalid steps are zero."""
+def test_states_are_the_recorded_values_on_the_grid(corpus, name):
+    """With an interpolating fit, masks are the file's ``valid`` and each valid sample is moved
+    from its stamp to its grid time ``ts[0] + k·dt``: linear in time between the track's
+    neighbouring samples (``np.interp``, checked where both neighbours are valid; Waymo's stamps
+    are up to ~10 ms off the grid, which moves a fast car by up to 0.2 m); invalid steps are
+    zero."""
     _, exact, raw, _ = corpus[name]
+    metadata = raw.get("metadata") or {}
+    ts = np.asarray(metadata.get("ts", raw.get("ts")), dtype=np.float64)
+    grid = ts[0] + np.arange(exact.num_steps) * exact.dt
+    assert exact.num_steps == len(ts) and abs(grid[-1] - ts[-1]) < 0.011 * exact.dt
     for k, tid in enumerate(exact.agent_ids):
         values = raw_track(raw["tracks"][tid])
         valid = values["valid"]
         xy = box_centres(name, tid == exact.ego_id, values)
         assert np.array_equal(exact.valid[k], valid)
-        assert np.abs(exact.states[k, valid, :2] - xy[valid]).max() < 1e-6
-        assert np.abs(wrapped(exact.states[k, valid, 3] - values["heading"][valid])).max() < 1e-6
+        inner = valid & np.r_[False, valid[:-2] & valid[2:], False]
+        for c in (0, 1):
+            line = np.interp(grid[inner], ts[valid], xy[valid, c])
+            assert np.abs(exact.states[k, inner, c] - line).max(initial=0.0) < 1e-5
+        turn = np.interp(grid[inner], ts[valid], np.unwrap(values["heading"][valid]))
+        assert np.abs(wrapped(exact.states[k, inner, 3] - turn)).max(initial=0.0) < 1e-6
         assert not exact.states[k, ~valid].any()
 
 
@@ -287,12 +298,13 @@ def test_eb4b_defaultdict_is_read_as_a_plain_dict(shared):
 # ---------------------------------------------------------------- synthetic files
 
 
-def scene_dict(num_steps: int = 60, old: bool = False) -> dict:
+def scene_dict(num_steps: int = 60, old: bool = False, ts: np.ndarray | None = None) -> dict:
     """A scene in ScenarioNet's layout with known motion: car (5 m/s at 0.3 rad, valid from
     step 10), ego (8 m/s at 0.1 rad), a slow pedestrian, a cone; a lane along +x, a crosswalk.
     ``old``: the older MetaDrive layout (top-level ts / sdc_track_index, int ids, (T, 1) and
-    ``size`` fields)."""
-    t = np.arange(num_steps) * 0.1
+    ``size`` fields). ``ts``: the time stamps, s (default: ``num_steps`` of 0.1 s)."""
+    t = np.arange(num_steps) * 0.1 if ts is None else np.asarray(ts, dtype=np.float64)
+    num_steps = len(t)
 
     def track(kind, start, speed, yaw, first_valid, length, width):
         direction = np.array([np.cos(yaw), np.sin(yaw)])

@@ -68,33 +68,6 @@ def scene_from_tracks(
     )
 
 
-def time_grid(
-    path: str, stamps_s: np.ndarray, what: str = "timestamps"
-) -> tuple[float, np.ndarray]:
-    """Uniform grid of sorted unique ``stamps_s [K]`` (s) -> (dt, step index of each stamp [K]).
-
-    dt is the span over the number of median spacings in it (so small jitter of the stamps
-    does not accumulate), rounded to 1 ms when within 0.1 % of it (else 1 µs: Waymo's
-    stamps run ~0.14 % fast, and rounding would misplace the last ones); every stamp
-    must lie within 25 % of dt of its grid point.
-    """
-    if stamps_s.shape[0] < 2:
-        return 0.1, np.zeros(stamps_s.shape[0], dtype=np.int64)
-    if np.any(np.diff(stamps_s) <= 0):
-        raise RacbfError(f"{path}: {what} are not increasing")
-    span = float(stamps_s[-1] - stamps_s[0])
-    dt = span / max(1, round(span / float(np.median(np.diff(stamps_s)))))
-    dt = round(dt, 3) if abs(dt - round(dt, 3)) < 1e-3 * dt else round(dt, 6)
-    steps = np.round((stamps_s - stamps_s[0]) / dt)
-    off = np.abs(stamps_s - stamps_s[0] - steps * dt)
-    if np.any(off > 0.25 * dt) or np.any(np.diff(steps) == 0):
-        k = int(np.argmax(off))
-        raise RacbfError(
-            f"{path}: {what} are not on a regular {dt:g} s grid (at {stamps_s[k]:g} s)"
-        )
-    return dt, steps.astype(np.int64)
-
-
 def check_finite(
     path: str, values: np.ndarray, column: str, rows: np.ndarray | None = None
 ) -> None:

@@ -17,6 +17,8 @@ ahead of it, with the box :data:`EGO_EXTENT` unless the file annotates one.
 Logs: the cuboids are in the ego-vehicle frame of their own timestamp, so each is composed
 with the ego pose of that timestamp (the nearest pose of ``city_SE3_egovehicle.feather``,
 which is sampled far faster than the 10 Hz sweeps). Box sizes are the median annotated size.
+The sweeps' jittering stamps are put on a uniform grid and the tracks interpolated onto it
+(:mod:`racbf.data.resample`; its size bounds hold for every scene).
 The scenario-mining file also holds the ego as one ``EGO_VEHICLE`` track (a cuboid at the
 ego-frame origin with identity rotation, rows appended after all others, so the rows are
 sorted by time here): it becomes agent ``"ego"`` — placed from the pose like in sensor logs,
@@ -53,6 +55,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from racbf.data.fitting import FitConfig
+from racbf.data.resample import TimeGrid, check_scene_size, time_grid
 from racbf.data.scene import Lane, Scene, SceneMap
 from racbf.data.sources import (
     check_columns,
@@ -62,7 +65,6 @@ from racbf.data.sources import (
     dense,
     fit_config,
     scene_from_tracks,
-    time_grid,
 )
 from racbf.errors import RacbfError
 from racbf.geometry import arctan2
@@ -412,21 +414,20 @@ def load_log(
     _check_unique(file, ego, ego_rows, ("track_uuid", "timestamp_ns"))
     ego_ns = ego["timestamp_ns"].to_numpy() if len(ego) else objects["timestamp_ns"].to_numpy()
     stamps = np.unique(np.concatenate([objects["timestamp_ns"].to_numpy(), ego_ns]))
-    dt, step = time_grid(str(file), (stamps - stamps[0]) / 1e9, "timestamp_ns")
-    num_steps = int(step[-1]) + 1
+    grid = time_grid(str(file), (stamps - stamps[0]) / 1e9, "timestamp_ns")
     ego_rot, ego_t = _ego_poses(log_dir / "city_SE3_egovehicle.feather", stamps)
     sweep = np.searchsorted(stamps, objects["timestamp_ns"].to_numpy())
     data, valid, tracks, types, extents = _city_tracks(
-        file, objects, obj_rows, sweep, step, num_steps, (ego_rot, ego_t)
+        file, objects, obj_rows, sweep, grid, (ego_rot, ego_t)
     )
     at = np.unique(np.searchsorted(stamps, ego_ns))  # sweeps where the ego is annotated
-    ego_xy, ego_yaw, ego_valid = _ego_track(ego_rot[at], ego_t[at], step[at], num_steps)
+    ego_xy, ego_yaw, ego_valid = _ego_track(ego_rot[at], ego_t[at], at, grid)
     if ego_extent is None:
         box = ego[["length_m", "width_m"]].to_numpy(np.float64)
         ego_extent = tuple(np.median(box, axis=0)) if len(box) else EGO_EXTENT
     return scene_from_tracks(
         log_dir.name,
-        dt,
+        grid.dt,
         np.concatenate([data[..., :2], ego_xy[None]]),
         np.concatenate([data[..., 2], ego_yaw[None]]),
         np.concatenate([valid, ego_valid[None]]),
@@ -465,14 +466,13 @@ def _city_tracks(
     objects: pd.DataFrame,
     rows: np.ndarray,
     sweep: np.ndarray,
-    step: np.ndarray,
-    num_steps: int,
+    grid: TimeGrid,
     ego_pose: tuple[np.ndarray, np.ndarray],
 ) -> tuple[np.ndarray, np.ndarray, list[str], list[str], np.ndarray]:
-    """Cuboids (rows ``[R]``, in the ego frame of their sweep ``[R]``) -> city-frame tracks.
+    """Cuboids (rows ``[R]``, in the ego frame of their sweep ``[R]``) -> city-frame tracks,
+    interpolated from the K sweeps onto the uniform ``grid``.
 
-    ``ego_pose``: rotation ``[K, 3, 3]`` and translation ``[K, 3]`` of the K sweeps at grid
-    steps ``step [K]``.
+    ``ego_pose``: rotation ``[K, 3, 3]`` and translation ``[K, 3]`` of the K sweeps.
 
     Returns (``[A, T, 5]`` x, y, yaw, length, width; valid ``[A, T]``; A track ids; A types;
     extents ``[A, 2]``, the median annotated box).
@@ -485,7 +485,7 @@ def _city_tracks(
     tracks, agent = np.unique(objects["track_uuid"].to_numpy(str), return_inverse=True)
     box = objects[["length_m", "width_m"]].to_numpy(np.float64)
     values = np.column_stack([city[:, :2], yaw_of(city_rot), box])
-    data, valid = dense(agent, step[sweep], values, len(tracks), num_steps)
+    data, valid = grid.scatter(agent, sweep, values, len(tracks), angles=(2,))
     category = objects["category"].to_numpy(str)
     first = {a: c for a, c in zip(agent[::-1], category[::-1], strict=True)}
     types = [SENSOR_TYPES.get(first[a], "other") for a in range(len(tracks))]
@@ -516,15 +516,15 @@ def _ego_poses(file: Path, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _ego_track(
-    rot: np.ndarray, t: np.ndarray, step: np.ndarray, num_steps: int
+    rot: np.ndarray, t: np.ndarray, sweep: np.ndarray, grid: TimeGrid
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The recording car's box centre ``[T, 2]``, yaw ``[T]`` and valid ``[T]``.
+    """The recording car's box centre ``[T, 2]``, yaw ``[T]`` and valid ``[T]`` on ``grid``.
 
-    ``rot [K, 3, 3]`` and ``t [K, 3]`` are its rear-axle poses at grid steps ``step [K]``.
+    ``rot [S, 3, 3]`` and ``t [S, 3]`` are its rear-axle poses at the sweeps ``sweep [S]``.
     """
     centre = t[:, :2] + EGO_REAR_AXLE_TO_CENTER_M * rot[:, :2, 0]
     values = np.column_stack([centre, yaw_of(rot)])
-    data, valid = dense(np.zeros_like(step), step, values, 1, num_steps)
+    data, valid = grid.scatter(np.zeros_like(sweep), sweep, values, 1, angles=(2,))
     return data[0, :, :2], data[0, :, 2], valid[0]
 
 
@@ -580,6 +580,7 @@ def load_scenario(
     tracks, agent = np.unique(ids, return_inverse=True)
     columns = ["position_x", "position_y", "heading", "velocity_x", "velocity_y"]
     values = table[columns].to_numpy(np.float64)
+    check_scene_size(str(file), len(tracks), num_steps)
     data, valid = dense(agent, step.astype(np.int64), values, len(tracks), num_steps)
     check_heading_matches_motion(str(file), data[..., 2], data[..., 3:5], valid)
     kind_of = dict(zip(agent, kinds, strict=True))

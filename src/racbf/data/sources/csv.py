@@ -7,7 +7,8 @@ Each file has exactly the INTERACTION columns
 
 (x, y: box centre in one fixed map frame, m; psi_rad: heading; length, width: box, m; vx, vy
 are checked but not used: velocities come from the Bézier fit like for every source).
-``timestamp_ms`` must be on a regular grid (INTERACTION: 100 ms). A file is one recording,
+``timestamp_ms`` must be on a regular grid (INTERACTION: 100 ms) up to jitter: the tracks are
+interpolated onto a uniform one (:mod:`racbf.data.resample`). A file is one recording,
 ``<file stem>``, cut into windows like every source (:mod:`racbf.data.windows`). The older
 option ``scene_length_s`` instead cuts it into consecutive scenes ``<file stem>_<k>`` fitted
 separately (default None: off). INTERACTION maps are Lanelet2 files; they are not read,
@@ -24,15 +25,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from racbf.data.fitting import FitConfig
+from racbf.data.resample import time_grid
 from racbf.data.scene import Scene
 from racbf.data.sources import (
     check_columns,
     check_finite,
     check_positive,
-    dense,
     fit_config,
     scene_from_tracks,
-    time_grid,
 )
 from racbf.errors import RacbfError
 
@@ -183,11 +183,11 @@ def scenes_of_table(
     """Cut the checked track table of ``path`` into scenes of ``scene_length_s``."""
     name = path.stem
     stamps, index = np.unique(table["timestamp_ms"], return_inverse=True)
-    dt, grid = time_grid(str(path), stamps / 1000.0, "timestamp_ms")
-    step = grid[index]
+    grid = time_grid(str(path), stamps / 1000.0, "timestamp_ms")
+    dt = grid.dt
     tracks, agent = np.unique(table["track_id"], return_inverse=True)
     values = np.stack([table[c] for c in ("x", "y", "psi_rad", "length", "width")], axis=1)
-    data, valid = dense(agent, step, values, len(tracks), int(grid[-1]) + 1)
+    data, valid = grid.scatter(agent, index, values, len(tracks), angles=(2,))
     types = {a: TYPES.get(t.strip().lower(), "other") for a, t in zip(agent, table["agent_type"])}
     length = valid.shape[1] if not scene_length_s else max(2, round(scene_length_s / dt))
     scenes = []

@@ -28,8 +28,10 @@ midpoint of the rear axle (nuScenes convention), while every other track is a bo
 :data:`~racbf.data.sources.nuscenes.EGO_REAR_AXLE_TO_CENTER_M` ahead along its heading, as the
 ``nuscenes`` source does. Waymo's SDC track is already a box centre.
 
-The time stamps are put on a uniform grid (:func:`~racbf.data.sources.time_grid`: Waymo's
-jitter is absorbed; a missing step would stay invalid).
+The time stamps are put on a uniform grid and the tracks interpolated onto it
+(:mod:`racbf.data.resample`: Waymo's uneven spacings of 0.099–0.1 s are absorbed; a missing
+step stays invalid; at most :data:`~racbf.data.resample.MAX_STEPS` steps and
+:data:`~racbf.data.resample.MAX_TRACK_STEPS` tracks × steps, checked before allocating).
 
 Checks: recorded headings must agree with the recorded velocities (a file in degrees fails),
 positions, headings and velocities must be finite where valid (a "row" in those messages is a
@@ -65,6 +67,7 @@ import numpy as np
 import shapely
 
 from racbf.data.fitting import FitConfig
+from racbf.data.resample import TimeGrid, time_grid
 from racbf.data.safe_pickle import load_pickle
 from racbf.data.scene import Lane, Scene, SceneMap
 from racbf.data.sources import (
@@ -72,7 +75,6 @@ from racbf.data.sources import (
     check_heading_matches_motion,
     fit_config,
     scene_from_tracks,
-    time_grid,
 )
 from racbf.data.sources.nuscenes import EGO_REAR_AXLE_TO_CENTER_M
 from racbf.errors import RacbfError
@@ -196,20 +198,17 @@ def read_scene(file: Path, fit: FitConfig, half_width: float) -> Scene:
     if not isinstance(metadata, dict):
         raise RacbfError(f"{file}: 'metadata' is a {type(metadata).__name__}, not a dict")
     scene_id = str(metadata.get("scenario_id", raw.get("id", file.stem)))
-    dt, steps = _time_base(file, metadata["ts"] if "ts" in metadata else raw.get("ts"))
+    grid = _time_base(file, metadata["ts"] if "ts" in metadata else raw.get("ts"))
     ego_id = _ego_id(file, metadata.get("sdc_id", raw.get("sdc_track_index")), raw["tracks"])
-    tracks = read_tracks(file, raw["tracks"], len(steps))
+    tracks = read_tracks(file, raw["tracks"], grid.num_stamps)
     dataset = dataset_label(file, metadata)
     if not any(t == "vehicle" for t in tracks.types):
         raise RacbfError(f"{file}: no vehicles (no VEHICLE track is valid at any step)")
     if ego_id not in tracks.ids:
         raise RacbfError(f"{file}: the ego track {ego_id!r} is a static object or never valid")
-    num_steps = int(steps[-1]) + 1
-    grid = (slice(None), steps)  # the file's steps on the uniform grid (gaps stay invalid)
-    positions = np.zeros((len(tracks.ids), num_steps, 2))
-    yaw = np.zeros((len(tracks.ids), num_steps))
-    valid = np.zeros((len(tracks.ids), num_steps), dtype=bool)
-    positions[grid], yaw[grid], valid[grid] = tracks.positions, tracks.yaw, tracks.valid
+    stamped = np.concatenate([tracks.positions, tracks.yaw[..., None]], axis=-1)
+    on_grid, valid = grid.resample(stamped, tracks.valid, angles=(2,))
+    positions, yaw = on_grid[..., :2], on_grid[..., 2]
     if dataset == NUSCENES:
         e = tracks.ids.index(ego_id)
         ahead = EGO_REAR_AXLE_TO_CENTER_M * np.stack([np.cos(yaw[e]), np.sin(yaw[e])], -1)
@@ -217,7 +216,7 @@ def read_scene(file: Path, fit: FitConfig, half_width: float) -> Scene:
     features = raw.get("map_features")
     scene = scene_from_tracks(
         scene_id,
-        dt,
+        grid.dt,
         positions,
         yaw,
         valid,
@@ -241,8 +240,8 @@ def dataset_label(file: Path, metadata: dict) -> str:
     return f"scenarionet/{name}" if name else "scenarionet"
 
 
-def _time_base(file: Path, ts: Any) -> tuple[float, np.ndarray]:
-    """(dt, grid step of each of the file's T steps ``[T]``) from its time stamps."""
+def _time_base(file: Path, ts: Any) -> TimeGrid:
+    """The uniform grid of the file's time stamps (:func:`~racbf.data.resample.time_grid`)."""
     if ts is None:
         raise RacbfError(f"{file}: no time stamps ('metadata.ts' or 'ts')")
     try:
