@@ -122,6 +122,11 @@ def corrupt(database, tmp_path, table, edit):
         ("sample_annotation", lambda r: r.append(dict(r[0], token="dup")), "duplicate frame"),
         ("ego_pose", lambda r: r[5].pop("rotation"), r"row 6, field 'rotation'"),
         ("sample", lambda r: r[3].update(timestamp=r[2]["timestamp"] - 1), "time goes backwards"),
+        (  # the last sample 1e5 s after the first: a million 0.1 s steps, refused unallocated
+            "sample",
+            lambda r: [x.update(timestamp=x["timestamp"] + 10**11) for x in r if not x["next"]],
+            r"a scene has at most 100000",
+        ),
         ("scene", lambda r: b"\x00\x01binary\xff", "not valid JSON"),
         ("scene", lambda r: b"", "not valid JSON"),
         (

@@ -10,7 +10,8 @@ centrelines (``arcline_path_3`` discretised at 0.5 m). Without it scenes have no
 Time base: annotations exist only at the 2 Hz keyframes. Positions and (unwrapped) yaw are
 interpolated linearly to the 10 Hz grid (``hz``) between consecutive annotated keyframes of an
 instance, and the Bézier fit (:mod:`racbf.data.fitting`, 2 s window) runs on that grid, as for
-every other source. A skipped keyframe is a gap. The recording car is agent ``"ego"`` from the
+every other source. A skipped keyframe is a gap. A scene's grid is bounded like every
+source's (:func:`racbf.data.resample.check_scene_size`), checked before it is allocated. The recording car is agent ``"ego"`` from the
 ego poses of the ``LIDAR_TOP`` sample_data chain (20 Hz sweeps when present, else keyframes);
 its frame's origin is the rear axle (nuScenes convention), so the box centre is put
 :data:`EGO_REAR_AXLE_TO_CENTER_M` ahead, with the Renault Zoe box :data:`EGO_EXTENT`.
@@ -30,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from racbf.data.fitting import FitConfig
+from racbf.data.resample import check_scene_size
 from racbf.data.scene import Lane, Scene, SceneMap
 from racbf.data.sources import fit_config, scene_from_tracks
 from racbf.errors import RacbfError
@@ -204,9 +206,12 @@ def _scene(nusc, scene: dict, dt: float, include_static: bool, ego_extent, maps,
     samples = _samples(nusc, scene)
     start = samples[0]["timestamp"]
     tau = np.array([(s["timestamp"] - start) / 1e6 for s in samples])
-    grid = np.arange(int(np.floor(tau[-1] / dt + 1e-6)) + 1) * dt
-    max_gap = 1.5 * float(np.median(np.diff(tau))) if len(tau) > 1 else dt
+    num_steps = int(np.floor(tau[-1] / dt + 1e-6)) + 1
     tracks = _annotations(nusc, samples, include_static)
+    where = f"{Path(nusc.table_root) / 'sample.json'}: scene {scene.get('name', scene['token'])}"
+    check_scene_size(where, len(tracks) + 1, num_steps)  # + 1: the ego
+    grid = np.arange(num_steps) * dt
+    max_gap = 1.5 * float(np.median(np.diff(tau))) if len(tau) > 1 else dt
     ids, types, extents, xy, yaw, valid = [], [], [], [], [], []
     for instance, (kind, obs) in tracks.items():
         k = np.array([o[0] for o in obs])
