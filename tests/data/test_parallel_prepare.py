@@ -19,7 +19,8 @@ import pytest
 
 from racbf.data import load_scenes, save_prepared
 from racbf.data.fitting import FitConfig
-from racbf.data.loader import RECORDINGS, SKIPS_BAD_RECORDINGS, SOURCES, recordings, register_source
+from racbf.data.loader import RECORDINGS, SOURCES, recordings, register_source
+from racbf.data.skipped import counting
 from racbf.data.sources.commonroad import load_commonroad_scenes
 from racbf.errors import RacbfError
 from racbf.pipelines.prepare import run_prepare
@@ -105,7 +106,6 @@ def register_counted(name: str) -> None:
         "counted",
         f"{name}:counted_commonroad",
         recordings="racbf.data.sources.commonroad:list_commonroad_recordings",
-        skips_bad=True,
     )
 
 
@@ -119,7 +119,6 @@ def counted(tmp_path, monkeypatch):
     yield lambda: log.read_text().split()
     SOURCES.pop("counted", None)
     RECORDINGS.pop("counted", None)
-    SKIPS_BAD_RECORDINGS.discard("counted")
 
 
 def test_recordings_are_the_files_and_logs(tmp_path):
@@ -181,13 +180,23 @@ def test_two_workers_give_the_same_bytes_on_sim(tmp_path):
     assert json.loads((tmp_path / "d1" / "summary.json").read_text())["scenes"] == 2
 
 
-def test_a_bad_file_ends_the_run_and_leaves_nothing(tmp_path):
+def test_a_bad_file_of_a_folder_is_skipped_and_counted_given_alone_it_ends_the_run(
+    tmp_path, caplog
+):
     folder = linked(tmp_path / "input", sorted(shared("scenarionet").rglob("*.pkl"))[:1])
     (folder / "zz_bad.pkl").write_bytes(b"not a pickle")
+    with counting() as skipped:
+        summary = prepare("scenarionet", folder, tmp_path / "d", workers=2)
+    assert summary["scenes"] > 0 and (tmp_path / "d" / "summary.json").is_file()
+    (message,) = skipped.messages
+    assert str(folder / "zz_bad.pkl") in message and "\n" not in message
+    assert [r.getMessage() for r in caplog.records if "zz_bad.pkl" in r.getMessage()] == [
+        f"{message} (file skipped)"
+    ]
     with pytest.raises(RacbfError, match="zz_bad.pkl") as err:
-        prepare("scenarionet", folder, tmp_path / "d", workers=2)
+        prepare("scenarionet", folder / "zz_bad.pkl", tmp_path / "e", workers=2)
     assert "\n" not in str(err.value)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["input"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d", "input"]
 
 
 def test_killed_run_resumes_and_skips_done_recordings(tmp_path, counted):

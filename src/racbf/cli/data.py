@@ -57,7 +57,9 @@ def register(app: typer.Typer) -> None:
         """Load SOURCE, fit states and inputs, find pairs, write --out atomically.
 
         Recordings (files, logs) are prepared one by one, WORKERS at a time; an interrupted
-        run resumes when the same command is run again."""
+        run resumes when the same command is run again. A recording of a folder that cannot be
+        read is skipped with one line; the run then exits 1 saying how many."""
+        from racbf.data.skipped import counting
         from racbf.pipelines.prepare import run_prepare
 
         fit = fit_config(fit_degree, fit_window)
@@ -66,22 +68,24 @@ def register(app: typer.Typer) -> None:
             "radius": radius,
             "vehicles_only": not all_types,
         }
-        summary = run_prepare(
-            source,
-            path,
-            out,
-            parse_options(option or []),
-            fit,
-            pairs_options,
-            overwrite,
-            workers=workers,
-            ray_address=ray_address,
-            note=lambda message: typer.echo(message, err=True),
-        )
+        with counting() as skipped:  # a bad recording of a folder is skipped with one line
+            summary = run_prepare(
+                source,
+                path,
+                out,
+                parse_options(option or []),
+                fit,
+                pairs_options,
+                overwrite,
+                workers=workers,
+                ray_address=ray_address,
+                note=lambda message: typer.echo(message, err=True),
+            )
         typer.echo(
             f"prepared {out}: {summary['scenes']} scenes, {summary['agents']} agents, "
             f"{summary['pairs']} pairs, {summary['seconds']:.1f} s"
         )
+        skipped.check()  # exit 1 after the output, saying how many recordings were skipped
 
     @sub.command("show")
     def show(

@@ -66,8 +66,11 @@ def evaluate(
     """Closed-loop comparison: writes E/closed_loop.json, E/closed_loop.md, E/scenarios.csv,
     E/collisions.json, E/animations/*.gif and E/config.yaml. Every first ego collision is
     judged (RA-CBF culpability with the γ of --model, the even split without one; and RSS).
-    On logs, the recorded ego of each window is replaced by the filtered ego."""
+    On logs, the recorded ego of each window is replaced by the filtered ego; a recording of a
+    folder that cannot be read is skipped with one line, and the run then exits 1 saying how
+    many."""
     from racbf import atomic
+    from racbf.data.skipped import counting
     from racbf.pipelines.evaluate import (
         EvaluationConfig,
         evaluate,
@@ -99,6 +102,7 @@ def evaluate(
     positive(scenarios, "--scenarios")
     pairs = scenario_sources(source or [], path or [])
     with (
+        counting() as skipped,  # a bad recording of a folder is skipped with one line
         atomic.output_dir(out, overwrite=overwrite, inputs=[model, *(path or [])]) as staging,
         background_warmup(),  # compiles the kernels while the scenes are built or read
     ):
@@ -115,3 +119,4 @@ def evaluate(
         f"wrote {out}/closed_loop.json in {result.seconds} s "
         f"(judging collisions: {result.judge_seconds} s)"
     )
+    skipped.check()  # exit 1 after the outputs, saying how many recordings were skipped

@@ -180,16 +180,19 @@ def responsibility(
     radius: Annotated[float, typer.Option("--radius", help="Pair radius, m.")] = 30.0,
 ) -> None:
     """Annotate every interacting pair and step of a log with learned γ, h and the RA-CBF,
-    even-split and worst-case constraint values (one CSV row per pair and step)."""
+    even-split and worst-case constraint values (one CSV row per pair and step). A file of a
+    folder that cannot be read is skipped with one line; the run then exits 1 saying how many."""
     from rich.progress import Progress
 
     from racbf.data import load_scenes, pairs
+    from racbf.data.skipped import counting
     from racbf.learn.annotate import GammaPredictor, annotate, write_csv
 
     if out.is_dir():
         raise RacbfError(f"--out {out}: is a folder, expected a CSV file")
     predictor = GammaPredictor.from_run(model)
-    scenes = load_scenes(source, path)
+    with counting() as skipped:  # a bad file of a folder is skipped with one line
+        scenes = load_scenes(source, path)
     tables = []
     with Progress(transient=True) as bar:
         task = bar.add_task("annotating", total=len(scenes))
@@ -199,3 +202,4 @@ def responsibility(
             bar.advance(task)
     count = write_csv(tables, out)
     typer.echo(f"wrote {count} rows for {len(scenes)} scene(s) to {out}")
+    skipped.check()  # exit 1 after the output, saying how many files were skipped

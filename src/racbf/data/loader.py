@@ -11,9 +11,10 @@ Recordings: a source may also name a function ``(path) -> list[str | Path]`` lis
 recordings of ``path`` (:data:`RECORDINGS`: a file or log each, in load order), such that
 loading each one alone gives, one after another, the scenes of loading ``path``;
 :func:`recordings` gives ``[path]`` for a source without one. ``racbf data prepare``
-prepares recordings in parallel and resumes by recording. A source in
-:data:`SKIPS_BAD_RECORDINGS` skips a bad file of a folder with a warning instead of failing,
-so a folder's recordings must be loaded the same way.
+prepares recordings in parallel and resumes by recording. A recording of a folder that cannot
+be read is skipped with one line naming it and counted (:mod:`racbf.data.skipped`), by every
+source and every command that goes through a folder recording by recording
+(:func:`skips_bad_recordings`).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import inspect
 import math
 from collections.abc import Callable
 from importlib import import_module
+from pathlib import Path
 from typing import Any
 
 from racbf.data.scene import Scene
@@ -41,13 +43,10 @@ RECORDINGS: dict[str, str] = {
     "commonroad": "racbf.data.sources.commonroad:list_commonroad_recordings",
     "csv": "racbf.data.sources.csv:csv_files",
 }
-SKIPS_BAD_RECORDINGS = {"commonroad"}
 ENTRY_POINT_GROUP = "racbf.sources"
 
 
-def register_source(
-    name: str, target: str, recordings: str | None = None, skips_bad: bool = False
-) -> None:
+def register_source(name: str, target: str, recordings: str | None = None) -> None:
     """Register ``target`` (``"module:function"``) as source ``name``, with its recording
     lister ``recordings`` (``"module:function"``, see the module docstring) if it has one
     (registering a name again replaces both)."""
@@ -56,11 +55,8 @@ def register_source(
             raise ValueError(f"source target {what!r} is not 'module:function'")
     SOURCES[name] = target
     RECORDINGS.pop(name, None)
-    SKIPS_BAD_RECORDINGS.discard(name)
     if recordings is not None:
         RECORDINGS[name] = recordings
-    if skips_bad:
-        SKIPS_BAD_RECORDINGS.add(name)
 
 
 def _discover() -> None:
@@ -114,9 +110,10 @@ def recordings(source: str, path: str | None) -> list[str | None]:
     return [str(item) for item in _function(source, RECORDINGS[source])(path)]
 
 
-def skips_bad_recordings(source: str) -> bool:
-    """Whether ``source`` skips (with a warning) a bad recording of a folder."""
-    return source in SKIPS_BAD_RECORDINGS
+def skips_bad_recordings(source: str, path: str | None) -> bool:
+    """Whether a bad recording of ``path`` is skipped (:mod:`racbf.data.skipped`) instead of
+    failing the run: ``path`` is a folder and ``source`` lists its recordings."""
+    return source in RECORDINGS and path is not None and Path(path).is_dir()
 
 
 def _checked(

@@ -31,7 +31,6 @@ from __future__ import annotations
 import csv
 import json
 import time
-import warnings
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -514,15 +513,18 @@ def _log_windows(source: str, path: str | None) -> Iterator[Scene]:
     """The windows of ``path``, recording after recording (see :func:`log_scenarios`)."""
     from racbf.data import load_scenes
     from racbf.data.loader import recordings, skips_bad_recordings
+    from racbf.data.skipped import skip
 
-    folder = path is not None and Path(path).is_dir()
+    skip_bad = skips_bad_recordings(source, path)
     for recording in recordings(source, path):
         try:
-            yield from load_scenes(source, recording)
+            scenes = load_scenes(source, recording)
         except RacbfError as err:
-            if not (folder and skips_bad_recordings(source)):
+            if not skip_bad:
                 raise
-            warnings.warn(f"skipped {recording}: {err}", stacklevel=2)
+            skip(str(err))
+            continue
+        yield from scenes
 
 
 def as_ego_scene(scene: Scene) -> Scene:

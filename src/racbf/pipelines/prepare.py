@@ -9,7 +9,8 @@ scene files; the driver stores them in the run's staging folder
 of ``--out`` for the whole run (:mod:`racbf.atomic`). A run that is killed or interrupted is
 resumed by running the same command again: it skips the recordings already stored. A bad
 input (a RacbfError) ends the run and removes the staging folder, since a rerun would fail the
-same way; any other failure keeps it. The output is the same, byte for byte, whatever the
+same way; any other failure keeps it. A recording of a folder that cannot be read is skipped
+instead, with one line naming it (:mod:`racbf.data.skipped`, counted by the command). The output is the same, byte for byte, whatever the
 number of workers, and the same as :func:`~racbf.data.prepared.save_prepared` of
 :func:`~racbf.data.load_scenes` of the whole path.
 """
@@ -17,7 +18,6 @@ number of workers, and the same as :func:`~racbf.data.prepared.save_prepared` of
 from __future__ import annotations
 
 import contextlib
-import logging
 from collections.abc import Callable, Generator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -33,9 +33,8 @@ from racbf.data.loader import (
 )
 from racbf.data.prepared import PrepareRun, scene_file
 from racbf.data.scene import Scene
+from racbf.data.skipped import skip
 from racbf.errors import RacbfError
-
-LOG = logging.getLogger(__name__)
 
 
 def load(source: str, path: str | None, options: dict, fit: FitConfig) -> list[Scene]:
@@ -122,7 +121,7 @@ def run_prepare(
     load_options = {"fit": fit, **options}
     check_options(source, path, **load_options)
     items = recordings(source, path)
-    skip_bad = skips_bad_recordings(source) and path is not None and Path(path).is_dir()
+    skip_bad = skips_bad_recordings(source, path)
     jobs = [
         RecordingJob(source, SOURCES[source], r, load_options, dict(pairs_options), skip_bad)
         for r in items
@@ -167,7 +166,7 @@ def _prepare_all(
         if record is None:
             todo.append(i)
         elif record.get("skipped") is not None:
-            LOG.warning("%s (file skipped)", record["skipped"])
+            skip(record["skipped"])
     if note is not None and len(todo) < len(jobs):
         note(f"resuming: {len(jobs) - len(todo)} of {len(jobs)} recordings already prepared")
     columns = (SpinnerColumn(), TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn())
@@ -182,7 +181,7 @@ def _prepare_all(
                 if result.error is not None:
                     raise RacbfError(result.error)
                 if result.skipped is not None:
-                    LOG.warning("%s (file skipped)", result.skipped)
+                    skip(result.skipped)
                 run.write(i, result.scenes, result.skipped)
                 bar.advance(task)
 

@@ -5,7 +5,8 @@ A path is a log directory — sensor layout (``annotations.feather``) or scenari
 (``annotations_with_ego.feather``), each beside ``city_SE3_egovehicle.feather`` and
 ``map/log_map_archive_*.json`` —, a scenario directory or file (``scenario_*.parquet`` next to
 ``log_map_archive_*.json``), one of those files, or any folder holding several of them
-(searched recursively). All scenes are in the city frame of their map. ``Scene.scene_id`` is
+(searched recursively; in a folder, a log or scenario that cannot be read is skipped with one
+line naming it, :mod:`racbf.data.skipped`). All scenes are in the city frame of their map. ``Scene.scene_id`` is
 the AV2 log id (the log folder's name) or the scenario id; agent ids are the dataset's track
 ids (cuboid ``track_uuid`` / scenario ``track_id``) as strings.
 
@@ -57,6 +58,7 @@ import numpy as np
 from racbf.data.fitting import FitConfig
 from racbf.data.resample import TimeGrid, check_scene_size, time_grid
 from racbf.data.scene import Lane, Scene, SceneMap
+from racbf.data.skipped import load_each
 from racbf.data.sources import (
     check_columns,
     check_finite,
@@ -204,11 +206,14 @@ def load_av2_scenes(
     """
     config = fit_config(fit)
     extent = None if ego_extent is None else _extent_option(ego_extent)
-    scenes = []
-    for kind, item in find_av2(path):
-        load = load_log if kind == "log" else load_scenario
-        scenes.append(load(item, include_static, extent, config))
-    return scenes
+
+    def load(found: tuple[str, Path]) -> list[Scene]:
+        kind, item = found
+        return [
+            (load_log if kind == "log" else load_scenario)(item, include_static, extent, config)
+        ]
+
+    return load_each(path, find_av2(path), load, "AV2 log(s) and scenario(s)")
 
 
 def _extent_option(value: object) -> tuple[float, float]:

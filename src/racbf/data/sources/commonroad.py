@@ -3,9 +3,9 @@
 A path is one scenario file or a folder searched recursively for ``*.xml`` (sorted). Files are
 read with commonroad-io's ``CommonRoadFileReader`` (imported only here). In a folder, a file
 that cannot be used (malformed or truncated XML, an unsupported format version, bad values: any
-:class:`RacbfError` below) is reported in one warning line of this module's logger (:data:`LOG`)
-and skipped; a folder without one usable scenario, or a single file given directly that fails,
-raises a RacbfError naming it.
+:class:`RacbfError` below) is reported in one warning line naming it and skipped
+(:mod:`racbf.data.skipped`); a folder without one usable scenario, or a single file given
+directly that fails, raises a RacbfError naming it.
 
 Scene: ``scene_id`` is the file's ``benchmarkID`` attribute (commonroad-io renames IDs outside
 its grammar, e.g. ``DEU_AAH4-0_66_T-1``), else ``str(scenario.scenario_id)``. ``dataset`` is
@@ -69,11 +69,10 @@ import numpy as np
 
 from racbf.data.fitting import FitConfig
 from racbf.data.scene import Lane, Scene, SceneMap
+from racbf.data.skipped import load_each
 from racbf.data.sources import check_heading_matches_motion, fit_config, scene_from_tracks
 from racbf.errors import RacbfError
 from racbf.geometry import wrap_angle
-
-LOG = logging.getLogger(__name__)
 
 DEFAULT_DT_S = 0.1  # s, the project's uniform step (NGSIM's own)
 EGO_RADIUS_M = 30.0  # m, as the default pair radius of ``racbf data prepare``
@@ -141,18 +140,12 @@ def load_commonroad_scenes(
     config = fit_config(fit)
     step = parse_dt(dt)
     radius = _positive("ego_radius", ego_radius)
-    files = find_commonroad(path)
-    if not Path(str(path)).is_dir():  # one file given directly: its failure is an error
-        return [load_scenario(files[0], config, step, radius)]
-    scenes = []
-    for file in files:
-        try:
-            scenes.append(load_scenario(file, config, step, radius))
-        except RacbfError as err:
-            LOG.warning("%s (file skipped)", err)
-    if not scenes:
-        raise RacbfError(f"{path}: none of its {len(files)} .xml file(s) is a usable scenario")
-    return scenes
+    return load_each(  # in a folder, a bad file is skipped (racbf.data.skipped)
+        path,
+        find_commonroad(path),
+        lambda file: [load_scenario(file, config, step, radius)],
+        ".xml file(s)",
+    )
 
 
 def find_commonroad(path: str | Path | None) -> list[Path]:
@@ -172,7 +165,7 @@ def find_commonroad(path: str | Path | None) -> list[Path]:
 
 def list_commonroad_recordings(path: str | Path | None) -> list[str]:
     """The recordings of ``path`` (:func:`racbf.data.loader.recordings`): one per scenario
-    file. A bad file of a folder is skipped (the loader's ``SKIPS_BAD_RECORDINGS``)."""
+    file. A bad file of a folder is skipped (:mod:`racbf.data.skipped`)."""
     return [str(file) for file in find_commonroad(path)]
 
 

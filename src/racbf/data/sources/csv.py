@@ -1,6 +1,8 @@
 """``csv`` source: INTERACTION-dataset track files, the simplest way to bring any data.
 
-A path is one ``*.csv`` file or a folder of ``vehicle_tracks_*.csv`` (else every ``*.csv``).
+A path is one ``*.csv`` file or a folder of ``vehicle_tracks_*.csv`` (else every ``*.csv``; a
+file of a folder that cannot be read is skipped with one line naming it,
+:mod:`racbf.data.skipped`).
 Each file has exactly the INTERACTION columns
 
     track_id,frame_id,timestamp_ms,agent_type,x,y,vx,vy,psi_rad,length,width
@@ -27,6 +29,7 @@ import numpy as np
 from racbf.data.fitting import FitConfig
 from racbf.data.resample import time_grid
 from racbf.data.scene import Scene
+from racbf.data.skipped import load_each
 from racbf.data.sources import (
     check_columns,
     check_finite,
@@ -73,10 +76,12 @@ def load_csv_scenes(
 ) -> list[Scene]:
     """Scenes of every track file under ``path`` (see the module docstring)."""
     config = fit_config(fit)
-    scenes = []
-    for file in csv_files(path):
-        scenes += scenes_of_table(read_track_file(file), file, scene_length_s, config)
-    return scenes
+    return load_each(
+        path,
+        csv_files(path),
+        lambda file: scenes_of_table(read_track_file(file), file, scene_length_s, config),
+        "track file(s)",
+    )
 
 
 def csv_files(path: str | Path | None) -> list[Path]:

@@ -33,6 +33,9 @@ The time stamps are put on a uniform grid and the tracks interpolated onto it
 step stays invalid; at most :data:`~racbf.data.resample.MAX_STEPS` steps and
 :data:`~racbf.data.resample.MAX_TRACK_STEPS` tracks × steps, checked before allocating).
 
+In a folder, a file that cannot be read is skipped with one line naming it
+(:mod:`racbf.data.skipped`).
+
 Checks: recorded headings must agree with the recorded velocities (a file in degrees fails),
 positions, headings and velocities must be finite where valid (a "row" in those messages is a
 time step, from 0), and a scene needs a vehicle.
@@ -70,6 +73,7 @@ from racbf.data.fitting import FitConfig
 from racbf.data.resample import TimeGrid, time_grid
 from racbf.data.safe_pickle import load_pickle
 from racbf.data.scene import Lane, Scene, SceneMap
+from racbf.data.skipped import load_each
 from racbf.data.sources import (
     check_finite,
     check_heading_matches_motion,
@@ -125,7 +129,12 @@ def load_scenarionet_scenes(
         raise RacbfError(f"lane_half_width: expected a number, got {lane_half_width!r}") from err
     if not half_width > 0:
         raise RacbfError(f"lane_half_width: must be positive (got {lane_half_width!r})")
-    return [read_scene(file, config, half_width) for file in find_scenarionet(path)]
+    return load_each(
+        path,
+        find_scenarionet(path),
+        lambda file: [read_scene(file, config, half_width)],
+        "scene pickle(s)",
+    )
 
 
 def list_scenarionet_recordings(path: str | Path | None) -> list[str]:
