@@ -86,5 +86,7 @@ def test_too_many_steps_is_one_line_before_allocating(tmp_path):
 def test_too_many_track_steps_is_one_line_before_allocating():
     grid = time_grid("big.csv", np.arange(1000) * 0.1, "timestamp_ms")
     rows = np.arange(3)
-    with pytest.raises(RacbfError, match=r"big\.csv: 100000 tracks x 1000 steps; a scene has"):
-        grid.scatter(rows, rows, np.zeros((3, 2)), num_tracks=100_000)
+    with pytest.raises(RacbfError, match=r"big\.csv: 30000 tracks x 1000 steps; a scene has"):
+        grid.scatter(rows, rows, np.zeros((3, 2)), num_tracks=30_000)
+    with pytest.raises(RacbfError, match=r"big\.csv: 60000 tracks; a scene has at most 50000"):
+        grid.scatter(rows, rows, np.zeros((3, 2)), num_tracks=60_000)

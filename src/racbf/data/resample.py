@@ -18,8 +18,8 @@ as it is). A grid step is valid for a track exactly when the track's sample at i
 (a missing step stays invalid), so a track keeps its number of samples; a track moving at
 constant velocity comes out exactly on the grid.
 
-Sizes: a scene has at most :data:`MAX_STEPS` grid steps and :data:`MAX_TRACK_STEPS` track-steps
-(tracks × steps), checked before anything of that size is allocated, so a corrupt stamp (a last
+Sizes: a scene has at most :data:`MAX_STEPS` grid steps, :data:`MAX_TRACKS` tracks and
+:data:`MAX_TRACK_STEPS` track-steps (tracks × steps), checked before anything of that size is allocated, so a corrupt stamp (a last
 stamp of 1e5 s at 0.1 s steps) is an error naming the file, not gigabytes of memory.
 """
 
@@ -37,6 +37,7 @@ SPACING_TOLERANCE = 0.25  # a spacing may be off a whole number of steps by this
 END_TOLERANCE = 0.01  # steps the rounding of dt may move the grid's end off the last stamp
 WEIGHT_TOLERANCE = 1e-6  # steps: a grid time this close to a stamp takes the stamp's sample
 MAX_STEPS = 100_000  # grid steps of one scene (2.8 h at 10 Hz)
+MAX_TRACKS = 50_000  # tracks of one scene (Waymo's largest have a few hundred)
 MAX_TRACK_STEPS = 20_000_000  # tracks x steps of one scene (e.g. 2,000 tracks for 1 h at 10 Hz)
 
 
@@ -183,9 +184,12 @@ def time_grid(path: str, stamps_s: np.ndarray, what: str = "timestamps") -> Time
 
 def check_scene_size(path: str, num_tracks: int, num_steps: int) -> None:
     """Raise a RacbfError naming ``path`` when a scene of ``num_tracks`` tracks and
-    ``num_steps`` steps would exceed :data:`MAX_STEPS` or :data:`MAX_TRACK_STEPS`."""
+    ``num_steps`` steps would exceed :data:`MAX_STEPS`, :data:`MAX_TRACKS` or
+    :data:`MAX_TRACK_STEPS`."""
     if num_steps > MAX_STEPS:
         raise RacbfError(f"{path}: {num_steps} time steps; a scene has at most {MAX_STEPS}")
+    if num_tracks > MAX_TRACKS:
+        raise RacbfError(f"{path}: {num_tracks} tracks; a scene has at most {MAX_TRACKS}")
     if num_tracks * num_steps > MAX_TRACK_STEPS:
         raise RacbfError(
             f"{path}: {num_tracks} tracks x {num_steps} steps; a scene has at most "
