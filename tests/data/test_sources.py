@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from racbf.data.resample import MAX_TRACK_STEPS
 from racbf.data.sources import (
-    MAX_SCENE_CELLS,
     check_dt,
     check_plausible,
     check_scene_size,
@@ -27,7 +27,7 @@ def test_values_at_the_bounds_pass():
     positions, valid, extents = tracks(x=-1e7, length=100.0)
     check_plausible("f.csv", 1e-3, positions, valid, extents, ["a", "b"])
     check_plausible("f.csv", 10.0, positions, valid, extents, ["a", "b"])
-    check_scene_size("f.csv", 2, MAX_SCENE_CELLS // 2)
+    check_scene_size("f.csv", 200, MAX_TRACK_STEPS // 200)
 
 
 @pytest.mark.parametrize(
@@ -69,5 +69,5 @@ def test_dt_and_scene_size_bounds():
     assert check_dt("f", "0.04", "timeStepSize") == 0.04
     with pytest.raises(RacbfError, match=r"f: timeStepSize 'fast': the time step must lie in"):
         check_dt("f", "fast", "timeStepSize")
-    with pytest.raises(RacbfError, match=r"f: 3 agent\(s\) × 3333334 time steps exceed the 1e\+07"):
-        check_scene_size("f", 3, 3_333_334)
+    with pytest.raises(RacbfError, match=r"f: 200 tracks x 100001 steps"):
+        check_scene_size("f", 200, MAX_TRACK_STEPS // 200 + 1)

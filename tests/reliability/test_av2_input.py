@@ -81,8 +81,9 @@ def test_overflowing_qw_reads_as_the_identity(log):
     ego_yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     step = np.round((table["timestamp_ns"].iloc[k] - table["timestamp_ns"].min()) / 1e8)
     agent = scene.agent_ids.index(table["track_uuid"].iloc[k])
+    # the sample moves from its sweep to its grid time (< 1 ms): the heading changes < 0.01 rad
     assert np.angle(np.exp(1j * (scene.states[agent, int(step), 3] - ego_yaw))) == pytest.approx(
-        0.0, abs=1e-6
+        0.0, abs=0.01
     )
 
 
@@ -252,3 +253,11 @@ def test_scenario_headings_in_degrees(scenario):
     assert scene.agent_ids.count("ego") == 1
     edit(scenario, lambda t: headed(t, float(np.degrees(0.3))))
     one_line_error(scenario, scenario, "headings disagree with the direction of motion")
+
+
+def test_map_json_nested_too_deeply(log):
+    """JSON nested 200,000 deep (json's decoder recurses per level): one line, no traceback."""
+    log_dir, _ = log
+    (map_file,) = (log_dir / "map").glob("log_map_archive_*.json")
+    map_file.write_text("[" * 200_000 + "]" * 200_000)
+    one_line_error(log_dir, map_file, "nested too deeply")

@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 
 from racbf.data import load_scenes
-from racbf.data.sources import MAX_SCENE_CELLS
+from racbf.data.resample import MAX_STEPS
 from racbf.data.sources.commonroad import MAX_FILE_MIB, GrowingReads
 from racbf.errors import RacbfError
 from tests.data.test_commonroad import (
@@ -228,7 +228,7 @@ def test_the_output_grid_is_bounded_before_resampling(tmp_path):
     rows = [(0, 0.0, 0.0, 0.0, 10.0), (36_000, 10.0, 0.0, 0.0, 0.0)]
     three = [straight(10), straight(11, x0=-15.0, y=3.5), obstacle(12, "car", rows)]
     file = write_xml(tmp_path / "long.xml", scenario_xml(three))
-    cells = re.escape(f"3 agent(s) × 3600001 time steps exceed the {MAX_SCENE_CELLS:.0e}")
+    cells = re.escape(f"3600001 time steps; a scene has at most {MAX_STEPS}")
     with pytest.raises(RacbfError, match=cells):
         load_scenes("commonroad", str(file), dt=0.001)
     for bad in (1e-4, 11.0):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import pickle
+import re
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,7 @@ import pytest
 
 from racbf.data import load_scenes
 from racbf.data.safe_pickle import load_pickle
+from racbf.data.skipped import counting
 from racbf.errors import RacbfError
 from tests.data.test_scenarionet import scene_dict, write_pickle
 
@@ -69,10 +71,18 @@ def test_code_in_a_pickle_never_runs(tmp_path, protocol):
     assert f"{__name__}.Custom" in one_line_error(file, "refused to load")
 
 
-def test_a_refused_global_names_the_file_in_a_folder(tmp_path):
-    write_pickle(tmp_path / "a" / "good.pkl", scene_dict())
-    evil = write_pickle(tmp_path / "b" / "evil.pkl", RunsShell("true"))
-    one_line_error(tmp_path, "posix.system|nt.system", evil)
+def test_a_refused_global_in_a_folder_skips_that_file_naming_it(tmp_path):
+    """The pickle asking for code is refused (never run) and skipped with its one line; the
+    folder's good scene is still read."""
+    good = write_pickle(tmp_path / "a" / "good.pkl", scene_dict())
+    evil = write_pickle(tmp_path / "b" / "evil.pkl", RunsShell("touch " + str(tmp_path / "ran")))
+    with counting() as skipped:
+        scenes = load_scenes("scenarionet", str(tmp_path))
+    (alone,) = load_scenes("scenarionet", str(good))
+    assert [s.scene_id for s in scenes] == [alone.scene_id]
+    (message,) = skipped.messages
+    assert str(evil) in message and re.search("posix.system|nt.system", message)
+    assert "\n" not in message and not (tmp_path / "ran").exists()
 
 
 def test_truncated_and_empty_pickles(tmp_path):
@@ -191,3 +201,38 @@ def test_safe_pickle_allows_numpy_and_containers(tmp_path):
         loaded = load_pickle(file)
         assert np.array_equal(loaded["a"], value["a"]) and loaded["a"].dtype == np.float32
         assert loaded["c"] == value["c"] and loaded["d"] == 1.5 and loaded["e"] == 3
+
+
+@pytest.mark.parametrize(
+    ("summary", "mapping", "message"),
+    [
+        ({"../../etc/x.pkl": {}}, None, "key '../../etc/x.pkl' is not a scene file name"),
+        ({"/etc/x.pkl": {}}, None, "key '/etc/x.pkl' is not a scene file name"),
+        ({"inner/x.pkl": {}}, None, "key 'inner/x.pkl' is not a scene file name"),
+        ({"x.txt": {}}, None, "key 'x.txt' is not a scene file name"),
+        ({"x.pkl": {}}, {"x.pkl": "/etc"}, "maps to the absolute folder '/etc'"),
+    ],
+)
+def test_an_index_entry_that_is_not_a_scene_name_is_refused(tmp_path, summary, mapping, message):
+    """A summary key is a bare scene file name; a mapping folder is relative."""
+    dataset = tmp_path / "dataset"
+    (dataset / "inner").mkdir(parents=True)
+    write_pickle(dataset / "inner" / "x.pkl", scene_dict())
+    write_pickle(dataset / "dataset_summary.pkl", summary)
+    index = dataset / "dataset_summary.pkl"
+    if mapping is not None:
+        write_pickle(dataset / "dataset_mapping.pkl", mapping)
+        index = dataset / "dataset_mapping.pkl"
+    one_line_error(dataset, re.escape(message), index)
+
+
+def test_a_combined_dataset_reads_the_parts_it_points_at(tmp_path):
+    """ScenarioNet's combine_dataset maps each scene to its part's folder, relative to the
+    combined folder (``../part_0``): those scenes are read."""
+    write_pickle(tmp_path / "part_0" / "x.pkl", scene_dict())
+    combined = tmp_path / "combined"
+    write_pickle(combined / "dataset_summary.pkl", {"x.pkl": {}})
+    write_pickle(combined / "dataset_mapping.pkl", {"x.pkl": "../part_0"})
+    (scene,) = load_scenes("scenarionet", str(combined))
+    (alone,) = load_scenes("scenarionet", str(tmp_path / "part_0" / "x.pkl"))
+    assert scene.scene_id == alone.scene_id and (scene.states == alone.states).all()

@@ -59,8 +59,11 @@ def register(app: typer.Typer) -> None:
         Loads SOURCE, fits states and inputs, finds the interacting pairs and
         writes --out atomically (D/scenes/*.npz, D/summary.json). Recordings
         (files, logs) are prepared one by one, WORKERS at a time; an interrupted
-        run resumes when the same command is run again.
+        run resumes when the same command is run again. A recording of a folder
+        that cannot be read is skipped with one line; the run then exits 1
+        saying how many.
         """
+        from racbf.data.skipped import counting
         from racbf.pipelines.prepare import run_prepare
 
         fit = fit_config(fit_degree, fit_window)
@@ -69,22 +72,24 @@ def register(app: typer.Typer) -> None:
             "radius": radius,
             "vehicles_only": not all_types,
         }
-        summary = run_prepare(
-            source,
-            path,
-            out,
-            parse_options(option or []),
-            fit,
-            pairs_options,
-            overwrite,
-            workers=workers,
-            ray_address=ray_address,
-            note=lambda message: typer.echo(message, err=True),
-        )
+        with counting() as skipped:  # a bad recording of a folder is skipped with one line
+            summary = run_prepare(
+                source,
+                path,
+                out,
+                parse_options(option or []),
+                fit,
+                pairs_options,
+                overwrite,
+                workers=workers,
+                ray_address=ray_address,
+                note=lambda message: typer.echo(message, err=True),
+            )
         typer.echo(
             f"prepared {out}: {summary['scenes']} scenes, {summary['agents']} agents, "
             f"{summary['pairs']} pairs, {summary['seconds']:.1f} s"
         )
+        skipped.check()  # exit 1 after the output, saying how many recordings were skipped
 
     @sub.command("show")
     def show(

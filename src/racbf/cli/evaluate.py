@@ -70,9 +70,11 @@ def evaluate(
     E/collisions.json, E/animations/*.gif and E/config.yaml. Every first ego
     collision is judged (RA-CBF culpability with the γ of --model, the even
     split without one; and RSS). On logs, the recorded ego of each window is
-    replaced by the filtered ego.
+    replaced by the filtered ego; a recording of a folder that cannot be read
+    is skipped with one line, and the run then exits 1 saying how many.
     """
     from racbf import atomic
+    from racbf.data.skipped import counting
     from racbf.pipelines.evaluate import (
         EvaluationConfig,
         check_scenario_count,
@@ -105,6 +107,7 @@ def evaluate(
     check_scenario_count(scenarios)
     pairs = scenario_sources(source or [], path or [])
     with (
+        counting() as skipped,  # a bad recording of a folder is skipped with one line
         atomic.output_dir(out, overwrite=overwrite, inputs=[model, *(path or [])]) as staging,
         background_warmup(),  # compiles the kernels while the scenes are built or read
     ):
@@ -121,3 +124,4 @@ def evaluate(
         f"wrote {out}/closed_loop.json in {result.seconds} s "
         f"(judging collisions: {result.judge_seconds} s)"
     )
+    skipped.check()  # exit 1 after the outputs, saying how many recordings were skipped

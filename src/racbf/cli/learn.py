@@ -186,17 +186,21 @@ def responsibility(
     """Annotate each pair and step of a log with γ and h.
 
     One CSV row per interacting pair and step: the learned γ, h and the
-    RA-CBF, even-split and worst-case constraint values.
+    RA-CBF, even-split and worst-case constraint values. A file of a folder
+    that cannot be read is skipped with one line; the run then exits 1 saying
+    how many.
     """
     from rich.progress import Progress
 
     from racbf.data import load_scenes, pairs
+    from racbf.data.skipped import counting
     from racbf.learn.annotate import GammaPredictor, annotate, write_csv
 
     if out.is_dir():
         raise RacbfError(f"--out {out}: is a folder, expected a CSV file")
     predictor = GammaPredictor.from_run(model)
-    scenes = load_scenes(source, path)
+    with counting() as skipped:  # a bad file of a folder is skipped with one line
+        scenes = load_scenes(source, path)
     tables = []
     with Progress(transient=True) as bar:
         task = bar.add_task("annotating", total=len(scenes))
@@ -206,3 +210,4 @@ def responsibility(
             bar.advance(task)
     count = write_csv(tables, out)
     typer.echo(f"wrote {count} rows for {len(scenes)} scene(s) to {out}")
+    skipped.check()  # exit 1 after the output, saying how many files were skipped

@@ -9,8 +9,8 @@ Plausibility bounds (:func:`check_plausible`, applied by every adapter through
 box of 1e308 m, a step of 1e-300 s) would overflow the fit into inf, so it is refused. Positions
 lie within ±:data:`MAX_COORDINATE_M` m (UTM coordinates stay below 1e7 m), lengths and widths
 in (0, :data:`MAX_EXTENT_M`] m, the time step in [:data:`MIN_DT_S`, :data:`MAX_DT_S`] s, and a
-scene's dense arrays hold at most :data:`MAX_SCENE_CELLS` agent-steps
-(:func:`check_scene_size`, before they are allocated).
+scene's size is bounded before its dense arrays are allocated
+(:func:`racbf.data.resample.check_scene_size`).
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from racbf.data.fitting import FitConfig, fit_tracks
+from racbf.data.resample import check_scene_size as check_scene_size  # shared by the adapters
 from racbf.data.scene import Scene, SceneMap
 from racbf.errors import RacbfError
 from racbf.geometry import arctan2
@@ -27,7 +28,6 @@ from racbf.geometry import arctan2
 MAX_COORDINATE_M = 1e7  # m, |x| and |y| of a position
 MAX_EXTENT_M = 100.0  # m, a box's length or width
 MIN_DT_S, MAX_DT_S = 1e-3, 10.0  # s, the time step
-MAX_SCENE_CELLS = 10_000_000  # agents × time steps of one scene (about 2 GB once fitted)
 
 
 def fit_config(fit: FitConfig | dict | None) -> FitConfig:
@@ -86,33 +86,6 @@ def scene_from_tracks(
     )
 
 
-def time_grid(
-    path: str, stamps_s: np.ndarray, what: str = "timestamps"
-) -> tuple[float, np.ndarray]:
-    """Uniform grid of sorted unique ``stamps_s [K]`` (s) -> (dt, step index of each stamp [K]).
-
-    dt is the span over the number of median spacings in it (so small jitter of the stamps
-    does not accumulate), rounded to 1 ms when within 0.1 % of it (else 1 µs: Waymo's
-    stamps run ~0.14 % fast, and rounding would misplace the last ones); every stamp
-    must lie within 25 % of dt of its grid point.
-    """
-    if stamps_s.shape[0] < 2:
-        return 0.1, np.zeros(stamps_s.shape[0], dtype=np.int64)
-    if np.any(np.diff(stamps_s) <= 0):
-        raise RacbfError(f"{path}: {what} are not increasing")
-    span = float(stamps_s[-1] - stamps_s[0])
-    dt = span / max(1, round(span / float(np.median(np.diff(stamps_s)))))
-    dt = round(dt, 3) if abs(dt - round(dt, 3)) < 1e-3 * dt else round(dt, 6)
-    steps = np.round((stamps_s - stamps_s[0]) / dt)
-    off = np.abs(stamps_s - stamps_s[0] - steps * dt)
-    if np.any(off > 0.25 * dt) or np.any(np.diff(steps) == 0):
-        k = int(np.argmax(off))
-        raise RacbfError(
-            f"{path}: {what} are not on a regular {dt:g} s grid (at {stamps_s[k]:g} s)"
-        )
-    return dt, steps.astype(np.int64)
-
-
 def check_finite(
     path: str, values: np.ndarray, column: str, rows: np.ndarray | None = None
 ) -> None:
@@ -146,16 +119,6 @@ def check_dt(path: str, dt: float, field: str = "dt") -> float:
             f"{path}: {field} {shown}: the time step must lie in [{MIN_DT_S:g}, {MAX_DT_S:g}] s"
         )
     return value
-
-
-def check_scene_size(path: str, num_agents: int, num_steps: int) -> None:
-    """Raise a RacbfError when ``num_agents × num_steps`` dense samples exceed
-    :data:`MAX_SCENE_CELLS` (call before allocating them)."""
-    if num_agents * num_steps > MAX_SCENE_CELLS:
-        raise RacbfError(
-            f"{path}: {num_agents} agent(s) × {num_steps} time steps exceed the "
-            f"{MAX_SCENE_CELLS:.0e} samples a scene may hold"
-        )
 
 
 def check_plausible(

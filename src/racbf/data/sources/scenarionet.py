@@ -2,8 +2,12 @@
 
 A path is one scene pickle, or a folder searched recursively for ``*.pkl``. A folder holding
 ScenarioNet's ``dataset_summary.pkl`` takes its scene list from it instead: the summary's keys
-are scene file names, ``dataset_mapping.pkl`` (optional) maps a file name to its sub-folder
-relative to the summary's folder. The two index files are never read as scenes. Files are
+are scene file names, ``dataset_mapping.pkl`` (optional) maps a file name to its folder
+relative to the summary's folder. A key must be a bare file name ending in ``.pkl`` (a key
+with a folder in it, ``..`` or an absolute path is an error naming the summary), and a folder
+of the mapping must be relative; it may lead out of the summary's folder, as ScenarioNet's
+``combine_dataset`` writes it (``../part_0``: a combined dataset points at the datasets it
+combines). The two index files are never read as scenes. Files are
 loaded in sorted path order. Every pickle goes through the restricted unpickler of
 :mod:`racbf.data.safe_pickle`; ScenarioNet's ``ScenarioDescription`` (a ``dict`` subclass) is
 read as a plain ``dict``.
@@ -26,8 +30,13 @@ midpoint of the rear axle (nuScenes convention), while every other track is a bo
 :data:`~racbf.data.sources.nuscenes.EGO_REAR_AXLE_TO_CENTER_M` ahead along its heading, as the
 ``nuscenes`` source does. Waymo's SDC track is already a box centre.
 
-The time stamps are put on a uniform grid (:func:`~racbf.data.sources.time_grid`: Waymo's
-jitter is absorbed; a missing step would stay invalid).
+The time stamps are put on a uniform grid and the tracks interpolated onto it
+(:mod:`racbf.data.resample`: Waymo's uneven spacings of 0.099–0.1 s are absorbed; a missing
+step stays invalid; at most :data:`~racbf.data.resample.MAX_STEPS` steps and
+:data:`~racbf.data.resample.MAX_TRACK_STEPS` tracks × steps, checked before allocating).
+
+In a folder, a file that cannot be read is skipped with one line naming it
+(:mod:`racbf.data.skipped`).
 
 Checks: recorded headings must agree with the recorded velocities (a file in degrees fails),
 positions, headings and velocities must be finite where valid (a "row" in those messages is a
@@ -52,6 +61,7 @@ Data: whatever the user converted; nothing is downloaded.
 
 from __future__ import annotations
 
+import os
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
@@ -62,14 +72,15 @@ import numpy as np
 import shapely
 
 from racbf.data.fitting import FitConfig
+from racbf.data.resample import TimeGrid, time_grid
 from racbf.data.safe_pickle import load_pickle
 from racbf.data.scene import Lane, Scene, SceneMap
+from racbf.data.skipped import load_each
 from racbf.data.sources import (
     check_finite,
     check_heading_matches_motion,
     fit_config,
     scene_from_tracks,
-    time_grid,
 )
 from racbf.data.sources.nuscenes import EGO_REAR_AXLE_TO_CENTER_M
 from racbf.errors import RacbfError
@@ -120,7 +131,12 @@ def load_scenarionet_scenes(
         raise RacbfError(f"lane_half_width: expected a number, got {lane_half_width!r}") from err
     if not half_width > 0:
         raise RacbfError(f"lane_half_width: must be positive (got {lane_half_width!r})")
-    return [read_scene(file, config, half_width) for file in find_scenarionet(path)]
+    return load_each(
+        path,
+        find_scenarionet(path),
+        lambda file: [read_scene(file, config, half_width)],
+        "scene pickle(s)",
+    )
 
 
 def list_scenarionet_recordings(path: str | Path | None) -> list[str]:
@@ -160,13 +176,31 @@ def _from_summary(folder: Path) -> list[Path]:
         raise RacbfError(f"{mapping_file}: expected a dict of file name -> sub-folder")
     files = []
     for name in summary:
-        file = folder / mapping.get(name, "") / name
+        file = folder / _inside(folder, mapping.get(name, ""), name)
         if not file.is_file():
             raise RacbfError(f"{summary_file}: lists {name!r}, but {file} does not exist")
         files.append(file)
     if not files:
         raise RacbfError(f"{summary_file}: lists no scenes")
     return sorted(set(files))
+
+
+def _inside(folder: Path, sub: str, name: str) -> Path:
+    """The scene file ``sub/name`` relative to ``folder`` (module docstring): ``name`` a bare
+    ``*.pkl`` file name (else an error naming the summary), ``sub`` a relative folder (else an
+    error naming the mapping)."""
+    bare = Path(name)
+    if bare.name != name or name in (".", "..") or "\\" in name or not name.endswith(".pkl"):
+        raise RacbfError(
+            f"{folder / SUMMARY_FILE}: key {name[:120]!r} is not a scene file name (a bare "
+            "*.pkl name, no folder)"
+        )
+    if Path(sub).is_absolute():
+        raise RacbfError(
+            f"{folder / MAPPING_FILE}: scene {name!r} maps to the absolute folder {sub[:120]!r};"
+            " folders are relative to the dataset folder"
+        )
+    return Path(os.path.normpath(Path(sub) / name))
 
 
 def read_scene(file: Path, fit: FitConfig, half_width: float) -> Scene:
@@ -179,20 +213,17 @@ def read_scene(file: Path, fit: FitConfig, half_width: float) -> Scene:
     if not isinstance(metadata, dict):
         raise RacbfError(f"{file}: 'metadata' is a {type(metadata).__name__}, not a dict")
     scene_id = str(metadata.get("scenario_id", raw.get("id", file.stem)))
-    dt, steps = _time_base(file, metadata["ts"] if "ts" in metadata else raw.get("ts"))
+    grid = _time_base(file, metadata["ts"] if "ts" in metadata else raw.get("ts"))
     ego_id = _ego_id(file, metadata.get("sdc_id", raw.get("sdc_track_index")), raw["tracks"])
-    tracks = read_tracks(file, raw["tracks"], len(steps))
+    tracks = read_tracks(file, raw["tracks"], grid.num_stamps)
     dataset = dataset_label(file, metadata)
     if not any(t == "vehicle" for t in tracks.types):
         raise RacbfError(f"{file}: no vehicles (no VEHICLE track is valid at any step)")
     if ego_id not in tracks.ids:
         raise RacbfError(f"{file}: the ego track {ego_id!r} is a static object or never valid")
-    num_steps = int(steps[-1]) + 1
-    grid = (slice(None), steps)  # the file's steps on the uniform grid (gaps stay invalid)
-    positions = np.zeros((len(tracks.ids), num_steps, 2))
-    yaw = np.zeros((len(tracks.ids), num_steps))
-    valid = np.zeros((len(tracks.ids), num_steps), dtype=bool)
-    positions[grid], yaw[grid], valid[grid] = tracks.positions, tracks.yaw, tracks.valid
+    stamped = np.concatenate([tracks.positions, tracks.yaw[..., None]], axis=-1)
+    on_grid, valid = grid.resample(stamped, tracks.valid, angles=(2,))
+    positions, yaw = on_grid[..., :2], on_grid[..., 2]
     if dataset == NUSCENES:
         e = tracks.ids.index(ego_id)
         ahead = EGO_REAR_AXLE_TO_CENTER_M * np.stack([np.cos(yaw[e]), np.sin(yaw[e])], -1)
@@ -200,7 +231,7 @@ def read_scene(file: Path, fit: FitConfig, half_width: float) -> Scene:
     features = raw.get("map_features")
     scene = scene_from_tracks(
         scene_id,
-        dt,
+        grid.dt,
         positions,
         yaw,
         valid,
@@ -225,8 +256,8 @@ def dataset_label(file: Path, metadata: dict) -> str:
     return f"scenarionet/{name}" if name else "scenarionet"
 
 
-def _time_base(file: Path, ts: Any) -> tuple[float, np.ndarray]:
-    """(dt, grid step of each of the file's T steps ``[T]``) from its time stamps."""
+def _time_base(file: Path, ts: Any) -> TimeGrid:
+    """The uniform grid of the file's time stamps (:func:`~racbf.data.resample.time_grid`)."""
     if ts is None:
         raise RacbfError(f"{file}: no time stamps ('metadata.ts' or 'ts')")
     try:
