@@ -9,6 +9,14 @@
   the same ``--out`` the later fails at once; the lock dies with its process.
 - **Validate, then write.** :func:`output_dir` checks and locks when entered, before any work;
   outputs are built in a hidden sibling folder and renamed into place only when complete.
+- **Delete only what racbf made.** A staging folder (``.<name>.<token>.partial``, the output
+  is built inside it) and a set-aside folder (``.<name>.<token>.old``, the replaced output
+  moved inside it) hold a marker file, :data:`STAGING_MARKER`, written when the folder is
+  made, with the random ``token`` of its name and the pid of its maker. A run's clean-up
+  removes such a folder that a killed run left only when its marker is there, matches its
+  name, and names a process that has ended; a user's folder of the same name is never touched.
+- **A symbolic link is followed.** An ``--out`` that is a link to a folder (or a file) has
+  its target replaced, the link kept; a link to nothing is refused.
 
 Files are written next to their target and moved into place with ``os.replace``.
 """
@@ -19,9 +27,12 @@ import contextlib
 import dataclasses
 import errno
 import fcntl
+import glob
 import json
 import os
+import secrets
 import shutil
+import stat
 import uuid
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -32,6 +43,9 @@ import numpy as np
 from racbf.errors import RacbfError
 
 PathLike = str | os.PathLike
+
+STAGING_MARKER = ".racbf-staging"  # in every folder racbf makes beside an output (module doc)
+MARKER_MAX_BYTES = 4096  # a longer file is not a marker racbf wrote
 
 
 def write_text(path: PathLike, text: str) -> Path:
@@ -102,6 +116,31 @@ def _is_within(inner: Path, outer: Path) -> bool:
     return True
 
 
+def real_target(path: PathLike, option: str = "--out") -> Path:
+    """``path``, or the file or folder the symbolic link ``path`` points to (the policy above).
+
+    Raises:
+        RacbfError: ``path`` is a link to nothing (or a loop of links).
+    """
+    path = Path(path)
+    if not path.is_symlink():
+        return path
+    target = Path(os.path.realpath(path))
+    if not target.exists():
+        raise RacbfError(f"{option} {path}: is a symbolic link to {target}, which does not exist")
+    return target
+
+
+def _creatable_parent(path: Path, option: str) -> None:
+    if not path.parent.exists():
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise RacbfError(
+                f"{option} {path}: cannot create its parent folder ({err.strerror or err})"
+            ) from err
+
+
 def check_output(
     path: PathLike,
     *,
@@ -110,12 +149,13 @@ def check_output(
     option: str = "--out",
 ) -> Path:
     """Check ``path`` may receive a run's output folder (the policy above); nothing is written.
+    Returns the folder to replace: ``path``, or the one the link ``path`` points to.
 
     Raises:
-        RacbfError: ``path`` is a file, is not empty without ``overwrite``, or (with
-            ``overwrite``) is or holds one of ``inputs``.
+        RacbfError: ``path`` is a file or a link to nothing, is not empty without
+            ``overwrite``, or (with ``overwrite``) is or holds one of ``inputs``.
     """
-    path = Path(path)
+    path = real_target(path, option)
     if path.exists() and not path.is_dir():
         raise RacbfError(f"{option} {path}: is a file, expected a folder")
     if path.is_dir() and any(path.iterdir()):
@@ -128,13 +168,41 @@ def check_output(
                 raise RacbfError(
                     f"{option} {path}: holds the input {item}; --overwrite never deletes an input"
                 )
-    if not path.parent.exists():
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-        except OSError as err:
-            raise RacbfError(
-                f"{option} {path}: cannot create its parent folder ({err.strerror or err})"
-            ) from err
+    _creatable_parent(path, option)
+    return path
+
+
+def check_output_file(
+    path: PathLike,
+    *,
+    overwrite: bool = False,
+    inputs: Iterable[PathLike | None] = (),
+    option: str = "--out",
+) -> Path:
+    """Check ``path`` may receive a run's output file (the policy above); nothing is written.
+    Returns the file to replace: ``path``, or the one the link ``path`` points to.
+
+    Raises:
+        RacbfError: ``path`` is a folder, not a regular file (a device, a FIFO) or a link to
+            nothing, exists without ``overwrite``, or (with ``overwrite``) is one of
+            ``inputs`` or lies inside one of them.
+    """
+    given = Path(path)
+    path = real_target(given, option)
+    if path.is_dir():
+        raise RacbfError(f"{option} {given}: is a folder, expected a file")
+    if path.exists():
+        if not path.is_file():
+            raise RacbfError(f"{option} {given}: exists and is not a regular file")
+        if not overwrite:
+            raise RacbfError(f"{option} {given}: exists (pass --overwrite to replace it)")
+        for item in inputs:
+            if item is not None and _is_within(path, Path(item)):
+                raise RacbfError(
+                    f"{option} {given}: is the input {item} or inside it; --overwrite never "
+                    "replaces an input"
+                )
+    _creatable_parent(path, option)
     return path
 
 
@@ -164,15 +232,18 @@ def lock(path: PathLike, option: str = "--out") -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def _sibling_dir(path: Path) -> Iterator[Path]:
-    """A fresh hidden directory beside ``path``, removed on exit unless moved away by then."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.partial")
-    tmp.mkdir()
+def _marked_dir(path: Path, kind: str) -> Iterator[Path]:
+    """A fresh hidden folder ``.<name>.<token>.<kind>`` beside ``path`` that holds its marker
+    (module docstring), removed with what it holds on exit."""
+    token = secrets.token_hex(8)
+    folder = path.with_name(f".{path.name}.{token}.{kind}")
+    folder.mkdir()
     try:
-        yield tmp
+        marker = json.dumps({"token": token, "pid": os.getpid()})
+        (folder / STAGING_MARKER).write_text(marker, encoding="utf-8")
+        yield folder
     finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 @contextlib.contextmanager
@@ -187,32 +258,74 @@ def output_dir(
 
     Entering checks the policy (:func:`check_output`) and takes the lock before the block runs;
     on success an empty or (with ``overwrite``) existing ``path`` is replaced, on failure
-    ``path`` is left exactly as it was.
+    ``path`` is left exactly as it was. A link ``path`` keeps pointing to the new folder.
     """
-    path = Path(path)
     inputs = list(inputs)
-    check_output(path, overwrite=overwrite, inputs=inputs, option=option)
+    path = check_output(path, overwrite=overwrite, inputs=inputs, option=option)
     with lock(path, option):
         _remove_stale_siblings(path)
-        with _sibling_dir(path) as tmp:
+        with _marked_dir(path, "partial") as staging:
+            tmp = staging / path.name
+            tmp.mkdir()
             yield tmp
             _publish(path, tmp, overwrite, inputs, option)
 
 
 def _remove_stale_siblings(path: Path) -> None:
-    """Staging (``.partial``) and replaced (``.old``) folders a killed run left beside ``path``:
-    under the lock nobody else is writing them."""
-    for pattern in (f".{path.name}.*.partial", f".{path.name}.*.old"):
-        for stale in path.parent.glob(pattern):
-            shutil.rmtree(stale, ignore_errors=True)
+    """The staging (``.partial``) and set-aside (``.old``) folders that a killed run left
+    beside ``path`` (module docstring); under the lock nobody else is writing them."""
+    prefix = f".{path.name}."
+    for kind in ("partial", "old"):
+        for folder in path.parent.glob(f"{glob.escape(prefix)}*.{kind}"):
+            token = folder.name[len(prefix) : -len(kind) - 1]
+            if _left_by_an_ended_run(folder, token):
+                shutil.rmtree(folder, ignore_errors=True)
+
+
+def _left_by_an_ended_run(folder: Path, token: str) -> bool:
+    """Whether ``folder`` (not a link) holds the marker racbf wrote when it made it with
+    ``token``, and the process that made it has ended. The marker is read without following
+    a link or blocking (a FIFO), at most :data:`MARKER_MAX_BYTES`."""
+    try:
+        if not stat.S_ISDIR(folder.lstat().st_mode):
+            return False
+        fd = os.open(folder / STAGING_MARKER, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+        try:
+            if not stat.S_ISREG(os.fstat(fd).st_mode):
+                return False
+            raw = os.read(fd, MARKER_MAX_BYTES + 1)
+        finally:
+            os.close(fd)
+        marker = json.loads(raw) if len(raw) <= MARKER_MAX_BYTES else None
+    except (OSError, ValueError):
+        return False
+    if not isinstance(marker, dict) or marker.get("token") != token:
+        return False
+    pid = marker.get("pid")
+    return type(pid) is int and pid > 0 and not _alive(pid)
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` exists (a reused pid counts: then nothing is removed)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's
+        return True
+    return True
 
 
 def _publish(path: Path, tmp: Path, overwrite: bool, inputs: list, option: str) -> None:
+    """Rename ``tmp`` to ``path``; an existing ``path`` is set aside first, then removed."""
     check_output(path, overwrite=overwrite, inputs=inputs, option=option)
-    old = None
-    if path.exists():
-        old = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.old")
-        path.rename(old)
-    tmp.rename(path)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
+    if not path.exists():
+        tmp.rename(path)
+        return
+    with _marked_dir(path, "old") as aside:
+        path.rename(aside / path.name)
+        try:
+            tmp.rename(path)
+        except BaseException:
+            (aside / path.name).rename(path)
+            raise

@@ -8,7 +8,15 @@ import sys
 import numpy as np
 import pytest
 
-from racbf.atomic import check_output, json_safe, output_dir, write_json, write_text
+from racbf.atomic import (
+    STAGING_MARKER,
+    check_output,
+    check_output_file,
+    json_safe,
+    output_dir,
+    write_json,
+    write_text,
+)
 from racbf.errors import RacbfError
 
 
@@ -135,12 +143,106 @@ def test_json_never_holds_nan(tmp_path):
     assert json.loads((tmp_path / "x.json").read_text())["a"] is None
 
 
+KILLED_WRITER = (
+    "import os, pathlib, signal, sys\n"
+    "from racbf.atomic import output_dir\n"
+    "rename, renamed = pathlib.Path.rename, []\n"
+    "def dying_rename(self, target):\n"
+    "    renamed.append(target)\n"
+    "    if len(renamed) == 2:  # the old output set aside, the new one not yet in place\n"
+    "        os.kill(os.getpid(), signal.SIGKILL)\n"
+    "    return rename(self, target)\n"
+    "pathlib.Path.rename = dying_rename\n"
+    "with output_dir(sys.argv[1], overwrite=True) as tmp:\n"
+    "    (tmp / 'half.npz').write_bytes(b'half')\n"
+)
+
+
+def _users_folder(path):
+    path.mkdir()
+    (path / "thesis.tex").write_text("the user's")
+    return path
+
+
 def test_a_killed_runs_staging_is_cleaned_by_the_next_run(tmp_path):
     out = tmp_path / "out"
-    (tmp_path / ".out.deadbeef.partial").mkdir()  # what a SIGKILLed run leaves
-    (tmp_path / ".out.deadbeef.partial" / "half.npz").write_bytes(b"half")
-    (tmp_path / ".out.cafe0000.old").mkdir()
-    (tmp_path / ".other.deadbeef.partial").mkdir()  # another output's: not ours to touch
+    out.mkdir()
+    (out / "old.txt").write_text("replaced")
+    killed = subprocess.run([sys.executable, "-c", KILLED_WRITER, str(out)], check=False)
+    assert killed.returncode == -9
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert sorted(n.rsplit(".", 1)[1] for n in left) == ["lock", "old", "partial"]  # out aside
     with output_dir(out) as tmp:
         (tmp / "a").write_text("1")
-    assert sorted(p.name for p in tmp_path.iterdir()) == [".other.deadbeef.partial", "out"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_a_users_folder_named_like_a_staging_folder_is_never_removed(tmp_path):
+    out = tmp_path / "out"
+    kept = [
+        _users_folder(tmp_path / ".out.deadbeef.partial"),  # no marker
+        _users_folder(tmp_path / ".out.cafe0000.old"),
+        _users_folder(tmp_path / ".other.deadbeef.partial"),  # another output's
+    ]
+    forged = _users_folder(tmp_path / ".out.0123456789abcdef.partial")
+    (forged / STAGING_MARKER).write_text(json.dumps({"token": "0123456789abcdef", "pid": 1}))
+    mismatched = _users_folder(tmp_path / ".out.1111111111111111.old")
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    pid = int(dead.stdout)  # a process that has ended, but the token is not this folder's
+    (mismatched / STAGING_MARKER).write_text(json.dumps({"token": "2" * 16, "pid": pid}))
+    kept += [forged, mismatched]  # pid 1 is alive
+    with output_dir(out) as tmp:
+        (tmp / "a").write_text("1")
+    for folder in kept:
+        assert (folder / "thesis.tex").read_text() == "the user's", folder
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([p.name for p in kept] + ["out"])
+
+
+def test_overwrite_through_a_link_replaces_the_target_and_leaves_nothing(tmp_path):
+    target = tmp_path / "disk" / "results"
+    target.mkdir(parents=True)
+    (target / "old.txt").write_text("replaced")
+    link = tmp_path / "here" / "out"
+    link.parent.mkdir()
+    link.symlink_to(target)
+    with output_dir(link, overwrite=True) as tmp:
+        (tmp / "new.txt").write_text("new")
+    assert link.is_symlink() and link.resolve() == target.resolve()
+    assert sorted(p.name for p in target.iterdir()) == ["new.txt"]
+    assert sorted(p.name for p in link.parent.iterdir()) == ["out"]
+    assert sorted(p.name for p in target.parent.iterdir()) == ["results"]
+
+
+def test_a_link_to_nothing_is_refused(tmp_path):
+    link = tmp_path / "out"
+    link.symlink_to(tmp_path / "missing")
+    with pytest.raises(RacbfError, match="symbolic link .*does not exist"), output_dir(link):
+        pass
+    with pytest.raises(RacbfError, match="symbolic link"):
+        check_output_file(link, overwrite=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_an_output_file_is_refused_when_it_exists_or_is_an_input(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "model.pt").write_bytes(b"weights")
+    log = tmp_path / "log.csv"
+    log.write_text("x")
+    (tmp_path / "link.csv").symlink_to(run / "model.pt")
+    with pytest.raises(RacbfError, match="exists .*--overwrite"):
+        check_output_file(log)
+    for out in (log, run / "model.pt", tmp_path / "link.csv", run / "new.csv"):
+        if out.exists():
+            with pytest.raises(RacbfError, match="input"):
+                check_output_file(out, overwrite=True, inputs=[run, log])
+    assert check_output_file(run / "new.csv", overwrite=True, inputs=[run, log]) == run / "new.csv"
+    assert check_output_file(tmp_path / "link.csv", overwrite=True) == (run / "model.pt").resolve()
+    with pytest.raises(RacbfError, match="not a regular file"):
+        check_output_file("/dev/null", overwrite=True)
+    assert (run / "model.pt").read_bytes() == b"weights" and log.read_text() == "x"
