@@ -1,4 +1,6 @@
-"""A local Ray cluster dies with its driver, even a SIGKILLed one (:mod:`racbf.data.parallel`).
+"""A local Ray cluster dies with its driver, even a SIGKILLed one (:mod:`racbf.data.parallel`);
+a ``--ray-address`` where no cluster answers is one line within seconds, and a SIGTERM while
+connecting is the usual one.
 
 The driver is a real ``ray_map`` run in a subprocess whose two tasks sleep for a minute. Its
 descendants (raylet, GCS, agents, workers) are found by walking ``/proc`` parent links before
@@ -8,11 +10,14 @@ alive a few seconds later.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from importlib.util import find_spec
 from pathlib import Path
 
@@ -107,3 +112,146 @@ def test_cluster_of_a_killed_driver_is_gone_within_seconds():
         for pid, start in below.items():  # a failed run leaks nothing into the suite
             if alive(pid, start):
                 os.kill(pid, signal.SIGKILL)
+
+
+CLI = [sys.executable, "-m", "racbf.cli"]
+EVALUATE = ["evaluate", "--methods", "none", "--scenarios", "2", "--gifs", "0", "--workers", "2"]
+
+
+def _closed_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+@contextlib.contextmanager
+def _unanswering_port() -> Iterator[int]:
+    """A port whose connections hang: a listener that never accepts, its queue kept full."""
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(0)
+    held = []
+    try:
+        while True:
+            client = socket.socket()
+            client.settimeout(0.5)
+            try:
+                client.connect(server.getsockname())
+            except OSError:
+                client.close()
+                break
+            held.append(client)
+        yield server.getsockname()[1]
+    finally:
+        for client in held:
+            client.close()
+        server.close()
+
+
+def _connecting_to(port: int) -> bool:
+    """Whether a TCP connection to ``port`` waits for its answer (SYN sent)."""
+    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+        fields = line.split()
+        if fields[3] == "02" and int(fields[2].rsplit(":", 1)[1], 16) == port:
+            return True
+    return False
+
+
+def test_a_ray_address_with_nothing_there_is_one_line_naming_it(tmp_path):
+    address = f"127.0.0.1:{_closed_port()}"
+    done = subprocess.run(
+        [*CLI, *EVALUATE, "--out", str(tmp_path / "E"), "--ray-address", address],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    assert done.returncode == 1, done.stderr
+    assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
+    assert f"--ray-address {address}: no Ray cluster answers there" in lines[0]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_ray_address_that_never_answers_is_given_up(tmp_path):
+    with _unanswering_port() as port:
+        done = subprocess.run(
+            [*CLI, *EVALUATE, "--out", str(tmp_path / "E"), "--ray-address", f"127.0.0.1:{port}"],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            check=False,
+        )
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    assert done.returncode == 1 and len(lines) == 1, done.stderr
+    assert f"127.0.0.1:{port}: no Ray cluster answers there (timed out" in lines[0]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_sigterm_while_connecting_to_ray_is_the_usual_line_and_143(tmp_path):
+    with _unanswering_port() as port:
+        proc = subprocess.Popen(
+            [*CLI, *EVALUATE, "--out", str(tmp_path / "E"), "--ray-address", f"127.0.0.1:{port}"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            deadline = time.monotonic() + START_S * 4
+            while not _connecting_to(port) and proc.poll() is None:
+                assert time.monotonic() < deadline, "the run never connected"
+                time.sleep(0.05)
+            proc.send_signal(signal.SIGTERM)
+            _, err = proc.communicate(timeout=60)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert proc.returncode == 143, err
+    assert lines == [
+        "racbf: racbf evaluate terminated (SIGTERM); --out was left as it was before the run"
+    ]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_sigterm_inside_ray_init_is_the_usual_line_and_143(tmp_path):
+    """A port that accepts and then says nothing keeps ``ray.init`` waiting inside Ray (its
+    token check off, as for a cluster started with ``RAY_AUTH_MODE=disabled``), where Ray's
+    own SIGTERM handler (exit 15, no word) is in place: the run still ends with the usual
+    line and 143, once Ray's wait returns."""
+    server = socket.socket()
+    server.bind(("", 0))  # Ray connects to 127.0.0.1 by the host's own address
+    server.listen(8)
+    port = server.getsockname()[1]
+    env = {**os.environ, "RAY_AUTH_MODE": "disabled"}
+    proc = subprocess.Popen(
+        [*CLI, *EVALUATE, "--out", str(tmp_path / "E"), "--ray-address", f"127.0.0.1:{port}"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    accepted = []
+    try:
+        server.settimeout(START_S * 4)
+        accepted.append(server.accept()[0])  # the check that the port answers
+        server.settimeout(30)
+        accepted.append(server.accept()[0])  # Ray's own connection
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for conn in accepted:
+            conn.close()
+        server.close()
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert proc.returncode == 143, err
+    assert "Traceback" not in err
+    assert lines[-1] == (
+        "racbf: racbf evaluate terminated (SIGTERM); --out was left as it was before the run"
+    )
+    assert list(tmp_path.iterdir()) == []

@@ -1,7 +1,12 @@
 """Running one function over many items on Ray, the way every racbf command does it.
 
 Ray: an existing cluster at ``address``, else a local one with ``workers`` CPUs, started once
-per process (no dashboard, workers' output not echoed) and kept for later calls. Each item is
+per process (no dashboard, workers' output not echoed) and kept for later calls. An
+``address`` ``HOST:PORT`` (or ``ray://HOST:PORT``) must accept a connection within
+:data:`CONNECT_TIMEOUT_S`, else the run stops with one line naming it (Ray itself would retry
+for minutes). ``ray.init`` replaces the process's SIGTERM handler with its own (an exit with
+status 15 and no word); the caller's handler is put back, and a SIGTERM that arrives while
+Ray connects is handed to it. Each item is
 one task of one CPU; at most ``workers`` are in flight, so a long list never floods the object
 store, and the tasks still running are cancelled when the caller stops early (an error,
 Ctrl-C). ``func`` and the items must be picklable (a module-level function, plain data).
@@ -24,8 +29,11 @@ import contextlib
 import logging
 import os
 import select
+import signal
+import socket
 import subprocess
 import sys
+import threading
 import time
 from collections import deque
 from collections.abc import Callable, Generator, Sequence
@@ -39,6 +47,7 @@ DRIVER_ENV = "RACBF_RAY_DRIVER"  # "<pid> <start time>" of the driver of a local
 POLL_S = 0.2  # how often the reaper checks the driver, s
 TRACK_S = 1.0  # how often it lists the descendants of the cluster's processes, s
 SETTLE_POLLS = 5  # after the driver's end, reap until this many scans in a row find nothing
+CONNECT_TIMEOUT_S = 5.0  # how long a --ray-address may take to accept a connection, s
 _reaper: subprocess.Popen | None = None  # held: its stdin closes when this process ends
 
 
@@ -52,7 +61,7 @@ def start_ray(workers: int, address: str | None = None) -> Any:
         raise RacbfError("parallel runs need the package 'ray' (pip install 'racbf[ray]')") from err
     if not ray.is_initialized():
         if address is None:
-            with _reaped_cluster():
+            with _reaped_cluster(), _own_sigterm_handler():
                 ray.init(
                     num_cpus=workers,
                     include_dashboard=False,
@@ -60,8 +69,57 @@ def start_ray(workers: int, address: str | None = None) -> Any:
                     logging_level=logging.ERROR,
                 )
         else:
-            ray.init(address=address, log_to_driver=False, logging_level=logging.ERROR)
+            check_reachable(address)
+            with _own_sigterm_handler():
+                ray.init(address=address, log_to_driver=False, logging_level=logging.ERROR)
     return ray
+
+
+def check_reachable(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
+    """Raise :class:`~racbf.errors.RacbfError` naming ``address`` unless its ``HOST:PORT``
+    accepts a TCP connection within ``timeout_s``; other addresses (``auto``) are Ray's to find.
+    """
+    from racbf.errors import RacbfError
+
+    hostport = address.removeprefix("ray://")
+    host, sep, port = hostport.rpartition(":")
+    if not sep or not host:
+        if address in ("auto", "local"):
+            return
+        raise RacbfError(f"--ray-address {address!r}: expected HOST:PORT (or ray://HOST:PORT)")
+    if not port.isdigit() or not 0 < int(port) < 65536:
+        raise RacbfError(f"--ray-address {address!r}: the port must be a number in 1..65535")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as err:
+        reason = "timed out" if isinstance(err, TimeoutError) else (err.strerror or str(err))
+        raise RacbfError(
+            f"--ray-address {address}: no Ray cluster answers there ({reason}; gave up after "
+            f"at most {timeout_s:g} s)"
+        ) from None
+
+
+@contextlib.contextmanager
+def _own_sigterm_handler() -> Generator[None, None, None]:
+    """Keep the process's SIGTERM handler across ``ray.init`` (module docstring): Ray's,
+    ``sys.exit(15)``, is undone, and a SIGTERM it caught is raised again for the caller's."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.getsignal(signal.SIGTERM)
+    if previous is None:  # set outside Python: nothing to put back
+        yield
+        return
+    try:
+        yield
+    except SystemExit as err:
+        if err.code != signal.SIGTERM:
+            raise
+        signal.signal(signal.SIGTERM, previous)
+        signal.raise_signal(signal.SIGTERM)  # the caller's handler raises (or the default ends)
+        raise
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 @contextlib.contextmanager
