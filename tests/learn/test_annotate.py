@@ -202,6 +202,27 @@ def test_cli_on_the_shared_av2_scenario(runs, tmp_path, shared_data):
         assert float(record["t"]) == float(scene.timestamps[int(record["step"])])
 
 
+def test_cli_overwrite_replaces_the_file_a_linked_out_points_to(runs, tmp_path, shared_data):
+    target = tmp_path / "disk" / "r.csv"
+    target.parent.mkdir()
+    target.write_text("an earlier table\n")
+    link = tmp_path / "here" / "r.csv"
+    link.parent.mkdir()
+    link.symlink_to(target)
+    args = ("responsibility", "--model", str(runs / "mlp"), "--source", "av2")
+    args += ("--path", str(shared_data / "av2" / "motion_forecasting"), "--out", str(link))
+    refused = cli(*args)
+    assert refused.returncode == 1 and "--overwrite" in refused.stderr
+    assert target.read_text() == "an earlier table\n"
+    done = cli(*args, "--overwrite")
+    assert done.returncode == 0, done.stderr
+    with target.open() as handle:
+        assert next(csv.reader(handle)) == EXPECTED_COLUMNS
+    assert link.is_symlink() and link.resolve() == target.resolve()
+    assert [p.name for p in link.parent.iterdir()] == ["r.csv"]  # no temporary, no lock
+    assert [p.name for p in target.parent.iterdir()] == ["r.csv"]
+
+
 def test_cli_refuses_a_model_file_that_is_not_tensors(runs, tmp_path):
     import shutil
 

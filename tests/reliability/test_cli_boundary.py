@@ -233,3 +233,59 @@ def test_sigterm_on_train_exits_143_and_keeps_the_run_resumable(tmp_path):
     assert "Traceback" not in err
     assert "racbf train terminated" in err.splitlines()[-1] and "--resume" in err
     assert (tmp_path / "R" / "config.yaml").exists() and not (tmp_path / "R" / "model.pt").exists()
+
+
+def test_responsibility_replaces_no_file_without_overwrite_and_never_an_input(tmp_path):
+    model = tmp_path / "run"
+    model.mkdir()
+    (model / "model.pt").write_bytes(b"weights")
+    log = tmp_path / "log.csv"
+    log.write_text("the log")
+    (tmp_path / "r.csv").write_text("an earlier table")
+    (tmp_path / "link.csv").symlink_to(model / "model.pt")
+    before = listing(tmp_path)
+    reads = ("responsibility", "--model", str(model), "--source", "csv", "--path", str(log))
+    done = run(*reads, "--out", str(tmp_path / "r.csv"))
+    assert done.returncode == 1 and "--overwrite" in one_line(done)
+    for out in (model / "model.pt", log, tmp_path / "link.csv"):
+        done = run(*reads, "--out", str(out), "--overwrite")
+        assert done.returncode == 1, done.stderr
+        assert "never replaces an input" in one_line(done)
+    assert listing(tmp_path) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link.csv", "log.csv", "r.csv", "run"]
+
+
+@pytest.mark.parametrize("control", ["\n", "\r", "\x1b[2J", "\u2028"])
+def test_a_path_with_a_control_character_is_still_one_line(tmp_path, control):
+    bad = tmp_path / f"a{control}b"
+    done = run(
+        "data", "prepare", "--source", "csv", "--path", str(bad), "--out", str(tmp_path / "P")
+    )
+    assert done.returncode == 1
+    line = one_line(done)
+    escaped = control.encode("unicode_escape").decode()
+    assert line == f"racbf: error: {tmp_path}/a{escaped}b: no such file or directory"
+    assert done.stderr == line + "\n"
+
+
+@pytest.mark.parametrize("source", ["csv", "av2", "commonroad", "scenarionet"])
+def test_a_fifo_or_device_as_input_is_named_for_what_it_is(tmp_path, source):
+    fifo = tmp_path / "tracks.csv"
+    os.mkfifo(fifo)
+    for path in (fifo, Path("/dev/zero")):
+        out = tmp_path / "P"
+        done = run("data", "prepare", "--source", source, "--path", str(path), "--out", str(out))
+        assert done.returncode == 1
+        assert one_line(done) == (
+            f"racbf: error: {path}: not a regular file or folder (a device, FIFO or socket)"
+        )
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["tracks.csv"]
+
+
+def test_a_fifo_among_a_folders_track_files_is_not_read(tmp_path):
+    os.mkfifo(tmp_path / "vehicle_tracks_000.csv")
+    done = run(
+        "data", "prepare", "--source", "csv", "--path", str(tmp_path), "--out", str(tmp_path / "P")
+    )
+    assert done.returncode == 1
+    assert "no vehicle_tracks_*.csv or *.csv files" in one_line(done)

@@ -6,7 +6,8 @@ inside the commands so ``racbf --help`` stays fast.
 
 :func:`main` maps every failure to one line on stderr and an exit status, never a traceback:
 bad input (:class:`~racbf.errors.RacbfError`), usage errors, configuration errors and OS errors
-(a read-only or full disk) exit 1; Ctrl-C exits 130 and SIGTERM 143, saying what was
+(a read-only or full disk) exit 1, the line's control characters escaped (a path with a
+newline in it); Ctrl-C exits 130 and SIGTERM 143, saying what was
 interrupted (outputs are staged, so an interrupted run leaves ``--out`` as it was).
 """
 
@@ -16,6 +17,7 @@ import os
 import signal
 import sys
 import threading
+import unicodedata
 from collections.abc import Sequence
 from types import FrameType
 
@@ -118,8 +120,19 @@ def _kept(command: str) -> str:
     return "--out was left as it was before the run"
 
 
+def _one_line(message: str) -> str:
+    """``message`` with its control characters and line separators escaped as in ``repr``
+    (a path with a newline in it stays on one line: ``a\\nb``)."""
+    return "".join(
+        ch.encode("unicode_escape", "backslashreplace").decode("ascii")
+        if unicodedata.category(ch) in ("Cc", "Zl", "Zp", "Cs")
+        else ch
+        for ch in message
+    )
+
+
 def _fail(message: str, code: int) -> None:
-    print(f"racbf: {message}", file=sys.stderr)
+    print(f"racbf: {_one_line(message)}", file=sys.stderr)
     sys.exit(code)
 
 

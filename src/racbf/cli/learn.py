@@ -11,6 +11,7 @@ from typing import Annotated, Any
 
 import typer
 
+from racbf.cli.options import OverwriteOption
 from racbf.errors import RacbfError
 
 
@@ -178,24 +179,31 @@ def responsibility(
     out: Annotated[Path, typer.Option("--out", help="CSV file to write.")],
     theta_max: Annotated[float, typer.Option("--theta-max", help="Pair θ_max, deg.")] = 100.0,
     radius: Annotated[float, typer.Option("--radius", help="Pair radius, m.")] = 30.0,
+    overwrite: OverwriteOption = False,
 ) -> None:
     """Annotate every interacting pair and step of a log with learned γ, h and the RA-CBF,
-    even-split and worst-case constraint values (one CSV row per pair and step)."""
+    even-split and worst-case constraint values (one CSV row per pair and step).
+
+    The output policy of :mod:`racbf.atomic`: an existing --out is replaced only with
+    --overwrite and never when it is an input (--path, the --model folder or a file in it)."""
     from rich.progress import Progress
 
+    from racbf import atomic
     from racbf.data import load_scenes, pairs
     from racbf.learn.annotate import GammaPredictor, annotate, write_csv
 
-    if out.is_dir():
-        raise RacbfError(f"--out {out}: is a folder, expected a CSV file")
-    predictor = GammaPredictor.from_run(model)
-    scenes = load_scenes(source, path)
-    tables = []
-    with Progress(transient=True) as bar:
-        task = bar.add_task("annotating", total=len(scenes))
-        for scene in scenes:
-            rows = pairs(scene, theta_max_deg=theta_max, radius=radius)
-            tables.append(annotate(predictor, scene, rows))
-            bar.advance(task)
-    count = write_csv(tables, out)
+    inputs: list[str | Path] = [model, path]
+    target = atomic.check_output_file(out, overwrite=overwrite, inputs=inputs)
+    with atomic.lock(target):
+        predictor = GammaPredictor.from_run(model)
+        scenes = load_scenes(source, path)
+        tables = []
+        with Progress(transient=True) as bar:
+            task = bar.add_task("annotating", total=len(scenes))
+            for scene in scenes:
+                rows = pairs(scene, theta_max_deg=theta_max, radius=radius)
+                tables.append(annotate(predictor, scene, rows))
+                bar.advance(task)
+        atomic.check_output_file(out, overwrite=overwrite, inputs=inputs)  # still so
+        count = write_csv(tables, target)
     typer.echo(f"wrote {count} rows for {len(scenes)} scene(s) to {out}")

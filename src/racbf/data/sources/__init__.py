@@ -8,6 +8,7 @@ here are the checks all adapters share, so every bad file is reported the same w
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -15,6 +16,22 @@ from racbf.data.fitting import FitConfig, fit_tracks
 from racbf.data.scene import Scene, SceneMap
 from racbf.errors import RacbfError
 from racbf.geometry import arctan2
+
+
+def input_path(path: str | Path) -> Path:
+    """``path`` if it is a regular file or a folder (links followed); its only check is a
+    ``stat``, so a FIFO is never opened (nothing blocks).
+
+    Raises:
+        RacbfError: ``path`` does not exist, or is something else (a device such as
+            ``/dev/zero``, a FIFO, a socket).
+    """
+    path = Path(path)
+    if not path.exists():
+        raise RacbfError(f"{path}: no such file or directory")
+    if not path.is_file() and not path.is_dir():
+        raise RacbfError(f"{path}: not a regular file or folder (a device, FIFO or socket)")
+    return path
 
 
 def fit_config(fit: FitConfig | dict | None) -> FitConfig:

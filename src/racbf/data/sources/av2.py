@@ -58,6 +58,7 @@ from racbf.data.sources import (
     check_positive,
     dense,
     fit_config,
+    input_path,
     scene_from_tracks,
     time_grid,
 )
@@ -232,7 +233,7 @@ def find_av2(path: str | Path | None) -> list[tuple[str, Path]]:
     """("log", log dir) and ("scenario", parquet file) items under ``path``."""
     if path is None:
         raise RacbfError("the av2 source needs --path (a log, a scenario or a folder of them)")
-    path = Path(path)
+    path = input_path(path)
     if path.is_file():
         if path.name in (SENSOR_ANNOTATIONS, MINING_ANNOTATIONS):
             return [("log", path.parent)]
@@ -242,8 +243,6 @@ def find_av2(path: str | Path | None) -> list[tuple[str, Path]]:
             f"{path}: not an AV2 {SENSOR_ANNOTATIONS}, {MINING_ANNOTATIONS} or "
             f"scenario_*.parquet file"
         )
-    if not path.is_dir():
-        raise RacbfError(f"{path}: no such file or directory")
     found = {
         p.parent for name in (SENSOR_ANNOTATIONS, MINING_ANNOTATIONS) for p in path.rglob(name)
     }

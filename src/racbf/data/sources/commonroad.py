@@ -69,7 +69,12 @@ import numpy as np
 
 from racbf.data.fitting import FitConfig
 from racbf.data.scene import Lane, Scene, SceneMap
-from racbf.data.sources import check_heading_matches_motion, fit_config, scene_from_tracks
+from racbf.data.sources import (
+    check_heading_matches_motion,
+    fit_config,
+    input_path,
+    scene_from_tracks,
+)
 from racbf.errors import RacbfError
 from racbf.geometry import wrap_angle
 
@@ -159,11 +164,9 @@ def find_commonroad(path: str | Path | None) -> list[Path]:
     """The scenario files of ``path``: itself if a file, else its ``*.xml`` (sorted)."""
     if path is None:
         raise RacbfError("the commonroad source needs --path (a scenario .xml or a folder)")
-    path = Path(path)
+    path = input_path(path)
     if path.is_file():
         return [path]
-    if not path.is_dir():
-        raise RacbfError(f"{path}: no such file or directory")
     files = sorted(p for p in path.rglob("*.xml") if p.is_file())
     if not files:
         raise RacbfError(f"{path}: no CommonRoad scenarios (*.xml)")

@@ -31,6 +31,7 @@ from racbf.data.sources import (
     check_positive,
     dense,
     fit_config,
+    input_path,
     scene_from_tracks,
     time_grid,
 )
@@ -83,12 +84,11 @@ def csv_files(path: str | Path | None) -> list[Path]:
     """The track files of ``path``: itself, or the ``vehicle_tracks_*.csv`` of a folder."""
     if path is None:
         raise RacbfError("the csv source needs --path (a track file or a folder of them)")
-    path = Path(path)
+    path = input_path(path)
     if path.is_file():
         return [path]
-    if not path.is_dir():
-        raise RacbfError(f"{path}: no such file or directory")
-    files = sorted(path.glob("vehicle_tracks_*.csv")) or sorted(path.glob("*.csv"))
+    tracks = [p for p in path.glob("vehicle_tracks_*.csv") if p.is_file()]  # no FIFO is read
+    files = sorted(tracks) or sorted(p for p in path.glob("*.csv") if p.is_file())
     if not files:
         raise RacbfError(f"{path}: no vehicle_tracks_*.csv or *.csv files")
     return files

@@ -68,6 +68,7 @@ from racbf.data.sources import (
     check_finite,
     check_heading_matches_motion,
     fit_config,
+    input_path,
     scene_from_tracks,
     time_grid,
 )
@@ -133,11 +134,9 @@ def find_scenarionet(path: str | Path | None) -> list[Path]:
     """The scene pickles of ``path``, sorted (see the module docstring)."""
     if path is None:
         raise RacbfError("the scenarionet source needs --path (a scene pickle or a folder)")
-    path = Path(path)
+    path = input_path(path)
     if path.is_file():
         return _from_summary(path.parent) if path.name == SUMMARY_FILE else [path]
-    if not path.is_dir():
-        raise RacbfError(f"{path}: no such file or directory")
     if (path / SUMMARY_FILE).is_file():
         return _from_summary(path)
     files = [
