@@ -255,3 +255,51 @@ def test_sigterm_inside_ray_init_is_the_usual_line_and_143(tmp_path):
         "racbf: racbf evaluate terminated (SIGTERM); --out was left as it was before the run"
     )
     assert list(tmp_path.iterdir()) == []
+
+
+def test_sigterm_during_a_local_ray_run_is_the_usual_line_and_143(tmp_path):
+    """``ray.init`` puts in its own SIGTERM handler (exit 15, no word); the CLI's is back once
+    it returns, so a SIGTERM while the rollouts run on Ray ends as any other run's."""
+    args = [*CLI, "evaluate", "--methods", "none", "--scenarios", "60", "--gifs", "0"]
+    proc = subprocess.Popen(
+        [*args, "--workers", "2", "--out", str(tmp_path / "E")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    below: dict[int, str] = {}
+    try:
+        deadline = time.monotonic() + START_S * 2
+        while not any("gcs_server" in cmdline(p) for p in below):
+            assert proc.poll() is None and time.monotonic() < deadline, "no Ray cluster started"
+            time.sleep(0.2)
+            below = descendants(proc.pid)
+        time.sleep(5.0)  # ray.init has returned by now (a cold start takes ~2 s more)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for pid, start in below.items():
+            if alive(pid, start):
+                os.kill(pid, signal.SIGKILL)
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert proc.returncode == 143, err
+    assert lines[-1] == (
+        "racbf: racbf evaluate terminated (SIGTERM); --out was left as it was before the run"
+    )
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    "address, needle",
+    [("head-node", "expected HOST:PORT"), ("h:0", "1..65535"), ("ray://h:x", "1..65535")],
+)
+def test_a_malformed_ray_address_is_named(address, needle):
+    from racbf.data.parallel import check_reachable
+    from racbf.errors import RacbfError
+
+    with pytest.raises(RacbfError, match=needle) as err:
+        check_reachable(address)
+    assert str(err.value).startswith(f"--ray-address {address!r}")
