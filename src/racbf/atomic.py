@@ -12,9 +12,10 @@
 - **Delete only what racbf made.** A staging folder (``.<name>.<token>.partial``, the output
   is built inside it) and a set-aside folder (``.<name>.<token>.old``, the replaced output
   moved inside it) hold a marker file, :data:`STAGING_MARKER`, written when the folder is
-  made, with the random ``token`` of its name and the pid of its maker. A run's clean-up
-  removes such a folder that a killed run left only when its marker is there, matches its
-  name, and names a process that has ended; a user's folder of the same name is never touched.
+  made, with the random ``token`` of its name and the pid and host of its maker. A run's
+  clean-up removes such a folder that a killed run left only when its marker is there, matches
+  its name, and names a process of this host that has ended; a user's folder of the same name
+  is never touched.
 - **A symbolic link is followed.** An ``--out`` that is a link to a folder (or a file) has
   its target replaced, the link kept; a link to nothing is refused.
 
@@ -32,6 +33,7 @@ import json
 import os
 import secrets
 import shutil
+import socket
 import stat
 import uuid
 from collections.abc import Iterable, Iterator
@@ -239,7 +241,7 @@ def _marked_dir(path: Path, kind: str) -> Iterator[Path]:
     folder = path.with_name(f".{path.name}.{token}.{kind}")
     folder.mkdir()
     try:
-        marker = json.dumps({"token": token, "pid": os.getpid()})
+        marker = json.dumps({"token": token, "pid": os.getpid(), "host": socket.gethostname()})
         (folder / STAGING_MARKER).write_text(marker, encoding="utf-8")
         yield folder
     finally:
@@ -300,6 +302,8 @@ def _left_by_an_ended_run(folder: Path, token: str) -> bool:
     except (OSError, ValueError):
         return False
     if not isinstance(marker, dict) or marker.get("token") != token:
+        return False
+    if marker.get("host") != socket.gethostname():  # its pid means nothing here
         return False
     pid = marker.get("pid")
     return type(pid) is int and pid > 0 and not _alive(pid)

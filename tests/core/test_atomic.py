@@ -2,6 +2,7 @@
 
 import json
 import math
+import socket
 import subprocess
 import sys
 
@@ -185,7 +186,9 @@ def test_a_users_folder_named_like_a_staging_folder_is_never_removed(tmp_path):
         _users_folder(tmp_path / ".other.deadbeef.partial"),  # another output's
     ]
     forged = _users_folder(tmp_path / ".out.0123456789abcdef.partial")
-    (forged / STAGING_MARKER).write_text(json.dumps({"token": "0123456789abcdef", "pid": 1}))
+    host = socket.gethostname()
+    marker = {"token": "0123456789abcdef", "pid": 1, "host": host}  # pid 1 is alive
+    (forged / STAGING_MARKER).write_text(json.dumps(marker))
     mismatched = _users_folder(tmp_path / ".out.1111111111111111.old")
     dead = subprocess.run(
         [sys.executable, "-c", "import os; print(os.getpid())"],
@@ -194,8 +197,13 @@ def test_a_users_folder_named_like_a_staging_folder_is_never_removed(tmp_path):
         check=True,
     )
     pid = int(dead.stdout)  # a process that has ended, but the token is not this folder's
-    (mismatched / STAGING_MARKER).write_text(json.dumps({"token": "2" * 16, "pid": pid}))
-    kept += [forged, mismatched]  # pid 1 is alive
+    (mismatched / STAGING_MARKER).write_text(
+        json.dumps({"token": "2" * 16, "pid": pid, "host": host})
+    )
+    elsewhere = _users_folder(tmp_path / ".out.3333333333333333.partial")
+    marker = {"token": "3" * 16, "pid": pid, "host": host + "-another"}
+    (elsewhere / STAGING_MARKER).write_text(json.dumps(marker))
+    kept += [forged, mismatched, elsewhere]
     with output_dir(out) as tmp:
         (tmp / "a").write_text("1")
     for folder in kept:
