@@ -23,6 +23,8 @@ from pathlib import Path
 
 import pytest
 
+from racbf.data.parallel import CONNECT_TIMEOUT_S
+
 pytestmark = [
     pytest.mark.skipif(find_spec("ray") is None, reason="ray is not installed (extra [ray])"),
     pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc"),
@@ -184,7 +186,10 @@ def test_a_ray_address_that_never_answers_is_given_up(tmp_path):
         )
     lines = [line for line in done.stderr.splitlines() if line.strip()]
     assert done.returncode == 1 and len(lines) == 1, done.stderr
-    assert f"127.0.0.1:{port}: no Ray cluster answers there (timed out" in lines[0]
+    assert lines[0] == (
+        f"racbf: error: --ray-address 127.0.0.1:{port}: no Ray cluster answers there "
+        f"(no answer within {CONNECT_TIMEOUT_S:g} s)"
+    )
     assert list(tmp_path.iterdir()) == []
 
 

@@ -92,10 +92,10 @@ def check_reachable(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
     try:
         socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
     except OSError as err:
-        reason = "timed out" if isinstance(err, TimeoutError) else (err.strerror or str(err))
+        timed_out = isinstance(err, TimeoutError)
+        reason = f"no answer within {timeout_s:g} s" if timed_out else (err.strerror or str(err))
         raise RacbfError(
-            f"--ray-address {address}: no Ray cluster answers there ({reason}; gave up after "
-            f"at most {timeout_s:g} s)"
+            f"--ray-address {address}: no Ray cluster answers there ({reason})"
         ) from None
 
 
