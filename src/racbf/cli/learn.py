@@ -184,8 +184,8 @@ def responsibility(
     """Annotate every interacting pair and step of a log with learned γ, h and the RA-CBF,
     even-split and worst-case constraint values (one CSV row per pair and step).
 
-    The output policy of :mod:`racbf.atomic`: an existing --out is replaced only with
-    --overwrite and never when it is an input (--path, the --model folder or a file in it)."""
+    An existing --out is replaced only with --overwrite, and never when it is an input
+    (--path, the --model folder or a file in it); a linked --out has its target replaced."""
     from rich.progress import Progress
 
     from racbf import atomic
@@ -204,6 +204,6 @@ def responsibility(
                 rows = pairs(scene, theta_max_deg=theta_max, radius=radius)
                 tables.append(annotate(predictor, scene, rows))
                 bar.advance(task)
-        atomic.check_output_file(out, overwrite=overwrite, inputs=inputs)  # still so
+        atomic.check_output_file(out, overwrite=overwrite, inputs=inputs)  # nothing new there
         count = write_csv(tables, target)
     typer.echo(f"wrote {count} rows for {len(scenes)} scene(s) to {out}")

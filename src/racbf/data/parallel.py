@@ -1,15 +1,16 @@
 """Running one function over many items on Ray, the way every racbf command does it.
 
 Ray: an existing cluster at ``address``, else a local one with ``workers`` CPUs, started once
-per process (no dashboard, workers' output not echoed) and kept for later calls. An
-``address`` ``HOST:PORT`` (or ``ray://HOST:PORT``) must accept a connection within
-:data:`CONNECT_TIMEOUT_S`, else the run stops with one line naming it (Ray itself would retry
-for minutes). ``ray.init`` replaces the process's SIGTERM handler with its own (an exit with
-status 15 and no word); the caller's handler is put back, and a SIGTERM that arrives while
-Ray connects is handed to it. Each item is
+per process (no dashboard, workers' output not echoed) and kept for later calls. Each item is
 one task of one CPU; at most ``workers`` are in flight, so a long list never floods the object
 store, and the tasks still running are cancelled when the caller stops early (an error,
 Ctrl-C). ``func`` and the items must be picklable (a module-level function, plain data).
+
+An ``address`` ``HOST:PORT`` (or ``ray://HOST:PORT``) must accept a connection within
+:data:`CONNECT_TIMEOUT_S`, else the run stops with one line naming it (Ray itself retries for
+minutes). ``ray.init`` replaces the process's SIGTERM handler with its own (exit status 15, no
+word); the caller's is put back when it returns, and a SIGTERM that Ray's caught while it
+connected is handed to the caller's (which Ray only runs once its wait inside returns).
 
 A local cluster ends with the process that started it (its driver), even one killed with
 SIGKILL, which runs no clean-up: left to itself, Ray ends the GCS and raylet at once but lets a
