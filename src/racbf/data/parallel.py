@@ -9,8 +9,9 @@ Ctrl-C). ``func`` and the items must be picklable (a module-level function, plai
 An ``address`` ``HOST:PORT`` (or ``ray://HOST:PORT``) must accept a connection within
 :data:`CONNECT_TIMEOUT_S`, else the run stops with one line naming it (Ray itself retries for
 minutes). ``ray.init`` replaces the process's SIGTERM handler with its own (exit status 15, no
-word); the caller's is put back when it returns, and a SIGTERM that Ray's caught while it
-connected is handed to the caller's (which Ray only runs once its wait inside returns).
+word); the caller's is put back when it returns, and a SIGTERM that Ray's caught meanwhile is
+handed to the caller's. One that lands while Ray waits in its compiled code is seen only when
+that wait returns (tens of seconds for a port that accepts but never answers).
 
 A local cluster ends with the process that started it (its driver), even one killed with
 SIGKILL, which runs no clean-up: left to itself, Ray ends the GCS and raylet at once but lets a
