@@ -16,6 +16,7 @@ scene's size is bounded before its dense arrays are allocated
 from __future__ import annotations
 
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -28,6 +29,22 @@ from racbf.geometry import arctan2
 MAX_COORDINATE_M = 1e7  # m, |x| and |y| of a position
 MAX_EXTENT_M = 100.0  # m, a box's length or width
 MIN_DT_S, MAX_DT_S = 1e-3, 10.0  # s, the time step
+
+
+def input_path(path: str | Path) -> Path:
+    """``path`` if it is a regular file or a folder (links followed); its only check is a
+    ``stat``, so a FIFO is never opened (nothing blocks).
+
+    Raises:
+        RacbfError: ``path`` does not exist, or is something else (a device such as
+            ``/dev/zero``, a FIFO, a socket).
+    """
+    path = Path(path)
+    if not path.exists():
+        raise RacbfError(f"{path}: no such file or directory")
+    if not path.is_file() and not path.is_dir():
+        raise RacbfError(f"{path}: not a regular file or folder (a device, FIFO or socket)")
+    return path
 
 
 def fit_config(fit: FitConfig | dict | None) -> FitConfig:
