@@ -273,6 +273,32 @@ def output_dir(
             _publish(path, tmp, overwrite, inputs, option)
 
 
+@contextlib.contextmanager
+def set_aside(path: PathLike) -> Iterator[None]:
+    """Move the existing ``path`` into a marked ``.old`` folder beside it for the block: the
+    block then writes a new ``path``; on failure that is removed and the old one moved back, on
+    success the old one is removed. A killed run's set-aside is cleaned by the next run
+    (:func:`remove_stale_siblings`), never a user's folder."""
+    path = Path(path)
+    with _marked_dir(path, "old") as aside:
+        path.rename(aside / path.name)
+        try:
+            yield
+        except BaseException:
+            if path.is_dir() and not path.is_symlink():
+                shutil.rmtree(path, ignore_errors=True)
+            else:
+                path.unlink(missing_ok=True)
+            (aside / path.name).rename(path)
+            raise
+
+
+def remove_stale_siblings(path: PathLike) -> None:
+    """The staging and set-aside folders that killed runs left beside ``path`` (call under
+    ``path``'s :func:`lock`)."""
+    _remove_stale_siblings(Path(path))
+
+
 def _remove_stale_siblings(path: Path) -> None:
     """The staging (``.partial``) and set-aside (``.old``) folders that a killed run left
     beside ``path`` (module docstring); under the lock nobody else is writing them."""

@@ -15,6 +15,8 @@ from racbf.atomic import (
     check_output_file,
     json_safe,
     output_dir,
+    remove_stale_siblings,
+    set_aside,
     write_json,
     write_text,
 )
@@ -254,3 +256,39 @@ def test_an_output_file_is_refused_when_it_exists_or_is_an_input(tmp_path):
     with pytest.raises(RacbfError, match="not a regular file"):
         check_output_file("/dev/null", overwrite=True)
     assert (run / "model.pt").read_bytes() == b"weights" and log.read_text() == "x"
+
+
+def test_set_aside_restores_on_failure_and_removes_on_success(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "model.pt").write_text("old")
+    with pytest.raises(RuntimeError), set_aside(out):
+        assert not out.exists()
+        out.mkdir()
+        (out / "model.pt").write_text("half")
+        raise RuntimeError
+    assert (out / "model.pt").read_text() == "old" and _listing(out) == ["run"]
+    with set_aside(out):
+        out.mkdir()
+        (out / "model.pt").write_text("new")
+    assert (out / "model.pt").read_text() == "new" and _listing(out) == ["run"]
+
+
+def test_a_killed_set_aside_is_marked_and_cleaned_only_once_its_run_ended(tmp_path):
+    """A process killed while its old output is set aside leaves a marked ``.old`` folder: the
+    next run removes it; a user's folder of that name stays."""
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "model.pt").write_text("old")
+    code = (
+        "import os, sys; from racbf.atomic import set_aside\n"
+        f"with set_aside({str(out)!r}):\n    os.kill(os.getpid(), 9)\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=False, timeout=120)
+    (left,) = [p for p in tmp_path.iterdir() if p.name.endswith(".old")]
+    assert (left / STAGING_MARKER).is_file() and (left / "run" / "model.pt").read_text() == "old"
+    user = tmp_path / ".run.0123456789abcdef.old"
+    user.mkdir()
+    (user / "notes.txt").write_text("mine")
+    remove_stale_siblings(out)
+    assert not left.exists() and (user / "notes.txt").read_text() == "mine"

@@ -260,6 +260,20 @@ def test_a_different_run_starts_afresh(tmp_path, counted, monkeypatch):
     assert summary["options"]["window_s"] == 5.0
 
 
+def test_a_users_folder_named_like_the_resume_folder_is_never_deleted(tmp_path, counted):
+    """``.d.resume`` beside ``--out`` without racbf's manifest is the user's: the run stops with
+    one line and leaves it as it was."""
+    folder = commonroad_folder(tmp_path, count=2)
+    mine = tmp_path / ".d.resume"
+    mine.mkdir()
+    (mine / "thesis.tex").write_text("my work")
+    (mine / "manifest.json").write_text('{"format": "something else"}')
+    with pytest.raises(RacbfError, match=r"\.d\.resume: exists and is not a racbf resume folder"):
+        prepare("counted", folder, tmp_path / "d")
+    assert (mine / "thesis.tex").read_text() == "my work"
+    assert not (tmp_path / "d").exists() and counted() == []
+
+
 def overflowing(path: str | None, fit: FitConfig | dict | None = None) -> list:
     """One scene of finite tracks near the float limit (x from 1e307 m, y = 1e308 m), fitted
     as a source that skips the readers' plausibility bounds would: the fit overflows."""

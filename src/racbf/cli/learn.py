@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-import shutil
+import contextlib
 import time
-import uuid
 from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Any
@@ -81,11 +80,10 @@ def train(
     scenes, rows, sources, recordings = load_datasets(data)
     started = time.perf_counter()
     with atomic.lock(out):
-        old = None
-        if overwrite and out.is_dir() and any(out.iterdir()):
-            old = out.with_name(f".{out.name}.{uuid.uuid4().hex[:8]}.old")
-            out.rename(old)  # restored if this run fails: --out stays as it was
-        try:
+        atomic.remove_stale_siblings(out)  # what killed runs left beside it
+        replacing = overwrite and out.is_dir() and any(out.iterdir())
+        # an overwritten run is set aside in a marked folder, restored if this run fails
+        with atomic.set_aside(out) if replacing else contextlib.nullcontext():
             metrics = fit(
                 scenes,
                 rows,
@@ -98,13 +96,6 @@ def train(
                 sources=sources,
                 recordings=recordings,
             )
-        except BaseException:
-            if old is not None:
-                shutil.rmtree(out, ignore_errors=True)
-                old.rename(out)
-            raise
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
     if metrics is None:  # another rank of a DDP run: rank 0 reports
         return
     rates = metrics["validation_constraint_violation"]

@@ -41,7 +41,8 @@ hidden folder ``.<name>.resume`` beside ``D``, one recording ``i`` of the source
 
 A recording counts as done only when its record reads back and every file it lists has the
 listed size (each file and record is written atomically), so an interrupted run loses at most
-the recordings it was preparing. A rerun whose manifest differs starts afresh; the manifest
+the recordings it was preparing. A rerun whose manifest differs starts afresh (a ``.D.resume`` folder without racbf's
+manifest is never deleted: the run stops with one line); the manifest
 holds the SHA-256 of the input's contents (:func:`input_fingerprint`), so an input edited in
 any way (even to the same size with an older modification time) is prepared again.
 """
@@ -69,6 +70,7 @@ from racbf.errors import RacbfError
 FORMAT, VERSION = "racbf-prepared", 2
 READABLE_VERSIONS = (1, 2)
 RUN_FORMAT = "racbf-prepare-run"  # the manifest of a resumable run's staging folder
+MAX_MANIFEST_BYTES = 64 * 2**20  # a larger manifest.json is not one racbf wrote
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)  # the earliest date a zip member can carry
 SCENE_ARRAYS = (
     "scene_id",
@@ -426,14 +428,28 @@ class PrepareRun:
         plain = json_safe({"format": RUN_FORMAT, **manifest})
         self.manifest = json.loads(json.dumps(plain, default=repr))
         self.recordings: list[str | None] = list(self.manifest["recordings"])
-        if self._stored_manifest() != self.manifest:
-            shutil.rmtree(self.root, ignore_errors=True)
+        stored = self._stored_manifest()
+        if stored != self.manifest:
+            if self.root.exists() or self.root.is_symlink():
+                if not (isinstance(stored, dict) and stored.get("format") == RUN_FORMAT):
+                    raise RacbfError(
+                        f"{self.root}: exists and is not a racbf resume folder (no racbf "
+                        "manifest.json in it); move it away, racbf deletes only its own"
+                    )
+                shutil.rmtree(self.root, ignore_errors=True)  # an earlier, different run's
             self.root.mkdir(parents=True)
             write_json(self.root / "manifest.json", self.manifest)
 
     def _stored_manifest(self) -> object:
+        """The manifest of a racbf resume folder (a real folder holding a regular, small
+        manifest.json), else None."""
+        file = self.root / "manifest.json"
         try:
-            return json.loads((self.root / "manifest.json").read_text())
+            if self.root.is_symlink() or not file.is_file() or file.is_symlink():
+                return None
+            if file.stat().st_size > MAX_MANIFEST_BYTES:
+                return None
+            return json.loads(file.read_text())
         except (OSError, UnicodeDecodeError, json.JSONDecodeError):
             return None
 
