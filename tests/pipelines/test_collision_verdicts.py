@@ -126,12 +126,20 @@ def test_fault_rates_sum_to_the_collision_rate(four):
     summary = closed_loop_summary(results, None, verdicts, NO_MODEL)
     for method in results:
         m = summary["methods"][method]
-        assert m["collision_rate"] == pytest.approx(3 / 4)
+        # the overlap at the start is counted apart: 2 collisions among the 3 other scenarios
+        assert (m["starts_in_collision"], m["collision_scenarios"]) == (1, 3)
+        assert m["collision_rate"] == pytest.approx(2 / 3)
         for judge in ("ra_cbf", "rss"):
             keys = FAULT_KEYS[judge]
-            assert m[keys["ego"]] == m[keys["other"]] == m[keys["unclear"]] == pytest.approx(1 / 4)
+            assert m[keys["ego"]] == m[keys["other"]] == pytest.approx(1 / 3)
+            assert m[keys["unclear"]] == 0.0
             assert sum(m[k] for k in keys.values()) == pytest.approx(m["collision_rate"])
     assert "even split" in summary["judge"]["gamma"]
+
+
+def test_a_scenario_starting_in_collision_is_flagged_by_the_rollout(four):
+    assert [r.starts_in_collision for r in four] == [False, False, True, False]
+    assert four[2].collided and four[2].collision_time == 0.0
 
 
 def test_unjudged_summary_leaves_the_split_empty(four):
@@ -147,7 +155,11 @@ def test_scenarios_csv_has_the_verdict_of_each_scenario(four, tmp_path):
     assert [r["fault"] for r in rows] == ["other", "ego", "unclear", ""]
     assert [r["rss_fault"] for r in rows] == ["other", "ego", "unclear", ""]
     assert [r["culpable"] for r in rows] == ["car", "ego", "unclear", ""]
+    assert [r["starts_in_collision"] for r in rows] == ["0.0000", "0.0000", "1.0000", "0.0000"]
     for r in rows:
+        if r["starts_in_collision"] == "1.0000":  # out of the rates: no split
+            assert all(r[k] == "" for k in FAULT_KEYS["ra_cbf"].values())
+            continue
         split = sum(float(r[k]) for k in FAULT_KEYS["ra_cbf"].values())
         assert split == int(r["collided"])
     assert rows[0]["other_at_fault_collision_rate"] == "1.0000"

@@ -25,6 +25,7 @@ from racbf.sim.rollout import rollout
 DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "commonroad"
 TINY = DATA / "USA_US101" / "USA_US101-10_2_T-1.xml"  # 2.7 s, 11 cars: one window
 LONG = DATA / "USA_US101" / "USA_US101-2_1_T-1.xml"  # 10.4 s: windows @0 and @0.4
+OVERLAP = DATA / "USA_Peach" / "USA_Peach-2_1_T-1.xml"  # window @0.5: the ego over car 500
 PEDESTRIANS = DATA / "DEU_AachenFrankenburg" / "DEU_AachenFrankenburg-1_2120_T-39.xml"
 
 
@@ -128,6 +129,59 @@ def test_evaluate_command_on_a_real_window(tmp_path, monkeypatch, state_only_run
     assert "Collisions, ego at fault (RA-CBF)" in (out / "closed_loop.md").read_text()
     collided = sum(int(r["collided"]) for r in rows)
     assert len(json.loads((out / "collisions.json").read_text())["collisions"]) == collided
+
+
+def _box(x: float, y: float, theta: float, length: float, width: float) -> shapely.Polygon:
+    c, s = np.cos(theta), np.sin(theta)
+    half = [(length / 2, width / 2), (-length / 2, width / 2), (-length / 2, -width / 2)]
+    half.append((length / 2, -width / 2))
+    return shapely.Polygon([(x + c * a - s * b, y + s * a + c * b) for a, b in half])
+
+
+def test_a_window_whose_ego_starts_over_another_car_is_counted_apart(tmp_path, monkeypatch):
+    """NGSIM Peachtree: in the window @0.5 the logged ego's box overlaps car 500's at t = 0, so
+    every method collides at once; the window is left out of the collision rates."""
+    windows = log_scenarios(scenario_sources(["commonroad"], [str(OVERLAP)]), 9)
+    assert [w.scene_id for w in windows] == ["USA_Peach-2_1_T-1@0", "USA_Peach-2_1_T-1@0.5"]
+    late = windows[1]
+    boxes = {
+        a: _box(*late.states[k, 0, [0, 1, 3]], *late.extents[k])
+        for k, a in enumerate(late.agent_ids)
+        if a in ("ego", "500")
+    }
+    assert boxes["ego"].intersection(boxes["500"]).area > 0.05  # shapely, not the rollout's test
+    out = tmp_path / "ev"
+    args = ("--source", "commonroad", "--path", str(OVERLAP), "--scenarios", "2")
+    code = run_cli(
+        monkeypatch,
+        "evaluate",
+        *args,
+        "--methods",
+        "none,worst_case",
+        "--gifs",
+        "0",
+        "--out",
+        str(out),
+    )
+    assert code == 0
+    summary = json.loads((out / "closed_loop.json").read_text())
+    assert summary["scenarios"] == 2
+    for method in ("none", "worst_case"):
+        m = summary["methods"][method]
+        assert (m["starts_in_collision"], m["collision_scenarios"]) == (1, 1)
+        assert m["collision_rate"] == 0.0  # the window @0 is driven without a collision
+        for keys in FAULT_KEYS.values():
+            assert sum(m[k] for k in keys.values()) == pytest.approx(m["collision_rate"])
+    rows = list(csv.DictReader((out / "scenarios.csv").read_text().splitlines()))
+    late_rows = [r for r in rows if r["scenario_id"].endswith("@0.5")]
+    assert [(r["collided"], r["collision_time"]) for r in late_rows] == [("1", "0.0")] * 2
+    assert all(r["starts_in_collision"] == "1.0000" for r in late_rows)
+    records = json.loads((out / "collisions.json").read_text())["collisions"]
+    assert [r["starts_in_collision"] for r in records] == [True, True]
+    assert (
+        "| Scenarios starting in collision (out of the collision rates) | 1 | 1 |"
+        in (out / "closed_loop.md").read_text()
+    )
 
 
 def test_windows_in_a_fixed_order_and_all_when_fewer():

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import shapely
@@ -13,6 +15,7 @@ from racbf.sim.metrics import (
     METRIC_KEYS,
     aggregate_metrics,
     drivable_area,
+    fault_rates,
     off_road_flags,
     path_length,
     rollout_metrics,
@@ -152,6 +155,7 @@ def test_rollout_and_aggregate_metrics_by_hand():
     assert ma == pytest.approx(
         {
             "collision_rate": 1.0,
+            "starts_in_collision": 0.0,
             "off_road_fraction": 2 / 3,
             "distance_covered": 10.0,
             "mean_slack": 0.5,
@@ -163,12 +167,34 @@ def test_rollout_and_aggregate_metrics_by_hand():
     assert agg == pytest.approx(
         {
             "collision_rate": 0.5,
+            "starts_in_collision": 0,
             "off_road_fraction": 2 / 6,
             "distance_covered": 6.0,
             "mean_slack": 0.25,
             "mean_intervention": 2.0,
         }
     )
+
+
+def test_a_rollout_starting_in_collision_is_left_out_of_the_collision_rate():
+    xy = np.array([[0, 0], [1, 0]], float)
+    starts = replace(_result(True, [False, False], xy, [0.0], [0.0]), starts_in_collision=True)
+    hit = _result(True, [False, False], xy, [0.0], [0.0])
+    clear = _result(False, [False, False], xy, [0.0], [0.0])
+    m = rollout_metrics(starts)
+    assert np.isnan(m["collision_rate"]) and m["starts_in_collision"] == 1.0
+    agg = aggregate_metrics([starts, hit, clear, clear])
+    assert agg["collision_rate"] == pytest.approx(1 / 3)  # 1 of the 3 that start apart
+    assert agg["starts_in_collision"] == 1
+    assert agg["distance_covered"] == pytest.approx(1.0)  # every rollout still counts here
+    only = aggregate_metrics([starts])
+    assert np.isnan(only["collision_rate"]) and only["starts_in_collision"] == 1
+    rates = fault_rates(["unclear", "ego", None, None], "ra_cbf", [True, False, False, False])
+    assert rates["ego_at_fault_collision_rate"] == pytest.approx(1 / 3)
+    assert rates["unclear_collision_rate"] == 0.0
+    assert all(np.isnan(v) for v in fault_rates(["unclear"], "rss", [True]).values())
+    with pytest.raises(ValueError, match="one flag per scenario"):
+        fault_rates(["ego", None], "ra_cbf", [False])
 
 
 def test_off_road_is_nan_without_a_map():

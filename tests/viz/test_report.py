@@ -18,6 +18,7 @@ CLOSED_LOOP = {
         m: {
             "validation_constraint_violation": v,
             "collision_rate": c,
+            "starts_in_collision": 1,
             "ego_at_fault_collision_rate": c - 1 / 12 if c else 0.0,
             "other_at_fault_collision_rate": 1 / 12 if c else 0.0,
             "unclear_collision_rate": 0.0,
@@ -97,6 +98,12 @@ def test_table1_shows_collisions_by_fault_and_the_judge(tmp_path):
     old = {**CLOSED_LOOP, "methods": {"none": {"collision_rate": 0.5}}}
     del old["judge"]
     assert _row(table1_markdown(old), "Collisions, ego at fault (RA-CBF)") == ["–"]
+
+
+def test_scenarios_starting_in_collision_get_their_own_row(tmp_path):
+    title = "Scenarios starting in collision (out of the collision rates)"
+    assert _row(table1_markdown(CLOSED_LOOP), title) == ["1", "1", "1", "1"]
+    assert f"| {title} | 1 |" in report_markdown(_content(tmp_path))
 
 
 def _chromium():

@@ -18,7 +18,11 @@ every rollout, whichever filter drove, gets the RA-CBF verdict of
 the even split γ ≡ 0 without a model, which the outputs say) and the RSS verdict of
 :func:`racbf.forensics.rss_verdict`; ``closed_loop.json`` reports the fractions of scenarios
 whose first ego collision put the fault on the ego, the other agent or neither
-(:data:`racbf.sim.metrics.FAULT_KEYS`; they sum to ``collision_rate``).
+(:data:`racbf.sim.metrics.FAULT_KEYS`; they sum to ``collision_rate``). A scenario whose ego
+starts overlapping another box (a logged ego placed over another car) collides at t = 0 under
+every method: it is judged and listed like the others but left out of every collision rate, and
+counted per method as ``starts_in_collision`` (``collision_scenarios``: the scenarios the rates
+are over).
 
 Outputs of :func:`write_evaluation`: ``closed_loop.json``, ``closed_loop.md``,
 ``scenarios.csv`` (one row per method and scenario, with its verdict), ``collisions.json``
@@ -330,18 +334,23 @@ def closed_loop_summary(
 ) -> dict:
     """The ``closed_loop.json`` dict: per method the metric keys of
     :data:`racbf.sim.metrics.TABLE1` (the model's validation constraint violation, None for
-    ``none`` and without a model; the collision split, None without ``verdicts``)."""
+    ``none`` and without a model; the collision split, None without ``verdicts``) and
+    ``collision_scenarios``, the number of scenarios the collision rates are over (those that
+    do not start in collision; ``starts_in_collision`` counts the others)."""
     methods = {}
     for method, rollouts in results.items():
         found: dict[str, float | None] = {**aggregate_metrics(rollouts)}
         found["validation_constraint_violation"] = (validation or {}).get(method)
         judged = (verdicts or {}).get(method)
+        starts = [r.starts_in_collision for r in rollouts]
         if judged is not None:
-            found.update(fault_rates([None if v is None else v.fault for v in judged], "ra_cbf"))
+            ra_cbf = [None if v is None else v.fault for v in judged]
+            found.update(fault_rates(ra_cbf, "ra_cbf", starts))
             rss = [None if v is None else v.rss_fault for v in judged]
             if all(v is None or f is not None for v, f in zip(judged, rss, strict=True)):
-                found.update(fault_rates(rss, "rss"))
+                found.update(fault_rates(rss, "rss", starts))
         methods[method] = {m.key: found.get(m.key) for m in TABLE1}
+        methods[method]["collision_scenarios"] = len(rollouts) - sum(starts)
     num = len(next(iter(results.values()))) if results else 0
     summary = {"scenarios": num, "dt": DT, "horizon_s": HORIZON_S, "methods": methods}
     if judge is not None:
@@ -354,7 +363,7 @@ def write_scenario_csv(
 ) -> None:
     """One row per (method, scenario): the collision and its verdicts, then the scenario's
     value of every closed-loop metric of :data:`racbf.sim.metrics.TABLE1` (the collision
-    split as 0/1)."""
+    split as 0/1, empty where the scenario starts in collision)."""
     keys = [m.key for m in TABLE1 if m.closed_loop and m.key != "collision_rate"]
     head = ("method", "scenario_id", "kind", "collided", "collision_time", "collision_with")
     verdict_cols = ("fault", "culpable", "margin", "rss_fault", "rss_responsible")
@@ -369,6 +378,7 @@ def write_scenario_csv(
                     fault = None if v is None else v.fault if judge == "ra_cbf" else v.rss_fault
                     for name, key in by_fault.items():
                         known = verdicts is not None and (v is None or fault is not None)
+                        known = known and not r.starts_in_collision  # out of the rates
                         m[key] = float(fault == name) if known else None
                 writer.writerow(
                     (
@@ -578,7 +588,12 @@ def evaluate(
 def collisions_json(result: EvaluationResult) -> dict:
     """``collisions.json``: every judged collision, by method, with the verdicts in words."""
     records = [
-        {"method": method, "scenario_id": r.scenario_id, **v.to_json()}
+        {
+            "method": method,
+            "scenario_id": r.scenario_id,
+            "starts_in_collision": r.starts_in_collision,
+            **v.to_json(),
+        }
         for method, rollouts in result.results.items()
         for r, v in zip(rollouts, result.verdicts.get(method, []), strict=False)
         if v is not None

@@ -3,7 +3,10 @@ registry :data:`TABLE1` (one definition per row: key, title, unit, the paper's v
 evaluator, the CSV/Markdown/JSON writers and the report all read.
 
 Keys (exactly): ``collision_rate`` (share of scenarios where the ego's box overlapped another
-box), ``off_road_fraction`` (share of ego steps whose box is not inside the drivable area),
+box, over the scenarios that do not start in collision), ``starts_in_collision`` (the number of
+scenarios whose ego box overlaps another box at t = 0: a logged ego placed over another car's
+box collides at once under every method, so these windows are counted apart and left out of
+every collision rate), ``off_road_fraction`` (share of ego steps whose box is not inside the drivable area),
 ``distance_covered`` (mean ego path length per scenario, m), ``mean_slack`` (the filter's
 reported slack per step) and ``mean_intervention`` (‖u − u_des‖ per step). Box overlap is the
 exact oriented-box test of :func:`racbf.geometry.box_signed_distance` (negative signed
@@ -15,7 +18,8 @@ the RA-CBF culpability rule and once by RSS (:mod:`racbf.pipelines.evaluate` jud
 forensics layer being above this one); :func:`fault_rates` turns the verdicts into the
 fractions of scenarios ``ego_at_fault_collision_rate``, ``other_at_fault_collision_rate``,
 ``unclear_collision_rate`` (and the same with the prefix ``rss_``), which sum to
-``collision_rate`` because every collided scenario has exactly one verdict.
+``collision_rate`` because every collided scenario has exactly one verdict; scenarios that start
+in collision are left out of these too.
 """
 
 from __future__ import annotations
@@ -42,7 +46,8 @@ class Metric:
     Attributes:
         key: the key in ``closed_loop.json``, ``scenarios.csv`` and :func:`rollout_metrics`.
         title: the row's title in the tables and the report.
-        unit: ``"fraction"`` (shown as %), ``"m"`` or ``""``.
+        unit: ``"fraction"`` (shown as %), ``"m"``, ``"count"`` (a number of scenarios) or
+            ``""``.
         paper: the paper's Table 1 value per method (120 nuScenes scenes, BITS traffic; the
             paper has no unfiltered column), empty where the paper has no such row.
         closed_loop: measured from rollouts (False: from the trained model's validation).
@@ -71,6 +76,11 @@ TABLE1: tuple[Metric, ...] = (
         "Closed-loop safety violation (collision rate)",
         "fraction",
         {"worst_case": 0.00833, "even_split": 0.0250, "learned": 0.00833},
+    ),
+    Metric(
+        "starts_in_collision",
+        "Scenarios starting in collision (out of the collision rates)",
+        "count",
     ),
     Metric(
         "ego_at_fault_collision_rate", "Collisions, ego at fault (RA-CBF)", "fraction", judged=True
@@ -155,10 +165,13 @@ def path_length(positions: np.ndarray) -> float:
 
 
 def rollout_metrics(result: RolloutResult) -> dict[str, float]:
-    """The metric keys for one rollout (collision_rate is 0 or 1; off-road NaN without map)."""
+    """The metric keys for one rollout (collision_rate is 0 or 1, NaN where the rollout starts
+    in collision; starts_in_collision 0 or 1; off-road NaN without map)."""
     steps = len(result.slack)
+    starts = result.starts_in_collision
     return {
-        "collision_rate": float(result.collided),
+        "collision_rate": float("nan") if starts else float(result.collided),
+        "starts_in_collision": float(starts),
         "off_road_fraction": float(result.off_road.mean()) if result.has_map else float("nan"),
         "distance_covered": path_length(result.ego_states[:, :2]),
         "mean_slack": float(result.slack.mean()) if steps else 0.0,
@@ -167,15 +180,18 @@ def rollout_metrics(result: RolloutResult) -> dict[str, float]:
 
 
 def aggregate_metrics(results: Sequence[RolloutResult]) -> dict[str, float]:
-    """The metric keys over rollouts: scenario means; off-road and per-step means pooled over
-    all steps (of the rollouts with a map, for off-road)."""
+    """The metric keys over rollouts: scenario means (the collision rate over the rollouts that
+    do not start in collision, NaN without any; starts_in_collision a count); off-road and
+    per-step means pooled over all steps (of the rollouts with a map, for off-road)."""
     if not results:
         raise ValueError("no rollouts to aggregate")
+    counted = [r.collided for r in results if not r.starts_in_collision]
     mapped = [r.off_road for r in results if r.has_map]
     slack = np.concatenate([r.slack for r in results])
     intervention = np.concatenate([r.intervention for r in results])
     return {
-        "collision_rate": float(np.mean([r.collided for r in results])),
+        "collision_rate": float(np.mean(counted)) if counted else float("nan"),
+        "starts_in_collision": len(results) - len(counted),
         "off_road_fraction": float(np.concatenate(mapped).mean()) if mapped else float("nan"),
         "distance_covered": float(np.mean([path_length(r.ego_states[:, :2]) for r in results])),
         "mean_slack": float(slack.mean()) if len(slack) else 0.0,
@@ -183,20 +199,28 @@ def aggregate_metrics(results: Sequence[RolloutResult]) -> dict[str, float]:
     }
 
 
-def fault_rates(faults: Sequence[str | None], judge: str) -> dict[str, float]:
+def fault_rates(
+    faults: Sequence[str | None], judge: str, starts_in_collision: Sequence[bool] | None = None
+) -> dict[str, float]:
     """The fractions of scenarios whose first ego collision ``judge`` (a key of
     :data:`FAULT_KEYS`) put on the ego, the other agent or neither.
 
     Args:
         faults: per scenario, the verdict (one of :data:`FAULTS`) on its first ego collision,
             None where the ego did not collide.
+        starts_in_collision: per scenario, True where it starts in collision: left out of the
+            fractions (their denominator too; all NaN when every scenario is left out).
     """
     if not faults:
         raise ValueError("no scenarios to aggregate")
     bad = sorted({str(f) for f in faults if f is not None and f not in FAULTS})
     if bad:
         raise ValueError(f"unknown verdicts {bad}; expected one of {FAULTS} or None")
+    if starts_in_collision is not None:
+        if len(starts_in_collision) != len(faults):
+            raise ValueError("starts_in_collision needs one flag per scenario")
+        faults = [f for f, s in zip(faults, starts_in_collision, strict=True) if not s]
     return {
-        key: sum(f == fault for f in faults) / len(faults)
+        key: sum(f == fault for f in faults) / len(faults) if faults else float("nan")
         for fault, key in FAULT_KEYS[judge].items()
     }

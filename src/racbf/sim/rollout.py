@@ -64,6 +64,9 @@ class RolloutResult:
             what the controller was given (T entries).
         collided: the ego's box overlapped another box; collision_time (s) and collision_with
             (agent id) of the first overlap, else None.
+        starts_in_collision: the ego's box overlaps another box already at t = 0 (a logged
+            ego placed over another car's box: the same for every policy, so such a scenario
+            is left out of the collision rates, :mod:`racbf.sim.metrics`).
         off_road: ``[T+1]`` the ego's box not inside the drivable area (all False without map).
         has_map: whether off_road could be judged.
         slack: ``[T]`` the policy's reported slack (0 for an unfiltered policy).
@@ -92,6 +95,7 @@ class RolloutResult:
     intervention: np.ndarray
     outputs: tuple[PolicyOutput, ...]
     scene: Scene
+    starts_in_collision: bool = False
 
 
 def _neighbours(ego: np.ndarray, agents: AgentStates, radius: float) -> np.ndarray:
@@ -266,6 +270,7 @@ def _result(world: World, recorder: SceneRecorder, log: _Log) -> RolloutResult:
         intervention=np.linalg.norm(inputs - desired, axis=1),
         outputs=tuple(log.outputs),
         scene=scene,
+        starts_in_collision=hit is not None and hit[0] == 0.0,
     )
 
 

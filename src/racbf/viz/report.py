@@ -25,6 +25,8 @@ METHOD_TITLES = {
 def _fmt(value: float | None, unit: str) -> str:
     if value is None:
         return "–"
+    if unit == "count":
+        return f"{value:.0f}"
     return f"{100 * value:.2f} %" if unit == "fraction" else f"{value:.2f}"
 
 
@@ -60,7 +62,9 @@ def judge_note(closed_loop: dict) -> str:
         f"Collisions by fault: each scenario's first ego collision, judged by RA-CBF "
         f"culpability (γ: {judge.get('gamma')}) over the {judge.get('window_s')} s before "
         f"first contact{rss}, one judge for every method; ego at fault + other at fault + "
-        f"unclear = collision rate. Rule: {judge.get('rule')}."
+        f"unclear = collision rate. Scenarios whose ego starts overlapping another box are "
+        f"left out of every collision rate (row 'starts in collision'). "
+        f"Rule: {judge.get('rule')}."
     )
 
 
