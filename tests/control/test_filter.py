@@ -113,7 +113,8 @@ def test_result_fields_and_constraints_at_the_filtered_input(mode):
     feasible = 0
     for seed in range(4):
         states, ext, nbr, nbr_ext, mask, u_des = random_scene(10 + seed, batch=16, spread=8.0)
-        single = FilterConfig(mode=mode, kink_margin=-1.0)
+        # the slack QP's input by both solvers (least_violation: test_least_violation.py)
+        single = FilterConfig(mode=mode, kink_margin=-1.0, least_violation=())
         fast = SafetyFilter(single)(states, ext, nbr, nbr_ext, mask, u_des)
         clar = SafetyFilter(replace(single, solver="clarabel"))(
             states, ext, nbr, nbr_ext, mask, u_des

@@ -45,8 +45,9 @@ def _best_yaw_rate(a, u_des, lg, offset, used, weights, box):
 def test_agents_that_need_slack_keep_the_driver_braking_and_the_best_yaw_rate(mode):
     states, ext, nbr, nbr_ext, mask, u_des = random_scene(11, batch=60, num=5, spread=8.0)
     u_des[:, 0] = torch.linspace(-9.0, 3.0, u_des.shape[0], dtype=F64)  # braking and not
-    # without kink rows the filter's rows are constraint_rows' (one per neighbour)
-    cfg = FilterConfig(mode=mode, cost="acceleration", kink_margin=-1.0)
+    # without kink rows the filter's rows are constraint_rows' (one per neighbour); the rule on
+    # the slack QP's input alone (the worst case's least-violating input: test_least_violation)
+    cfg = FilterConfig(mode=mode, cost="acceleration", kink_margin=-1.0, least_violation=())
     rows = constraint_rows(states, ext, nbr, nbr_ext, mask, cfg)
     out = SafetyFilter(cfg)(states, ext, nbr, nbr_ext, mask, u_des)
     speed = np.maximum(np.abs(states[:, 2].numpy()), cfg.speed_floor)

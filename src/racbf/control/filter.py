@@ -46,6 +46,28 @@ the next lane (the road edge kept it from swerving), and ran into the car in fro
 ``keep_braking`` (default) makes the filter brake at least as hard as u_des there:
 a = max(min(a_QP, a_des), a_min), and ω is the same QP's solution on that line (its box with a
 fixed). Where every row can be met, nothing changes.
+
+The ℓ1 solution of an infeasible QP is not the least-violating input. With ρ ≫ ‖u − u_des‖², a
+row no input meets adds the constant pull (ρ/2) a_k to the QP's target (:mod:`racbf.control.fast_qp`),
+so u goes to the box corner that maximises Σ_k a_k·u over the violated rows: their gradients
+are summed whatever each row's violation, a neighbour with kink and chord rows counts three or
+four times, and a road row counts no more than a pair row. The worst case (eq. 6), whose rows
+assume every neighbour drives at it with the whole of 𝒰_j, is infeasible most of the time in
+dense traffic: its slack QP steered to ±ω_max (over the road edge) and accelerated where the
+sum of the rows of the cars behind and beside outweighed the car ahead's. ``least_violation``
+(the worst case by default) replaces it, for an agent whose rows cannot all be met, by the
+*least-violating* input, road first:
+
+1. r* = the least worst road-row violation over the box; the road rows are then held to
+   r* + ``violation_tolerance`` (road room is never traded for a pair row);
+2. z* = the least worst pair-row violation under those road rows;
+3. the input closest to u_des (the QP's cost) with every pair row relaxed by z* + tolerance
+   and every road row by r* + tolerance (a feasible QP, so no row is traded against another);
+
+and the safest of the inputs that are as good (within the tolerance on both): full braking
+with the driver's lane-keeping steering (a_min, ω_des), else the slack QP's own input (after
+``keep_braking``), else step 3's. r* and z* are found by bisection on the shift of the rows,
+each step one feasibility check by the same exact QP solver.
 """
 
 from __future__ import annotations
@@ -121,6 +143,11 @@ class FilterConfig:
             gets the row of its chord flow (:mod:`racbf.agents.prediction`; the yaw rate read
             from its headings, clipped to ``other_bounds``), added by the caller that has the
             neighbours' history (:class:`racbf.agents.filtered.FilteredEgo`).
+        least_violation: the modes whose infeasible agents get the least-violating input
+            instead of the slack QP's (module docstring); the worst case by default (the
+            even split and the learned γ keep the slack QP's input).
+        violation_tolerance: how much worse (in units of ḣ, m/s) than the least worst
+            violation an input may be and still count as least-violating.
     """
 
     mode: str = "even_split"
@@ -140,6 +167,8 @@ class FilterConfig:
     keep_braking: bool = True
     chord_neighbours: bool = True
     chord_min_rate: float = 0.05
+    least_violation: tuple[str, ...] = ("worst_case",)
+    violation_tolerance: float = 0.05
 
     def __post_init__(self) -> None:
         validate_finite(self)
@@ -157,6 +186,11 @@ class FilterConfig:
             raise ValueError("lateral_weight and speed_floor must be > 0")
         if not self.chord_min_rate >= 0:
             raise ValueError("chord_min_rate must be >= 0")
+        unknown = sorted(set(self.least_violation) - set(MODES))
+        if unknown or not self.violation_tolerance > 0:
+            raise ValueError(
+                f"least_violation: unknown modes {unknown}; violation_tolerance must be > 0"
+            )
 
     def weights(self, states: torch.Tensor) -> tuple[float, float] | np.ndarray:
         """Diagonal W of the QP cost for ``states [B, 4]``: a pair, or ``[B, 2]`` per agent."""
@@ -226,6 +260,7 @@ class SafetyFilter:
             batch = lg.shape[0]
             all_lg, all_offset = lg.reshape(batch, -1, 2), offset.reshape(batch, -1)
             all_used = used.reshape(batch, -1)
+            pairs = all_lg.shape[1]  # rows [0, pairs) are pair rows, the rest road rows
             if road is not None:  # scaled rows: the same set, a smaller slack penalty
                 weight = cfg.road.priority
                 road_mask = road.mask.cpu().numpy()
@@ -250,6 +285,18 @@ class SafetyFilter:
             )
             if cfg.keep_braking:
                 _keep_braking(u, slack, u_np, all_lg, all_offset, all_used, weights, cfg)
+            if cfg.mode in cfg.least_violation:
+                scale = np.ones(all_lg.shape[1])
+                scale[pairs:] = cfg.road.priority  # the road rows' violations unscaled
+                _least_violating(
+                    u,
+                    slack,
+                    u_np,
+                    (all_lg / scale[:, None], all_offset / scale, all_used),
+                    pairs,
+                    weights,
+                    cfg,
+                )
         value = np.where(used, (lg * u[:, None, None, :]).sum(-1) + offset, np.inf).min(-1)
         road_slack = None
         if road is not None:
@@ -298,6 +345,96 @@ def _keep_braking(
             solver=config.solver,
             input_weights=w[b : b + 1],
         )[0][0]
+
+
+Rows = tuple[np.ndarray, np.ndarray, np.ndarray]
+"""lg ``[B, M, 2]``, offset ``[B, M]``, used ``[B, M]`` of B agents' M rows."""
+_BISECTIONS = 30  # halvings of the violation bracket: 1e-9 of it
+# ρ of the least-violating input's QPs: each is feasible or decides feasibility, and ρ must
+# exceed every multiplier for the ℓ1 penalty to be exact (ρ = 1e4 fell short by 1e-3 m/s on
+# flat rows of tests/control/test_least_violation.py)
+_EXACT_PENALTY = 1e8
+
+
+def _least_violating(
+    u: np.ndarray,
+    slack: np.ndarray,
+    u_des: np.ndarray,
+    rows: Rows,
+    pairs: int,
+    weights: tuple[float, float] | np.ndarray,
+    config: FilterConfig,
+) -> None:
+    """Where some row needs slack at the slack QP's input, the least-violating input, road
+    rows first (module docstring; in place). Shapes: u, u_des ``[B, 2]``, slack ``[B, M]``;
+    the first ``pairs`` of the M rows are pair rows, the others road rows."""
+    redo = np.flatnonzero((slack > INFEASIBLE).any(-1))
+    if redo.size == 0:
+        return
+    lg, offset, used = (r[redo] for r in rows)
+    ud = u_des[redo]
+    w = np.broadcast_to(np.asarray(weights, dtype=np.float64), u.shape)[redo]
+    road = np.zeros(used.shape, dtype=bool)
+    road[:, pairs:] = True
+    road &= used
+    tol = config.violation_tolerance
+    shift = np.zeros(used.shape)
+    road_cap = _least_worst(ud, (lg, offset, road), ~road, shift, w, config) + tol
+    shift[:, pairs:] = road_cap[:, None]
+    pair_cap = _least_worst(ud, (lg, offset, used & ~road), ~used, shift, w, config) + tol
+    shift[:, :pairs] = pair_cap[:, None]
+    relaxed = solve_arrays(ud, lg, offset + shift, used, **_solver_options(config, w))[0]
+    yaw = config.bounds.yaw_rate
+    brake = np.stack((np.full(redo.size, config.bounds.accel[0]), np.clip(ud[:, 1], *yaw)), -1)
+    caps = shift + INFEASIBLE
+    chosen = relaxed
+    for candidate in (u[redo], brake):  # the later, the safer: it wins where it is as good
+        good = (_violation(lg, offset, used, candidate) <= caps).all(-1)
+        chosen = np.where(good[:, None], candidate, chosen)
+    u[redo] = chosen
+
+
+def _violation(lg: np.ndarray, offset: np.ndarray, used: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """``[B, M]`` max(0, −(lg·u + offset)) of the used rows (0 elsewhere) at ``u [B, 2]``."""
+    return np.where(used, np.maximum(-(np.einsum("bkx,bx->bk", lg, u) + offset), 0.0), 0.0)
+
+
+def _solver_options(config: FilterConfig, weights: np.ndarray) -> dict:
+    return {
+        "bounds": config.bounds,
+        "slack_penalty": max(config.slack_penalty, _EXACT_PENALTY),
+        "solver": config.solver,
+        "input_weights": weights,
+    }
+
+
+def _least_worst(
+    u_des: np.ndarray,
+    rows: Rows,
+    ignored: np.ndarray,
+    shift: np.ndarray,
+    weights: np.ndarray,
+    config: FilterConfig,
+) -> np.ndarray:
+    """``[B]`` the least z ≥ 0 for which an input in the box meets every row of ``rows``'s
+    mask relaxed by z (lg·u + offset + z ≥ 0) and the rows neither there nor ``ignored``
+    relaxed by ``shift [B, M]`` (those must be feasible together): bisection, each step one
+    exact slack QP (feasible iff it needs no slack)."""
+    lg, offset, target = rows
+    if not target.any():
+        return np.zeros(u_des.shape[0])
+    fixed = ~target & ~ignored
+    options = _solver_options(config, weights)
+    start = solve_arrays(u_des, lg, offset + shift, fixed, **options)[0]  # meets the fixed rows
+    low = np.zeros(u_des.shape[0])
+    high = _violation(lg, offset, target, start).max(-1)  # feasible at start
+    for _ in range(_BISECTIONS):
+        mid = 0.5 * (low + high)
+        relaxed = np.where(target, offset + mid[:, None], offset + shift)
+        needed = solve_arrays(u_des, lg, relaxed, target | fixed, **options)[1]
+        feasible = (needed <= INFEASIBLE).all(-1)
+        high, low = np.where(feasible, mid, high), np.where(feasible, low, mid)
+    return high
 
 
 def _stack(
