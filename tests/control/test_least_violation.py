@@ -46,22 +46,32 @@ def worst(lg, offset, u):
 
 
 def test_infeasible_worst_case_agents_get_the_least_worst_violation():
+    """First the rows of the cars braking does not help against (ahead, beside), then the
+    others (behind: their rows rise with the ego's acceleration), each least-worst under the
+    first group's bound."""
     states, ext, nbr, nbr_ext, mask, u_des = random_scene(5, batch=80, num=5, spread=7.0)
     cfg = FilterConfig(mode="worst_case", cost="acceleration", kink_margin=-1.0)
     rows = constraint_rows(states, ext, nbr, nbr_ext, mask, cfg)
     new = SafetyFilter(cfg)(states, ext, nbr, nbr_ext, mask, u_des)
     old = SafetyFilter(replace(cfg, least_violation=()))(states, ext, nbr, nbr_ext, mask, u_des)
-    improved = 0
+    improved = behind_checked = 0
     for b in range(states.shape[0]):
         used = mask[b].numpy()
         lg, off = rows.lg[b].numpy()[used], rows.offset[b].numpy()[used]
         if float(old.slack[b].sum()) <= 1e-6:  # feasible: the QP's input, untouched
             torch.testing.assert_close(new.u[b], old.u[b])
             continue
-        best = least_worst(lg, off, cfg.bounds)
-        assert worst(lg, off, new.u[b].numpy()) <= best + TOL + 1e-6
-        improved += worst(lg, off, old.u[b].numpy()) > best + 2 * TOL
+        u, first = new.u[b].numpy(), lg[:, 0] <= 0.0
+        best = least_worst(lg[first], off[first], cfg.bounds) if first.any() else 0.0
+        assert worst(lg[first], off[first], u) <= best + TOL + 1e-6
+        improved += worst(lg[first], off[first], old.u[b].numpy()) > best + 2 * TOL
+        if (~first).any():
+            hard = (lg[first], off[first], best + TOL)
+            best_behind = least_worst(lg[~first], off[~first], cfg.bounds, hard)
+            assert worst(lg[~first], off[~first], u) <= best_behind + TOL + 1e-6
+            behind_checked += 1
     assert improved >= 5  # the slack QP's input was worse than least-violating there
+    assert behind_checked >= 5
 
 
 def test_the_road_is_not_traded_for_a_pair_row():
@@ -78,8 +88,11 @@ def test_the_road_is_not_traded_for_a_pair_row():
     road_best = least_worst(road_lg, road_off, cfg.bounds)
     u = out.u[0].numpy()
     assert worst(road_lg, road_off, u) <= road_best + TOL + 1e-6
-    pair_best = least_worst(pair_lg, pair_off, cfg.bounds, (road_lg, road_off, road_best + TOL))
-    assert worst(pair_lg, pair_off, u) <= pair_best + TOL + 1e-6
+    first = pair_lg[:, 0] <= 0.0  # the car ahead, then the car overtaking from behind
+    assert first.tolist() == [True, False]
+    hard = (road_lg, road_off, road_best + TOL)
+    pair_best = least_worst(pair_lg[first], pair_off[first], cfg.bounds, hard)
+    assert worst(pair_lg[first], pair_off[first], u) <= pair_best + TOL + 1e-6
 
 
 def test_braking_in_lane_wins_where_it_is_as_good():

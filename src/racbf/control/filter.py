@@ -60,13 +60,17 @@ sum of the rows of the cars behind and beside outweighed the car ahead's. ``leas
 
 1. r* = the least worst road-row violation over the box; the road rows are then held to
    r* + ``violation_tolerance`` (road room is never traded for a pair row);
-2. z* = the least worst pair-row violation under those road rows;
-3. the input closest to u_des (the QP's cost) with every pair row relaxed by z* + tolerance
-   and every road row by r* + tolerance (a feasible QP, so no row is traded against another);
+2. z* = the least worst violation of the pair rows that braking does not lower (L_{g_i}h's
+   acceleration part ≤ 0: a car ahead or beside) under those road rows, then held likewise:
+   no acceleration into the car ahead for the row of a car behind, whose worst case (it
+   accelerates at the top of 𝒰_j) braking cannot meet and whose collision would be its own;
+3. z*_b = the least worst violation of the other pair rows (cars behind) under both;
+4. the input closest to u_des (the QP's cost) with every row relaxed by its group's least
+   worst violation + tolerance (a feasible QP, so no row is traded against another);
 
 and the safest of the inputs that are as good (within the tolerance on both): full braking
 with the driver's lane-keeping steering (a_min, ω_des), else the slack QP's own input (after
-``keep_braking``), else step 3's. r* and z* are found by bisection on the shift of the rows,
+``keep_braking``), else step 4's. r*, z* and z*_b are found by bisection on the shift of the rows,
 each step one feasibility check by the same exact QP solver.
 """
 
@@ -365,8 +369,9 @@ def _least_violating(
     weights: tuple[float, float] | np.ndarray,
     config: FilterConfig,
 ) -> None:
-    """Where some row needs slack at the slack QP's input, the least-violating input, road
-    rows first (module docstring; in place). Shapes: u, u_des ``[B, 2]``, slack ``[B, M]``;
+    """Where some row needs slack at the slack QP's input, the least-violating input: road
+    rows first, then the pair rows braking does not lower, then the others (module docstring;
+    in place). Shapes: u, u_des ``[B, 2]``, slack ``[B, M]``;
     the first ``pairs`` of the M rows are pair rows, the others road rows."""
     redo = np.flatnonzero((slack > INFEASIBLE).any(-1))
     if redo.size == 0:
@@ -377,12 +382,13 @@ def _least_violating(
     road = np.zeros(used.shape, dtype=bool)
     road[:, pairs:] = True
     road &= used
-    tol = config.violation_tolerance
+    behind = used & ~road & (lg[..., 0] > 0.0)  # braking only lowers these rows
     shift = np.zeros(used.shape)
-    road_cap = _least_worst(ud, (lg, offset, road), ~road, shift, w, config) + tol
-    shift[:, pairs:] = road_cap[:, None]
-    pair_cap = _least_worst(ud, (lg, offset, used & ~road), ~used, shift, w, config) + tol
-    shift[:, :pairs] = pair_cap[:, None]
+    done = np.zeros(used.shape, dtype=bool)
+    for group in (road, used & ~road & ~behind, behind):
+        cap = _least_worst(ud, (lg, offset, group), ~done, shift, w, config)
+        shift = np.where(group, cap[:, None] + config.violation_tolerance, shift)
+        done |= group
     relaxed = solve_arrays(ud, lg, offset + shift, used, **_solver_options(config, w))[0]
     yaw = config.bounds.yaw_rate
     brake = np.stack((np.full(redo.size, config.bounds.accel[0]), np.clip(ud[:, 1], *yaw)), -1)
