@@ -1,5 +1,6 @@
-"""``FilterConfig.least_violation``: an infeasible worst-case filter takes the least-violating
-input (road rows first), not the ℓ1 slack QP's corner of the box.
+"""Infeasible filters, two options (off by default): ``FilterConfig.road_first`` holds the road
+rows to their least worst violation instead of trading them for pair rows; ``least_violation``
+takes the least-violating input group by group, not the ℓ1 slack QP's box corner.
 
 Checked against an independent computation: the least worst violation min_u max_k
 max(0, −(lg_k·u + offset_k)) over the box, a linear programme solved by scipy's HiGHS.
@@ -24,6 +25,8 @@ from .test_keep_braking import highway_overtaken, right_edge
 
 F64 = torch.float64
 TOL = FilterConfig().violation_tolerance
+LEAST = {"least_violation": ("worst_case",)}
+ROAD_FIRST = {"road_first": ("worst_case",)}
 
 
 def least_worst(lg: np.ndarray, offset: np.ndarray, box, hard=None) -> float:
@@ -50,7 +53,7 @@ def test_infeasible_worst_case_agents_get_the_least_worst_violation():
     others (behind: their rows rise with the ego's acceleration), each least-worst under the
     first group's bound."""
     states, ext, nbr, nbr_ext, mask, u_des = random_scene(5, batch=80, num=5, spread=7.0)
-    cfg = FilterConfig(mode="worst_case", cost="acceleration", kink_margin=-1.0)
+    cfg = FilterConfig(mode="worst_case", cost="acceleration", kink_margin=-1.0, **LEAST)
     rows = constraint_rows(states, ext, nbr, nbr_ext, mask, cfg)
     new = SafetyFilter(cfg)(states, ext, nbr, nbr_ext, mask, u_des)
     old = SafetyFilter(replace(cfg, least_violation=()))(states, ext, nbr, nbr_ext, mask, u_des)
@@ -74,9 +77,40 @@ def test_infeasible_worst_case_agents_get_the_least_worst_violation():
     assert behind_checked >= 5
 
 
+def two_edges(ego, ext, config, left=5.85):
+    """Road rows of a two-lane road between y = −2 and y = ``left`` (road on the left of each)."""
+    edges = np.array([[[100.0, -2.0], [300.0, -2.0]], [[300.0, left], [100.0, left]]])
+    return road_rows(
+        ego.numpy(), ext.numpy(), edges, config.road.alpha, config.barrier.horizon, config.road
+    )
+
+
 def test_the_road_is_not_traded_for_a_pair_row():
+    """The worst case between a car ahead and one overtaking behind, in the left lane heading
+    slightly right: the slack QP swung to ω_max, over the left edge (its ℓ1 sum counts a road row
+    like a pair row); held road-first, the road rows keep their least worst violation."""
     ego, ext, others, others_ext, mask = highway_overtaken()
-    cfg = FilterConfig(mode="worst_case", cost="acceleration", kink_margin=-1.0)
+    ego[0, 1], ego[0, 3] = 3.7, -0.05
+    cfg = FilterConfig(mode="worst_case", cost="acceleration", **ROAD_FIRST)
+    road = two_edges(ego, ext, cfg)
+    u_des = torch.tensor([[1.0, 0.0]], dtype=F64)
+    args = (ego, ext, others, others_ext, mask, u_des, None, road)
+    out = SafetyFilter(cfg)(*args)
+    old = SafetyFilter(replace(cfg, road_first=()))(*args)
+    used = road.mask[0].numpy()
+    road_lg, road_off = road.lg[0].numpy()[used], road.offset[0].numpy()[used]
+    assert float(out.slack.sum()) > 1.0  # the worst case cannot meet its pair rows here
+    road_best = least_worst(road_lg, road_off, cfg.bounds)
+    assert worst(road_lg, road_off, out.u[0].numpy()) <= road_best + TOL + 1e-6
+    assert worst(road_lg, road_off, old.u[0].numpy()) > road_best + 0.5
+    assert float(old.u[0, 1]) == pytest.approx(cfg.bounds.yaw_rate[1])
+    # the pair rows lose nothing by it here (their ℓ1 sum even falls)
+    assert float(out.slack.sum()) <= float(old.slack.sum())
+
+
+def test_least_violating_input_holds_the_road_then_the_car_ahead():
+    ego, ext, others, others_ext, mask = highway_overtaken()
+    cfg = FilterConfig(mode="worst_case", cost="acceleration", kink_margin=-1.0, **LEAST)
     road = right_edge(ego, ext, cfg)
     u_des = torch.tensor([[1.0, 0.0]], dtype=F64)
     out = SafetyFilter(cfg)(ego, ext, others, others_ext, mask, u_des, None, road)
@@ -84,7 +118,7 @@ def test_the_road_is_not_traded_for_a_pair_row():
     pair_lg, pair_off = rows.lg[0].numpy(), rows.offset[0].numpy()
     used = road.mask[0].numpy()
     road_lg, road_off = road.lg[0].numpy()[used], road.offset[0].numpy()[used]
-    assert float(out.slack.sum()) > 1.0  # the worst case cannot meet its pair rows here
+    assert float(out.slack.sum()) > 1.0
     road_best = least_worst(road_lg, road_off, cfg.bounds)
     u = out.u[0].numpy()
     assert worst(road_lg, road_off, u) <= road_best + TOL + 1e-6
@@ -103,7 +137,7 @@ def test_braking_in_lane_wins_where_it_is_as_good():
     ext = torch.tensor([[4.5, 1.9]], dtype=F64)
     ahead = torch.tensor([[[16.0, 0.0, 5.0, 0.0]]], dtype=F64)
     mask = torch.ones(1, 1, dtype=torch.bool)
-    cfg = FilterConfig(mode="worst_case", cost="acceleration", kink_margin=-1.0)
+    cfg = FilterConfig(mode="worst_case", cost="acceleration", kink_margin=-1.0, **LEAST)
     edges = np.array([[[-100.0, -1.85], [300.0, -1.85]], [[300.0, 1.85], [-100.0, 1.85]]])
     road = road_rows(ego.numpy(), ext.numpy(), edges, cfg.road.alpha, cfg.barrier.horizon, cfg.road)
     u_des = torch.tensor([[1.0, 0.02]], dtype=F64)
@@ -125,7 +159,7 @@ def test_a_worst_case_ego_between_two_cars_no_longer_steers_to_full_lock():
     )
     ev = EvaluationConfig()
     config = RolloutConfig(neighbour_radius=ev.neighbour_radius, duration_s=8.0)
-    base = replace(ev.filter, mode="worst_case")
+    base = replace(ev.filter, mode="worst_case")  # the option on and off
     runs = {
         lv: rollout(
             scene, FilteredEgo(replace(base, least_violation=lv)), config=config, nominal=ev.nominal
@@ -142,5 +176,7 @@ def test_a_worst_case_ego_between_two_cars_no_longer_steers_to_full_lock():
 def test_least_violation_settings_are_checked():
     with pytest.raises(ValueError, match="least_violation"):
         FilterConfig(least_violation=("cautious",))
+    with pytest.raises(ValueError, match="cautious"):
+        FilterConfig(road_first=("cautious",))
     with pytest.raises(ValueError, match="violation_tolerance"):
         FilterConfig(violation_tolerance=0.0)

@@ -48,30 +48,40 @@ a = max(min(a_QP, a_des), a_min), and ω is the same QP's solution on that line 
 fixed). Where every row can be met, nothing changes.
 
 The ℓ1 solution of an infeasible QP is not the least-violating input. With ρ ≫ ‖u − u_des‖², a
-row no input meets adds the constant pull (ρ/2) a_k to the QP's target (:mod:`racbf.control.fast_qp`),
-so u goes to the box corner that maximises Σ_k a_k·u over the violated rows: their gradients
-are summed whatever each row's violation, a neighbour with kink and chord rows counts three or
-four times, and a road row counts no more than a pair row. The worst case (eq. 6), whose rows
-assume every neighbour drives at it with the whole of 𝒰_j, is infeasible most of the time in
-dense traffic: its slack QP steered to ±ω_max (over the road edge) and accelerated where the
-sum of the rows of the cars behind and beside outweighed the car ahead's. ``least_violation``
-(the worst case by default) replaces it, for an agent whose rows cannot all be met, by the
-*least-violating* input, road first:
+row no input meets adds the constant pull (ρ/2) a_k to the QP's target
+(:mod:`racbf.control.fast_qp`), so u goes to the box corner that maximises Σ_k a_k·u over the
+violated rows: their gradients are summed whatever each row's violation, a neighbour with kink
+and chord rows counts three or four times, and a road row counts no more than a pair row. The
+worst case (eq. 6), whose rows assume every neighbour drives at it with the whole of 𝒰_j, is
+infeasible most of the time in dense traffic, and its slack QP swung the wheel to ±ω_max, over
+a road edge where the pair rows' gradients pointed there.
 
-1. r* = the least worst road-row violation over the box; the road rows are then held to
-   r* + ``violation_tolerance`` (road room is never traded for a pair row);
-2. z* = the least worst violation of the pair rows that braking does not lower (L_{g_i}h's
-   acceleration part ≤ 0: a car ahead or beside) under those road rows, then held likewise:
-   no acceleration into the car ahead for the row of a car behind, whose worst case (it
-   accelerates at the top of 𝒰_j) braking cannot meet and whose collision would be its own;
-3. z*_b = the least worst violation of the other pair rows (cars behind) under both;
-4. the input closest to u_des (the QP's cost) with every row relaxed by its group's least
-   worst violation + tolerance (a feasible QP, so no row is traded against another);
+Two remedies are implemented as options, both off by default because on the 87 shared NGSIM
+Peachtree / US-101 and Waymo windows (``racbf evaluate --methods worst_case``, no model) each
+made the worst case worse than the slack QP, whose own figures there are 1 collision in the 86
+windows that do not start in collision (other at fault), none at fault by RA-CBF, 0.47 % of
+the time off road (mean per window).
 
-and the safest of the inputs that are as good (within the tolerance on both): full braking
-with the driver's lane-keeping steering (a_min, ω_des), else the slack QP's own input (after
-``keep_braking``), else step 4's. r*, z* and z*_b are found by bisection on the shift of the rows,
-each step one feasibility check by the same exact QP solver.
+``road_first``: for an agent whose rows cannot all be met and whose
+slack-QP input violates a road row by more than r* + ``violation_tolerance`` (r*: the least
+worst road-row violation over the box), the QP is solved again with the road rows held to
+that bound (relaxed by it, weighted so their ℓ1 penalty is exact): road room is never traded
+for a pair row; the pair rows keep the slack QP's ℓ1 trade-off among themselves. On the shared
+windows it changed no collision and took two windows' time off road from 6.9 to 0 % and 17.8
+to 13.9 %, but a Waymo window (``b36a6d0bc9e525bc@0``, braking into a left curve) from 0 to
+58 %: the least worst road row is not the least off road, so off road rose to 0.97 %.
+
+``least_violation`` goes further and replaces the slack QP's input of an infeasible agent by
+the least-violating one, group by group: the road rows held to r* + tolerance, then the pair
+rows braking does not lower (L_{g_i}h's acceleration part ≤ 0: cars ahead and beside) to
+their least worst violation, then the others (cars behind); then the input closest to u_des
+with every row relaxed by its group's bound, or full braking with the driver's steering
+(a_min, ω_des), or the slack QP's own input, where either is as good. The bounds are found by
+bisection on the shift of the rows, each step one feasibility check by the same exact QP
+solver. On the shared windows it made the worst case worse: collisions 1.16 → 4.65 % of the
+86 windows, RA-CBF ego at fault 0 → 3.49 % (three new collisions in windows the unfiltered
+nominal drove clean, two of them ego at fault), off road 0.47 → 1.10 %. Braking at −9 m/s²
+with a car close behind, whose row is put last, is what the judge then blames on the ego.
 """
 
 from __future__ import annotations
@@ -148,8 +158,9 @@ class FilterConfig:
             from its headings, clipped to ``other_bounds``), added by the caller that has the
             neighbours' history (:class:`racbf.agents.filtered.FilteredEgo`).
         least_violation: the modes whose infeasible agents get the least-violating input
-            instead of the slack QP's (module docstring); the worst case by default (the
-            even split and the learned γ keep the slack QP's input).
+            instead of the slack QP's (module docstring); none by default.
+        road_first: the modes whose infeasible agents keep the road rows at their least worst
+            violation (module docstring); none by default.
         violation_tolerance: how much worse (in units of ḣ, m/s) than the least worst
             violation an input may be and still count as least-violating.
     """
@@ -171,7 +182,8 @@ class FilterConfig:
     keep_braking: bool = True
     chord_neighbours: bool = True
     chord_min_rate: float = 0.05
-    least_violation: tuple[str, ...] = ("worst_case",)
+    least_violation: tuple[str, ...] = ()
+    road_first: tuple[str, ...] = ()
     violation_tolerance: float = 0.05
 
     def __post_init__(self) -> None:
@@ -190,7 +202,7 @@ class FilterConfig:
             raise ValueError("lateral_weight and speed_floor must be > 0")
         if not self.chord_min_rate >= 0:
             raise ValueError("chord_min_rate must be >= 0")
-        unknown = sorted(set(self.least_violation) - set(MODES))
+        unknown = sorted((set(self.least_violation) | set(self.road_first)) - set(MODES))
         if unknown or not self.violation_tolerance > 0:
             raise ValueError(
                 f"least_violation: unknown modes {unknown}; violation_tolerance must be > 0"
@@ -287,6 +299,9 @@ class SafetyFilter:
                 solver=cfg.solver,
                 input_weights=weights,
             )
+            hold = cfg.mode in cfg.road_first and cfg.mode not in cfg.least_violation
+            if hold and pairs < all_lg.shape[1]:
+                _hold_road(u, slack, u_np, (all_lg, all_offset, all_used), pairs, weights, cfg)
             if cfg.keep_braking:
                 _keep_braking(u, slack, u_np, all_lg, all_offset, all_used, weights, cfg)
             if cfg.mode in cfg.least_violation:
@@ -358,6 +373,53 @@ _BISECTIONS = 30  # halvings of the violation bracket: 1e-9 of it
 # exceed every multiplier for the ℓ1 penalty to be exact (ρ = 1e4 fell short by 1e-3 m/s on
 # flat rows of tests/control/test_least_violation.py)
 _EXACT_PENALTY = 1e8
+_HOLD_WEIGHT = 1e4  # road rows held to their least worst violation weigh this much more
+
+
+def _hold_road(
+    u: np.ndarray,
+    slack: np.ndarray,
+    u_des: np.ndarray,
+    rows: Rows,
+    pairs: int,
+    weights: tuple[float, float] | np.ndarray,
+    config: FilterConfig,
+) -> None:
+    """Where some row needs slack and the slack QP's input violates a road row by more than
+    the least worst road violation r* (+ ``violation_tolerance``), re-solve with the road rows
+    held to that bound (module docstring; in place: u, slack and the road rows of those agents,
+    which later steps then keep). Shapes as in :func:`_least_violating`."""
+    lg, offset, used = rows
+    redo = np.flatnonzero((slack > INFEASIBLE).any(-1) & used[:, pairs:].any(-1))
+    if redo.size == 0:
+        return
+    road = np.zeros((redo.size, lg.shape[1]), dtype=bool)
+    road[:, pairs:] = used[redo, pairs:]
+    w = np.broadcast_to(np.asarray(weights, dtype=np.float64), u.shape)[redo]
+    scale = config.road.priority  # the road rows' violations, unscaled
+    road_lg, road_offset = lg[redo] / scale, offset[redo] / scale
+    least = _least_worst(
+        u_des[redo], (road_lg, road_offset, road), ~road, np.zeros(road.shape), w, config
+    )
+    cap = least + config.violation_tolerance
+    worse = _violation(road_lg, road_offset, road, u[redo]).max(-1) > cap + INFEASIBLE
+    if not worse.any():
+        return
+    b = redo[worse]
+    held = road[worse]
+    # the held rows: lg·u + offset + cap ≥ 0, weighted so their ℓ1 penalty is exact
+    lg[b] = np.where(held[..., None], _HOLD_WEIGHT * road_lg[worse], lg[b])
+    offset[b] = np.where(held, _HOLD_WEIGHT * (road_offset[worse] + cap[worse, None]), offset[b])
+    u[b], slack[b], _ = solve_arrays(
+        u_des[b],
+        lg[b],
+        offset[b],
+        used[b],
+        bounds=config.bounds,
+        slack_penalty=config.slack_penalty,
+        solver=config.solver,
+        input_weights=np.broadcast_to(np.asarray(weights, dtype=np.float64), u.shape)[b],
+    )
 
 
 def _least_violating(
