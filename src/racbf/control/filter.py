@@ -46,6 +46,42 @@ the next lane (the road edge kept it from swerving), and ran into the car in fro
 ``keep_braking`` (default) makes the filter brake at least as hard as u_des there:
 a = max(min(a_QP, a_des), a_min), and ω is the same QP's solution on that line (its box with a
 fixed). Where every row can be met, nothing changes.
+
+The ℓ1 solution of an infeasible QP is not the least-violating input. With ρ ≫ ‖u − u_des‖², a
+row no input meets adds the constant pull (ρ/2) a_k to the QP's target
+(:mod:`racbf.control.fast_qp`), so u goes to the box corner that maximises Σ_k a_k·u over the
+violated rows: their gradients are summed whatever each row's violation, a neighbour with kink
+and chord rows counts three or four times, and a road row counts no more than a pair row. The
+worst case (eq. 6), whose rows assume every neighbour drives at it with the whole of 𝒰_j, is
+infeasible most of the time in dense traffic, and its slack QP swung the wheel to ±ω_max, over
+a road edge where the pair rows' gradients pointed there.
+
+Two remedies are implemented as options, both off by default because on the 87 shared NGSIM
+Peachtree / US-101 and Waymo windows (``racbf evaluate --methods worst_case``, no model) each
+made the worst case worse than the slack QP, whose own figures there are 1 collision in the 86
+windows that do not start in collision (other at fault), none at fault by RA-CBF, 0.47 % of
+the time off road (mean per window).
+
+``road_first``: for an agent whose rows cannot all be met and whose
+slack-QP input violates a road row by more than r* + ``violation_tolerance`` (r*: the least
+worst road-row violation over the box), the QP is solved again with the road rows held to
+that bound (relaxed by it, weighted so their ℓ1 penalty is exact): road room is never traded
+for a pair row; the pair rows keep the slack QP's ℓ1 trade-off among themselves. On the shared
+windows it changed no collision and took two windows' time off road from 6.9 to 0 % and 17.8
+to 13.9 %, but a Waymo window (``b36a6d0bc9e525bc@0``, braking into a left curve) from 0 to
+58 %: the least worst road row is not the least off road, so off road rose to 0.97 %.
+
+``least_violation`` goes further and replaces the slack QP's input of an infeasible agent by
+the least-violating one, group by group: the road rows held to r* + tolerance, then the pair
+rows braking does not lower (L_{g_i}h's acceleration part ≤ 0: cars ahead and beside) to
+their least worst violation, then the others (cars behind); then the input closest to u_des
+with every row relaxed by its group's bound, or full braking with the driver's steering
+(a_min, ω_des), or the slack QP's own input, where either is as good. The bounds are found by
+bisection on the shift of the rows, each step one feasibility check by the same exact QP
+solver. On the shared windows it made the worst case worse: collisions 1.16 → 4.65 % of the
+86 windows, RA-CBF ego at fault 0 → 3.49 % (three new collisions in windows the unfiltered
+nominal drove clean, two of them ego at fault), off road 0.47 → 1.10 %. Braking at −9 m/s²
+with a car close behind, whose row is put last, is what the judge then blames on the ego.
 """
 
 from __future__ import annotations
@@ -121,6 +157,12 @@ class FilterConfig:
             gets the row of its chord flow (:mod:`racbf.agents.prediction`; the yaw rate read
             from its headings, clipped to ``other_bounds``), added by the caller that has the
             neighbours' history (:class:`racbf.agents.filtered.FilteredEgo`).
+        least_violation: the modes whose infeasible agents get the least-violating input
+            instead of the slack QP's (module docstring); none by default.
+        road_first: the modes whose infeasible agents keep the road rows at their least worst
+            violation (module docstring); none by default.
+        violation_tolerance: how much worse (in units of ḣ, m/s) than the least worst
+            violation an input may be and still count as least-violating.
     """
 
     mode: str = "even_split"
@@ -140,6 +182,9 @@ class FilterConfig:
     keep_braking: bool = True
     chord_neighbours: bool = True
     chord_min_rate: float = 0.05
+    least_violation: tuple[str, ...] = ()
+    road_first: tuple[str, ...] = ()
+    violation_tolerance: float = 0.05
 
     def __post_init__(self) -> None:
         validate_finite(self)
@@ -157,6 +202,11 @@ class FilterConfig:
             raise ValueError("lateral_weight and speed_floor must be > 0")
         if not self.chord_min_rate >= 0:
             raise ValueError("chord_min_rate must be >= 0")
+        unknown = sorted((set(self.least_violation) | set(self.road_first)) - set(MODES))
+        if unknown or not self.violation_tolerance > 0:
+            raise ValueError(
+                f"least_violation: unknown modes {unknown}; violation_tolerance must be > 0"
+            )
 
     def weights(self, states: torch.Tensor) -> tuple[float, float] | np.ndarray:
         """Diagonal W of the QP cost for ``states [B, 4]``: a pair, or ``[B, 2]`` per agent."""
@@ -226,6 +276,7 @@ class SafetyFilter:
             batch = lg.shape[0]
             all_lg, all_offset = lg.reshape(batch, -1, 2), offset.reshape(batch, -1)
             all_used = used.reshape(batch, -1)
+            pairs = all_lg.shape[1]  # rows [0, pairs) are pair rows, the rest road rows
             if road is not None:  # scaled rows: the same set, a smaller slack penalty
                 weight = cfg.road.priority
                 road_mask = road.mask.cpu().numpy()
@@ -248,8 +299,23 @@ class SafetyFilter:
                 solver=cfg.solver,
                 input_weights=weights,
             )
+            hold = cfg.mode in cfg.road_first and cfg.mode not in cfg.least_violation
+            if hold and pairs < all_lg.shape[1]:
+                _hold_road(u, slack, u_np, (all_lg, all_offset, all_used), pairs, weights, cfg)
             if cfg.keep_braking:
                 _keep_braking(u, slack, u_np, all_lg, all_offset, all_used, weights, cfg)
+            if cfg.mode in cfg.least_violation:
+                scale = np.ones(all_lg.shape[1])
+                scale[pairs:] = cfg.road.priority  # the road rows' violations unscaled
+                _least_violating(
+                    u,
+                    slack,
+                    u_np,
+                    (all_lg / scale[:, None], all_offset / scale, all_used),
+                    pairs,
+                    weights,
+                    cfg,
+                )
         value = np.where(used, (lg * u[:, None, None, :]).sum(-1) + offset, np.inf).min(-1)
         road_slack = None
         if road is not None:
@@ -298,6 +364,145 @@ def _keep_braking(
             solver=config.solver,
             input_weights=w[b : b + 1],
         )[0][0]
+
+
+Rows = tuple[np.ndarray, np.ndarray, np.ndarray]
+"""lg ``[B, M, 2]``, offset ``[B, M]``, used ``[B, M]`` of B agents' M rows."""
+_BISECTIONS = 30  # halvings of the violation bracket: 1e-9 of it
+# ρ of the least-violating input's QPs: each is feasible or decides feasibility, and ρ must
+# exceed every multiplier for the ℓ1 penalty to be exact (ρ = 1e4 fell short by 1e-3 m/s on
+# flat rows of tests/control/test_least_violation.py)
+_EXACT_PENALTY = 1e8
+_HOLD_WEIGHT = 1e4  # road rows held to their least worst violation weigh this much more
+
+
+def _hold_road(
+    u: np.ndarray,
+    slack: np.ndarray,
+    u_des: np.ndarray,
+    rows: Rows,
+    pairs: int,
+    weights: tuple[float, float] | np.ndarray,
+    config: FilterConfig,
+) -> None:
+    """Where some row needs slack and the slack QP's input violates a road row by more than
+    the least worst road violation r* (+ ``violation_tolerance``), re-solve with the road rows
+    held to that bound (module docstring; in place: u, slack and the road rows of those agents,
+    which later steps then keep). Shapes as in :func:`_least_violating`."""
+    lg, offset, used = rows
+    redo = np.flatnonzero((slack > INFEASIBLE).any(-1) & used[:, pairs:].any(-1))
+    if redo.size == 0:
+        return
+    road = np.zeros((redo.size, lg.shape[1]), dtype=bool)
+    road[:, pairs:] = used[redo, pairs:]
+    w = np.broadcast_to(np.asarray(weights, dtype=np.float64), u.shape)[redo]
+    scale = config.road.priority  # the road rows' violations, unscaled
+    road_lg, road_offset = lg[redo] / scale, offset[redo] / scale
+    least = _least_worst(
+        u_des[redo], (road_lg, road_offset, road), ~road, np.zeros(road.shape), w, config
+    )
+    cap = least + config.violation_tolerance
+    worse = _violation(road_lg, road_offset, road, u[redo]).max(-1) > cap + INFEASIBLE
+    if not worse.any():
+        return
+    b = redo[worse]
+    held = road[worse]
+    # the held rows: lg·u + offset + cap ≥ 0, weighted so their ℓ1 penalty is exact
+    lg[b] = np.where(held[..., None], _HOLD_WEIGHT * road_lg[worse], lg[b])
+    offset[b] = np.where(held, _HOLD_WEIGHT * (road_offset[worse] + cap[worse, None]), offset[b])
+    u[b], slack[b], _ = solve_arrays(
+        u_des[b],
+        lg[b],
+        offset[b],
+        used[b],
+        bounds=config.bounds,
+        slack_penalty=config.slack_penalty,
+        solver=config.solver,
+        input_weights=np.broadcast_to(np.asarray(weights, dtype=np.float64), u.shape)[b],
+    )
+
+
+def _least_violating(
+    u: np.ndarray,
+    slack: np.ndarray,
+    u_des: np.ndarray,
+    rows: Rows,
+    pairs: int,
+    weights: tuple[float, float] | np.ndarray,
+    config: FilterConfig,
+) -> None:
+    """Where some row needs slack at the slack QP's input, the least-violating input: road
+    rows first, then the pair rows braking does not lower, then the others (module docstring;
+    in place). Shapes: u, u_des ``[B, 2]``, slack ``[B, M]``;
+    the first ``pairs`` of the M rows are pair rows, the others road rows."""
+    redo = np.flatnonzero((slack > INFEASIBLE).any(-1))
+    if redo.size == 0:
+        return
+    lg, offset, used = (r[redo] for r in rows)
+    ud = u_des[redo]
+    w = np.broadcast_to(np.asarray(weights, dtype=np.float64), u.shape)[redo]
+    road = np.zeros(used.shape, dtype=bool)
+    road[:, pairs:] = True
+    road &= used
+    behind = used & ~road & (lg[..., 0] > 0.0)  # braking only lowers these rows
+    shift = np.zeros(used.shape)
+    done = np.zeros(used.shape, dtype=bool)
+    for group in (road, used & ~road & ~behind, behind):
+        cap = _least_worst(ud, (lg, offset, group), ~done, shift, w, config)
+        shift = np.where(group, cap[:, None] + config.violation_tolerance, shift)
+        done |= group
+    relaxed = solve_arrays(ud, lg, offset + shift, used, **_solver_options(config, w))[0]
+    yaw = config.bounds.yaw_rate
+    brake = np.stack((np.full(redo.size, config.bounds.accel[0]), np.clip(ud[:, 1], *yaw)), -1)
+    caps = shift + INFEASIBLE
+    chosen = relaxed
+    for candidate in (u[redo], brake):  # the later, the safer: it wins where it is as good
+        good = (_violation(lg, offset, used, candidate) <= caps).all(-1)
+        chosen = np.where(good[:, None], candidate, chosen)
+    u[redo] = chosen
+
+
+def _violation(lg: np.ndarray, offset: np.ndarray, used: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """``[B, M]`` max(0, −(lg·u + offset)) of the used rows (0 elsewhere) at ``u [B, 2]``."""
+    return np.where(used, np.maximum(-(np.einsum("bkx,bx->bk", lg, u) + offset), 0.0), 0.0)
+
+
+def _solver_options(config: FilterConfig, weights: np.ndarray) -> dict:
+    return {
+        "bounds": config.bounds,
+        "slack_penalty": max(config.slack_penalty, _EXACT_PENALTY),
+        "solver": config.solver,
+        "input_weights": weights,
+    }
+
+
+def _least_worst(
+    u_des: np.ndarray,
+    rows: Rows,
+    ignored: np.ndarray,
+    shift: np.ndarray,
+    weights: np.ndarray,
+    config: FilterConfig,
+) -> np.ndarray:
+    """``[B]`` the least z ≥ 0 for which an input in the box meets every row of ``rows``'s
+    mask relaxed by z (lg·u + offset + z ≥ 0) and the rows neither there nor ``ignored``
+    relaxed by ``shift [B, M]`` (those must be feasible together): bisection, each step one
+    exact slack QP (feasible iff it needs no slack)."""
+    lg, offset, target = rows
+    if not target.any():
+        return np.zeros(u_des.shape[0])
+    fixed = ~target & ~ignored
+    options = _solver_options(config, weights)
+    start = solve_arrays(u_des, lg, offset + shift, fixed, **options)[0]  # meets the fixed rows
+    low = np.zeros(u_des.shape[0])
+    high = _violation(lg, offset, target, start).max(-1)  # feasible at start
+    for _ in range(_BISECTIONS):
+        mid = 0.5 * (low + high)
+        relaxed = np.where(target, offset + mid[:, None], offset + shift)
+        needed = solve_arrays(u_des, lg, relaxed, target | fixed, **options)[1]
+        feasible = (needed <= INFEASIBLE).all(-1)
+        high, low = np.where(feasible, mid, high), np.where(feasible, low, mid)
+    return high
 
 
 def _stack(

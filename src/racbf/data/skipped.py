@@ -71,14 +71,17 @@ def load_each(
 ) -> list[Loaded]:
     """``load_one(item)`` of every item (recording) of ``path``, concatenated.
 
-    When ``path`` is a folder, an item whose ``load_one`` raises a RacbfError is :func:`skip`'ped;
-    otherwise (a recording given directly) the error propagates.
+    When ``path`` is a folder of several items, an item whose ``load_one`` raises a RacbfError
+    is :func:`skip`'ped; otherwise (a recording given directly, or a folder of one) the error
+    propagates.
 
     Raises:
         RacbfError: ``path`` is a folder and no item loads (``what`` names the items, e.g.
             ``".xml file(s)"``).
     """
-    if path is None or not Path(path).is_dir():
+    if path is None or not Path(path).is_dir() or len(items) == 1:
+        # a recording given directly, or a folder that is one recording (a log's folder):
+        # its own error is the message
         return [x for item in items for x in load_one(item)]
     out: list[Loaded] = []
     usable = 0
