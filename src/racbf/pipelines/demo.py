@@ -150,8 +150,8 @@ def _evaluate(d: Path, config: DemoConfig, steps: _Steps) -> EvaluationResult:
         for name in ("closed_loop.json", "closed_loop.md"):
             atomic.write_bytes(d / name, (d / "evaluation" / name).read_bytes())
         rates = [
-            f"{m} {100 * v['collision_rate']:.1f} % "
-            f"(ego at fault {100 * (v.get('ego_at_fault_collision_rate') or 0.0):.1f} %)"
+            f"{m} {_percent(v['collision_rate'])} "
+            f"(ego at fault {_percent(v.get('ego_at_fault_collision_rate'))})"
             for m, v in ev.summary["methods"].items()
         ]
         return ev, "collision rate " + ", ".join(rates)
@@ -231,3 +231,8 @@ def _report(
         config={**asdict(config), "model": "model/ (racbf train run)"},
     )
     write_report(content, d)
+
+
+def _percent(rate: float | None) -> str:
+    """A rate as a percentage; None (no scenario to rate: each started in collision) as n/a."""
+    return "n/a" if rate is None else f"{100 * rate:.1f} %"
