@@ -69,5 +69,5 @@ def test_dt_and_scene_size_bounds():
     assert check_dt("f", "0.04", "timeStepSize") == 0.04
     with pytest.raises(RacbfError, match=r"f: timeStepSize 'fast': the time step must lie in"):
         check_dt("f", "fast", "timeStepSize")
-    with pytest.raises(RacbfError, match=r"f: 200 tracks x 100001 steps"):
-        check_scene_size("f", 200, MAX_TRACK_STEPS // 200 + 1)
+    with pytest.raises(RacbfError, match=r"f: 400 tracks x 50001 steps"):
+        check_scene_size("f", 400, MAX_TRACK_STEPS // 400 + 1)

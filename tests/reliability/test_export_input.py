@@ -149,6 +149,8 @@ def test_cli_refusals_leave_out_as_it_was(export, tmp_path):
     (tmp_path / "nan").mkdir()
     (tmp_path / "nan" / "config.yaml").write_text((run / "config.yaml").read_text())
     (tmp_path / "nan" / "model.pt").write_bytes(b"\x00" * 64)
+    digest = hashlib.sha256(b"\x00" * 64).hexdigest()  # its checksum holds: what fails is the file
+    (tmp_path / "nan" / "model.pt.sha256").write_text(f"{digest}  model.pt\n")
     line = one_line(cli("export", "--model", str(tmp_path / "nan"), "--out", str(tmp_path / "o")))
     assert str(tmp_path / "nan" / "model.pt") in line and not (tmp_path / "o").exists()
 
