@@ -1,11 +1,13 @@
-"""A tiny nuScenes database in the exact devkit table format, with known trajectories.
+"""A tiny nuScenes database in the published table format, with known trajectories.
 
 Sizes are nuScenes (width, length, height). Scene ``scene-0001`` (Boston Seaport, 20 keyframes
 at 2 Hz with ±4 ms jitter, LIDAR_TOP sweeps at 20 Hz) holds: the ego (rear-axle pose, v = 8 m/s, ω = 0.1 rad/s), ``car-acc`` (straight, heading
 1.0 rad, v = 5 + 1·t m/s), ``car-parked`` (annotation jitter 5 cm, 1° yaw jitter), ``ped``
 (1.4 m/s), ``car-gap`` (misses keyframes 8 and 9) and a traffic cone. Scene ``scene-0002``
 (Singapore) has only an ego. With ``with_map`` the Boston map expansion has a drivable square,
-one crossing and one straight lane along y = 1600.
+one crossing, one straight lane along y = 1600, the lane connector ``lc-turn`` (an ``LSR``
+arcline path: :func:`turn_point` gives its closed form) and ``lane-far``, a lane 1 km away
+from every agent.
 """
 
 from __future__ import annotations
@@ -34,6 +36,22 @@ def ego_pose(t: float) -> tuple[float, float, float]:
 def car_acc(t: float) -> tuple[float, float, float]:
     s = 5.0 * t + 0.5 * t * t
     return 620.0 + s * math.cos(1.0), 1580.0 + s * math.sin(1.0), 1.0
+
+
+TURN = {"x0": 760.0, "y0": 1600.0, "radius": 10.0, "straight": 20.0}
+
+
+def turn_point(s: float) -> tuple[float, float]:
+    """Point ``s`` m along ``lc-turn``: from (760, 1600) heading east, a left quarter circle
+    about (760, 1610), 20 m north, a right quarter circle about (780, 1630) to (780, 1640)."""
+    r, quarter, straight = TURN["radius"], math.pi * TURN["radius"] / 2, TURN["straight"]
+    if s <= quarter:
+        a = -math.pi / 2 + s / r
+        return TURN["x0"] + r * math.cos(a), TURN["y0"] + r + r * math.sin(a)
+    if s <= quarter + straight:
+        return TURN["x0"] + r, TURN["y0"] + r + (s - quarter)
+    a = math.pi - (s - quarter - straight) / r
+    return TURN["x0"] + 2 * r + r * math.cos(a), TURN["y0"] + r + straight + r * math.sin(a)
 
 
 def quat(yaw: float) -> list[float]:
@@ -260,6 +278,8 @@ def _map(folder: Path) -> None:
     square = polygon("p-drive", [(500, 1500), (760, 1500), (760, 1760), (500, 1760)])
     crossing = polygon("p-cross", [(700, 1590), (706, 1590), (706, 1610), (700, 1610)])
     lane = polygon("p-lane", [(500, 1598), (760, 1598), (760, 1602), (500, 1602)])
+    turn = polygon("p-turn", [(758, 1598), (782, 1598), (782, 1642), (758, 1642)])
+    far = polygon("p-far", [(2000, 1598), (2100, 1598), (2100, 1602), (2000, 1602)])
     expansion = {
         "version": "1.3",
         "canvas_edge": [3000.0, 3000.0],
@@ -278,16 +298,17 @@ def _map(folder: Path) -> None:
         "ped_crossing": [{"token": "pc-1", "polygon_token": crossing, "road_segment_token": ""}],
         "lane": [
             {
-                "token": "lane-1",
-                "polygon_token": lane,
+                "token": token,
+                "polygon_token": shape,
                 "lane_type": "CAR",
                 "from_edge_line_token": "",
                 "to_edge_line_token": "",
                 "left_lane_divider_segments": [],
                 "right_lane_divider_segments": [],
             }
+            for token, shape in (("lane-1", lane), ("lane-far", far))
         ],
-        "lane_connector": [],
+        "lane_connector": [{"token": "lc-turn", "polygon_token": turn}],
         "arcline_path_3": {
             "lane-1": [
                 {
@@ -297,8 +318,32 @@ def _map(folder: Path) -> None:
                     "radius": 999.0,
                     "segment_length": [0.0, 260.0, 0.0],
                 }
-            ]
+            ],
+            "lc-turn": [
+                {
+                    "start_pose": [TURN["x0"], TURN["y0"], 0.0],
+                    "end_pose": [TURN["x0"] + 2 * TURN["radius"], 1640.0, 0.0],
+                    "shape": "LSR",
+                    "radius": TURN["radius"],
+                    "segment_length": [
+                        math.pi * TURN["radius"] / 2,
+                        TURN["straight"],
+                        math.pi * TURN["radius"] / 2,
+                    ],
+                }
+            ],
+            "lane-far": [
+                {
+                    "start_pose": [2000.0, 1600.0, 0.0],
+                    "end_pose": [2100.0, 1600.0, 0.0],
+                    "shape": "LSL",
+                    "radius": 999.0,
+                    "segment_length": [0.0, 100.0, 0.0],
+                }
+            ],
         },
-        "connectivity": {"lane-1": {"incoming": [], "outgoing": []}},
+        "connectivity": {
+            token: {"incoming": [], "outgoing": []} for token in ("lane-1", "lc-turn", "lane-far")
+        },
     }
     (folder / "boston-seaport.json").write_text(json.dumps(expansion))

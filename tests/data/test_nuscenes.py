@@ -1,4 +1,4 @@
-"""nuScenes source on a tiny database in the devkit's exact table format."""
+"""nuScenes source on a tiny database in the published table format (no devkit needed)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from racbf.data.sources.nuscenes import EGO_REAR_AXLE_TO_CENTER_M
 from racbf.errors import RacbfError
 from tests.data.nuscenes_tables import EGO, VERSION, write_nuscenes
 
-pytest.importorskip("nuscenes")
+pytest.importorskip("shapely")  # the map-expansion reader
 
 
 @pytest.fixture(scope="module")
@@ -83,7 +83,9 @@ def test_parked_car_is_still_and_gap_splits_the_track(boston):
 def test_map_expansion_is_read(database, boston):
     m = boston.map
     assert m is not None and len(m.drivable_areas) == 1 and len(m.crossings) == 1
-    (lane,) = m.lanes
+    lanes = {lane.lane_id: lane for lane in m.lanes}
+    assert set(lanes) == {"lane-1", "lc-turn"}  # lane-far is outside the scene's patch
+    lane = lanes["lane-1"]
     assert np.allclose(lane.centerline[:, 1], 1600.0) and lane.centerline[:, 0].max() > 750
     (scene,) = load_scenes("nuscenes", str(write_nuscenes(database.parent / "nomap", False)))
     assert scene.map is None

@@ -1,7 +1,7 @@
 """The source registry: ``load_scenes(source, path, **options)`` (trajdata-style adapters).
 
 Each source is a function ``(path, **options) -> list[Scene]`` named by ``"module:function"``,
-imported only when used so that a missing optional dependency (av2, nuscenes-devkit,
+imported only when used so that a missing optional dependency (av2, shapely,
 commonroad-io, highway-env) only matters for its own source. The recorded-data adapters live in
 ``racbf.data.sources``; other packages (the simulator's ``sim`` source, third-party datasets)
 register theirs under the entry-point group ``racbf.sources`` (``name = "module:function"``)

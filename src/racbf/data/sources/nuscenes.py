@@ -1,11 +1,13 @@
-"""``nuscenes`` source: nuScenes through the official ``nuscenes-devkit`` (the paper's data).
+"""``nuscenes`` source: nuScenes (the paper's data) from its published JSON tables.
 
 Options: ``version`` (default ``v1.0-mini``), ``dataroot`` (default: the path), ``subset``: a
 location (``log.location``), default ``boston-seaport`` as in the paper (Sec. V); ``None`` or
-``"all"`` keeps every location. The map comes from the map expansion
-(``<dataroot>/maps/expansion/<location>.json``, read with ``NuScenesMap``) when it is present:
-drivable areas (outer rings; holes are not kept), pedestrian crossings, and lane / lane-connector
-centrelines (``arcline_path_3`` discretised at 0.5 m). Without it scenes have no map.
+``"all"`` keeps every location. The tables (``<dataroot>/<version>/*.json``) are read by
+:mod:`racbf.data.sources.nuscenes_db`, no devkit needed. The map comes from the map expansion
+(``<dataroot>/maps/expansion/<location>.json``, :mod:`racbf.data.sources.nuscenes_map`) when it
+is present: drivable areas (outer rings; holes are not kept), pedestrian crossings, and lane /
+lane-connector centrelines (``arcline_path_3`` discretised at 0.5 m,
+:mod:`racbf.data.sources.nuscenes_arcline`). Without it scenes have no map.
 
 Time base: annotations exist only at the 2 Hz keyframes. Positions and (unwrapped) yaw are
 interpolated linearly to the 10 Hz grid (``hz``) between consecutive annotated keyframes of an
@@ -18,41 +20,34 @@ its frame's origin is the rear axle (nuScenes convention), so the box centre is 
 Categories: ``vehicle.*`` are vehicles (``vehicle.trailer`` is "other", ``vehicle.bicycle``
 and ``vehicle.motorcycle`` cyclists), ``human.pedestrian.*`` pedestrians, ``animal`` other;
 ``movable_object.*`` and ``static_object.*`` are skipped unless ``include_static``. Rows in
-error messages count records of the JSON table from 1.
+error messages count records of the JSON table from 1. A scene spans at most
+:data:`MAX_SCENE_S`.
 """
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from racbf.data.fitting import FitConfig
 from racbf.data.scene import Lane, Scene, SceneMap
 from racbf.data.sources import fit_config, scene_from_tracks
+from racbf.data.sources.nuscenes_db import NuScenesTables
 from racbf.errors import RacbfError
 
-TABLES = (
-    "category",
-    "attribute",
-    "visibility",
-    "instance",
-    "sensor",
-    "calibrated_sensor",
-    "ego_pose",
-    "log",
-    "scene",
-    "sample",
-    "sample_data",
-    "sample_annotation",
-    "map",
-)
+if TYPE_CHECKING:  # shapely (the map reader's) is needed only when a map expansion is present
+    from racbf.data.sources.nuscenes_map import NuScenesMapExpansion
+
+
 EGO_EXTENT = (4.084, 1.730)  # m, Renault Zoe
 EGO_REAR_AXLE_TO_CENTER_M = 1.3  # approximate (2.59 m wheelbase)
 MAP_MARGIN_M = 60.0  # map records kept around the scene's agents
 STATIC_PREFIXES = ("movable_object.", "static_object.")
+MAX_SCENE_S = 3600.0  # published scenes last 20 s
+LANE_RESOLUTION_M = 0.5
 
 
 def load_nuscenes_scenes(
@@ -69,9 +64,9 @@ def load_nuscenes_scenes(
     root = Path(dataroot if dataroot is not None else path or "")
     if not str(root) or not root.is_dir():
         raise RacbfError(f"{root}: not a directory (give the nuScenes dataroot as --path)")
-    check_tables(root / version)
-    nusc = _open(root, version)
+    nusc = check_tables(root / version)
     try:
+        nusc.make_reverse_index()
         return _scenes(nusc, subset, 1.0 / hz, include_static, tuple(ego_extent), fit_config(fit))
     except (KeyError, TypeError, IndexError) as err:
         raise RacbfError(
@@ -79,38 +74,26 @@ def load_nuscenes_scenes(
         ) from err
 
 
-def _scenes(nusc, subset, dt, include_static, ego_extent, fit) -> list[Scene]:
+def _scenes(nusc: NuScenesTables, subset, dt, include_static, ego_extent, fit) -> list[Scene]:
     subset = None if subset in (None, "", "all") else subset
-    chosen = [s for s in nusc.scene if subset is None or _location(nusc, s) == subset]
+    scenes = nusc.tables["scene"]
+    chosen = [s for s in scenes if subset is None or _location(nusc, s) == subset]
     if not chosen:
-        found = sorted({_location(nusc, s) for s in nusc.scene})
+        found = sorted({_location(nusc, s) for s in scenes})
         raise RacbfError(f"{nusc.table_root}: no scenes in subset {subset!r} (locations: {found})")
     maps: dict[str, object] = {}
     return [_scene(nusc, s, dt, include_static, ego_extent, maps, fit) for s in chosen]
 
 
-def _open(root: Path, version: str):
-    """The devkit's database; its assertion and lookup errors become one-line RacbfErrors."""
-    from nuscenes.nuscenes import NuScenes
-
-    try:
-        return NuScenes(version=version, dataroot=str(root), verbose=False)
-    except Exception as err:  # the devkit asserts and indexes without messages of its own
-        raise RacbfError(
-            f"{root / version}: inconsistent nuScenes tables ({type(err).__name__}: {err})"
-        ) from err
-
-
-def _location(nusc, scene: dict) -> str:
+def _location(nusc: NuScenesTables, scene: dict) -> str:
     return nusc.get("log", scene["log_token"])["location"]
 
 
-def check_tables(table_root: Path) -> None:
-    """Every devkit table exists and is a JSON list of records; poses, boxes and times are
-    numbers (the devkit itself would fail later with bare assertions or KeyErrors)."""
-    if not table_root.is_dir():
-        raise RacbfError(f"{table_root}: no such nuScenes version directory")
-    tables = {name: _read_table(table_root / f"{name}.json") for name in TABLES}
+def check_tables(table_root: Path) -> NuScenesTables:
+    """The tables of ``table_root``: each of :data:`TABLES` exists and is a JSON list of
+    records; poses, boxes and times are numbers; no instance is annotated twice in a sample."""
+    nusc = NuScenesTables(table_root)
+    tables = nusc.tables
     annotations = table_root / "sample_annotation.json"
     for field, size, positive in (
         ("translation", 3, False),
@@ -131,19 +114,7 @@ def check_tables(table_root: Path) -> None:
                 f"annotated twice in sample {key[1]})"
             )
         seen.add(key)
-
-
-def _read_table(file: Path) -> list[dict]:
-    if not file.is_file():
-        raise RacbfError(f"{file}: missing nuScenes table")
-    try:
-        with open(file, "rb") as f:
-            table = json.loads(f.read().decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise RacbfError(f"{file}: not valid JSON ({err})") from err
-    if not isinstance(table, list) or not all(isinstance(r, dict) and "token" in r for r in table):
-        raise RacbfError(f"{file}: not a list of records with a 'token'")
-    return table
+    return nusc
 
 
 def _check_vectors(
@@ -199,11 +170,18 @@ def resample(
     return out_xy, out_yaw, valid
 
 
-def _scene(nusc, scene: dict, dt: float, include_static: bool, ego_extent, maps, fit) -> Scene:
+def _scene(
+    nusc: NuScenesTables, scene: dict, dt: float, include_static: bool, ego_extent, maps, fit
+) -> Scene:
     """One nuScenes scene -> Scene on the ``dt`` grid, the ego last."""
     samples = _samples(nusc, scene)
     start = samples[0]["timestamp"]
     tau = np.array([(s["timestamp"] - start) / 1e6 for s in samples])
+    if tau[-1] > MAX_SCENE_S:
+        raise RacbfError(
+            f"{nusc.table_root / 'sample.json'}: scene {scene['name']!r} spans {tau[-1]:.0f} s, "
+            f"more than {MAX_SCENE_S:.0f} s"
+        )
     grid = np.arange(int(np.floor(tau[-1] / dt + 1e-6)) + 1) * dt
     max_gap = 1.5 * float(np.median(np.diff(tau))) if len(tau) > 1 else dt
     tracks = _annotations(nusc, samples, include_static)
@@ -248,7 +226,7 @@ def _scene(nusc, scene: dict, dt: float, include_static: bool, ego_extent, maps,
     )
 
 
-def _samples(nusc, scene: dict) -> list[dict]:
+def _samples(nusc: NuScenesTables, scene: dict) -> list[dict]:
     """The scene's keyframes in order; time must increase along the chain."""
     out: list[dict] = []
     token = scene["first_sample_token"]
@@ -256,14 +234,14 @@ def _samples(nusc, scene: dict) -> list[dict]:
         sample = nusc.get("sample", token)
         if out and sample["timestamp"] <= out[-1]["timestamp"]:
             raise RacbfError(
-                f"{Path(nusc.table_root) / 'sample.json'}: sample {token}: time goes backwards"
+                f"{nusc.table_root / 'sample.json'}: sample {token}: time goes backwards"
             )
         out.append(sample)
         token = sample["next"]
     return out
 
 
-def _annotations(nusc, samples: Sequence[dict], include_static: bool) -> dict:
+def _annotations(nusc: NuScenesTables, samples: Sequence[dict], include_static: bool) -> dict:
     """instance -> (type, [(keyframe, x, y, yaw, length, width), ...])."""
     tracks: dict[str, tuple[str, list]] = {}
     for k, sample in enumerate(samples):
@@ -290,13 +268,18 @@ def category_type(name: str) -> str | None:
     return "pedestrian" if name.startswith("human.pedestrian") else "other"
 
 
-def _ego_poses(nusc, samples: Sequence[dict], start: int):
+def _ego_poses(nusc: NuScenesTables, samples: Sequence[dict], start: int):
     """Ego (times [n] s, rear-axle xy [n, 2], yaw [n]) along the LIDAR_TOP sample_data chain."""
     token = samples[0]["data"].get("LIDAR_TOP")
     if token is None:
         raise RacbfError(f"{nusc.table_root}: sample {samples[0]['token']} has no LIDAR_TOP data")
-    end, poses = samples[-1]["timestamp"], []
+    end, poses, seen = samples[-1]["timestamp"], [], set()
     while token:
+        if token in seen:
+            raise RacbfError(
+                f"{nusc.table_root / 'sample_data.json'}: sample_data {token}: the chain loops"
+            )
+        seen.add(token)
         record = nusc.get("sample_data", token)
         if record["timestamp"] > end:
             break
@@ -309,38 +292,30 @@ def _ego_poses(nusc, samples: Sequence[dict], start: int):
     return times[order], xy, yaw
 
 
-def _scene_map(dataroot: str, location: str, points: np.ndarray, maps: dict) -> SceneMap | None:
+def _scene_map(dataroot: Path, location: str, points: np.ndarray, maps: dict) -> SceneMap | None:
     """The map-expansion records around ``points [N, 2]`` (None without the expansion)."""
-    if not (Path(dataroot) / "maps" / "expansion" / f"{location}.json").is_file():
-        return None
-    from nuscenes.map_expansion.map_api import NuScenesMap
-
     file = Path(dataroot) / "maps" / "expansion" / f"{location}.json"
+    if Path(location).name != location or not file.is_file():
+        return None
     if location not in maps:
-        try:
-            maps[location] = NuScenesMap(dataroot=str(dataroot), map_name=location)
-        except Exception as err:  # the devkit asserts and indexes without messages of its own
-            raise RacbfError(
-                f"{file}: not a nuScenes map expansion ({type(err).__name__}: {err})"
-            ) from err
+        from racbf.data.sources.nuscenes_map import NuScenesMapExpansion
+
+        maps[location] = NuScenesMapExpansion(file)
     return map_patch(maps[location], points.min(0) - MAP_MARGIN_M, points.max(0) + MAP_MARGIN_M)
 
 
-def map_patch(nmap, low: np.ndarray, high: np.ndarray) -> SceneMap:
+def map_patch(nmap: NuScenesMapExpansion, low: np.ndarray, high: np.ndarray) -> SceneMap:
     """Drivable areas, crossings and lane centrelines of ``nmap`` in the box [low, high]."""
     box = (float(low[0]), float(low[1]), float(high[0]), float(high[1]))
-    layers = ["drivable_area", "ped_crossing", "lane", "lane_connector"]
-    found = nmap.get_records_in_patch(box, layers, mode="intersect")
-
-    def ring(token: str) -> np.ndarray:
-        return np.asarray(nmap.extract_polygon(token).exterior.coords)
-
+    found = nmap.records_in_patch(box)
     areas = [
-        ring(p)
+        nmap.ring(p)
         for t in found["drivable_area"]
-        for p in nmap.get("drivable_area", t)["polygon_tokens"]
+        for p in nmap.polygon_tokens("drivable_area", t)
     ]
-    crossings = [ring(nmap.get("ped_crossing", t)["polygon_token"]) for t in found["ped_crossing"]]
-    centres = nmap.discretize_lanes(found["lane"] + found["lane_connector"], 0.5)
-    lanes = [Lane(np.asarray(p)[:, :2], lane_id=t) for t, p in centres.items() if len(p) >= 2]
+    crossings = [
+        nmap.ring(p) for t in found["ped_crossing"] for p in nmap.polygon_tokens("ped_crossing", t)
+    ]
+    centres = nmap.lane_centrelines(found["lane"] + found["lane_connector"], LANE_RESOLUTION_M)
+    lanes = [Lane(p[:, :2], lane_id=t) for t, p in centres.items() if len(p) >= 2]
     return SceneMap(areas, lanes, crossings)
