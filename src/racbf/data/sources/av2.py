@@ -442,15 +442,15 @@ def _check_ego_rows(
     if len(set(uuids)) > 1:
         k = int(np.argmax(uuids != uuids[0]))
         raise RacbfError(
-            f"{file}: row {ego_rows[k]}: a second {EGO_CATEGORY} track ({uuids[k]!r} after "
-            f"{uuids[0]!r}); a log has one recording car"
+            f"{file}: row {ego_rows[k]}: a second {EGO_CATEGORY} track ({str(uuids[k])!r} after "
+            f"{str(uuids[0])!r}); a log has one recording car"
         )
     names = objects["track_uuid"].to_numpy(str)
     clash = (names == EGO_ID) | np.isin(names, uuids)
     if clash.any():
         k = int(np.argmax(clash))
         raise RacbfError(
-            f"{file}: row {obj_rows[k]}, column 'track_uuid': {names[k]!r} is the recording "
+            f"{file}: row {obj_rows[k]}, column 'track_uuid': {str(names[k])!r} is the recording "
             f"car's id"
         )
 
@@ -552,7 +552,9 @@ def load_scenario(
     unknown = ~np.isin(kinds, list(SCENARIO_EXTENTS))
     if unknown.any():
         k = int(np.argmax(unknown))
-        raise RacbfError(f"{file}: row {rows[k]}, column 'object_type': unknown type {kinds[k]!r}")
+        raise RacbfError(
+            f"{file}: row {rows[k]}, column 'object_type': unknown type {str(kinds[k])!r}"
+        )
     num_steps, dt, scene_id = _scenario_header(file, table, rows)
     keep = np.isin(kinds, SCENARIO_DYNAMIC) | include_static
     if not keep.any():
