@@ -133,3 +133,11 @@ def test_cli_reports_a_bad_map_in_one_line(database, tmp_path):
     assert done.returncode == 1 and len(lines) == 1 and "Traceback" not in done.stderr
     assert str(database / MAP) in lines[0] and "'radius' -1.0" in lines[0]
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("hz", [0, -10.0, 1e9, float("nan"), "ten"])
+def test_the_grid_rate_is_bounded(database, hz):
+    """``hz`` sizes the time grid (1e9 Hz would be 2e10 steps for a 20 s scene)."""
+    with pytest.raises(RacbfError, match=r"hz: must be a rate in \(0, 1000\] Hz") as err:
+        load_scenes("nuscenes", str(database), hz=hz)
+    assert "\n" not in str(err.value)

@@ -21,7 +21,7 @@ Categories: ``vehicle.*`` are vehicles (``vehicle.trailer`` is "other", ``vehicl
 and ``vehicle.motorcycle`` cyclists), ``human.pedestrian.*`` pedestrians, ``animal`` other;
 ``movable_object.*`` and ``static_object.*`` are skipped unless ``include_static``. Rows in
 error messages count records of the JSON table from 1. A scene spans at most
-:data:`MAX_SCENE_S`.
+:data:`MAX_SCENE_S`; ``hz`` is at most :data:`MAX_HZ`.
 """
 
 from __future__ import annotations
@@ -47,6 +47,7 @@ EGO_REAR_AXLE_TO_CENTER_M = 1.3  # approximate (2.59 m wheelbase)
 MAP_MARGIN_M = 60.0  # map records kept around the scene's agents
 STATIC_PREFIXES = ("movable_object.", "static_object.")
 MAX_SCENE_S = 3600.0  # published scenes last 20 s
+MAX_HZ = 1000.0  # the grid rate ``hz`` at most this
 LANE_RESOLUTION_M = 0.5
 
 
@@ -61,6 +62,8 @@ def load_nuscenes_scenes(
     fit: FitConfig | dict | None = None,
 ) -> list[Scene]:
     """Scenes of a nuScenes database (see the module docstring)."""
+    if isinstance(hz, bool) or not (isinstance(hz, int | float) and 0 < hz <= MAX_HZ):
+        raise RacbfError(f"hz: must be a rate in (0, {MAX_HZ:.0f}] Hz, got {hz!r}")
     root = Path(dataroot if dataroot is not None else path or "")
     if not str(root) or not root.is_dir():
         raise RacbfError(f"{root}: not a directory (give the nuScenes dataroot as --path)")

@@ -31,7 +31,7 @@ TABLES = (
     "sample_annotation",
     "map",
 )
-MAX_TABLE_BYTES = 4 << 30  # v1.0-trainval's largest table (sample_data) is about 1 GiB
+MAX_TABLE_BYTES = 4 << 30  # well above the largest published table (v1.0-trainval)
 
 
 def read_json(file: Path, max_bytes: int, what: str) -> object:

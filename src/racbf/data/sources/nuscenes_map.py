@@ -25,7 +25,7 @@ from racbf.data.sources.nuscenes_arcline import (
 from racbf.data.sources.nuscenes_db import read_json
 from racbf.errors import RacbfError
 
-MAX_MAP_BYTES = 2 << 30  # the largest published expansion (singapore-queenstown) is ~0.2 GiB
+MAX_MAP_BYTES = 2 << 30  # well above the published expansions
 LAYERS = ("drivable_area", "ped_crossing", "lane", "lane_connector")
 TABLES = ("node", "polygon", *LAYERS)
 
