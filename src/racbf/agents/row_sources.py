@@ -1,0 +1,170 @@
+"""Row sources of :class:`racbf.agents.safety.SafetyFilter`: the affine rows of one QP.
+
+A :class:`RowSource` turns the step's :class:`StepContext` into :class:`AffineRows`, constraints
+
+    lg · u + offset ≥ 0        lg ``[B, M, 2]``, offset ``[B, M]``, mask ``[B, M]``
+
+on the ego's input u = (a, ω) (m/s², rad/s), for a batch of B egos, M rows each (padding rows
+masked). The filter concatenates the rows of all its sources into the one slack QP of eq. 9.
+Built in:
+
+* :class:`PairRows`: the pairwise RA-CBF row of each neighbour for the filter's mode (eqs. 6, 8)
+  and the one-sided kink rows (:mod:`racbf.control.filter`), from one barrier-kernel call;
+* :class:`RoadRowSource`: the road-boundary rows of a :class:`racbf.agents.road.Road`;
+* :class:`ChordRows`: the rows of the chord neighbours of turning neighbours
+  (:mod:`racbf.agents.prediction`).
+
+A user's own source is any callable ``(context) -> AffineRows``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, NamedTuple, Protocol, runtime_checkable
+
+import numpy as np
+
+from racbf.control.filter import FilterConfig
+from racbf.control.rows import row_groups
+
+if TYPE_CHECKING:
+    from racbf.agents.road import Road
+
+__all__ = ["AffineRows", "ChordRows", "PairRows", "RoadRowSource", "RowSource", "StepContext"]
+
+
+class AffineRows(NamedTuple):
+    """Rows ``lg · u + offset ≥ 0`` of B egos.
+
+    Attributes:
+        lg: ``[B, M, 2]`` the rows' input part (per m/s² of a, per rad/s of ω).
+        offset: ``[B, M]`` the input-free part.
+        mask: ``[B, M]`` bool, False = padding (its values are never read).
+        owner: ``[B, M]`` int, the neighbour a row belongs to (its slot in ``others_state``)
+            or −1 (a row of no neighbour); None = all −1. A neighbour's constraint value and
+            slack are the worst over its rows.
+        weight: the rows enter the QP multiplied by this (ℓ1 slack penalty ρ·weight), > 0.
+    """
+
+    lg: np.ndarray
+    offset: np.ndarray
+    mask: np.ndarray
+    owner: np.ndarray | None = None
+    weight: float = 1.0
+
+
+@dataclass(frozen=True)
+class StepContext:
+    """What a row source sees of one step of B egos against N neighbour slots each.
+
+    Attributes:
+        ego_state: ``[B, 4]`` x, y (m), v (m/s), θ (rad).
+        ego_extent: ``[B, 2]`` length, width, m.
+        others_state: ``[B, N, 4]``; others_extent: ``[B, N, 2]``; mask: ``[B, N]`` bool.
+        config: the filter's settings (its input box includes the brake floor of the step).
+        gamma: ``[B, N]`` the ego's share γ_i against each neighbour (0 for the even split).
+        others_yaw_rate: ``[B, N]`` rad/s, or None when not known.
+        road: the drivable area, or None.
+        dt: the control step, s.
+    """
+
+    ego_state: np.ndarray
+    ego_extent: np.ndarray
+    others_state: np.ndarray
+    others_extent: np.ndarray
+    mask: np.ndarray
+    config: FilterConfig
+    gamma: np.ndarray
+    others_yaw_rate: np.ndarray | None = None
+    road: Road | None = None
+    dt: float = 0.1
+
+    @property
+    def batch(self) -> int:
+        return int(self.ego_state.shape[0])
+
+
+@runtime_checkable
+class RowSource(Protocol):
+    """``source(context) -> AffineRows`` (module docstring)."""
+
+    def __call__(self, context: StepContext) -> AffineRows: ...
+
+
+def empty_rows(batch: int) -> AffineRows:
+    """No rows (M = 0) for ``batch`` egos."""
+    return AffineRows(np.zeros((batch, 0, 2)), np.zeros((batch, 0)), np.zeros((batch, 0), bool))
+
+
+def neighbour_rows(context: StepContext, others_state: np.ndarray, mask: np.ndarray) -> AffineRows:
+    """The pair and kink rows of the mode against ``others_state [B, N, 4]`` where ``mask``,
+    each owned by its slot n (the neighbours' extents and γ are the context's)."""
+    cfg = context.config
+    gamma = context.gamma if cfg.mode == "learned" else None
+    groups = row_groups(
+        context.ego_state,
+        context.ego_extent,
+        others_state,
+        context.others_extent,
+        mask,
+        cfg,
+        gamma,
+    )
+    batch = mask.shape[0]
+    count = np.zeros(batch, dtype=np.int64)
+    for group in groups:
+        np.add.at(count, group.b, 1)
+    width = int(count.max(initial=0))
+    lg, offset = np.zeros((batch, width, 2)), np.zeros((batch, width))
+    used, owner = np.zeros((batch, width), bool), np.full((batch, width), -1, dtype=np.int64)
+    fill = np.zeros(batch, dtype=np.int64)
+    for group in groups:
+        for k in range(group.b.shape[0]):  # a handful of pairs per step
+            b = group.b[k]
+            slot = fill[b]
+            fill[b] += 1
+            lg[b, slot] = group.packed[k, 3:5]
+            offset[b, slot] = group.offset[k]
+            used[b, slot] = True
+            owner[b, slot] = group.n[k]
+    return AffineRows(lg, offset, used, owner)
+
+
+class PairRows:
+    """The pairwise RA-CBF rows (and kink rows) of every neighbour for the filter's mode."""
+
+    def __call__(self, context: StepContext) -> AffineRows:
+        return neighbour_rows(context, context.others_state, context.mask)
+
+
+class ChordRows:
+    """The rows of the chord neighbour of each neighbour turning faster than
+    ``config.chord_min_rate`` (yaw rate clipped to ``config.other_bounds``), owned by that
+    neighbour; nothing without ``others_yaw_rate``."""
+
+    def __call__(self, context: StepContext) -> AffineRows:
+        rates = context.others_yaw_rate
+        if rates is None:
+            return empty_rows(context.batch)
+        cfg = context.config
+        rates = np.clip(rates, *cfg.other_bounds.yaw_rate)
+        turning = context.mask & (np.abs(rates) > cfg.chord_min_rate)
+        chords = context.others_state.copy()
+        chords[..., 3] += 0.5 * np.where(turning, rates, 0.0) * cfg.barrier.horizon
+        return neighbour_rows(context, chords, turning)
+
+
+class RoadRowSource:
+    """The road-boundary rows of the context's road (nothing without one), weighted by
+    ``config.road.priority``."""
+
+    def __call__(self, context: StepContext) -> AffineRows:
+        cfg = context.config
+        if context.road is None or not cfg.road.enabled:
+            return empty_rows(context.batch)
+        rows = context.road.rows(
+            context.ego_state, context.ego_extent, cfg.barrier.horizon, cfg.road
+        )
+        return AffineRows(
+            rows.lg.numpy(), rows.offset.numpy(), rows.mask.numpy(), None, cfg.road.priority
+        )

@@ -1,0 +1,454 @@
+"""The safety filter as a component: numpy in, numpy out, one call per control step.
+
+``racbf.SafetyFilter(**overrides)`` is the RA-CBF filter of eq. 9 with the even split (γ = 0)
+by default; the keyword overrides are :class:`racbf.control.filter.FilterConfig` fields (e.g.
+``mode="worst_case"``, ``alpha=1.0``). :meth:`SafetyFilter.load` gives the learned γ of a
+``racbf train`` run or a ``racbf export`` folder (:func:`racbf.load_gamma_model`).
+
+Each step the filter collects the affine rows of its row sources
+(:mod:`racbf.agents.row_sources`: by default the pair and kink rows of every neighbour, the
+road-boundary rows when a :class:`racbf.agents.road.Road` is given, the chord-neighbour rows
+when the neighbours' yaw rates are given) and solves one slack QP over all of them
+(:class:`racbf.control.filter.SafetyFilter`, the rows passed as its extra ``road`` rows, so
+``keep_braking`` and the solver are the closed loop's). Like the closed-loop ego
+(:class:`racbf.agents.filtered.FilteredEgo`) the acceleration is at least
+:func:`racbf.dynamics.brake_floor` (−v/dt): the filter brakes the car to a stop, it does not
+reverse it.
+
+γ of a learned model is computed from the step's states alone: the ego is agent i, each
+neighbour agent j, all of type ``"vehicle"``, in a one-step scene per ego
+(:func:`racbf.learn.features.pair_features`). Lane features come from the road's lanes when
+the road was made from a scene with lanes (:meth:`Road.from_scene`). Without lanes, every car
+is "in no lane": its found flag is 0, its lane heading is its own heading (relative heading
+features sin 0, cos 1), its lateral offset 0, the neighbour's along/across position is its
+position in the ego's own frame and the lanes' relative angle is the cars' relative heading.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from racbf.agents.road import Road
+from racbf.agents.row_sources import (
+    AffineRows,
+    ChordRows,
+    PairRows,
+    RoadRowSource,
+    RowSource,
+    StepContext,
+)
+from racbf.constraints import InputBounds
+from racbf.control.filter import FilterConfig
+from racbf.control.filter import SafetyFilter as _QPFilter
+from racbf.control.road import RoadRows
+from racbf.control.rows import packed_terms
+from racbf.dynamics import brake_floor
+from racbf.gamma import GammaModel
+
+#: u counts as changed (``FilterStep.intervened``) where it differs from u_des by more, m/s² or
+#: rad/s
+INTERVENED = 1e-6
+#: the most egos and neighbour slots of one call
+MAX_BATCH = 1_000_000
+MAX_NEIGHBOURS = 10_000
+
+__all__ = ["FilterStep", "SafetyFilter"]
+
+
+@dataclass(frozen=True)
+class FilterStep:
+    """One filter step of an ego against N neighbours (:meth:`SafetyFilter.step`); from
+    :meth:`SafetyFilter.step_many` every field has a leading batch dimension B.
+
+    Attributes:
+        u: ``[2]`` the filtered input a (m/s²), ω (rad/s).
+        slack: the rows' violation at u (units of ḣ): per neighbour its worst row, summed,
+            plus every other row's; 0 where all hold (and for mode ``"none"``).
+        gamma: ``[N]`` the ego's share γ_i against each neighbour (0 for the even split).
+        h: ``[N]`` the pairwise barrier h against each neighbour (+inf at a padding slot).
+        constraint: ``[N]`` the ego's RA-CBF value lg·u + offset at u against each neighbour,
+            the worst of its rows (pair, kink and chord rows; +inf at a padding slot).
+        intervened: whether u differs from u_des (by more than :data:`INTERVENED`).
+    """
+
+    u: np.ndarray
+    slack: np.ndarray | float
+    gamma: np.ndarray
+    h: np.ndarray
+    constraint: np.ndarray
+    intervened: np.ndarray | bool
+
+
+class SafetyFilter:
+    """``SafetyFilter(**overrides)``: the filter of :class:`FilterConfig` fields ``overrides``.
+
+    Args:
+        row_sources: the :class:`RowSource` s whose rows enter the QP; None = the defaults
+            (module docstring). Pass ``[PairRows(), RoadRowSource(), ChordRows(), mine]`` to
+            add one's own rows to the built-in ones.
+        gamma_model: γ for mode ``"learned"`` (use :meth:`load`).
+        dt: the control step, s (the brake floor −v/dt).
+        config: a whole :class:`FilterConfig` (``overrides`` then replace its fields).
+    """
+
+    def __init__(
+        self,
+        *,
+        row_sources: Sequence[RowSource] | None = None,
+        gamma_model: GammaModel | None = None,
+        dt: float = 0.1,
+        config: FilterConfig | None = None,
+        **overrides: object,
+    ) -> None:
+        known = {f.name for f in fields(FilterConfig)}
+        unknown = sorted(set(overrides) - known)
+        if unknown:
+            raise ValueError(f"unknown filter settings {unknown}; FilterConfig has {sorted(known)}")
+        self.config = replace(config or FilterConfig(), **overrides)  # type: ignore[arg-type]
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a number > 0 (s), got {dt}")
+        self.dt = float(dt)
+        if (gamma_model is None) == (self.config.mode == "learned"):
+            raise ValueError(
+                "mode 'learned' needs a γ model (SafetyFilter.load(folder)) and only it takes one"
+            )
+        self.gamma_model = gamma_model
+        self._features = None if gamma_model is None else _FeatureMaker(gamma_model)
+        self.row_sources: tuple[RowSource, ...] | None = (
+            None if row_sources is None else tuple(row_sources)
+        )
+        for source in self.row_sources or ():
+            if not callable(source):
+                raise TypeError(f"row source {source!r} is not callable (context -> AffineRows)")
+
+    @classmethod
+    def load(cls, path: str | Path, **overrides: object) -> SafetyFilter:
+        """The learned filter of a ``racbf train`` run or ``racbf export`` folder ``path``
+        (:func:`racbf.load_gamma_model`); ``overrides`` as for the constructor."""
+        from racbf.learn.deploy import load_gamma_model
+
+        overrides["mode"] = "learned"
+        return cls(gamma_model=load_gamma_model(path), **overrides)  # type: ignore[arg-type]
+
+    def sources(self, context: StepContext) -> tuple[RowSource, ...]:
+        """The row sources of a step: the given ones, or the defaults (module docstring)."""
+        if self.row_sources is not None:
+            return self.row_sources
+        chosen: list[RowSource] = [PairRows()]
+        if context.road is not None:
+            chosen.append(RoadRowSource())
+        if context.others_yaw_rate is not None and self.config.chord_neighbours:
+            chosen.append(ChordRows())
+        return tuple(chosen)
+
+    def step(
+        self,
+        ego_state: np.ndarray,
+        ego_extent: np.ndarray,
+        others_state: np.ndarray,
+        others_extent: np.ndarray,
+        u_des: np.ndarray,
+        *,
+        others_yaw_rate: np.ndarray | None = None,
+        road: Road | None = None,
+    ) -> FilterStep:
+        """Filter ``u_des [2]`` (a m/s², ω rad/s) of the ego ``ego_state [4]`` (x, y m, v m/s,
+        θ rad), ``ego_extent [2]`` (length, width m) against ``others_state [N, 4]``,
+        ``others_extent [N, 2]`` (N ≥ 0); ``others_yaw_rate [N]`` rad/s adds the chord rows of
+        turning neighbours, ``road`` the road-boundary rows. ValueError for a wrong shape or a
+        non-finite value."""
+        ego = _array("ego_state", ego_state, (4,))
+        extent = _array("ego_extent", ego_extent, (2,))
+        others = np.asarray(others_state, dtype=np.float64)
+        num = others.shape[0] if others.ndim == 2 else -1
+        others = _array("others_state", others, (num, 4))
+        sizes = _array("others_extent", others_extent, (num, 2))
+        desired = _array("u_des", u_des, (2,))
+        rates = None
+        if others_yaw_rate is not None:
+            rates = _array("others_yaw_rate", others_yaw_rate, (num,))[None]
+        out = self.step_many(
+            ego[None],
+            extent[None],
+            others[None],
+            sizes[None],
+            desired[None],
+            others_yaw_rate=rates,
+            road=road,
+        )
+        return FilterStep(
+            u=out.u[0],
+            slack=float(np.asarray(out.slack)[0]),
+            gamma=out.gamma[0],
+            h=out.h[0],
+            constraint=out.constraint[0],
+            intervened=bool(np.asarray(out.intervened)[0]),
+        )
+
+    def step_many(
+        self,
+        ego_state: np.ndarray,
+        ego_extent: np.ndarray,
+        others_state: np.ndarray,
+        others_extent: np.ndarray,
+        u_des: np.ndarray,
+        *,
+        mask: np.ndarray | None = None,
+        others_yaw_rate: np.ndarray | None = None,
+        road: Road | None = None,
+    ) -> FilterStep:
+        """:meth:`step` for B egos: ``ego_state [B, 4]``, ``ego_extent [B, 2]``,
+        ``others_state [B, N, 4]``, ``others_extent [B, N, 2]``, ``u_des [B, 2]``, ``mask
+        [B, N]`` bool (False = padding, its values never read; None = all True),
+        ``others_yaw_rate [B, N]``; one ``road`` for all. Returns a :class:`FilterStep` whose
+        fields lead with B."""
+        ego = np.asarray(ego_state, dtype=np.float64)
+        batch = ego.shape[0] if ego.ndim == 2 else -1
+        if not 0 < batch <= MAX_BATCH:
+            raise ValueError(f"ego_state must have shape [B, 4], 1 <= B <= {MAX_BATCH}")
+        others = np.asarray(others_state, dtype=np.float64)
+        num = others.shape[1] if others.ndim == 3 else -1
+        if not 0 <= num <= MAX_NEIGHBOURS:
+            raise ValueError(f"others_state must have shape [B, N, 4], N <= {MAX_NEIGHBOURS}")
+        if mask is None:
+            used = np.ones((batch, num), dtype=bool)
+        else:
+            used = np.asarray(mask)
+            if used.shape != (batch, num) or used.dtype != np.bool_:
+                raise ValueError(f"mask must be a bool array of shape {[batch, num]}")
+        ego = _array("ego_state", ego, (batch, 4))
+        extent = _array("ego_extent", ego_extent, (batch, 2))
+        if (extent <= 0).any():
+            raise ValueError("ego_extent (length, width) must be > 0")
+        others = _array("others_state", others, (batch, num, 4), used)
+        sizes = _array("others_extent", others_extent, (batch, num, 2), used)
+        if (sizes[used] <= 0).any():
+            raise ValueError("others_extent (length, width) must be > 0")
+        sizes = np.where(used[..., None], sizes, 1.0)
+        desired = _array("u_des", u_des, (batch, 2))
+        rates = None
+        if others_yaw_rate is not None:
+            rates = _array("others_yaw_rate", others_yaw_rate, (batch, num), used)
+        if road is not None and not isinstance(road, Road):
+            raise ValueError(f"road must be a racbf.Road, got {type(road).__name__}")
+        gamma = np.zeros((batch, num))
+        if self._features is not None and used.any():
+            gamma = self._features.gamma(ego, others, used, road)
+        u = np.zeros((batch, 2))
+        slack, constraint = np.zeros(batch), np.full((batch, num), np.inf)
+        for rows, config in self._groups(ego):
+            context = StepContext(
+                ego[rows],
+                extent[rows],
+                others[rows],
+                sizes[rows],
+                used[rows],
+                config,
+                gamma[rows],
+                None if rates is None else rates[rows],
+                road,
+                self.dt,
+            )
+            u[rows], slack[rows], constraint[rows] = self._solve(context, desired[rows])
+        return FilterStep(
+            u=u,
+            slack=slack,
+            gamma=gamma,
+            h=_barrier(ego, extent, others, sizes, used, self.config),
+            constraint=constraint,
+            intervened=np.abs(u - desired).max(-1) > INTERVENED,
+        )
+
+    def _groups(self, ego: np.ndarray) -> list[tuple[np.ndarray, FilterConfig]]:
+        """The egos ``[B]`` split by their input box: 𝒰 with a ≥ brake_floor(v, dt)."""
+        bounds = self.config.bounds
+        lo, hi = bounds.accel
+        floors = np.array([max(lo, min(brake_floor(v, self.dt), hi)) for v in ego[:, 2]])
+        free = floors <= lo
+        groups = [(np.flatnonzero(free), self.config)] if free.any() else []
+        for floor in np.unique(floors[~free]):
+            box = InputBounds(accel=(float(floor), hi), yaw_rate=bounds.yaw_rate)
+            groups.append((np.flatnonzero(floors == floor), replace(self.config, bounds=box)))
+        return groups
+
+    def _solve(
+        self, context: StepContext, u_des: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """u ``[B, 2]``, slack ``[B]`` and each neighbour's constraint ``[B, N]`` of the QP over
+        every source's rows."""
+        cfg = context.config
+        parts = [
+            _checked(source(context), context.batch, source) for source in self.sources(context)
+        ]
+        lg = np.concatenate([p.lg for p in parts], 1) if parts else np.zeros((context.batch, 0, 2))
+        offset = np.concatenate([p.offset for p in parts], 1) if parts else lg[..., 0]
+        used = np.concatenate([p.mask for p in parts], 1) if parts else lg[..., 0] > 0
+        owner = (
+            np.concatenate(
+                [np.full(p.mask.shape, -1) if p.owner is None else p.owner for p in parts], 1
+            )
+            if parts
+            else np.zeros(used.shape, dtype=np.int64)
+        )
+        # the QP multiplies every extra row by road.priority: rows enter at their own weight
+        scale = (
+            np.concatenate([np.full(p.mask.shape, p.weight / cfg.road.priority) for p in parts], 1)
+            if parts
+            else lg[..., 0]
+        )
+        t = torch.from_numpy
+        qp_rows = RoadRows(
+            t(np.where(used[..., None], lg * scale[..., None], 0.0)),
+            t(np.where(used, offset * scale, 0.0)),
+            t(used),
+            t(np.full(used.shape, np.inf)),
+        )
+        batch = context.batch
+        placeholder = t(context.ego_state[:, None])
+        result = _QPFilter(cfg)(
+            t(context.ego_state),
+            t(context.ego_extent),
+            placeholder,
+            t(context.ego_extent[:, None]),
+            torch.zeros(batch, 1, dtype=torch.bool),
+            t(u_des),
+            torch.zeros(batch, 1, dtype=torch.float64) if cfg.mode == "learned" else None,
+            qp_rows,
+        )
+        u = result.u.numpy()
+        value = np.where(used, np.einsum("bmk,bk->bm", lg, u) + offset, np.inf)
+        num = context.mask.shape[1]
+        constraint = np.full((batch, num), np.inf)
+        owned = used & (owner >= 0)
+        b_idx, m_idx = np.nonzero(owned)
+        np.minimum.at(constraint, (b_idx, owner[b_idx, m_idx]), value[b_idx, m_idx])
+        violation = np.maximum(-value, 0.0)
+        slack = np.where(used & (owner < 0), violation, 0.0).sum(-1)
+        slack += np.where(np.isfinite(constraint), np.maximum(-constraint, 0.0), 0.0).sum(-1)
+        if cfg.mode == "none":
+            slack = np.zeros(batch)
+        return u, slack, constraint
+
+
+class _FeatureMaker:
+    """γ of a model for the step's pairs (module docstring)."""
+
+    def __init__(self, model: GammaModel) -> None:
+        from racbf.learn.model import LANE_FEATURES, TYPE_FEATURES, ModelConfig, feature_names
+
+        spec = model.spec
+        if spec.uses_rasters:
+            raise ValueError(
+                f"γ model with encoder {spec.encoder!r} needs rasters of a scene; the filter "
+                "takes state-only models (encoder: none)"
+            )
+        names = set(spec.names)
+        self.config = ModelConfig(
+            position_scale=spec.position_scale,
+            speed_scale=spec.speed_scale,
+            lane_features=LANE_FEATURES[0] in names,
+            type_features=TYPE_FEATURES[0] in names,
+        )
+        if feature_names(self.config) != spec.names:
+            raise ValueError(f"γ model's feature columns {spec.names} are not racbf's")
+        self.model = model
+
+    def gamma(
+        self, ego: np.ndarray, others: np.ndarray, used: np.ndarray, road: Road | None
+    ) -> np.ndarray:
+        """γ_i ``[B, N]`` of ego b against neighbour n (0 at padding): one scene of 1 + N
+        agents over B steps, step b holding ego b and its neighbours."""
+        from racbf.data.lanes import LaneIndex
+        from racbf.data.scene import Scene
+        from racbf.learn.features import pair_features
+
+        batch, num = used.shape
+        states = np.concatenate(
+            (ego[None], np.where(used[..., None], others, 0.0).transpose(1, 0, 2))
+        )
+        agents = num + 1
+        scene = Scene(
+            scene_id="filter-step",
+            dt=1.0,
+            timestamps=np.arange(batch, dtype=np.float64),
+            agent_ids=[str(a) for a in range(agents)],
+            agent_types=["vehicle"] * agents,
+            extents=np.ones((agents, 2)),
+            states=states,
+            inputs=np.zeros((agents, batch, 2)),
+            valid=np.concatenate((np.ones((1, batch), bool), used.T)),
+            map=None if road is None else road.scene_map,
+        )
+        b, n = np.nonzero(used)
+        as_t = torch.from_numpy
+        lanes = LaneIndex(None) if road is None else road.lanes
+        f_i, f_j = pair_features(
+            scene, as_t(np.zeros_like(n)), as_t(n + 1), as_t(b), self.config, lanes
+        )
+        gamma_i, _ = self.model(f_i.numpy(), f_j.numpy())
+        out = np.zeros((batch, num))
+        out[b, n] = gamma_i
+        return out
+
+
+def _array(
+    name: str, value: object, shape: tuple[int, ...], mask: np.ndarray | None = None
+) -> np.ndarray:
+    """``value`` as float64 of ``shape``; ValueError for another shape or a non-finite entry
+    (at padding slots, where ``mask [B, N]`` is False, any value is taken and zeroed)."""
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number array of shape {list(shape)}") from None
+    if array.shape != shape or -1 in shape:
+        raise ValueError(f"{name} must have shape {list(shape)}, got {list(array.shape)}")
+    if mask is not None:
+        keep = mask.reshape(mask.shape + (1,) * (array.ndim - mask.ndim))
+        array = np.where(keep, array, 0.0)
+    if not np.isfinite(array).all():
+        raise ValueError(f"{name} holds a non-finite value")
+    return array
+
+
+def _checked(rows: AffineRows, batch: int, source: object) -> AffineRows:
+    """A source's rows, checked: lg ``[B, M, 2]``, offset and mask ``[B, M]``, finite where
+    used; ValueError naming the source otherwise."""
+    lg, offset, mask = (np.asarray(a) for a in rows[:3])
+    width = lg.shape[1] if lg.ndim == 3 else -1
+    if (
+        lg.shape != (batch, width, 2)
+        or offset.shape != (batch, width)
+        or mask.shape != (batch, width)
+    ):
+        raise ValueError(
+            f"row source {source!r} must return lg [B={batch}, M, 2], offset and mask [B, M]"
+        )
+    mask = mask.astype(bool)
+    lg = np.where(mask[..., None], lg.astype(np.float64), 0.0)
+    offset = np.where(mask, offset.astype(np.float64), 0.0)
+    if not (np.isfinite(lg).all() and np.isfinite(offset).all()):
+        raise ValueError(f"row source {source!r} returned a non-finite row")
+    owner = None if rows.owner is None else np.asarray(rows.owner, dtype=np.int64)
+    if not (np.isfinite(rows.weight) and rows.weight > 0):
+        raise ValueError(f"row source {source!r}: weight must be > 0")
+    return AffineRows(lg, offset, mask, owner, float(rows.weight))
+
+
+def _barrier(
+    ego: np.ndarray,
+    extent: np.ndarray,
+    others: np.ndarray,
+    sizes: np.ndarray,
+    used: np.ndarray,
+    config: FilterConfig,
+) -> np.ndarray:
+    """h ``[B, N]`` of every used pair (+inf at padding)."""
+    b, n = np.nonzero(used)
+    h = np.full(used.shape, np.inf)
+    h[b, n] = packed_terms(ego[b], others[b, n], extent[b], sizes[b, n], config.barrier)[:, 0]
+    return h
