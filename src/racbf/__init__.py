@@ -28,7 +28,19 @@ _EXPORTS = {
     "StepContext": "racbf.agents.row_sources",
     "load_gamma_model": "racbf.learn.deploy",
 }
-__all__ = sorted((*_EXPORTS, "__version__"))
+__all__ = [
+    "AffineRows",
+    "FeatureSpec",
+    "FilterStep",
+    "GammaModel",
+    "OnnxGammaModel",
+    "Road",
+    "RowSource",
+    "SafetyFilter",
+    "StepContext",
+    "__version__",
+    "load_gamma_model",
+]
 
 
 def __getattr__(name: str):
