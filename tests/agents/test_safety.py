@@ -4,6 +4,8 @@ give its input; custom rows join the same QP; shapes and bad input are refused i
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -318,3 +320,15 @@ def test_load_gives_the_learned_gamma_of_an_export(export_folder):
 def test_load_refuses_a_folder_that_is_no_model(tmp_path):
     with pytest.raises(RacbfError, match="neither an export"):
         racbf.SafetyFilter.load(tmp_path)
+
+
+def test_import_racbf_imports_no_torch_for_the_filter_names():
+    script = (
+        "import sys, racbf\n"
+        "assert {'SafetyFilter', 'FilterStep', 'Road', 'RowSource'} <= set(racbf.__all__)\n"
+        "assert 'torch' not in sys.modules\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=120, check=False
+    )
+    assert done.returncode == 0, done.stderr

@@ -135,6 +135,17 @@ class SafetyFilter:
         overrides["mode"] = "learned"
         return cls(gamma_model=load_gamma_model(path), **overrides)  # type: ignore[arg-type]
 
+    def with_settings(self, *, dt: float | None = None, **overrides: object) -> SafetyFilter:
+        """A copy with :class:`FilterConfig` fields ``overrides`` and the control step ``dt``
+        (s) replaced; the same row sources and γ."""
+        return SafetyFilter(
+            row_sources=self.row_sources,
+            gamma_model=self.gamma_model,
+            dt=self.dt if dt is None else dt,
+            config=self.config,
+            **overrides,
+        )
+
     def sources(self, context: StepContext) -> tuple[RowSource, ...]:
         """The row sources of a step: the given ones, or the defaults (module docstring)."""
         if self.row_sources is not None:
