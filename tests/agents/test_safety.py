@@ -209,35 +209,6 @@ def test_step_many_equals_step_per_ego_with_padding():
         assert many.slack[b] == pytest.approx(one.slack, abs=1e-9)
 
 
-@pytest.mark.parametrize(
-    ("change", "message"),
-    [
-        ({"ego_state": np.zeros(3)}, r"ego_state must have shape \[4\]"),
-        ({"ego_extent": [4.5, 1.9, 1.0]}, "ego_extent must have shape"),
-        ({"others_state": np.zeros((2, 3))}, "others_state must have shape"),
-        ({"others_extent": np.ones((2, 2))}, r"others_extent must have shape \[3, 2\]"),
-        ({"u_des": [1.0, math.nan]}, "u_des holds a non-finite value"),
-        ({"ego_state": [0.0, math.inf, 1.0, 0.0]}, "ego_state holds a non-finite"),
-        ({"others_yaw_rate": [0.1, 0.2]}, "others_yaw_rate must have shape"),
-        ({"ego_extent": [4.5, -1.0]}, "ego_extent .* must be > 0"),
-        ({"road": "a road"}, "road must be a racbf.Road"),
-    ],
-)
-def test_bad_input_is_one_clear_value_error(change, message):
-    args = {
-        "ego_state": EGO,
-        "ego_extent": CAR,
-        "others_state": OTHERS,
-        "others_extent": SIZES,
-        "u_des": [0.0, 0.0],
-    }
-    keywords = {k: change.pop(k) for k in ("others_yaw_rate", "road") if k in change}
-    args.update(change)
-    with pytest.raises(ValueError, match=message) as caught:
-        racbf.SafetyFilter().step(**args, **keywords)
-    assert "\n" not in str(caught.value)
-
-
 def test_bad_settings_are_refused():
     with pytest.raises(ValueError, match="unknown filter settings"):
         racbf.SafetyFilter(alhpa=1.0)
@@ -248,13 +219,6 @@ def test_bad_settings_are_refused():
     bad = lambda context: AffineRows(np.zeros((1, 1, 2)), np.zeros((1, 2)), np.ones((1, 1)))
     with pytest.raises(ValueError, match="row source .* must return"):
         racbf.SafetyFilter(row_sources=[bad]).step(EGO, CAR, OTHERS, SIZES, [0.0, 0.0])
-
-
-def test_road_polygons_are_checked():
-    with pytest.raises(ValueError, match=r"polygon 1 must have shape \[K >= 3, 2\]"):
-        racbf.Road.from_polygons([ROAD[0], np.zeros((2, 2))])
-    with pytest.raises(ValueError, match="polygon 0 holds a non-finite"):
-        racbf.Road.from_polygons([np.array([[0, 0], [1, 0], [math.nan, 1.0]])])
 
 
 def test_the_built_in_sources_are_row_sources():

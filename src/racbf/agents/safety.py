@@ -41,6 +41,7 @@ from racbf.agents.row_sources import (
     RoadRowSource,
     RowSource,
     StepContext,
+    empty_rows,
 )
 from racbf.constraints import InputBounds
 from racbf.control.filter import FilterConfig
@@ -293,24 +294,19 @@ class SafetyFilter:
         """u ``[B, 2]``, slack ``[B]`` and each neighbour's constraint ``[B, N]`` of the QP over
         every source's rows."""
         cfg = context.config
-        parts = [
-            _checked(source(context), context.batch, source) for source in self.sources(context)
+        batch, num = context.mask.shape
+        parts = [empty_rows(batch)] + [
+            _checked(source(context), batch, num, source) for source in self.sources(context)
         ]
-        lg = np.concatenate([p.lg for p in parts], 1) if parts else np.zeros((context.batch, 0, 2))
-        offset = np.concatenate([p.offset for p in parts], 1) if parts else lg[..., 0]
-        used = np.concatenate([p.mask for p in parts], 1) if parts else lg[..., 0] > 0
-        owner = (
-            np.concatenate(
-                [np.full(p.mask.shape, -1) if p.owner is None else p.owner for p in parts], 1
-            )
-            if parts
-            else np.zeros(used.shape, dtype=np.int64)
+        lg = np.concatenate([p.lg for p in parts], 1)  # [B, M, 2]
+        offset = np.concatenate([p.offset for p in parts], 1)  # [B, M]
+        used = np.concatenate([p.mask for p in parts], 1)
+        owner = np.concatenate(
+            [np.full(p.mask.shape, -1) if p.owner is None else p.owner for p in parts], 1
         )
         # the QP multiplies every extra row by road.priority: rows enter at their own weight
-        scale = (
-            np.concatenate([np.full(p.mask.shape, p.weight / cfg.road.priority) for p in parts], 1)
-            if parts
-            else lg[..., 0]
+        scale = np.concatenate(
+            [np.full(p.mask.shape, p.weight / cfg.road.priority) for p in parts], 1
         )
         t = torch.from_numpy
         qp_rows = RoadRows(
@@ -319,8 +315,7 @@ class SafetyFilter:
             t(used),
             t(np.full(used.shape, np.inf)),
         )
-        batch = context.batch
-        placeholder = t(context.ego_state[:, None])
+        placeholder = t(context.ego_state[:, None])  # one masked neighbour slot
         result = _QPFilter(cfg)(
             t(context.ego_state),
             t(context.ego_extent),
@@ -333,7 +328,6 @@ class SafetyFilter:
         )
         u = result.u.numpy()
         value = np.where(used, np.einsum("bmk,bk->bm", lg, u) + offset, np.inf)
-        num = context.mask.shape[1]
         constraint = np.full((batch, num), np.inf)
         owned = used & (owner >= 0)
         b_idx, m_idx = np.nonzero(owned)
@@ -426,9 +420,9 @@ def _array(
     return array
 
 
-def _checked(rows: AffineRows, batch: int, source: object) -> AffineRows:
+def _checked(rows: AffineRows, batch: int, num: int, source: object) -> AffineRows:
     """A source's rows, checked: lg ``[B, M, 2]``, offset and mask ``[B, M]``, finite where
-    used; ValueError naming the source otherwise."""
+    used, owners in [−1, N); ValueError naming the source otherwise."""
     lg, offset, mask = (np.asarray(a) for a in rows[:3])
     width = lg.shape[1] if lg.ndim == 3 else -1
     if (
@@ -445,6 +439,12 @@ def _checked(rows: AffineRows, batch: int, source: object) -> AffineRows:
     if not (np.isfinite(lg).all() and np.isfinite(offset).all()):
         raise ValueError(f"row source {source!r} returned a non-finite row")
     owner = None if rows.owner is None else np.asarray(rows.owner, dtype=np.int64)
+    if owner is not None and (
+        owner.shape != mask.shape or (owner[mask] < -1).any() or (owner[mask] >= num).any()
+    ):
+        raise ValueError(f"row source {source!r}: owner must be [B, M] slots in [-1, {num})")
+    if owner is not None:
+        owner = np.where(mask, owner, -1)
     if not (np.isfinite(rows.weight) and rows.weight > 0):
         raise ValueError(f"row source {source!r}: weight must be > 0")
     return AffineRows(lg, offset, mask, owner, float(rows.weight))
