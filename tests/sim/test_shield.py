@@ -130,6 +130,8 @@ def test_a_policy_frequency_below_10_hz_is_refused():
     ShieldWrapper(make(policy_frequency=10))  # the paper's rate works
     with pytest.raises(ValueError, match="ContinuousAction"):
         ShieldWrapper(make(action={"type": "DiscreteMetaAction"}))
+    with pytest.raises(ValueError, match="simulation_frequency 5 Hz is below"):
+        ShieldWrapper(make(simulation_frequency=5))
 
 
 def test_a_bad_action_is_one_clear_error():
@@ -138,3 +140,24 @@ def test_a_bad_action_is_one_clear_error():
     with pytest.raises(ValueError, match="action must be 2 finite numbers"):
         env.step(np.array([math.nan, 0.0]))
     assert isinstance(env.unwrapped.action_type, ContinuousAction)
+
+
+# merge-v0 and roundabout-v0 (highway-env 1.12) cannot even be made with a continuous action:
+# their rewards test `action in [0, 2]`, which fails on an array, shielded or not
+@pytest.mark.parametrize("name", ["intersection-v1"])
+def test_other_highway_envs_are_shielded(name):
+    """Shielded steps on crossing roads: every input within the action's box, the road's
+    edges found."""
+    config = {
+        "action": {"type": "ContinuousAction", "lateral": True, "longitudinal": True},
+        "policy_frequency": 10,
+    }
+    env = ShieldWrapper(gymnasium.make(name, config=config), racbf.SafetyFilter(mode="worst_case"))
+    env.reset(seed=0)
+    for _ in range(5):
+        _, _, terminated, truncated, info = env.step(np.array([0.5, 0.0]))
+        u = info["racbf"]["u"]
+        assert -5.0 - 1e-9 <= u[0] <= 5.0 + 1e-9 and np.isfinite(u).all()
+        if terminated or truncated:
+            break
+    assert len(env.road().segments) > 0

@@ -1,7 +1,9 @@
 """A gymnasium shield: the RA-CBF filter between an agent and a highway-env env.
 
 :class:`ShieldWrapper` wraps a highway-env env whose action type is ``ContinuousAction``
-(throttle and steering; highway-v0, merge-v0, roundabout-v0, intersection-v1, ...). Each
+(throttle and steering; highway-v0, intersection-v1, ...: any env with a controlled vehicle and
+``road.vehicles``; highway-env 1.12's merge-v0 and roundabout-v0 cannot be made with a
+continuous action at all, their rewards test ``action in [0, 2]``). Each
 ``step(action)``:
 
 1. maps the agent's normalised action in [−1, 1]² to (acceleration m/s², steering δ rad) as
@@ -120,7 +122,10 @@ class ShieldWrapper(gymnasium.Wrapper):
             )
         frames = int(base.config["simulation_frequency"] // base.config["policy_frequency"])
         if frames < 1:
-            raise ValueError("simulation_frequency must be at least the policy_frequency")
+            raise ValueError(
+                f"simulation_frequency {base.config['simulation_frequency']:g} Hz is below the "
+                f"policy_frequency {hz:g} Hz"
+            )
         if not neighbour_radius > 0:
             raise ValueError("neighbour_radius must be > 0 (m)")
         self.hold = frames / float(base.config["simulation_frequency"])  # s one action is held
