@@ -96,7 +96,7 @@ import torch
 from racbf.barrier import BarrierConfig
 from racbf.config import validate_finite
 from racbf.constraints import InputBounds
-from racbf.control.qp import DEFAULT_SLACK_PENALTY, SOLVERS, solve_arrays
+from racbf.control.qp import DEFAULT_SLACK_PENALTY, SOLVERS, neighbour_rows, solve_arrays
 from racbf.control.road import RoadConfig, RoadRows
 from racbf.control.rows import (
     ConstraintRows,
@@ -163,6 +163,10 @@ class FilterConfig:
             violation (module docstring); none by default.
         violation_tolerance: how much worse (in units of ḣ, m/s) than the least worst
             violation an input may be and still count as least-violating.
+        neighbour_slack: the modes whose slack QP penalises each neighbour's violation
+            distance in the cost's metric once (:func:`racbf.control.qp.neighbour_rows`: every
+            row divided by its gradient's norm and by its neighbour's number of rows; each road
+            row its own group) instead of the rows' raw violations; none by default.
     """
 
     mode: str = "even_split"
@@ -185,6 +189,7 @@ class FilterConfig:
     least_violation: tuple[str, ...] = ()
     road_first: tuple[str, ...] = ()
     violation_tolerance: float = 0.05
+    neighbour_slack: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         validate_finite(self)
@@ -202,10 +207,12 @@ class FilterConfig:
             raise ValueError("lateral_weight and speed_floor must be > 0")
         if not self.chord_min_rate >= 0:
             raise ValueError("chord_min_rate must be >= 0")
-        unknown = sorted((set(self.least_violation) | set(self.road_first)) - set(MODES))
+        options = set(self.least_violation) | set(self.road_first) | set(self.neighbour_slack)
+        unknown = sorted(options - set(MODES))
         if unknown or not self.violation_tolerance > 0:
             raise ValueError(
-                f"least_violation: unknown modes {unknown}; violation_tolerance must be > 0"
+                f"least_violation, road_first, neighbour_slack: unknown modes {unknown}; "
+                "violation_tolerance must be > 0"
             )
 
     def weights(self, states: torch.Tensor) -> tuple[float, float] | np.ndarray:
@@ -289,10 +296,21 @@ class SafetyFilter:
             if not (finite and np.isfinite(u_np).all()):
                 raise ValueError("u_des, lg or offset contains NaN or inf in an unmasked row")
             weights = _weights(cfg, x[:, 2])
+            qp_lg, qp_offset = all_lg, all_offset
+            if cfg.mode in cfg.neighbour_slack:  # group = neighbour slot; each road row its own
+                slot = np.concatenate(
+                    (
+                        np.repeat(np.arange(m.shape[1]), lg.shape[2]),
+                        m.shape[1] + np.arange(all_lg.shape[1] - pairs),
+                    )
+                )
+                qp_lg, qp_offset = neighbour_rows(all_lg, all_offset, all_used, slot, weights)
+                qp_lg[:, pairs:] *= cfg.road.priority  # the normalisation undid the priority
+                qp_offset[:, pairs:] *= cfg.road.priority
             u, slack, converged = solve_arrays(
                 u_np,
-                all_lg,
-                all_offset,
+                qp_lg,
+                qp_offset,
                 all_used,
                 bounds=cfg.bounds,
                 slack_penalty=cfg.slack_penalty,
@@ -303,7 +321,7 @@ class SafetyFilter:
             if hold and pairs < all_lg.shape[1]:
                 _hold_road(u, slack, u_np, (all_lg, all_offset, all_used), pairs, weights, cfg)
             if cfg.keep_braking:
-                _keep_braking(u, slack, u_np, all_lg, all_offset, all_used, weights, cfg)
+                _keep_braking(u, slack, u_np, qp_lg, qp_offset, all_used, weights, cfg)
             if cfg.mode in cfg.least_violation:
                 scale = np.ones(all_lg.shape[1])
                 scale[pairs:] = cfg.road.priority  # the road rows' violations unscaled

@@ -148,6 +148,41 @@ def solve_arrays(
     return u, slack, ok
 
 
+def neighbour_rows(
+    a: np.ndarray,
+    b: np.ndarray,
+    mask: np.ndarray,
+    groups: np.ndarray,
+    input_weights: tuple[float, float] | np.ndarray = (1.0, 1.0),
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rows rescaled so the ℓ1 slack penalty counts each group's violation distance once.
+
+    Each row a_k·u + b_k ≥ 0 is divided by ‖a_k‖_{W⁻¹} = ‖W^-½ a_k‖, so its value is the signed
+    distance of u from the row's line in the cost's metric (‖v‖_W, m/s² for the acceleration
+    cost), and by n_g, the number of used rows of its group g (one neighbour's pair, kink and
+    chord rows): the penalty is then ρ Σ_g (mean over g's rows of the violation distance), a
+    neighbour counting once whatever its number of rows and its gradient's size. For one violated
+    row per group (or coinciding rows) that is the QP with one slack per group,
+    s_g ≥ −(a_k·u + b_k)/‖a_k‖_{W⁻¹} for every k ∈ g. Rows with a zero gradient keep their scale.
+
+    Args:
+        a: ``[B, N, 2]`` rows; b: ``[B, N]`` offsets; mask: ``[B, N]`` used rows; groups:
+            ``[N]`` or ``[B, N]`` int ≥ 0, the group of each row (e.g. its neighbour slot);
+            input_weights: (w_a, w_ω) of the cost, ``[2]`` or ``[B, 2]``.
+    Returns:
+        the rescaled (a ``[B, N, 2]``, b ``[B, N]``), same constraint set.
+    """
+    root_w = np.broadcast_to(np.sqrt(np.asarray(input_weights, dtype=np.float64)), (a.shape[0], 2))
+    norm = np.linalg.norm(a / root_w[:, None, :], axis=-1)
+    norm = np.where(norm > 0.0, norm, 1.0)
+    groups = np.broadcast_to(np.asarray(groups, dtype=np.int64), mask.shape)
+    span = int(groups.max(initial=0)) + 1
+    ids = groups + span * np.arange(mask.shape[0])[:, None]  # one id per agent and group
+    count = np.maximum(np.bincount(ids.ravel(), mask.ravel(), span * mask.shape[0])[ids], 1)
+    scale = 1.0 / (norm * count)
+    return a * scale[..., None], b * scale
+
+
 def _solve_scaled(
     u_des: np.ndarray,
     a: np.ndarray,
