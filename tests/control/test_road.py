@@ -413,3 +413,16 @@ def test_a_corner_inside_a_thin_wedge_is_as_deep_as_its_nearest_side():
     assert 0.15 < depth < 0.25
     rows = road_rows(state, EXTENT[None], seg, 2.0, 1.0, RoadConfig(), None, segment_joints(seg))
     assert np.isclose(float(rows.room[rows.mask].min()), -depth - 0.1, atol=0.03)
+
+
+def test_a_centre_inside_an_island_gets_its_tip_rows_only():
+    """A car inside a square island (off road, beyond every edge's line by more than half its
+    width) keeps no segment row but the island's four corners (reflex tips, within the radius):
+    their rows, not an error."""
+    corners = np.array([[-5.0, -5.0], [-5.0, 5.0], [5.0, 5.0], [5.0, -5.0]])  # road outside
+    segments = np.stack((corners, np.roll(corners, -1, 0)), 1)
+    assert not segment_joints(segments)[:, 1].any()  # every corner an island's tip
+    state = np.array([[0.0, 0.0, 5.0, 0.3]])
+    rows = road_rows(state, EXTENT[None], segments, 0.5, 1.0, RoadConfig())
+    assert int(rows.mask.sum()) == 4
+    assert torch.isfinite(rows.lg[rows.mask]).all() and torch.isfinite(rows.offset[rows.mask]).all()

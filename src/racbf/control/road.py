@@ -351,7 +351,9 @@ def _arc_rows(
     on_segment = np.clip(along / length[None, :, None], 0.0, 1.0)[..., None]
     closest = start[None, :, None] + on_segment * (end - start)[None, :, None]
     gap = np.where(near, np.linalg.norm(point[:, None] - closest, axis=-1), np.inf)
-    nearest = np.arange(gap.shape[1])[None, :, None] == gap.argmin(1)[:, None]
+    # no segment left (a centre beyond every near edge, e.g. inside an island): tip rows only
+    closest_index = gap.argmin(1)[:, None] if gap.shape[1] else 0
+    nearest = np.arange(gap.shape[1])[None, :, None] == closest_index
     near &= (room >= 0) | nearest
     least = np.where(near, room, np.inf).min(-1, keepdims=True)
     used = near & (room <= least + config.active)
