@@ -89,9 +89,10 @@ space, m/s² for the acceleration cost) and by its neighbour's number of rows, s
 violation distance counts once. It too is off: on the same windows (the slack QP there, at this
 version: 1 collision in 86, other at fault; off road 0.68 %) it collided in 6 (5 ego at fault),
 off road 1.48 %; one slack per neighbour (the max over its rows, solved by Clarabel) in 7 (all
-ego at fault), off road 2.03 %; the row count's de-duplication alone (no normalisation) in 2 (1
-ego at fault), off road 0.42 %. Normalised, a flat row (one the ego's input barely moves)
-pulls the ℓ1 input as hard as a steep one; in the highway scene of
+ego at fault), off road 2.03 %; the normalisation alone in 6 (5 ego at fault), off road
+6.70 %; the row count's de-duplication alone in 2 (1 ego at fault), off road 0.42 %.
+Normalised, a flat row (one the ego's input barely moves) pulls the ℓ1 input as hard as a
+steep one; in the highway scene of
 tests/control/test_neighbour_slack.py it stays on the road but accelerates at +8.6 m/s² for
 the car overtaking behind, into the car ahead (keep_braking caps it at a_des).
 """
