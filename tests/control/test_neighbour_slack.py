@@ -134,3 +134,8 @@ def test_infeasible_worst_case_does_not_steer_to_the_box_corner():
     assert float(old.road_slack[0]) > 0.5
     assert float(new.u[0, 1]) < BOX.yaw_rate[1] - 0.05
     assert float(new.road_slack[0]) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_unknown_modes_are_refused():
+    with pytest.raises(ValueError, match="neighbour_slack"):
+        FilterConfig(neighbour_slack=("worst",))
