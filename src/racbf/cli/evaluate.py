@@ -7,7 +7,14 @@ from typing import Annotated
 
 import typer
 
-from racbf.cli.options import ConfigOption, OverwriteOption, load_or_default, override
+from racbf.cli.options import (
+    ConfigOption,
+    OverwriteOption,
+    RecordOption,
+    check_record,
+    load_or_default,
+    override,
+)
 from racbf.errors import RacbfError
 
 
@@ -61,13 +68,15 @@ def evaluate(
         str | None, typer.Option("--others", help="Logs: idm (reactive) | replay.")
     ] = None,
     gifs: Annotated[int | None, typer.Option("--gifs", help="Rollouts to animate.")] = None,
+    record: RecordOption = None,
     config: ConfigOption = None,
     overwrite: OverwriteOption = False,
 ) -> None:
     """Compare the filters in closed loop (paper Table 1).
 
     Writes E/closed_loop.json, E/closed_loop.md, E/scenarios.csv,
-    E/collisions.json, E/animations/*.gif and E/config.yaml. Every first ego
+    E/collisions.json, E/animations/*.gif and E/config.yaml (and, with
+    --record, a Rerun recording of every rollout). Every first ego
     collision is judged (RA-CBF culpability with the γ of --model, the even
     split without one; and RSS). On logs, the recorded ego of each window is
     replaced by the filtered ego; a recording of a folder that cannot be read
@@ -83,6 +92,7 @@ def evaluate(
         scenario_set,
         scenario_sources,
         write_evaluation,
+        write_recording,
     )
     from racbf.pipelines.warmup import background_warmup
     from racbf.viz.report import table1_markdown
@@ -106,6 +116,7 @@ def evaluate(
         raise RacbfError("--methods includes 'learned': pass --model RUN")
     check_scenario_count(scenarios)
     pairs = scenario_sources(source or [], path or [])
+    check_record(record, out, overwrite, [model, *(path or [])])
     with (
         counting() as skipped,  # a bad recording of a folder is skipped with one line
         atomic.output_dir(out, overwrite=overwrite, inputs=[model, *(path or [])]) as staging,
@@ -119,6 +130,8 @@ def evaluate(
             typer.echo(f"{len(specs)} logged windows from {names}")
         result = evaluate(specs, model, cfg)
         write_evaluation(result, staging)
+        if record is not None:
+            write_recording(result, record)
     typer.echo(table1_markdown(result.summary))
     typer.echo(
         f"wrote {out}/closed_loop.json in {result.seconds} s "

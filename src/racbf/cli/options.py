@@ -26,6 +26,32 @@ OverwriteOption = Annotated[
     bool, typer.Option("--overwrite", help="Replace a non-empty --out (never an input).")
 ]
 
+RecordOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--record",
+        metavar="FILE.rrd",
+        help="Also write a Rerun recording of the run (open it with `racbf view FILE.rrd`; "
+        "needs the viewer extra).",
+    ),
+]
+
+
+def check_record(
+    record: Path | None, out: Path | None, overwrite: bool, inputs: list[Any]
+) -> None:
+    """Check ``--record FILE`` against the output policy before the run: a ``.rrd`` file,
+    not inside ``--out``, an existing one only with ``--overwrite``, never an input."""
+    if record is None:
+        return
+    from racbf import atomic
+
+    if record.suffix != ".rrd":
+        raise RacbfError(f"--record {record}: expected a FILE.rrd")
+    if out is not None and record.resolve().is_relative_to(out.resolve()):
+        raise RacbfError(f"--record {record}: inside --out {out}; record beside it")
+    atomic.check_output_file(record, overwrite=overwrite, inputs=inputs, option="--record")
+
 
 def load_or_default(cls: type[T], path: Path | None) -> T:
     """The config in ``path`` (see :mod:`racbf.config`), or ``cls()``."""

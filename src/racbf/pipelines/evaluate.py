@@ -634,6 +634,16 @@ def write_evaluation(result: EvaluationResult, out_dir: Path) -> None:
         atomic.write_bytes(out_dir / "animations" / f"{method}_{r.scenario_id}.gif", gif)
 
 
+def write_recording(result: EvaluationResult, path: Path) -> None:
+    """The Rerun recording of every rollout and verdict (:mod:`racbf.viz.rerun_log`) at
+    ``path``, written atomically (``--record``; check ``path`` first with
+    :func:`racbf.atomic.check_output_file`)."""
+    from racbf.viz.rerun_log import log_evaluation, recording
+
+    with recording(path) as stream:
+        log_evaluation(stream, result)
+
+
 @dataclass(frozen=True)
 class _GifJob:
     scene: Scene

@@ -140,3 +140,13 @@ def run_forensics(
     atomic.write_json(out_dir / "forensics.json", result, indent=1)
     atomic.write_text(out_dir / "config.yaml", config_to_yaml(config))
     return result
+
+
+def write_recording(scenes: Sequence[Scene], result: dict, path: Path) -> None:
+    """The Rerun recording of ``scenes`` and of each crash of ``result`` (the
+    ``forensics.json`` content; :func:`racbf.viz.rerun_log.log_forensics`) at ``path``,
+    written atomically (``--record``)."""
+    from racbf.viz.rerun_log import log_forensics, recording
+
+    with recording(path) as stream:
+        log_forensics(stream, scenes, result)
