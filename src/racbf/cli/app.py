@@ -41,9 +41,9 @@ class Terminated(BaseException):
 
 
 def _register_all() -> None:
-    from racbf.cli import data, demo, evaluate, export, forensics, info, learn
+    from racbf.cli import data, demo, evaluate, export, forensics, info, learn, view
 
-    for module in (info, data, learn, evaluate, forensics, demo, export):
+    for module in (info, data, learn, evaluate, forensics, demo, export, view):
         module.register(app)
 
 

@@ -7,7 +7,14 @@ from typing import Annotated
 
 import typer
 
-from racbf.cli.options import ConfigOption, OverwriteOption, load_or_default, override
+from racbf.cli.options import (
+    ConfigOption,
+    OverwriteOption,
+    RecordOption,
+    check_record,
+    load_or_default,
+    override,
+)
 
 
 def register(app: typer.Typer) -> None:
@@ -29,13 +36,15 @@ def demo(
     epochs: Annotated[
         int | None, typer.Option("--epochs", help="Override the training epochs.")
     ] = None,
+    record: RecordOption = None,
     config: ConfigOption = None,
     overwrite: OverwriteOption = False,
 ) -> None:
     """Run the whole pipeline on embedded simulated traffic.
 
     Simulated traffic → data → trained γ → closed loop → forensics → surfaces
-    → D/report.html (and D/config.yaml).
+    → D/report.html (and D/config.yaml; with --record, a Rerun recording of
+    the closed loop and the forensics).
     """
     from racbf.errors import RacbfError
     from racbf.pipelines.demo import DemoConfig, run_demo
@@ -44,4 +53,5 @@ def demo(
         raise RacbfError(f"{config}: --quick is a preset; put its sizes in the config instead")
     base = DemoConfig.quick() if quick else load_or_default(DemoConfig, config)
     cfg = override(base, "options", workers=workers, seed=seed, scenarios=scenarios, epochs=epochs)
-    run_demo(out, cfg, overwrite=overwrite)
+    check_record(record, out, overwrite, [])
+    run_demo(out, cfg, overwrite=overwrite, record=record)

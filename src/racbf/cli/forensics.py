@@ -10,7 +10,14 @@ from typing import Annotated
 
 import typer
 
-from racbf.cli.options import ConfigOption, OverwriteOption, load_or_default, override
+from racbf.cli.options import (
+    ConfigOption,
+    OverwriteOption,
+    RecordOption,
+    check_record,
+    load_or_default,
+    override,
+)
 from racbf.errors import RacbfError
 
 EVEN_SPLIT = "even-split"
@@ -68,6 +75,7 @@ def forensics(
     progress: Annotated[
         bool, typer.Option("--progress/--no-progress", help="Show progress.")
     ] = True,
+    record: RecordOption = None,
     config: ConfigOption = None,
     overwrite: OverwriteOption = False,
 ) -> None:
@@ -75,11 +83,18 @@ def forensics(
 
     Each crash of a log or rollout is judged with γ and the RA-CBF constraint
     (paper Sec. V-D), beside RSS's verdict: writes OUT/forensics.json, one
-    figure per crash and OUT/config.yaml.
+    figure per crash and OUT/config.yaml (and, with --record, a Rerun
+    recording of the scenes and of each crash's γ and constraint traces).
     """
     from racbf import atomic
     from racbf.data import load_scenes
-    from racbf.pipelines.forensics import ForensicsConfig, load_gamma, run_forensics, with_model
+    from racbf.pipelines.forensics import (
+        ForensicsConfig,
+        load_gamma,
+        run_forensics,
+        with_model,
+        write_recording,
+    )
 
     cfg = override(
         load_or_default(ForensicsConfig, config),
@@ -100,18 +115,21 @@ def forensics(
         },
     )
     model_path = None if model == EVEN_SPLIT else Path(model)
+    check_record(record, out, overwrite, [model_path, path])
     with atomic.output_dir(out, overwrite=overwrite, inputs=[model_path, path]) as staging:
         gamma_fn, model_verdict = load_gamma(model)
         cfg = with_model(cfg, model_verdict)
         scenes = load_scenes(source, path)
         result = run_forensics(scenes, gamma_fn, cfg, staging, progress=progress)
+        if record is not None:
+            write_recording(scenes, result, record)
     crashes = result["crashes"]
     typer.echo(f"{len(crashes)} crash(es) in {len(scenes)} scene(s)")
-    for record in crashes:
-        rss_text = "" if record["rss"] is None else f"; RSS: {record['rss']['responsible']}"
+    for crash in crashes:
+        rss_text = "" if crash["rss"] is None else f"; RSS: {crash['rss']['responsible']}"
         typer.echo(
-            f"  {record['scene']} t={record['time']:.1f}s {record['agents'][0]} × "
-            f"{record['agents'][1]}: {record['culpable']} (margin {record['margin']:.2f})"
+            f"  {crash['scene']} t={crash['time']:.1f}s {crash['agents'][0]} × "
+            f"{crash['agents'][1]}: {crash['culpable']} (margin {crash['margin']:.2f})"
             f"{rss_text}"
         )
     typer.echo(f"wrote {out / 'forensics.json'}")

@@ -37,9 +37,7 @@ RecordOption = Annotated[
 ]
 
 
-def check_record(
-    record: Path | None, out: Path | None, overwrite: bool, inputs: list[Any]
-) -> None:
+def check_record(record: Path | None, out: Path | None, overwrite: bool, inputs: list[Any]) -> None:
     """Check ``--record FILE`` against the output policy before the run: a ``.rrd`` file,
     not inside ``--out``, an existing one only with ``--overwrite``, never an input."""
     if record is None:

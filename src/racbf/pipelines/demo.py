@@ -21,7 +21,13 @@ from racbf.data import load_scenes
 from racbf.data.prepared import load_prepared, load_prepared_pairs, save_prepared
 from racbf.learn.config import TrainConfig
 from racbf.learn.train import fit
-from racbf.pipelines.evaluate import EvaluationConfig, EvaluationResult, evaluate, write_evaluation
+from racbf.pipelines.evaluate import (
+    EvaluationConfig,
+    EvaluationResult,
+    evaluate,
+    record_evaluation,
+    write_evaluation,
+)
 from racbf.pipelines.forensics import ForensicsConfig, load_gamma, run_forensics, with_model
 from racbf.pipelines.surfaces import plot_surfaces
 from racbf.pipelines.warmup import background_warmup
@@ -83,10 +89,15 @@ class _Steps:
 
 
 def run_demo(
-    out: Path, config: DemoConfig, console: Console | None = None, overwrite: bool = False
+    out: Path,
+    config: DemoConfig,
+    console: Console | None = None,
+    overwrite: bool = False,
+    record: Path | None = None,
 ) -> dict:
     """Run every step into ``out`` (claimed and written atomically, :mod:`racbf.atomic`);
-    returns the closed-loop summary."""
+    with ``record``, also a Rerun recording of the closed loop and the forensics there
+    (:mod:`racbf.viz.rerun_log`). Returns the closed-loop summary."""
     console = console or Console()
     steps = _Steps(console)
     # the kernels compile in a second process while the demonstrations are simulated
@@ -99,6 +110,8 @@ def run_demo(
         forensics = _forensics(d, config, evaluation.results, steps)
         figures = _surfaces(d, steps)
         _report(d, config, evaluation.summary, metrics, forensics, figures, steps)
+        if record is not None:
+            _record(record, config, evaluation, forensics)
         console.print(f"report: {out / 'report.html'}")
     return evaluation.summary
 
@@ -159,14 +172,27 @@ def _evaluate(d: Path, config: DemoConfig, steps: _Steps) -> EvaluationResult:
     return steps.run(f"closed loop ({config.scenarios} scenarios × 4 methods)", work)
 
 
+def _crashed(config: DemoConfig, results: dict) -> list:
+    """The scenes of the crashed rollouts the forensics step analyses."""
+    return [
+        r.scene
+        for method in ("none", "even_split", "learned", "worst_case")
+        for r in results.get(method, [])
+        if r.collided
+    ][: config.forensic_crashes]
+
+
+def _record(path: Path, config: DemoConfig, evaluation: EvaluationResult, forensics: dict) -> None:
+    from racbf.viz.rerun_log import log_forensics, recording
+
+    with recording(path) as stream:
+        record_evaluation(stream, evaluation)
+        log_forensics(stream, _crashed(config, evaluation.results), forensics)
+
+
 def _forensics(d: Path, config: DemoConfig, results: dict, steps: _Steps) -> dict:
     def work() -> tuple[dict, str]:
-        crashed = [
-            r.scene
-            for method in ("none", "even_split", "learned", "worst_case")
-            for r in results.get(method, [])
-            if r.collided
-        ][: config.forensic_crashes]
+        crashed = _crashed(config, results)
         gamma_fn, model_verdict = load_gamma(d / "model")
         found = run_forensics(
             crashed,

@@ -38,6 +38,7 @@ import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from racbf import atomic
 from racbf.agents.filtered import FilteredPolicyFactory, load_predictor
@@ -62,6 +63,9 @@ from racbf.sim.rollout import RolloutConfig, RolloutResult, run_grid
 from racbf.sim.scenarios import ScenarioSpec
 from racbf.viz.animation import rollout_gif
 from racbf.viz.report import table1_markdown
+
+if TYPE_CHECKING:
+    from rerun import RecordingStream
 
 DT = 0.1  # control period of the closed loop, s (10 Hz)
 HORIZON_S = 10  # closed-loop horizon, s
@@ -638,10 +642,19 @@ def write_recording(result: EvaluationResult, path: Path) -> None:
     """The Rerun recording of every rollout and verdict (:mod:`racbf.viz.rerun_log`) at
     ``path``, written atomically (``--record``; check ``path`` first with
     :func:`racbf.atomic.check_output_file`)."""
-    from racbf.viz.rerun_log import log_evaluation, recording
+    from racbf.viz.rerun_log import recording
 
     with recording(path) as stream:
-        log_evaluation(stream, result)
+        record_evaluation(stream, result)
+
+
+def record_evaluation(stream: RecordingStream, result: EvaluationResult) -> None:
+    """Log every rollout and verdict of ``result`` into ``stream``, with the α and barrier of
+    the filter that drove (:func:`racbf.viz.rerun_log.log_evaluation`)."""
+    from racbf.viz.rerun_log import log_evaluation
+
+    filt = result.config.filter
+    log_evaluation(stream, result.results, result.verdicts, filt.alpha, filt.barrier)
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ verdict in ``events``. rerun-sdk (the ``viewer`` extra) is imported only here.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -40,7 +40,6 @@ from racbf.geometry import box_corners_np
 if TYPE_CHECKING:
     from rerun import RecordingStream
 
-    from racbf.pipelines.evaluate import CollisionVerdict, EvaluationResult
     from racbf.sim.rollout import RolloutResult
 
 APPLICATION_ID = "racbf"
@@ -74,6 +73,24 @@ def recording(path: Path | str) -> Iterator[RecordingStream]:
             stream.flush()
         finally:
             stream.disconnect()  # closes the file (with its footer)
+
+
+def check_recording(path: Path | str) -> None:
+    """A RacbfError unless ``path`` is a readable Rerun recording file."""
+    path = Path(path)
+    if not path.is_file():
+        what = "is not a file" if path.exists() else "does not exist"
+        raise RacbfError(f"{path}: {what}, expected a recording FILE.rrd")
+    _rerun()
+    from rerun.chunk import RrdReader
+
+    try:
+        entries = RrdReader(path).recordings()
+    except (RuntimeError, ValueError, OSError) as err:
+        first = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise RacbfError(f"{path}: not a Rerun recording ({first})") from None
+    if not entries:
+        raise RacbfError(f"{path}: holds no Rerun recording")
 
 
 def entity(*parts: object) -> str:
@@ -190,7 +207,7 @@ def pair_series(
     result: RolloutResult,
     gammas: Sequence[np.ndarray],
     alpha: float = 0.5,
-    barrier: BarrierConfig = BarrierConfig(),
+    barrier: BarrierConfig | None = None,
 ) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Per neighbour id: (steps ``[S]``, h ``[S]``, the ego's RA-CBF constraint ``[S]``) at
     the steps it was a neighbour, from the recorded states, the applied u and γ; one batched
@@ -207,7 +224,7 @@ def pair_series(
         t(np.concatenate([s for s in result.neighbour_states if len(s)]), dtype=torch.float64),
         t(result.ego_extent, dtype=torch.float64).expand(len(k), 2),
         t(np.concatenate([e for e in result.neighbour_extents if len(e)]), dtype=torch.float64),
-        barrier,
+        barrier or BarrierConfig(),
     )
     gamma = t(np.concatenate([g for g in gammas if len(g)]), dtype=torch.float64)
     constraint = ra_cbf_constraint(
@@ -221,8 +238,9 @@ def pair_series(
     }
 
 
-def verdict_text(verdict: CollisionVerdict) -> str:
-    """A verdict in one line: culprit, margin and RSS."""
+def verdict_text(verdict: Any) -> str:
+    """A verdict (a :class:`racbf.pipelines.evaluate.CollisionVerdict`) in one line: culprit,
+    margin and RSS."""
     rss = "" if verdict.rss_responsible is None else f"; RSS: {verdict.rss_responsible}"
     return (
         f"verdict on ego × {verdict.other}: culpable {verdict.culpable} "
@@ -234,11 +252,13 @@ def log_rollout(
     stream: RecordingStream,
     result: RolloutResult,
     method: str,
-    verdict: CollisionVerdict | None = None,
+    verdict: Any = None,
     alpha: float = 0.5,
-    barrier: BarrierConfig = BarrierConfig(),
+    barrier: BarrierConfig | None = None,
 ) -> None:
-    """One rollout under ``/<scenario>/<method>/`` (module docstring)."""
+    """One rollout under ``/<scenario>/<method>/`` (module docstring), with the verdict on its
+    first collision (:class:`racbf.pipelines.evaluate.CollisionVerdict`, or None); α and the
+    barrier of the filter that drove."""
     root = entity(result.scenario_id, method)
     dt, scene = result.dt, result.scene
     log_map(stream, root, scene.map)
@@ -249,27 +269,33 @@ def log_rollout(
         for c, part in enumerate(("a", "omega")):
             _scalars(stream, f"{root}/ego/{name}/{part}", steps, dt, values[:, c])
     _scalars(stream, f"{root}/ego/slack", steps, dt, result.slack)
-    for agent, (k, h, c) in pair_series(result, gammas, alpha, barrier).items():
+    for agent, (at, h, value) in pair_series(result, gammas, alpha, barrier).items():
         path = entity(*_parts(root), "pairs", agent)
-        _scalars(stream, f"{path}/h", k, dt, h)
-        _scalars(stream, f"{path}/constraint", k, dt, c)
+        _scalars(stream, f"{path}/h", at, dt, h)
+        _scalars(stream, f"{path}/constraint", at, dt, value)
     if result.collided and result.collision_time is not None:
-        k = int(round(result.collision_time / dt))
+        hit = round(result.collision_time / dt)
         start = " (starts in collision)" if result.starts_in_collision else ""
         text = f"collision: ego × {result.collision_with} at {result.collision_time:.1f} s{start}"
-        _text(stream, f"{root}/events", k, dt, text, "WARN")
+        _text(stream, f"{root}/events", hit, dt, text, "WARN")
         if verdict is not None:
-            _text(stream, f"{root}/events", k, dt, verdict_text(verdict), "INFO")
+            _text(stream, f"{root}/events", hit, dt, verdict_text(verdict), "INFO")
 
 
-def log_evaluation(stream: RecordingStream, evaluation: EvaluationResult) -> None:
-    """Every rollout of an evaluation (:func:`log_rollout`), with its verdict."""
-    filt = evaluation.config.filter
-    for method, rollouts in evaluation.results.items():
-        verdicts = evaluation.verdicts.get(method, [])
+def log_evaluation(
+    stream: RecordingStream,
+    results: Mapping[str, Sequence[RolloutResult]],
+    verdicts: Mapping[str, Sequence[Any]],
+    alpha: float = 0.5,
+    barrier: BarrierConfig | None = None,
+) -> None:
+    """Every rollout per method (:func:`log_rollout`), with its verdict (``verdicts``: per
+    method, per scenario, as :attr:`racbf.pipelines.evaluate.EvaluationResult.verdicts`)."""
+    for method, rollouts in results.items():
+        judged = verdicts.get(method, [])
         for n, result in enumerate(rollouts):
-            verdict = verdicts[n] if n < len(verdicts) else None
-            log_rollout(stream, result, method, verdict, filt.alpha, filt.barrier)
+            verdict = judged[n] if n < len(judged) else None
+            log_rollout(stream, result, method, verdict, alpha, barrier)
 
 
 def log_forensics(stream: RecordingStream, scenes: Sequence[Scene], forensics: dict) -> None:
@@ -281,8 +307,8 @@ def log_forensics(stream: RecordingStream, scenes: Sequence[Scene], forensics: d
         log_map(stream, root, scene.map)
         log_boxes(stream, root, scene)
     for n, record in enumerate(forensics.get("crashes", [])):
-        scene = by_id.get(record["scene"])
-        dt = scene.dt if scene is not None else 0.1
+        found = by_id.get(record["scene"])
+        dt = found.dt if found is not None else 0.1
         root = entity("forensics", record["scene"], f"crash_{n:03d}")
         steps = np.asarray(record["series"]["steps"], dtype=np.int64)
         _scalars(stream, f"{root}/h", steps, dt, record["series"]["h"])
