@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 
@@ -169,3 +170,34 @@ def test_view_without_a_display_says_so(monkeypatch, recorded, tmp_path, capsys)
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no display" in err[0]
     assert os.path.getsize(path) > 0
+
+
+def test_a_forensics_recording_holds_each_crashs_gamma_and_constraint(monkeypatch, tmp_path):
+    """`racbf forensics --record`: the crash's window traces equal forensics.json's."""
+    from tests.forensics.scenes import rear_end, write_interaction_csv
+
+    log = tmp_path / "vehicle_tracks_000.csv"
+    write_interaction_csv(rear_end(), log)
+    record = tmp_path / "crash.rrd"
+    code = run_cli(
+        monkeypatch, "forensics", "--model", "even-split", "--source", "csv", "--path", str(log),
+        "--out", str(tmp_path / "F"), "--no-progress", "--record", str(record),
+    )  # fmt: skip
+    assert code == 0
+    found = json.loads((tmp_path / "F" / "forensics.json").read_text())
+    crash = found["crashes"][0]
+    chunks: dict[str, list] = {}
+    for chunk in RrdReader(record).stream():
+        chunks.setdefault(chunk.entity_path, []).append(chunk)
+    scene_root = entity("forensics", crash["scene"])
+    assert not any("/map/" in p for p in chunks)  # a CSV log has no map
+    assert all(f"{scene_root}/agents/{a}" in chunks for a in crash["agents"])
+    root = entity("forensics", crash["scene"], "crash_000")
+    h = column(chunks[f"{root}/h"], "Scalars:scalars")
+    np.testing.assert_allclose([v[0] for v in h], crash["series"]["h"])
+    for agent in crash["agents"]:
+        for key in ("gamma", "constraint"):
+            values = column(chunks[f"{root}/{agent}/{key}"], "Scalars:scalars")
+            np.testing.assert_allclose([v[0] for v in values], crash[key][agent])
+    texts = column(chunks[f"{root}/events"], "TextLog:text")
+    assert f"culpable {crash['culpable']}" in texts[0][0] and "margin" in texts[0][0]
