@@ -5,7 +5,9 @@
 Rolls ``--scenarios`` simulated scenarios (``make_scenario_set(n, 0)``, 10 s each) out under
 one filter, then logs them with :func:`racbf.viz.rerun_log.log_evaluation` into a file; prints
 both CPU times (process time, robust to other load on the machine) and their ratio (target
-≤ 10 %).
+≤ 10 %). Both are measured warm: one rollout and its recording run first, which compiles the
+kernels and imports what the first recording imports (rerun, and sympy through torch's shape
+broadcasting: about 1 s once per process, printed apart).
 """
 
 from __future__ import annotations
@@ -27,7 +29,13 @@ def main() -> None:
     args = parser.parse_args()
     config = EvaluationConfig(methods=(args.method,), gifs=0)
     specs = make_scenario_set(args.scenarios, 0)
-    evaluate_methods(specs[:1], None, config, progress=False)  # compiles the kernels
+    filt = config.filter
+    warm = evaluate_methods(specs[:1], None, config, progress=False)  # compiles the kernels
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.process_time()
+        with recording(Path(tmp) / "warm.rrd") as stream:
+            log_evaluation(stream, warm, {}, filt.alpha, filt.barrier)
+        first_s = time.process_time() - t0
     t0 = time.process_time()
     results = evaluate_methods(specs, None, config, progress=False)
     rollout_s = time.process_time() - t0
@@ -35,7 +43,6 @@ def main() -> None:
         path = Path(tmp) / "run.rrd"
         t0 = time.process_time()
         with recording(path) as stream:
-            filt = config.filter
             log_evaluation(stream, results, {}, filt.alpha, filt.barrier)
         record_s = time.process_time() - t0
         size = path.stat().st_size
@@ -43,6 +50,9 @@ def main() -> None:
     print(f"  rollouts   {rollout_s:7.2f} s CPU")
     print(f"  recording  {record_s:7.2f} s CPU ({size / 1e6:.1f} MB)")
     print(f"  ratio      {100 * record_s / rollout_s:7.1f} %")
+    print(
+        f"  (the first recording of the process, one scenario, imports included: {first_s:.2f} s)"
+    )
 
 
 if __name__ == "__main__":
