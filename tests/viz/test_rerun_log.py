@@ -201,3 +201,14 @@ def test_a_forensics_recording_holds_each_crashs_gamma_and_constraint(monkeypatc
             np.testing.assert_allclose([v[0] for v in values], crash[key][agent])
     texts = column(chunks[f"{root}/events"], "TextLog:text")
     assert f"culpable {crash['culpable']}" in texts[0][0] and "margin" in texts[0][0]
+
+
+def test_record_without_rerun_installed_fails_before_the_run(monkeypatch, tmp_path, capsys):
+    monkeypatch.setitem(sys.modules, "rerun", None)  # `import rerun` raises ImportError
+    code = run_cli(
+        monkeypatch, "evaluate", "--scenarios", "1", "--methods", "none", "--out",
+        str(tmp_path / "E"), "--record", str(tmp_path / "run.rrd"),
+    )  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 1 and len(err) == 1 and "pip install 'racbf[viewer]'" in err[0]
+    assert not (tmp_path / "E").exists() and not (tmp_path / "run.rrd").exists()

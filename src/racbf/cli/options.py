@@ -38,12 +38,14 @@ RecordOption = Annotated[
 
 
 def check_record(record: Path | None, out: Path | None, overwrite: bool, inputs: list[Any]) -> None:
-    """Check ``--record FILE`` against the output policy before the run: a ``.rrd`` file,
-    not inside ``--out``, an existing one only with ``--overwrite``, never an input."""
+    """Check ``--record FILE`` before the run: rerun-sdk installed, a ``.rrd`` file, not
+    inside ``--out``, an existing one only with ``--overwrite``, never an input."""
     if record is None:
         return
     from racbf import atomic
+    from racbf.viz.rerun_log import require_rerun
 
+    require_rerun()
     if record.suffix != ".rrd":
         raise RacbfError(f"--record {record}: expected a FILE.rrd")
     if out is not None and record.resolve().is_relative_to(out.resolve()):

@@ -49,6 +49,11 @@ MAP_COLORS = {"lanes": (120, 120, 120, 255), "edges": (30, 30, 30, 255)}
 GAMMA_SCALE = 1.0  # |γ| at which the box colour saturates
 
 
+def require_rerun() -> None:
+    """A RacbfError saying how to install rerun-sdk unless it is installed."""
+    _rerun()
+
+
 def _rerun() -> Any:
     try:
         import rerun
