@@ -212,3 +212,22 @@ def test_record_without_rerun_installed_fails_before_the_run(monkeypatch, tmp_pa
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 1 and len(err) == 1 and "pip install 'racbf[viewer]'" in err[0]
     assert not (tmp_path / "E").exists() and not (tmp_path / "run.rrd").exists()
+
+
+def test_ids_with_slashes_spaces_and_at_signs_stay_one_entity_part(tmp_path):
+    from dataclasses import replace
+
+    from racbf.viz.rerun_log import log_forensics, recording
+    from tests.forensics.scenes import rear_end
+
+    scene = rear_end()
+    scene = replace(scene, scene_id="log/a b@5.0", agent_ids=["lead car", "follower/1"])
+    path = tmp_path / "ids.rrd"
+    with recording(path) as stream:
+        log_forensics(stream, [scene], {"crashes": []})
+    paths = {chunk.entity_path for chunk in RrdReader(path).stream()}
+    agents = {p for p in paths if "/agents/" in p}
+    assert agents == {
+        entity("forensics", "log/a b@5.0", "agents", a) for a in ("lead car", "follower/1")
+    }
+    assert all(p.count("/") - p.count("\\/") == 4 for p in agents)

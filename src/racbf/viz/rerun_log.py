@@ -98,10 +98,11 @@ def check_recording(path: Path | str) -> None:
         raise RacbfError(f"{path}: holds no Rerun recording")
 
 
-def entity(*parts: object) -> str:
-    """An entity path from parts, each escaped (ids may hold '/', spaces)."""
+def entity(*parts: object, root: str = "") -> str:
+    """The entity path ``root/part/...``, each part escaped (ids may hold '/', spaces);
+    ``root`` is a path already."""
     rr = _rerun()
-    return "/" + "/".join(rr.escape_entity_path_part(str(p)) for p in parts)
+    return root + "/" + "/".join(rr.escape_entity_path_part(str(p)) for p in parts)
 
 
 def gamma_colors(gamma: np.ndarray) -> np.ndarray:
@@ -177,12 +178,7 @@ def log_boxes(
             colors=np.ascontiguousarray(rgba, dtype=np.uint8),
             labels=[agent] * len(steps),
         )
-        _send(stream, entity(*_parts(root), "agents", agent), steps, scene.dt, columns)
-
-
-def _parts(root: str) -> list[str]:
-    """``root``'s parts, as escaped already (to prepend to :func:`entity`)."""
-    return [p for p in root.split("/") if p]
+        _send(stream, entity("agents", agent, root=root), steps, scene.dt, columns)
 
 
 def neighbour_gamma(result: RolloutResult) -> list[np.ndarray]:
@@ -275,7 +271,7 @@ def log_rollout(
             _scalars(stream, f"{root}/ego/{name}/{part}", steps, dt, values[:, c])
     _scalars(stream, f"{root}/ego/slack", steps, dt, result.slack)
     for agent, (at, h, value) in pair_series(result, gammas, alpha, barrier).items():
-        path = entity(*_parts(root), "pairs", agent)
+        path = entity("pairs", agent, root=root)
         _scalars(stream, f"{path}/h", at, dt, h)
         _scalars(stream, f"{path}/constraint", at, dt, value)
     if result.collided and result.collision_time is not None:
@@ -318,7 +314,7 @@ def log_forensics(stream: RecordingStream, scenes: Sequence[Scene], forensics: d
         steps = np.asarray(record["series"]["steps"], dtype=np.int64)
         _scalars(stream, f"{root}/h", steps, dt, record["series"]["h"])
         for agent in record["agents"]:
-            path = entity(*_parts(root), agent)
+            path = entity(agent, root=root)
             _scalars(stream, f"{path}/gamma", steps, dt, record["gamma"][agent])
             _scalars(stream, f"{path}/constraint", steps, dt, record["constraint"][agent])
         rss = record.get("rss")
