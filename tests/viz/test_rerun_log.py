@@ -231,3 +231,23 @@ def test_ids_with_slashes_spaces_and_at_signs_stay_one_entity_part(tmp_path):
         entity("forensics", "log/a b@5.0", "agents", a) for a in ("lead car", "follower/1")
     }
     assert all(p.count("/") - p.count("\\/") == 4 for p in agents)
+
+
+def test_the_demo_recording_holds_the_closed_loop_and_the_forensics(recorded, tmp_path):
+    from racbf.forensics import even_split
+    from racbf.pipelines.demo import DemoConfig, _crashed, _record
+    from racbf.pipelines.forensics import ForensicsConfig, analyze_scenes
+
+    result, _ = recorded
+    config = DemoConfig.quick()
+    crashed = _crashed(config, result.results)
+    found = analyze_scenes(crashed, even_split, ForensicsConfig(with_rss=False), progress=False)
+    path = tmp_path / "demo.rrd"
+    _record(path, config, result, found)
+    paths = {chunk.entity_path for chunk in RrdReader(path).stream()}
+    for method in METHODS:
+        assert entity(result.results[method][0].scenario_id, method, "ego", "u", "a") in paths
+    assert found["crashes"]
+    crash = found["crashes"][0]
+    root = entity("forensics", crash["scene"], "crash_000")
+    assert {f"{root}/h", f"{root}/events"} <= paths

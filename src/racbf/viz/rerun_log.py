@@ -185,7 +185,7 @@ def neighbour_gamma(result: RolloutResult) -> list[np.ndarray]:
     """Per control step, γ ``[N_t]`` of the ego against each neighbour (γ ≡ 0 where the
     policy reported none)."""
     return [
-        np.zeros(len(ids)) if out.gamma is None else np.asarray(out.gamma, float)
+        np.zeros(len(ids)) if out.gamma is None else np.asarray(out.gamma, float)[: len(ids)]
         for ids, out in zip(result.neighbour_ids, result.outputs, strict=True)
     ]
 
