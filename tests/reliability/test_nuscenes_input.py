@@ -116,7 +116,9 @@ def test_a_scene_longer_than_the_bound_is_refused(database):
         last["timestamp"] += 10**13
 
     edit_json(file, stretch)
-    one_line_error(database, file, "spans 10000010 s, more than 3600 s")
+    one_line_error(
+        database, file, r"scene scene-0001: 1000000\d\d time steps; a scene has at most 100000"
+    )
 
 
 def test_cli_reports_a_bad_map_in_one_line(database, tmp_path):

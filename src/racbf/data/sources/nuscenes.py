@@ -21,8 +21,7 @@ its frame's origin is the rear axle (nuScenes convention), so the box centre is 
 Categories: ``vehicle.*`` are vehicles (``vehicle.trailer`` is "other", ``vehicle.bicycle``
 and ``vehicle.motorcycle`` cyclists), ``human.pedestrian.*`` pedestrians, ``animal`` other;
 ``movable_object.*`` and ``static_object.*`` are skipped unless ``include_static``. Rows in
-error messages count records of the JSON table from 1. A scene spans at most
-:data:`MAX_SCENE_S`; ``hz`` is at most :data:`MAX_HZ`.
+error messages count records of the JSON table from 1. ``hz`` is at most :data:`MAX_HZ`.
 """
 
 from __future__ import annotations
@@ -48,7 +47,6 @@ EGO_EXTENT = (4.084, 1.730)  # m, Renault Zoe
 EGO_REAR_AXLE_TO_CENTER_M = 1.3  # approximate (2.59 m wheelbase)
 MAP_MARGIN_M = 60.0  # map records kept around the scene's agents
 STATIC_PREFIXES = ("movable_object.", "static_object.")
-MAX_SCENE_S = 3600.0  # published scenes last 20 s
 MAX_HZ = 1000.0  # the grid rate ``hz`` at most this
 LANE_RESOLUTION_M = 0.5
 
@@ -182,11 +180,6 @@ def _scene(
     samples = _samples(nusc, scene)
     start = samples[0]["timestamp"]
     tau = np.array([(s["timestamp"] - start) / 1e6 for s in samples])
-    if tau[-1] > MAX_SCENE_S:
-        raise RacbfError(
-            f"{nusc.table_root / 'sample.json'}: scene {scene['name']!r} spans {tau[-1]:.0f} s, "
-            f"more than {MAX_SCENE_S:.0f} s"
-        )
     num_steps = int(np.floor(tau[-1] / dt + 1e-6)) + 1
     tracks = _annotations(nusc, samples, include_static)
     where = f"{Path(nusc.table_root) / 'sample.json'}: scene {scene.get('name', scene['token'])}"
