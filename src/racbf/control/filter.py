@@ -488,8 +488,8 @@ def _least_violating(
     caps = shift + INFEASIBLE
     chosen = relaxed
     for candidate in (u[redo], brake):  # the later, the safer: it wins where it is as good
-        good = (_violation(lg, offset, used, candidate) <= caps).all(-1)
-        chosen = np.where(good[:, None], candidate, chosen)
+        good = np.asarray(_violation(lg, offset, used, candidate) <= caps).all(-1, keepdims=True)
+        chosen = np.where(good, candidate, chosen)
     u[redo] = chosen
 
 

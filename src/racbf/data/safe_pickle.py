@@ -29,10 +29,13 @@ from racbf.errors import RacbfError
 # numpy's stubs do not declare these private reconstruction helpers (they exist at runtime)
 try:  # numpy ≥ 2 moved the modules; files written by numpy 1 still name numpy.core
     from numpy._core.multiarray import _reconstruct, scalar  # type: ignore[attr-defined]
-    from numpy._core.numeric import _frombuffer
+    from numpy._core.numeric import _frombuffer  # type: ignore[attr-defined]
 except ImportError:  # numpy < 2
-    from numpy.core.multiarray import _reconstruct, scalar  # type: ignore[attr-defined]
-    from numpy.core.numeric import _frombuffer  # type: ignore[attr-defined]
+    from numpy.core.multiarray import (  # type: ignore[attr-defined,no-redef]
+        _reconstruct,
+        scalar,
+    )
+    from numpy.core.numeric import _frombuffer  # type: ignore[attr-defined,no-redef]
 
 
 def _latin1_bytes(text: str, encoding: str = "latin1") -> bytes:

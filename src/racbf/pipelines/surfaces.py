@@ -52,7 +52,7 @@ def plot_surfaces(
             arrays[f"{name}_xs"], arrays[f"{name}_ys"] = panels[0].xs, panels[0].ys
     arrays["speeds"] = np.asarray(config.speeds, dtype=float)
     with atomic.output_file(out_dir / "surfaces.npz") as tmp, open(tmp, "wb") as handle:
-        np.savez(handle, **arrays)
+        np.savez(handle, **arrays)  # type: ignore[arg-type]  # numpy 2.4's stubs: allow_pickle
     written.append(out_dir / "surfaces.npz")
     if with_config:
         atomic.write_text(out_dir / "config.yaml", config_to_yaml(config))

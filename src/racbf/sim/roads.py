@@ -76,10 +76,11 @@ class TrafficNetwork(RoadNetwork):
         x, y = float(position[0]), float(position[1])
         b = self._boxes
         near = np.flatnonzero((b[:, 0] <= x) & (x <= b[:, 2]) & (b[:, 1] <= y) & (y <= b[:, 3]))
-        for rows in (near, range(len(self._lanes))):
+        groups: list[list[int]] = [near.tolist(), list(range(len(self._lanes)))]
+        for rows in groups:
             dist = [self._lanes[k].distance_with_heading(position, heading) for k in rows]
             if dist and min(dist) < self.MARGIN_M / 2:
-                return self._indexes[list(rows)[int(np.argmin(dist))]]
+                return self._indexes[rows[int(np.argmin(dist))]]
         return self._indexes[int(np.argmin(dist))]
 
     def row(self, index: LaneIndex) -> int:
