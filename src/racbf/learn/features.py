@@ -39,7 +39,8 @@ def pair_features(
     ``lanes`` is the scene map's :class:`LaneIndex` (built here when lane features are asked
     for and none is given; pass it to reuse one across calls on the same map).
     """
-    states = torch.as_tensor(scene.states, dtype=torch.float64)
+    # a read-only array (a loaded scene's) is copied: torch warns on tensors it cannot write
+    states = torch.as_tensor(np.require(scene.states, requirements="W"), dtype=torch.float64)
     x_i, x_j = states[i, t], states[j, t]
     parts_i, parts_j = [relative_features(x_i, x_j, config)], [relative_features(x_j, x_i, config)]
     if config.lane_features:
