@@ -25,6 +25,8 @@ EXPECTED_COLUMNS = [
     "step",
     "agent_i",
     "agent_j",
+    "type_i",
+    "type_j",
     "gamma_i",
     "gamma_j",
     "h",
@@ -282,3 +284,37 @@ def test_a_model_with_non_finite_weights_is_refused(runs, tmp_path):
     assert str(err.value) == (
         f"{tmp_path / 'run' / 'model.pt'}: model has non-finite weights (nan) in head.0.bias"
     )
+
+
+def test_cli_all_types_annotates_pedestrian_pairs_with_their_types(runs, tmp_path, shared_data):
+    log = shared_data / "scenarionet" / "nuscenes" / "sd_nuscenes_scene-0757.pkl"
+    base = ("responsibility", "--model", str(runs / "mlp"), "--source", "scenarionet")
+    base += ("--path", str(log), "--theta-max", "180")
+    every = cli(*base, "--all-types", "--out", str(tmp_path / "all.csv"))
+    vehicles = cli(*base, "--out", str(tmp_path / "vehicles.csv"))
+    assert every.returncode == 0 and vehicles.returncode == 0, every.stderr + vehicles.stderr
+    from racbf.data import load_scenes
+
+    scenes = {s.scene_id: s for s in load_scenes("scenarionet", str(log))}
+
+    def read(name):
+        with (tmp_path / name).open() as handle:
+            return [dict(zip(CSV_COLUMNS, r, strict=True)) for r in list(csv.reader(handle))[1:]]
+
+    every_rows, vehicle_rows = read("all.csv"), read("vehicles.csv")
+    assert len(every_rows) == sum(
+        len(pairs(s, theta_max_deg=180.0, vehicles_only=False)) for s in scenes.values()
+    )
+    found = set()
+    for record in every_rows:
+        scene = scenes[record["scene_id"]]
+        ids = list(scene.agent_ids)
+        for k in ("i", "j"):
+            expected = scene.agent_types[ids.index(record[f"agent_{k}"])]
+            assert record[f"type_{k}"] == expected
+        found.add(tuple(sorted((record["type_i"], record["type_j"]))))
+    assert ("pedestrian", "vehicle") in found and ("pedestrian", "pedestrian") in found
+    assert {(r["type_i"], r["type_j"]) for r in vehicle_rows} == {("vehicle", "vehicle")}
+    keyed = {(r["scene_id"], r["step"], r["agent_i"], r["agent_j"]): r for r in every_rows}
+    for r in vehicle_rows:  # a vehicle pair is annotated the same either way
+        assert keyed[(r["scene_id"], r["step"], r["agent_i"], r["agent_j"])] == r

@@ -174,12 +174,20 @@ def responsibility(
     out: Annotated[Path, typer.Option("--out", help="CSV file to write.")],
     theta_max: Annotated[float, typer.Option("--theta-max", help="Pair θ_max, deg.")] = 100.0,
     radius: Annotated[float, typer.Option("--radius", help="Pair radius, m.")] = 30.0,
+    all_types: Annotated[
+        bool,
+        typer.Option(
+            "--all-types/--vehicles-only", help="Pairs of any agent types, not only vehicles."
+        ),
+    ] = False,
     overwrite: OverwriteOption = False,
 ) -> None:
     """Annotate each pair and step of a log with γ and h.
 
-    One CSV row per interacting pair and step: the learned γ, h and the
-    RA-CBF, even-split and worst-case constraint values. A file of a folder
+    One CSV row per interacting pair and step: the agents' types (vehicle,
+    pedestrian, cyclist, other), the learned γ, h and the RA-CBF, even-split
+    and worst-case constraint values; with --all-types, pairs of pedestrians,
+    cyclists and other road users too. A file of a folder
     that cannot be read is skipped with one line; the run then exits 1 saying
     how many. An existing --out is replaced only with --overwrite, and never
     when it is an input (--path, the --model folder or a file in it); a linked
@@ -202,7 +210,9 @@ def responsibility(
         with Progress(transient=True) as bar:
             task = bar.add_task("annotating", total=len(scenes))
             for scene in scenes:
-                rows = pairs(scene, theta_max_deg=theta_max, radius=radius)
+                rows = pairs(
+                    scene, theta_max_deg=theta_max, radius=radius, vehicles_only=not all_types
+                )
                 tables.append(annotate(predictor, scene, rows))
                 bar.advance(task)
         atomic.check_output_file(out, overwrite=overwrite, inputs=inputs)  # nothing new there

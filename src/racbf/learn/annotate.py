@@ -35,6 +35,8 @@ CSV_COLUMNS = (
     "step",
     "agent_i",
     "agent_j",
+    "type_i",
+    "type_j",
     "gamma_i",
     "gamma_j",
     "h",
@@ -150,8 +152,9 @@ def annotate(predictor: GammaPredictor, scene: Scene, rows: np.ndarray) -> dict[
 
     ``t`` is the time of the step, s since the recording's first timestamp
     (``scene.timestamps[step]``: a window cut from a longer log does not start at 0), ``step``
-    the step index within the scene, ``agent_i``/``agent_j`` the scene's agent ids;
-    constraint_k = c_k − γ_k (eq. 8 with the learned γ), even_split_k = c_k, worst_case_k =
+    the step index within the scene, ``agent_i``/``agent_j`` the scene's agent ids,
+    ``type_i``/``type_j`` their types (:data:`racbf.data.scene.AGENT_TYPES`: vehicle,
+    pedestrian, cyclist, other); constraint_k = c_k − γ_k (eq. 8 with the learned γ), even_split_k = c_k, worst_case_k =
     eq. 6.
     """
     rows = np.asarray(rows, dtype=np.int64).reshape(-1, 3)
@@ -161,6 +164,7 @@ def annotate(predictor: GammaPredictor, scene: Scene, rows: np.ndarray) -> dict[
     )
     gamma_i, gamma_j = predictor.predict(scene, rows[:, 2], rows[:, 0], rows[:, 1])
     ids = np.asarray(scene.agent_ids, dtype=object)
+    types = np.asarray(scene.agent_types, dtype=object)
     c_i, c_j = samples.c_i, samples.c_j
     return {
         "scene_id": np.full(len(rows), scene.scene_id, dtype=object),
@@ -168,6 +172,8 @@ def annotate(predictor: GammaPredictor, scene: Scene, rows: np.ndarray) -> dict[
         "step": rows[:, 2],
         "agent_i": ids[rows[:, 0]],
         "agent_j": ids[rows[:, 1]],
+        "type_i": types[rows[:, 0]],
+        "type_j": types[rows[:, 1]],
         "gamma_i": gamma_i.numpy(),
         "gamma_j": gamma_j.numpy(),
         "h": samples.h.numpy(),
