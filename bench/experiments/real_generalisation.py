@@ -22,8 +22,11 @@ import time
 from pathlib import Path
 
 from racbf.data.prepared import load_prepared, load_prepared_pairs, read_summary
-from racbf.learn.config import TrainConfig, load_train_config
+from racbf.learn.config import load_train_config, preset_for
 from racbf.learn.train import evaluate_run, fit
+
+#: a type pair of the left-out source gets its own row from this many pairs on
+MIN_TYPE_PAIRS = 500
 
 
 def row(name: str, fig: dict) -> str:
@@ -41,13 +44,21 @@ def row(name: str, fig: dict) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", action="append", required=True, type=Path)
-    parser.add_argument("--config", type=Path, help="YAML TrainConfig (default: TrainConfig())")
+    parser.add_argument(
+        "--config",
+        type=Path,
+        help="YAML TrainConfig (default: racbf train's, racbf.learn.config.preset_for the data)",
+    )
     parser.add_argument("--epochs", type=int, help="overrides the config's epochs")
     parser.add_argument("--out", type=Path, help="keep the runs here (default: a temp dir)")
     args = parser.parse_args()
     if len(args.data) < 2:
         parser.error("give at least two --data (one is left out at a time)")
-    config = load_train_config(args.config) if args.config else TrainConfig()
+    config = (
+        load_train_config(args.config)
+        if args.config
+        else preset_for([read_summary(d).get("pairs_options") or {} for d in args.data])
+    )
     datasets = []
     for d in args.data:
         scenes = load_prepared(d)
@@ -71,9 +82,14 @@ def main() -> None:
         started = time.perf_counter()
         fit(scenes, rows, run, config, epochs=args.epochs, progress=False, sources=sources)
         seconds = time.perf_counter() - started
-        fig = evaluate_run(run, test_scenes, test_rows, [name] * len(test_scenes))["overall"]
-        results[name] = {**fig, "train_seconds": seconds}
+        figures = evaluate_run(run, test_scenes, test_rows, [name] * len(test_scenes))
+        fig = figures["overall"]
+        results[name] = {**fig, "train_seconds": seconds, "per_type_pair": {}}
         print(row(name, fig), flush=True)
+        for pair, pair_fig in figures["per_type_pair"].items():
+            results[name]["per_type_pair"][pair] = pair_fig
+            if len(figures["per_type_pair"]) > 1 and pair_fig["pairs"] >= MIN_TYPE_PAIRS:
+                print(row(f"{name}: {pair}", pair_fig), flush=True)
     (root / "leave_one_source_out.json").write_text(json.dumps(results, indent=2) + "\n")
 
 

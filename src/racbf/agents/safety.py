@@ -344,7 +344,13 @@ class _FeatureMaker:
     """γ of a model for the step's pairs (module docstring)."""
 
     def __init__(self, model: GammaModel) -> None:
-        from racbf.learn.model import LANE_FEATURES, TYPE_FEATURES, ModelConfig, feature_names
+        from racbf.learn.model import (
+            INTERACTION_FEATURES,
+            LANE_FEATURES,
+            TYPE_FEATURES,
+            ModelConfig,
+            feature_names,
+        )
 
         spec = model.spec
         if spec.uses_rasters:
@@ -358,6 +364,7 @@ class _FeatureMaker:
             speed_scale=spec.speed_scale,
             lane_features=LANE_FEATURES[0] in names,
             type_features=TYPE_FEATURES[0] in names,
+            interaction_features=INTERACTION_FEATURES[0] in names,
         )
         if feature_names(self.config) != spec.names:
             raise ValueError(f"γ model's feature columns {spec.names} are not racbf's")

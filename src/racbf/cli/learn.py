@@ -51,10 +51,13 @@ def train(
     Paper Sec. IV, V-B. Writes RUN/model.pt, RUN/config.yaml and
     RUN/metrics.json (held-out constraint violation rates, Table 1 row 1,
     overall and per source: the source of each --data is its summary.json's
-    "source").
+    "source"). Without --config, data prepared with --all-types or a
+    --theta-max above 100 train the every-user preset (type and interaction
+    features); vehicle pairs within 100° train the defaults.
     """
     from racbf import atomic
-    from racbf.learn.config import TrainConfig, load_train_config
+    from racbf.data.prepared import read_summary
+    from racbf.learn.config import load_train_config, preset_for
     from racbf.learn.train import fit
 
     if resume and overwrite:
@@ -65,7 +68,11 @@ def train(
         atomic.check_output(out, overwrite=overwrite, inputs=[*data, config])
     if resume and config is not None:
         raise RacbfError(f"{config}: --resume uses the run's saved config.yaml; drop --config")
-    cfg = load_train_config(config) if config is not None else TrainConfig()
+    cfg = (
+        load_train_config(config)
+        if config is not None
+        else preset_for([read_summary(d).get("pairs_options") or {} for d in data])
+    )
     flags: dict[str, Any] = {  # TrainConfig fields of several types
         "accelerator": accelerator,
         "devices": devices,

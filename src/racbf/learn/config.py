@@ -29,8 +29,10 @@ __all__ = [
     "TrainConfig",
     "config_from_mapping",
     "config_to_yaml",
+    "every_user_data",
     "export_train_config",
     "load_train_config",
+    "preset_for",
 ]
 
 
@@ -109,6 +111,36 @@ class TrainConfig:
             raster=RasterConfig.paper(),
             loss=LossConfig(lambda3=0.01),
         )
+
+    @classmethod
+    def every_user(cls) -> TrainConfig:
+        """The preset for corpora of every road user at any relative heading (prepared with
+        ``--all-types`` or a θ_max above the paper's 100°): γ also sees the agents' types
+        (:data:`racbf.learn.model.TYPE_FEATURES`) and what the pair is doing
+        (:data:`racbf.learn.model.INTERACTION_FEATURES`); everything else is the default.
+        ``racbf train`` without ``--config`` uses it on such data (:func:`preset_for`)."""
+        return cls(model=ModelConfig(type_features=True, interaction_features=True))
+
+
+#: θ_max of the paper's vehicle pairs, deg: prepared data beyond it get the every-user preset
+PAPER_THETA_MAX_DEG = 100.0
+
+
+def every_user_data(pairs_options: dict) -> bool:
+    """Whether a prepared corpus's ``summary.json`` ``pairs_options`` (:func:`racbf.data.pairs`
+    keywords) let in pairs beyond the paper's: other road users than vehicles, or relative
+    headings above :data:`PAPER_THETA_MAX_DEG`."""
+    theta = float(pairs_options.get("theta_max_deg", PAPER_THETA_MAX_DEG))
+    return not pairs_options.get("vehicles_only", True) or theta > PAPER_THETA_MAX_DEG
+
+
+def preset_for(pairs_options: list[dict]) -> TrainConfig:
+    """The default configuration for prepared corpora with these ``pairs_options``:
+    :meth:`TrainConfig.every_user` when any of them is :func:`every_user_data`, else
+    :class:`TrainConfig`'s defaults (vehicle pairs within the paper's θ_max)."""
+    if any(every_user_data(options) for options in pairs_options):
+        return TrainConfig.every_user()
+    return TrainConfig()
 
 
 def load_train_config(path: str | Path) -> TrainConfig:

@@ -11,6 +11,9 @@ when the model asks for them:
   on (prepare with ``--theta-max 180``).
 * ``type_features`` — :data:`racbf.learn.model.TYPE_FEATURES`: one-hot agent types of i and j (``"other"`` is all
   zeros), so pedestrian and cyclist pairs (prepare with ``--all-types``) get their own shares.
+* ``interaction_features`` — :data:`racbf.learn.model.INTERACTION_FEATURES`
+  (:func:`racbf.learn.interaction.interaction_columns`): arrival times at the conflict point,
+  time and distance of closest approach, closing speed.
 
 Distances are divided by ``position_scale`` as the state features are.
 """
@@ -22,6 +25,7 @@ import torch
 
 from racbf.data.lanes import LaneIndex
 from racbf.data.scene import Scene
+from racbf.learn.interaction import interaction_columns
 from racbf.learn.model import TYPE_CLASSES, ModelConfig, relative_features
 
 
@@ -52,6 +56,9 @@ def pair_features(
         onehot = _type_onehot(scene.agent_types)
         parts_i.append(torch.cat((onehot[i], onehot[j]), dim=-1))
         parts_j.append(torch.cat((onehot[j], onehot[i]), dim=-1))
+    if config.interaction_features:
+        parts_i.append(interaction_columns(parts_i[0], config))
+        parts_j.append(interaction_columns(parts_j[0], config))
     return torch.cat(parts_i, dim=-1), torch.cat(parts_j, dim=-1)
 
 

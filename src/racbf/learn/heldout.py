@@ -7,7 +7,10 @@ For the pair samples of a group (each two agent-constraints, one per view):
 * ``sum_gamma_negative``: share of pairs with γ_i + γ_j < 0 (Definition 2 asks Σγ ≥ 0);
 * ``car_following``: over the samples where one agent follows the other
   (:func:`following_roles`), the share where the follower's γ exceeds the leader's (the paper's
-  Fig. 3: the follower carries more responsibility).
+  Fig. 3: the follower carries more responsibility);
+* ``crossing``: over the samples whose paths cross ahead of both agents (:func:`crossing_roles`),
+  the share where the agent that reaches the conflict point later has the larger γ, beside the
+  data's own ordering: the share where its constraint value c is the larger.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
+from racbf.learn.interaction import arrival_times
 from racbf.learn.loss import violation_counts
 from racbf.learn.model import ModelConfig
 
@@ -27,6 +31,12 @@ FOLLOW_AHEAD_M = 30.0
 #: ... within this many metres of its centre line, and the follower moving faster than this.
 FOLLOW_LATERAL_M = 2.0
 FOLLOW_MIN_SPEED = 1.0
+#: crossing: heading difference within these degrees (neither following nor oncoming) ...
+CROSS_HEADING_DEG = (30.0, 150.0)
+#: ... both agents moving faster than this, m/s (a walking pedestrian is ≈ 1.4 m/s) ...
+CROSS_MIN_SPEED = 0.5
+#: ... and both reaching the point where their paths cross within this many seconds.
+CROSS_HORIZON_S = 5.0
 
 
 def following_roles(
@@ -57,6 +67,29 @@ def following_roles(
     return aligned & (i_follows | j_follows), i_follows
 
 
+def crossing_roles(
+    features_i: torch.Tensor, features_j: torch.Tensor, model: ModelConfig
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(crossing ``[P]`` bool, i reaches the conflict point later ``[P]`` bool) from the
+    relative-state features ``[P, ≥6]`` of both views (as :func:`following_roles`).
+
+    The conflict point is where the straight lines along both headings meet
+    (:func:`racbf.learn.interaction.arrival_times`). A crossing: Δθ within :data:`CROSS_HEADING_DEG`, both agents
+    faster than :data:`CROSS_MIN_SPEED`, s_i, s_j > 0, and both arrival times t_k = s_k / v_k
+    at most :data:`CROSS_HORIZON_S`. The later agent is the one with the larger t_k.
+    """
+    del features_j  # the geometry is in i's view; j's view is the same pair mirrored
+    v_i = features_i[:, 0].double() * model.speed_scale
+    v_j = features_i[:, 3].double() * model.speed_scale
+    cos = features_i[:, 5].double()
+    lo, hi = (float(np.cos(np.deg2rad(d))) for d in CROSS_HEADING_DEG)
+    angled = (cos <= lo) & (cos >= hi)
+    moving = (v_i > CROSS_MIN_SPEED) & (v_j > CROSS_MIN_SPEED)
+    t_i, t_j, ahead = arrival_times(features_i, model)
+    ahead = ahead & (t_i <= CROSS_HORIZON_S) & (t_j <= CROSS_HORIZON_S)
+    return angled & moving & ahead & (t_i != t_j), t_i > t_j
+
+
 def group_figures(
     gamma_i: torch.Tensor,
     gamma_j: torch.Tensor,
@@ -66,8 +99,11 @@ def group_figures(
     worst_j: torch.Tensor,
     following: torch.Tensor,
     i_follows: torch.Tensor,
+    crossing: torch.Tensor | None = None,
+    i_later: torch.Tensor | None = None,
 ) -> dict:
-    """The figures of the module docstring for one group of ``[P]`` samples."""
+    """The figures of the module docstring for one group of ``[P]`` samples (``crossing``
+    only with ``crossing`` and ``i_later``, :func:`crossing_roles`)."""
     counts = {
         k: int(v) for k, v in violation_counts(gamma_i, gamma_j, c_i, c_j, worst_i, worst_j).items()
     }
@@ -77,7 +113,7 @@ def group_figures(
     g_lead = torch.where(i_follows, gamma_j, gamma_i)[following]
     samples = int(following.sum())
     more = int((g_follow > g_lead).sum())
-    return {
+    out = {
         "pairs": int(gamma_i.shape[0]),
         "constraints": counts["constraints"],
         "violation": rates,
@@ -89,6 +125,34 @@ def group_figures(
             "samples": samples,
             "follower_more": more / samples if samples else None,
         },
+    }
+    if crossing is not None and i_later is not None:
+        out["crossing"] = later_figures(gamma_i, gamma_j, c_i, c_j, crossing, i_later)
+    return out
+
+
+def later_figures(
+    gamma_i: torch.Tensor,
+    gamma_j: torch.Tensor,
+    c_i: torch.Tensor,
+    c_j: torch.Tensor,
+    crossing: torch.Tensor,
+    i_later: torch.Tensor,
+) -> dict:
+    """Over the crossing samples (``[P]`` bool masks of :func:`crossing_roles`): how many, the
+    share where the later agent's γ is the larger (``later_more``), and the share where its
+    c is the larger (``data_later_more``, the demonstrations' own ordering)."""
+    n = int(crossing.sum())
+
+    def share(a: torch.Tensor, b: torch.Tensor) -> float | None:
+        later = torch.where(i_later, a, b)[crossing]
+        earlier = torch.where(i_later, b, a)[crossing]
+        return int((later > earlier).sum()) / n if n else None
+
+    return {
+        "samples": n,
+        "later_more": share(gamma_i, gamma_j),
+        "data_later_more": share(c_i, c_j),
     }
 
 
@@ -102,6 +166,8 @@ def grouped_figures(
     worst_j: torch.Tensor,
     following: torch.Tensor,
     i_follows: torch.Tensor,
+    crossing: torch.Tensor | None = None,
+    i_later: torch.Tensor | None = None,
 ) -> dict[str, dict]:
     """:func:`group_figures` of the samples of each label (``labels`` ``[P]``), sorted."""
     array = np.asarray(labels, dtype=str)
@@ -117,6 +183,8 @@ def grouped_figures(
             worst_j[k],
             following[k],
             i_follows[k],
+            None if crossing is None else crossing[k],
+            None if i_later is None else i_later[k],
         )
     return out
 

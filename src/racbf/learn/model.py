@@ -52,6 +52,10 @@ LANE_FEATURES = (
 #: agent types with a one-hot column each for i and j (``type_features: true``); "other": zeros
 TYPE_CLASSES = ("vehicle", "pedestrian", "cyclist")
 TYPE_FEATURES = tuple(f"{c}_{k}" for k in ("i", "j") for c in TYPE_CLASSES)
+#: what the pair is doing (``interaction_features: true``, :mod:`racbf.learn.interaction`):
+#: when i and j reach the point where their headings cross, when their centres come closest,
+#: how close, and how fast they close in.
+INTERACTION_FEATURES = ("t_conflict_i", "t_conflict_j", "t_closest", "d_closest", "closing")
 
 
 @dataclass(frozen=True)
@@ -74,6 +78,8 @@ class ModelConfig:
         speed_scale: m/s per unit of the speed features.
         lane_features: add :data:`LANE_FEATURES` (γ knows the lanes' directions).
         type_features: add :data:`TYPE_FEATURES` (γ knows the agents' types).
+        interaction_features: add :data:`INTERACTION_FEATURES` (γ knows whether the pair
+            crosses, follows or meets head on, and who reaches the conflict point first).
     """
 
     encoder: str = "none"
@@ -85,6 +91,7 @@ class ModelConfig:
     speed_scale: float = 10.0
     lane_features: bool = True
     type_features: bool = False
+    interaction_features: bool = False
 
     def __post_init__(self) -> None:
         validate_finite(self)
@@ -107,6 +114,8 @@ def feature_names(config: ModelConfig) -> tuple[str, ...]:
         names += LANE_FEATURES
     if config.type_features:
         names += TYPE_FEATURES
+    if config.interaction_features:
+        names += INTERACTION_FEATURES
     return names
 
 

@@ -52,7 +52,7 @@ from racbf.learn.dataset import (
     data_fingerprint,
     validation_split,
 )
-from racbf.learn.heldout import following_roles, grouped_figures, type_pair
+from racbf.learn.heldout import crossing_roles, following_roles, grouped_figures, type_pair
 from racbf.learn.loss import responsibility_loss, violation_counts
 from racbf.learn.model import GammaNet, ModelConfig
 from racbf.learn.resume import (
@@ -240,6 +240,7 @@ def heldout_figures(
         samples.worst_j,
         following,
         i_follows,
+        *crossing_roles(samples.features_i, samples.features_j, model),
     )
     scene_of = samples.scene.tolist()
     types = [
