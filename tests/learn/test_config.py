@@ -2,10 +2,18 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 
 from racbf.errors import RacbfError
-from racbf.learn.config import TrainConfig, config_to_yaml, load_train_config
+from racbf.learn.config import (
+    TrainConfig,
+    config_to_yaml,
+    every_user_data,
+    load_train_config,
+    preset_for,
+)
 
 
 def test_defaults_and_paper_preset():
@@ -134,3 +142,29 @@ def test_configs_built_in_python_are_checked_too():
     for build, message in out_of_range:
         with pytest.raises(ValueError, match=message):
             build()
+
+
+def test_every_user_preset_is_chosen_by_the_prepared_pairs():
+    vehicles = {"theta_max_deg": 100.0, "radius": 30.0, "vehicles_only": True}
+    every = TrainConfig.every_user()
+    assert every.model.type_features and every.model.interaction_features
+    assert replace(every, model=TrainConfig().model) == TrainConfig()  # only the model differs
+    assert preset_for([vehicles]) == TrainConfig() == preset_for([{}])
+    assert preset_for([vehicles, {**vehicles, "vehicles_only": False}]) == every
+    assert preset_for([{**vehicles, "theta_max_deg": 180.0}]) == every
+    assert not every_user_data({**vehicles, "theta_max_deg": 60.0})
+
+
+def test_cli_train_without_config_uses_the_preset_of_the_data(tmp_path):
+    from racbf.data.prepared import save_prepared
+    from tests.learn.test_train import cli, scenes_and_rows
+
+    scenes, _ = scenes_and_rows()
+    every = {"theta_max_deg": 180.0, "radius": 30.0, "vehicles_only": False}
+    save_prepared(scenes, tmp_path / "every", pairs_options=every)
+    save_prepared(scenes, tmp_path / "vehicles")
+    for name, expected in (("every", TrainConfig.every_user()), ("vehicles", TrainConfig())):
+        run = tmp_path / f"run_{name}"
+        done = cli("train", "--data", str(tmp_path / name), "--out", str(run), "--epochs", "1")
+        assert done.returncode == 0, done.stderr
+        assert load_train_config(run / "config.yaml") == replace(expected, epochs=1)

@@ -9,6 +9,7 @@ import torch
 from racbf.data.scene import Scene
 from racbf.learn.features import pair_features
 from racbf.learn.model import (
+    INTERACTION_FEATURES,
     LANE_FEATURES,
     STATE_FEATURES,
     TYPE_FEATURES,
@@ -112,3 +113,39 @@ def test_scenes_without_maps_fall_back_to_the_agents_frame():
     # lane frame = a's heading frame, so the lane-frame position equals the state features'
     assert column(f_i, config, "s_j_lane") == pytest.approx(column(f_i, config, "x_j"))
     assert column(f_i, config, "d_j_lane") == pytest.approx(column(f_i, config, "y_j"))
+
+
+def test_interaction_features_against_the_world_frame_geometry():
+    scene = road_scene()
+    config = ModelConfig(lane_features=False, interaction_features=True)
+    assert feature_names(config) == STATE_FEATURES + INTERACTION_FEATURES
+    i, j, t = torch.tensor([0, 0, 1]), torch.tensor([3, 1, 3]), torch.tensor([0, 0, 0])
+    f_i, f_j = pair_features(scene, i, j, t, config)
+    x = scene.states[:, 0]
+    horizon = 5.0
+    for k in range(3):
+        a, b = x[int(i[k])], x[int(j[k])]
+        e_a, e_b = (np.array([np.cos(s[3]), np.sin(s[3])]) for s in (a, b))
+        # conflict point of the two heading lines, solved in the world frame
+        if abs(e_a[0] * e_b[1] - e_a[1] * e_b[0]) >= 0.1:
+            s_a, s_b = np.linalg.solve(np.stack((e_a, -e_b), axis=1), b[:2] - a[:2])
+            ahead = s_a > 0 and s_b > 0
+            t_a, t_b = (min(s / max(v, 0.5) / horizon, 1.0) for s, v in ((s_a, a[2]), (s_b, b[2])))
+            expected = (t_a, t_b) if ahead else (1.0, 1.0)
+        else:
+            expected = (1.0, 1.0)
+        # closest approach by brute force over the horizon
+        tau = np.linspace(0.0, horizon, 500_001)
+        gap = (b[:2] - a[:2])[None] + tau[:, None] * (b[2] * e_b - a[2] * e_a)[None]
+        dist = np.hypot(gap[:, 0], gap[:, 1])
+        closing = -(dist[1] - dist[0]) / (tau[1] - tau[0])
+        got_i = dict(zip(INTERACTION_FEATURES, f_i[k, 6:].numpy(), strict=True))
+        got_j = dict(zip(INTERACTION_FEATURES, f_j[k, 6:].numpy(), strict=True))
+        assert (got_i["t_conflict_i"], got_i["t_conflict_j"]) == pytest.approx(expected, abs=1e-9)
+        assert (got_j["t_conflict_j"], got_j["t_conflict_i"]) == pytest.approx(expected, abs=1e-9)
+        for got in (got_i, got_j):  # the same for both views
+            assert got["t_closest"] * horizon == pytest.approx(tau[dist.argmin()], abs=1e-4)
+            assert got["d_closest"] * 10.0 == pytest.approx(dist.min(), abs=1e-6)
+            assert got["closing"] * 10.0 == pytest.approx(closing, abs=1e-3)
+    # the car and the crossing pedestrian: the pedestrian reaches the conflict point first
+    assert 0 < f_i[0, 7] < f_i[0, 6] < 1
