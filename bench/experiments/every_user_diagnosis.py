@@ -10,7 +10,7 @@ step, as training sees them):
   near within the horizon);
 * per agent type, the share of fitted inputs outside the car input box 𝒰 the worst case
   assumes, and of agent-constraints that no input in 𝒰 satisfies;
-* the crossing pairs (:mod:`racbf.learn.crossing`) and the car-following samples
+* the crossing samples (:func:`racbf.learn.heldout.crossing_roles`) and the car-following samples
   (:func:`racbf.learn.heldout.following_roles`) with the data's own ordering of c.
 
     python bench/experiments/every_user_diagnosis.py --data /tmp/all_sn --data /tmp/all_cr \\
@@ -29,7 +29,7 @@ from racbf.barrier import BarrierConfig, barrier_terms
 from racbf.constraints import InputBounds
 from racbf.data.prepared import load_prepared, load_prepared_pairs
 from racbf.learn.dataset import build_samples
-from racbf.learn.heldout import following_roles, type_pair
+from racbf.learn.heldout import crossing_roles, following_roles, type_pair
 from racbf.learn.model import ModelConfig
 from racbf.learn.train import strided
 
@@ -144,6 +144,18 @@ def main() -> None:
         print(
             f"  {name}: {int(m.sum())} samples, data's follower c > leader c "
             f"{100 * (c_follow > c_lead).mean():.1f} %"
+        )
+    crossing, i_later = (
+        a.numpy() for a in crossing_roles(samples.features_i, samples.features_j, model)
+    )
+    print("\nCrossings (paths cross ahead of both within 5 s, heading difference 30–150°):")
+    for name in sorted(set(types[crossing].tolist())):
+        m = crossing & (types == name)
+        c_later = np.where(i_later[m], c[m, 0], c[m, 1])
+        c_earlier = np.where(i_later[m], c[m, 1], c[m, 0])
+        print(
+            f"  {name}: {int(m.sum())} samples, data's later c > earlier c "
+            f"{100 * (c_later > c_earlier).mean():.1f} %"
         )
     beyond = int((dtheta > 100).sum())
     print(f"  samples with heading difference > 100°: {beyond}, car following among them: 0 by")
