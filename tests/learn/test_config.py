@@ -147,7 +147,7 @@ def test_configs_built_in_python_are_checked_too():
 def test_every_user_preset_is_chosen_by_the_prepared_pairs():
     vehicles = {"theta_max_deg": 100.0, "radius": 30.0, "vehicles_only": True}
     every = TrainConfig.every_user()
-    assert every.model.type_features and every.model.interaction_features
+    assert every.model.type_features and not every.model.interaction_features
     assert replace(every, model=TrainConfig().model) == TrainConfig()  # only the model differs
     assert preset_for([vehicles]) == TrainConfig() == preset_for([{}])
     assert preset_for([vehicles, {**vehicles, "vehicles_only": False}]) == every

@@ -52,8 +52,8 @@ def train(
     RUN/metrics.json (held-out constraint violation rates, Table 1 row 1,
     overall and per source: the source of each --data is its summary.json's
     "source"). Without --config, data prepared with --all-types or a
-    --theta-max above 100 train the every-user preset (type and interaction
-    features); vehicle pairs within 100° train the defaults.
+    --theta-max above 100 train the every-user preset (agent-type features);
+    vehicle pairs within 100° train the defaults.
     """
     from racbf import atomic
     from racbf.data.prepared import read_summary

@@ -116,10 +116,12 @@ class TrainConfig:
     def every_user(cls) -> TrainConfig:
         """The preset for corpora of every road user at any relative heading (prepared with
         ``--all-types`` or a θ_max above the paper's 100°): γ also sees the agents' types
-        (:data:`racbf.learn.model.TYPE_FEATURES`) and what the pair is doing
-        (:data:`racbf.learn.model.INTERACTION_FEATURES`); everything else is the default.
-        ``racbf train`` without ``--config`` uses it on such data (:func:`preset_for`)."""
-        return cls(model=ModelConfig(type_features=True, interaction_features=True))
+        (:data:`racbf.learn.model.TYPE_FEATURES`); everything else is the default. Chosen over
+        types plus :data:`racbf.learn.model.INTERACTION_FEATURES` by held-out and
+        leave-one-source-out figures on the shared real corpus (docs/results.md, "Every road
+        user at any heading"). ``racbf train`` without ``--config`` uses it on such data
+        (:func:`preset_for`)."""
+        return cls(model=ModelConfig(type_features=True))
 
 
 #: θ_max of the paper's vehicle pairs, deg: prepared data beyond it get the every-user preset
