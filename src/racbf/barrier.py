@@ -11,14 +11,17 @@ Since both headings are constant along the flow, the Minkowski sum of the two bo
 octagon per pair (see :mod:`racbf.geometry`) and every sample is the signed distance of the point
 q(τ) = (p_i − p_j) + τ (v_i e_i − v_j e_j), which moves on a line: each edge coordinate is affine in
 τ. Gradients are analytic (Danskin's theorem through the soft-min), so no autograd graph is built.
+
+:class:`BarrierConfig` and the compiled kernel (:mod:`racbf.barrier_kernel`, what the numpy
+filter calls) need no torch; the tensor functions here import it when called.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
 from racbf.config import validate_finite
 from racbf.dynamics import drift
@@ -28,6 +31,9 @@ from racbf.geometry import (
     minkowski_octagon,
     signed_distance_from_edge_coordinates,
 )
+
+if TYPE_CHECKING:  # the torch path imports it when it runs: the numpy filter needs no torch
+    import torch
 
 
 @dataclass(frozen=True)
@@ -70,6 +76,8 @@ class BarrierConfig:
 
     def sample_times(self, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
         """τ_k = k·dt, ``[K + 1]``."""
+        import torch
+
         return torch.arange(self.num_samples, dtype=dtype, device=device) * self.dt
 
 
@@ -105,6 +113,8 @@ def _flatten_inputs(
 
     Values are checked by :func:`_check_values`, on whichever array the path computes with.
     """
+    import torch
+
     tensors = {"state_i": state_i, "state_j": state_j, "extent_i": extent_i, "extent_j": extent_j}
     for name, tensor in tensors.items():
         if not isinstance(tensor, torch.Tensor) or not tensor.is_floating_point():
@@ -119,11 +129,16 @@ def _flatten_inputs(
     return batch, flat
 
 
-def _check_values(xi, xj, ei, ej, isfinite=torch.isfinite) -> None:
+def _check_values(xi, xj, ei, ej, isfinite=None) -> None:
     """Raise ValueError for NaN/inf states or extents and non-positive extents.
 
-    Works on torch tensors and (with ``isfinite=np.isfinite``) on numpy arrays alike.
+    Works on torch tensors (``isfinite`` None: torch.isfinite) and (with ``isfinite=np.isfinite``)
+    on numpy arrays alike.
     """
+    if isfinite is None:
+        import torch
+
+        isfinite = torch.isfinite
     if not (bool(isfinite(xi).all()) and bool(isfinite(xj).all())):
         raise ValueError("state_i or state_j contains NaN or inf")
     if not (bool(isfinite(ei).all()) and bool(isfinite(ej).all())):
@@ -154,6 +169,8 @@ def _flow_distances(
     xi: torch.Tensor, xj: torch.Tensor, ei: torch.Tensor, ej: torch.Tensor, tau: torch.Tensor
 ) -> Contact:
     """Box signed distances along the idle backup flow for ``[P]`` pairs, fields ``[P, K, ...]``."""
+    import torch
+
     heading_i, heading_j = xi[:, 3], xj[:, 3]
     octagon = minkowski_octagon(heading_i, heading_j, ei, ej)
     dir_i = torch.stack((torch.cos(heading_i), torch.sin(heading_i)), -1)
@@ -175,6 +192,8 @@ def _soft_min_saturated(
     d: torch.Tensor, config: BarrierConfig
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """h ``[P]``, soft-min weights ``[P, K]`` (= ∂h_raw/∂d_k) and dh/dh_raw ``[P]``."""
+    import torch
+
     kappa = config.softmin_kappa
     h_raw = -torch.logsumexp(-kappa * d, dim=-1) / kappa
     weights = torch.softmax(-kappa * d, dim=-1)
@@ -201,6 +220,8 @@ def pairwise_barrier(
     Raises:
         ValueError: NaN/inf inputs, non-positive extents, wrong shapes or mixed dtypes.
     """
+    import torch
+
     needs_graph = torch.is_grad_enabled() and any(
         t.requires_grad for t in (state_i, state_j, extent_i, extent_j)
     )
@@ -227,6 +248,8 @@ def _terms_chunk(
     config: BarrierConfig,
 ) -> torch.Tensor:
     """[h, grad_i (4), grad_j (4)] for one chunk, ``[P, 9]``."""
+    import torch
+
     contact = _flow_distances(xi, xj, ei, ej, tau)
     h, weights, dh = _soft_min_saturated(contact.sd - config.d_min, config)
     wn = weights.unsqueeze(-1) * contact.normal  # [P, K, 2]
@@ -258,6 +281,8 @@ def barrier_terms(
     Shapes as in :func:`pairwise_barrier`; gradients are analytic and computed without autograd.
     For agent j's view of the pair, use :meth:`BarrierTerms.swapped` or swap the arguments.
     """
+    import torch
+
     batch, (xi, xj, ei, ej) = _flatten_inputs(state_i, state_j, extent_i, extent_j)
     if _use_kernel(xi, config):
         return _unpack(_kernel_terms(xi, xj, ei, ej, config), batch)
@@ -307,6 +332,8 @@ def _kernel_terms(
     xi: torch.Tensor, xj: torch.Tensor, ei: torch.Tensor, ej: torch.Tensor, config: BarrierConfig
 ) -> torch.Tensor:
     """``[P, 10]`` packed terms from the compiled kernel, in the inputs' dtype."""
+    import torch
+
     from racbf.barrier_kernel import barrier_terms_packed
 
     xi_np, xj_np, ei_np, ej_np = (t.detach().double().numpy() for t in (xi, xj, ei, ej))

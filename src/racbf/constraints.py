@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import torch
+if TYPE_CHECKING:  # imported where a tensor is made: the filter runs without torch
+    import torch
 
-from racbf.barrier import BarrierTerms
+    from racbf.barrier import BarrierTerms
 
 
 @dataclass(frozen=True)
@@ -23,10 +25,14 @@ class InputBounds:
 
     def lower(self, like: torch.Tensor) -> torch.Tensor:
         """``[2]`` lower corner with ``like``'s dtype and device."""
+        import torch
+
         return torch.tensor((self.accel[0], self.yaw_rate[0]), dtype=like.dtype, device=like.device)
 
     def upper(self, like: torch.Tensor) -> torch.Tensor:
         """``[2]`` upper corner with ``like``'s dtype and device."""
+        import torch
+
         return torch.tensor((self.accel[1], self.yaw_rate[1]), dtype=like.dtype, device=like.device)
 
 
@@ -59,6 +65,8 @@ def worst_case_offset(
 
     The minimum of a linear function over a box is taken coordinate-wise at a corner.
     """
+    import torch
+
     lo, hi = other_bounds.lower(terms.h), other_bounds.upper(terms.h)
     adversary = torch.minimum(terms.lg_j_h * lo, terms.lg_j_h * hi).sum(-1)
     return alpha * terms.h + terms.lf_h + adversary

@@ -7,7 +7,10 @@ State x = [x, y, v, θ], input u = [a, ω]:
 
 from __future__ import annotations
 
-import torch
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # the torch functions import it when called: the filter runs without it
+    import torch
 
 STATE_DIM = 4
 INPUT_DIM = 2
@@ -15,6 +18,8 @@ INPUT_DIM = 2
 
 def drift(state: torch.Tensor) -> torch.Tensor:
     """f(x): ``[..., 4] -> [..., 4]``."""
+    import torch
+
     v, theta = state[..., 2], state[..., 3]
     zero = torch.zeros_like(v)
     return torch.stack((v * torch.cos(theta), v * torch.sin(theta), zero, zero), dim=-1)
@@ -36,6 +41,8 @@ def step(state: torch.Tensor, control: torch.Tensor, dt: float) -> torch.Tensor:
     where ω ≠ 0 and by the straight-line limit where ω ≈ 0. Speeds may go negative (reverse),
     matching the unconstrained model of eq. 10. ``[..., 4], [..., 2] -> [..., 4]``.
     """
+    import torch
+
     x, y, v, th = state.unbind(-1)
     a, w = control.unbind(-1)
     v1 = v + a * dt

@@ -143,7 +143,7 @@ def test_road_from_polygons_gives_the_road_rows():
     held = f.step(ego, CAR, *none, [0.0, 0.0], road=road)
     assert held.intervened and held.u[1] < -0.1  # steers right, away from the edge at y = 5.5
     rows = road.rows(ego[None], CAR[None], f.config.barrier.horizon, f.config.road)
-    value = (rows.lg[0].numpy() @ held.u + rows.offset[0].numpy())[rows.mask[0].numpy()]
+    value = (rows.lg[0] @ held.u + rows.offset[0])[rows.mask[0]]
     assert value.min() >= -1e-9  # every road row holds at u
 
 

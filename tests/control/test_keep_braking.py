@@ -136,10 +136,10 @@ def test_road_rows_that_need_slack_count_too():
     ego, ext, others, others_ext, mask = highway_overtaken()
     u_des = torch.tensor([[-6.0, 0.0]], dtype=F64)
     road = RoadRows(
-        lg=torch.tensor([[[0.0, 1.0]]], dtype=F64),
-        offset=torch.tensor([[-5.0]], dtype=F64),  # ω ≥ 5 rad/s: outside the box
-        mask=torch.ones(1, 1, dtype=torch.bool),
-        room=torch.tensor([[-0.1]], dtype=F64),
+        lg=np.array([[[0.0, 1.0]]]),
+        offset=np.array([[-5.0]]),  # ω ≥ 5 rad/s: outside the box
+        mask=np.ones((1, 1), dtype=bool),
+        room=np.array([[-0.1]]),
     )
     one = (ego, ext, others[:, :1], others_ext[:, :1], mask[:, :1])
     cfg = FilterConfig(mode="even_split", cost="acceleration")

@@ -97,8 +97,8 @@ def test_the_road_is_not_traded_for_a_pair_row():
     args = (ego, ext, others, others_ext, mask, u_des, None, road)
     out = SafetyFilter(cfg)(*args)
     old = SafetyFilter(replace(cfg, road_first=()))(*args)
-    used = road.mask[0].numpy()
-    road_lg, road_off = road.lg[0].numpy()[used], road.offset[0].numpy()[used]
+    used = road.mask[0]
+    road_lg, road_off = road.lg[0][used], road.offset[0][used]
     assert float(out.slack.sum()) > 1.0  # the worst case cannot meet its pair rows here
     road_best = least_worst(road_lg, road_off, cfg.bounds)
     assert worst(road_lg, road_off, out.u[0].numpy()) <= road_best + TOL + 1e-6
@@ -116,8 +116,8 @@ def test_least_violating_input_holds_the_road_then_the_car_ahead():
     out = SafetyFilter(cfg)(ego, ext, others, others_ext, mask, u_des, None, road)
     rows = out.rows
     pair_lg, pair_off = rows.lg[0].numpy(), rows.offset[0].numpy()
-    used = road.mask[0].numpy()
-    road_lg, road_off = road.lg[0].numpy()[used], road.offset[0].numpy()[used]
+    used = road.mask[0]
+    road_lg, road_off = road.lg[0][used], road.offset[0][used]
     assert float(out.slack.sum()) > 1.0
     road_best = least_worst(road_lg, road_off, cfg.bounds)
     u = out.u[0].numpy()

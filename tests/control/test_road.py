@@ -53,14 +53,14 @@ def test_rows_match_finite_differences_of_the_corner_room():
     state = np.array([3.0, 1.6, 12.0, -0.08])
     rows = road_rows(state[None], EXTENT[None], boundary_segments(SceneMap([ROAD])), 0.5, 1.0)
     # the lower edge is the first segment; its least branch is the front-right corner at τ = T
-    room = rows.room[0].numpy()
+    room = rows.room[0]
     best = int(np.argmin(room))
     expected = corner_room(state, (1, -1), 1.0)
     assert np.isclose(room[best], expected)
     eps = 1e-6
     d_v = (corner_room(state + [0, 0, eps, 0], (1, -1), 1.0) - expected) / eps
     d_th = (corner_room(state + [0, 0, 0, eps], (1, -1), 1.0) - expected) / eps
-    np.testing.assert_allclose(rows.lg[0, best].numpy(), [d_v, d_th], rtol=1e-4)
+    np.testing.assert_allclose(rows.lg[0, best], [d_v, d_th], rtol=1e-4)
     lf = state[2] * np.sin(state[3])  # d/dt of the room under the drift: v sin θ
     assert np.isclose(rows.offset[0, best], lf + 0.5 * expected)
 
@@ -197,7 +197,7 @@ def test_arc_rows_match_an_integrated_flow_and_its_finite_differences():
                 continue
             d_v = (integrated_corner_room(state + [0, 0, eps, 0], corner, tau, kappa) - room) / eps
             d_th = (integrated_corner_room(state + [0, 0, 0, eps], corner, tau, kappa) - room) / eps
-            np.testing.assert_allclose(rows.lg[0, b].numpy(), [d_v, d_th], rtol=2e-3, atol=2e-3)
+            np.testing.assert_allclose(rows.lg[0, b], [d_v, d_th], rtol=2e-3, atol=2e-3)
             lf = state[2] * np.sin(state[3])
             assert np.isclose(float(rows.offset[0, b]), lf + 0.5 * float(rows.room[0, b]))
 
@@ -301,7 +301,7 @@ def test_road_rows_take_the_backup_with_more_room_and_the_straight_one_off_road(
         return road_rows(state, EXTENT[None], seg, 2.0, 1.0, RoadConfig(), kappa)
 
     def least(rows):
-        return float(torch.where(rows.mask, rows.room, torch.inf).min())
+        return float(np.where(rows.mask, rows.room, np.inf).min())
 
     for radius, arc_wins in ((centre, True), (centre + 1.4, False)):
         state = np.array([[radius, 0.0, 17.0, np.pi / 2]])
@@ -313,7 +313,7 @@ def test_road_rows_take_the_backup_with_more_room_and_the_straight_one_off_road(
         width = chosen.mask.shape[1]  # the options are padded to the wider one, masked
         assert not bool(both.mask[:, width:].any())
         for a, b in zip(both, chosen, strict=True):
-            torch.testing.assert_close(a[:, :width], b)
+            np.testing.assert_array_equal(a[:, :width], b)
 
 
 SPIKE = np.array(
@@ -425,4 +425,4 @@ def test_a_centre_inside_an_island_gets_its_tip_rows_only():
     state = np.array([[0.0, 0.0, 5.0, 0.3]])
     rows = road_rows(state, EXTENT[None], segments, 0.5, 1.0, RoadConfig())
     assert int(rows.mask.sum()) == 4
-    assert torch.isfinite(rows.lg[rows.mask]).all() and torch.isfinite(rows.offset[rows.mask]).all()
+    assert np.isfinite(rows.lg[rows.mask]).all() and np.isfinite(rows.offset[rows.mask]).all()

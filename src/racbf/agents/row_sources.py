@@ -14,43 +14,26 @@ Built in:
 * :class:`ChordRows`: the rows of the chord neighbours of turning neighbours
   (:mod:`racbf.agents.prediction`).
 
-A user's own source is any callable ``(context) -> AffineRows``.
+A user's own source is any callable ``(context) -> AffineRows``. :class:`AffineRows` is the
+control filter's own form of extra rows (:mod:`racbf.control.rows`; the ``extra`` argument of
+:class:`racbf.control.filter.SafetyFilter`), so every source's rows enter the QP the same way,
+each at its weight.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, NamedTuple, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 
 from racbf.control.filter import FilterConfig
-from racbf.control.rows import row_groups
+from racbf.control.rows import AffineRows, row_groups
 
 if TYPE_CHECKING:
     from racbf.agents.road import Road
 
 __all__ = ["AffineRows", "ChordRows", "PairRows", "RoadRowSource", "RowSource", "StepContext"]
-
-
-class AffineRows(NamedTuple):
-    """Rows ``lg · u + offset ≥ 0`` of B egos.
-
-    Attributes:
-        lg: ``[B, M, 2]`` the rows' input part (per m/s² of a, per rad/s of ω).
-        offset: ``[B, M]`` the input-free part.
-        mask: ``[B, M]`` bool, False = padding (its values are never read).
-        owner: ``[B, M]`` int, the neighbour a row belongs to (its slot in ``others_state``)
-            or −1 (a row of no neighbour); None = all −1. A neighbour's constraint value and
-            slack are the worst over its rows.
-        weight: the rows enter the QP multiplied by this (ℓ1 slack penalty ρ·weight), > 0.
-    """
-
-    lg: np.ndarray
-    offset: np.ndarray
-    mask: np.ndarray
-    owner: np.ndarray | None = None
-    weight: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -165,6 +148,4 @@ class RoadRowSource:
         rows = context.road.rows(
             context.ego_state, context.ego_extent, cfg.barrier.horizon, cfg.road
         )
-        return AffineRows(
-            rows.lg.numpy(), rows.offset.numpy(), rows.mask.numpy(), None, cfg.road.priority
-        )
+        return AffineRows(rows.lg, rows.offset, rows.mask, None, cfg.road.priority)

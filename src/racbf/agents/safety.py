@@ -9,8 +9,8 @@ Each step the filter collects the affine rows of its row sources
 (:mod:`racbf.agents.row_sources`: by default the pair and kink rows of every neighbour, the
 road-boundary rows when a :class:`racbf.agents.road.Road` is given, the chord-neighbour rows
 when the neighbours' yaw rates are given) and solves one slack QP over all of them
-(:class:`racbf.control.filter.SafetyFilter`, the rows passed as its extra ``road`` rows, so
-``keep_braking`` and the solver are the closed loop's). Like the closed-loop ego
+(:class:`racbf.control.filter.SafetyFilter`, every source's rows passed as its ``extra`` rows
+at their own weight, so ``keep_braking`` and the solver are the closed loop's). Like the closed-loop ego
 (:class:`racbf.agents.filtered.FilteredEgo`) the acceleration is at least
 :func:`racbf.dynamics.brake_floor` (−v/dt): the filter brakes the car to a stop, it does not
 reverse it.
@@ -31,7 +31,6 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from racbf.agents.road import Road
 from racbf.agents.row_sources import (
@@ -46,7 +45,6 @@ from racbf.agents.row_sources import (
 from racbf.constraints import InputBounds
 from racbf.control.filter import FilterConfig
 from racbf.control.filter import SafetyFilter as _QPFilter
-from racbf.control.road import RoadRows
 from racbf.control.rows import packed_terms
 from racbf.dynamics import brake_floor
 from racbf.gamma import GammaModel
@@ -304,29 +302,17 @@ class SafetyFilter:
         owner = np.concatenate(
             [np.full(p.mask.shape, -1) if p.owner is None else p.owner for p in parts], 1
         )
-        # the QP multiplies every extra row by road.priority: rows enter at their own weight
-        scale = np.concatenate(
-            [np.full(p.mask.shape, p.weight / cfg.road.priority) for p in parts], 1
-        )
-        t = torch.from_numpy
-        qp_rows = RoadRows(
-            t(np.where(used[..., None], lg * scale[..., None], 0.0)),
-            t(np.where(used, offset * scale, 0.0)),
-            t(used),
-            t(np.full(used.shape, np.inf)),
-        )
-        placeholder = t(context.ego_state[:, None])  # one masked neighbour slot
         result = _QPFilter(cfg)(
-            t(context.ego_state),
-            t(context.ego_extent),
-            placeholder,
-            t(context.ego_extent[:, None]),
-            torch.zeros(batch, 1, dtype=torch.bool),
-            t(u_des),
-            torch.zeros(batch, 1, dtype=torch.float64) if cfg.mode == "learned" else None,
-            qp_rows,
+            context.ego_state,
+            context.ego_extent,
+            context.ego_state[:, None],  # one masked neighbour slot: every row is an extra row
+            context.ego_extent[:, None],
+            np.zeros((batch, 1), dtype=bool),
+            u_des,
+            np.zeros((batch, 1)) if cfg.mode == "learned" else None,
+            extra=parts[1:],
         )
-        u = result.u.numpy()
+        u = result.u
         value = np.where(used, np.einsum("bmk,bk->bm", lg, u) + offset, np.inf)
         constraint = np.full((batch, num), np.inf)
         owned = used & (owner >= 0)
@@ -344,7 +330,7 @@ class _FeatureMaker:
     """γ of a model for the step's pairs (module docstring)."""
 
     def __init__(self, model: GammaModel) -> None:
-        from racbf.learn.model import LANE_FEATURES, TYPE_FEATURES, ModelConfig, feature_names
+        from racbf.learn.spec import LANE_FEATURES, TYPE_FEATURES, ModelConfig, feature_names
 
         spec = model.spec
         if spec.uses_rasters:
@@ -390,12 +376,9 @@ class _FeatureMaker:
             map=None if road is None else road.scene_map,
         )
         b, n = np.nonzero(used)
-        as_t = torch.from_numpy
         lanes = LaneIndex(None) if road is None else road.lanes
-        f_i, f_j = pair_features(
-            scene, as_t(np.zeros_like(n)), as_t(n + 1), as_t(b), self.config, lanes
-        )
-        gamma_i, _ = self.model(f_i.numpy(), f_j.numpy())
+        f_i, f_j = pair_features(scene, np.zeros_like(n), n + 1, b, self.config, lanes)
+        gamma_i, _ = self.model(f_i, f_j)
         out = np.zeros((batch, num))
         out[b, n] = gamma_i
         return out

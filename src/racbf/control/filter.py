@@ -100,27 +100,31 @@ the car overtaking behind, into the car ahead (keep_braking caps it at a_des).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
-import torch
 
+from racbf.arrays import like, numpy64, numpy_bool
 from racbf.barrier import BarrierConfig
 from racbf.config import validate_finite
 from racbf.constraints import InputBounds
 from racbf.control.qp import DEFAULT_SLACK_PENALTY, SOLVERS, neighbour_rows, solve_arrays
 from racbf.control.road import RoadConfig, RoadRows
 from racbf.control.rows import (
+    AffineRows,
     ConstraintRows,
     RowGroup,
     as_rows,
     check_inputs,
     constraint_rows,
     kink_rows,
-    numpy64,
     row_groups,
 )
+
+if TYPE_CHECKING:  # tensors are taken and given back, torch itself is not needed
+    import torch
 
 MODES = ("none", "worst_case", "even_split", "learned")
 # a row "needs slack" above this violation (its units: those of ḣ); far above the rounding of
@@ -129,6 +133,7 @@ INFEASIBLE = 1e-6
 COSTS = ("input", "acceleration")
 __all__ = [  # the row functions live in racbf.control.rows; importable from here as before
     "COSTS",
+    "AffineRows",
     "MODES",
     "ConstraintRows",
     "FilterConfig",
@@ -228,7 +233,7 @@ class FilterConfig:
                 "violation_tolerance must be > 0"
             )
 
-    def weights(self, states: torch.Tensor) -> tuple[float, float] | np.ndarray:
+    def weights(self, states: np.ndarray | torch.Tensor) -> tuple[float, float] | np.ndarray:
         """Diagonal W of the QP cost for ``states [B, 4]``: a pair, or ``[B, 2]`` per agent."""
         return _weights(self, numpy64(states[:, 2]))
 
@@ -236,6 +241,8 @@ class FilterConfig:
 @dataclass(frozen=True)
 class FilterResult:
     """Output of :class:`SafetyFilter` for B agents and N neighbour slots.
+
+    Every array field is a numpy array, or a tensor when the filter was given tensors.
 
     Attributes:
         u: ``[B, 2]`` filtered inputs.
@@ -245,16 +252,18 @@ class FilterResult:
             tightest constraint); for mode ``none`` the even-split values.
         converged: ``[B]`` bool solver status.
         rows: the :class:`ConstraintRows` used.
-        road_slack: ``[B]`` total violation of the road-boundary rows at u (0 without them).
+        road_slack: ``[B]`` total violation of the road-boundary rows at u (None without them).
+        extra_slack: ``[B]`` total violation of the ``extra`` rows at u (None without them).
     """
 
-    u: torch.Tensor
-    slack: torch.Tensor
-    intervention: torch.Tensor
-    constraint: torch.Tensor
-    converged: torch.Tensor
+    u: Any
+    slack: Any
+    intervention: Any
+    constraint: Any
+    converged: Any
     rows: ConstraintRows
-    road_slack: torch.Tensor | None = None
+    road_slack: Any = None
+    extra_slack: Any = None
 
 
 class SafetyFilter:
@@ -265,17 +274,25 @@ class SafetyFilter:
 
     def __call__(
         self,
-        states: torch.Tensor,
-        extents: torch.Tensor,
-        nbr_states: torch.Tensor,
-        nbr_extents: torch.Tensor,
-        mask: torch.Tensor,
-        u_des: torch.Tensor,
-        gamma: torch.Tensor | None = None,
+        states: np.ndarray | torch.Tensor,
+        extents: np.ndarray | torch.Tensor,
+        nbr_states: np.ndarray | torch.Tensor,
+        nbr_extents: np.ndarray | torch.Tensor,
+        mask: np.ndarray | torch.Tensor,
+        u_des: np.ndarray | torch.Tensor,
+        gamma: np.ndarray | torch.Tensor | None = None,
         road: RoadRows | None = None,
+        extra: Sequence[AffineRows] = (),
     ) -> FilterResult:
-        """Filter ``u_des [B, 2]``; shapes as in :func:`constraint_rows`; ``road`` adds the
-        road-boundary rows (``[B, M]``, :func:`racbf.control.road.road_rows`) to the same QP.
+        """Filter ``u_des [B, 2]``; shapes as in :func:`constraint_rows`, numpy arrays or torch
+        tensors (the result comes in the kind of ``u_des``).
+
+        Besides the pair rows of the neighbours, the QP takes affine rows on u: ``road``, the
+        road-boundary rows (``[B, M]``, :func:`racbf.control.road.road_rows`), enters as
+        :class:`AffineRows` of weight ``config.road.priority``, followed by the ``extra`` rows
+        (each :class:`AffineRows` at its own weight, e.g. a caller's own constraints); both are
+        one mechanism, and ``road_first``, ``least_violation`` and ``neighbour_slack`` treat
+        every such row as they treat road rows.
 
         With kink rows or ``heading_margin`` > 0, ``slack`` and ``constraint`` are the worst over
         each neighbour's rows; ``rows`` are those at the actual heading. Every row of the step
@@ -288,29 +305,31 @@ class SafetyFilter:
         groups = row_groups(*arrays[:5], cfg, arrays[5])
         lg, offset, used = _stack(groups, m.shape)  # [B, N, R, 2], [B, N, R], [B, N, R]
         u_np = numpy64(u_des)
+        batch = lg.shape[0]
+        affine = [] if road is None else [road_affine(road, cfg.road.priority)]
+        affine += [checked_rows(rows, batch) for rows in extra]
         lower, upper = _box(cfg.bounds)
         if cfg.mode == "none":
             u = np.clip(u_np, lower, upper)
             converged = np.ones(u.shape[0], dtype=bool)
         else:
-            batch = lg.shape[0]
             all_lg, all_offset = lg.reshape(batch, -1, 2), offset.reshape(batch, -1)
             all_used = used.reshape(batch, -1)
-            pairs = all_lg.shape[1]  # rows [0, pairs) are pair rows, the rest road rows
-            if road is not None:  # scaled rows: the same set, a smaller slack penalty
-                weight = cfg.road.priority
-                road_mask = road.mask.cpu().numpy()
-                all_lg = np.concatenate((all_lg, weight * _masked(road.lg, road_mask)), 1)
-                all_offset = np.concatenate(
-                    (all_offset, weight * _masked(road.offset, road_mask)), 1
+            pairs = all_lg.shape[1]  # rows [0, pairs) are pair rows, the rest affine rows
+            row_weight = np.ones(pairs)
+            if affine:  # weighted rows: the same set, a slack penalty ρ·weight
+                all_lg = np.concatenate([all_lg] + [r.weight * r.lg for r in affine], 1)
+                all_offset = np.concatenate([all_offset] + [r.weight * r.offset for r in affine], 1)
+                all_used = np.concatenate([all_used] + [r.mask for r in affine], 1)
+                row_weight = np.concatenate(
+                    [row_weight] + [np.full(r.mask.shape[1], r.weight) for r in affine]
                 )
-                all_used = np.concatenate((all_used, road_mask), 1)
             finite = np.isfinite(all_lg).all() and np.isfinite(all_offset).all()
             if not (finite and np.isfinite(u_np).all()):
                 raise ValueError("u_des, lg or offset contains NaN or inf in an unmasked row")
             weights = _weights(cfg, x[:, 2])
             qp_lg, qp_offset = all_lg, all_offset
-            if cfg.mode in cfg.neighbour_slack:  # group = neighbour slot; each road row its own
+            if cfg.mode in cfg.neighbour_slack:  # group = neighbour slot; each other row its own
                 slot = np.concatenate(
                     (
                         np.repeat(np.arange(m.shape[1]), lg.shape[2]),
@@ -318,8 +337,8 @@ class SafetyFilter:
                     )
                 )
                 qp_lg, qp_offset = neighbour_rows(all_lg, all_offset, all_used, slot, weights)
-                qp_lg[:, pairs:] *= cfg.road.priority  # the normalisation undid the priority
-                qp_offset[:, pairs:] *= cfg.road.priority
+                qp_lg[:, pairs:] *= row_weight[pairs:, None]  # the normalisation undid it
+                qp_offset[:, pairs:] *= row_weight[pairs:]
             u, slack, converged = solve_arrays(
                 u_np,
                 qp_lg,
@@ -332,37 +351,68 @@ class SafetyFilter:
             )
             hold = cfg.mode in cfg.road_first and cfg.mode not in cfg.least_violation
             if hold and pairs < all_lg.shape[1]:
-                _hold_road(u, slack, u_np, (all_lg, all_offset, all_used), pairs, weights, cfg)
+                rows = (all_lg, all_offset, all_used)
+                _hold_road(u, slack, u_np, rows, pairs, row_weight, weights, cfg)
             if cfg.keep_braking:
                 _keep_braking(u, slack, u_np, qp_lg, qp_offset, all_used, weights, cfg)
             if cfg.mode in cfg.least_violation:
-                scale = np.ones(all_lg.shape[1])
-                scale[pairs:] = cfg.road.priority  # the road rows' violations unscaled
                 _least_violating(
                     u,
                     slack,
                     u_np,
-                    (all_lg / scale[:, None], all_offset / scale, all_used),
+                    (all_lg / row_weight[:, None], all_offset / row_weight, all_used),
                     pairs,
                     weights,
                     cfg,
                 )
         value = np.where(used, (lg * u[:, None, None, :]).sum(-1) + offset, np.inf).min(-1)
-        road_slack = None
-        if road is not None:
-            road_mask = road.mask.cpu().numpy()
-            road_value = (numpy64(road.lg) * u[:, None, :]).sum(-1) + numpy64(road.offset)
-            road_slack = np.where(road_mask, np.maximum(-road_value, 0.0), 0.0).sum(-1)
-        like = u_des
+        violation = [_total_violation(r, u) for r in affine]
+        road_slack = None if road is None else violation[0]
+        extra_slack = sum(violation[len(affine) - len(extra) :], np.zeros(batch))
+        like_u = u_des
         return FilterResult(
-            u=_tensor(u, like),
-            slack=_tensor(np.where(m, np.maximum(-value, 0.0), 0.0), like),
-            intervention=_tensor(np.linalg.norm(u - u_np, axis=-1), like),
-            constraint=_tensor(np.where(m, value, np.inf), states),
-            converged=torch.from_numpy(np.asarray(converged)).to(u_des.device),
+            u=like(u, like_u),
+            slack=like(np.where(m, np.maximum(-value, 0.0), 0.0), like_u),
+            intervention=like(np.linalg.norm(u - u_np, axis=-1), like_u),
+            constraint=like(np.where(m, value, np.inf), states),
+            converged=like(np.asarray(converged), like_u),
             rows=as_rows(groups[0], m.shape, states),
-            road_slack=None if road_slack is None else _tensor(road_slack, like),
+            road_slack=None if road_slack is None else like(road_slack, like_u),
+            extra_slack=like(extra_slack, like_u) if extra else None,
         )
+
+
+def _total_violation(rows: AffineRows, u: np.ndarray) -> np.ndarray:
+    """``[B]`` the summed violation max(0, −(lg·u + offset)) of the used rows at ``u [B, 2]``."""
+    value = (rows.lg * u[:, None, :]).sum(-1) + rows.offset
+    return np.where(rows.mask, np.maximum(-value, 0.0), 0.0).sum(-1)
+
+
+def road_affine(road: RoadRows, priority: float) -> AffineRows:
+    """The road-boundary rows as :class:`AffineRows` of weight ``priority`` (padding zeroed)."""
+    mask = numpy_bool(road.mask)
+    return AffineRows(_masked(road.lg, mask), _masked(road.offset, mask), mask, None, priority)
+
+
+def checked_rows(rows: AffineRows, batch: int) -> AffineRows:
+    """``rows`` as float64 numpy with the padding zeroed, checked: lg ``[B, M, 2]``, offset
+    and mask ``[B, M]`` bool, finite where used, weight > 0 (ValueError otherwise)."""
+    mask = numpy_bool(rows.mask)
+    lg, offset = numpy64(rows.lg), numpy64(rows.offset)
+    width = mask.shape[1] if mask.ndim == 2 else -1
+    if (
+        mask.shape != (batch, width)
+        or mask.dtype != np.bool_
+        or lg.shape != (batch, width, 2)
+        or offset.shape != (batch, width)
+    ):
+        raise ValueError(f"extra rows must be lg [B={batch}, M, 2], offset and bool mask [B, M]")
+    if not (np.isfinite(rows.weight) and rows.weight > 0):
+        raise ValueError(f"extra rows' weight must be > 0, got {rows.weight}")
+    lg, offset = _masked(lg, mask), _masked(offset, mask)
+    if not (np.isfinite(lg).all() and np.isfinite(offset).all()):
+        raise ValueError("extra rows hold NaN or inf in a used row")
+    return AffineRows(lg, offset, mask, rows.owner, float(rows.weight))
 
 
 def _keep_braking(
@@ -413,13 +463,15 @@ def _hold_road(
     u_des: np.ndarray,
     rows: Rows,
     pairs: int,
+    row_weight: np.ndarray,
     weights: tuple[float, float] | np.ndarray,
     config: FilterConfig,
 ) -> None:
     """Where some row needs slack and the slack QP's input violates a road row by more than
     the least worst road violation r* (+ ``violation_tolerance``), re-solve with the road rows
     held to that bound (module docstring; in place: u, slack and the road rows of those agents,
-    which later steps then keep). Shapes as in :func:`_least_violating`."""
+    which later steps then keep). Shapes as in :func:`_least_violating`; ``row_weight [M]``
+    the weight each row entered the QP with (1 for the pair rows)."""
     lg, offset, used = rows
     redo = np.flatnonzero((slack > INFEASIBLE).any(-1) & used[:, pairs:].any(-1))
     if redo.size == 0:
@@ -427,8 +479,8 @@ def _hold_road(
     road = np.zeros((redo.size, lg.shape[1]), dtype=bool)
     road[:, pairs:] = used[redo, pairs:]
     w = np.broadcast_to(np.asarray(weights, dtype=np.float64), u.shape)[redo]
-    scale = config.road.priority  # the road rows' violations, unscaled
-    road_lg, road_offset = lg[redo] / scale, offset[redo] / scale
+    # the road rows' violations, unscaled
+    road_lg, road_offset = lg[redo] / row_weight[:, None], offset[redo] / row_weight
     least = _least_worst(
         u_des[redo], (road_lg, road_offset, road), ~road, np.zeros(road.shape), w, config
     )
@@ -552,7 +604,7 @@ def _stack(
     return lg, offset, used
 
 
-def _masked(values: torch.Tensor, mask: np.ndarray) -> np.ndarray:
+def _masked(values: Any, mask: np.ndarray) -> np.ndarray:
     """float64 values with the padding rows zeroed (their values may be anything)."""
     array = numpy64(values)
     return np.where(mask[..., None] if array.ndim == 3 else mask, array, 0.0)
@@ -571,10 +623,6 @@ def _weights(config: FilterConfig, speed: np.ndarray) -> tuple[float, float] | n
         return config.input_weights
     floor = np.maximum(np.abs(speed), config.speed_floor)
     return np.stack((np.ones_like(floor), config.lateral_weight * floor**2), -1)
-
-
-def _tensor(array: np.ndarray, like: torch.Tensor) -> torch.Tensor:
-    return torch.from_numpy(np.ascontiguousarray(array)).to(dtype=like.dtype, device=like.device)
 
 
 class Neighbours(NamedTuple):
@@ -603,6 +651,8 @@ def scene_neighbours(
         states: ``[A, 4]``; extents: ``[A, 2]``; present: ``[A]`` bool (absent agents are masked
             as neighbours); max_distance: also mask neighbours whose centres are farther, m.
     """
+    import torch
+
     num = states.shape[0]
     others = torch.arange(num, device=states.device).expand(num, num)
     keep = ~torch.eye(num, dtype=torch.bool, device=states.device)

@@ -29,13 +29,16 @@ that, on thousands of random problems, see tests/control/test_qp.py).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
+from racbf.arrays import like, numpy64, numpy_bool
 from racbf.constraints import InputBounds
 from racbf.control import fast_qp
+
+if TYPE_CHECKING:
+    import torch
 
 SOLVERS = ("fast", "clarabel", "osqp")
 DEFAULT_SLACK_PENALTY = 1e4
@@ -47,23 +50,24 @@ class QPSolution:
     """Filter QP results for B agents with N constraint rows each.
 
     Attributes:
-        u: ``[B, 2]`` filtered input (dtype/device of ``u_des``).
+        u: ``[B, 2]`` filtered input (a numpy array, or a tensor of ``u_des``'s dtype and device
+            when ``u_des`` is one).
         slack: ``[B, N]`` s_k = max(0, −(a_k·u + b_k)); 0 where the mask is False.
         converged: ``[B]`` bool, the library's "solved" status (always True for ``"fast"``).
         solver: the solver's name.
     """
 
-    u: torch.Tensor
-    slack: torch.Tensor
-    converged: torch.Tensor
+    u: np.ndarray | torch.Tensor
+    slack: np.ndarray | torch.Tensor
+    converged: np.ndarray | torch.Tensor
     solver: str
 
 
 def solve_filter_qp(
-    u_des: torch.Tensor,
-    lg: torch.Tensor,
-    offset: torch.Tensor,
-    mask: torch.Tensor | None = None,
+    u_des: np.ndarray | torch.Tensor,
+    lg: np.ndarray | torch.Tensor,
+    offset: np.ndarray | torch.Tensor,
+    mask: np.ndarray | torch.Tensor | None = None,
     *,
     bounds: InputBounds = _DEFAULT_BOUNDS,
     slack_penalty: float = DEFAULT_SLACK_PENALTY,
@@ -73,7 +77,7 @@ def solve_filter_qp(
 ) -> QPSolution:
     """Solve the slack QP of the module docstring for B agents at once.
 
-    Args:
+    Args (numpy arrays or torch tensors; the solution comes in ``u_des``'s kind):
         u_des: ``[B, 2]`` desired inputs (a, ω).
         lg: ``[B, N, 2]`` rows a_k (L_{g_i}h for neighbour k).
         offset: ``[B, N]`` constant parts b_k (e.g. :func:`racbf.constraints.ra_cbf_offset`).
@@ -101,10 +105,7 @@ def solve_filter_qp(
         tolerance=tolerance,
     )
     return QPSolution(
-        u=torch.as_tensor(u, dtype=u_des.dtype, device=u_des.device),
-        slack=torch.as_tensor(slack, dtype=u_des.dtype, device=u_des.device),
-        converged=torch.as_tensor(ok, device=u_des.device),
-        solver=solver,
+        u=like(u, u_des), slack=like(slack, u_des), converged=like(ok, u_des), solver=solver
     )
 
 
@@ -207,9 +208,7 @@ def _solve_scaled(
     return u, np.array([r[1] for r in results], dtype=bool)
 
 
-def _as_numpy(
-    u_des: torch.Tensor, lg: torch.Tensor, offset: torch.Tensor, mask: torch.Tensor | None
-) -> tuple[np.ndarray, ...]:
+def _as_numpy(u_des: Any, lg: Any, offset: Any, mask: Any) -> tuple[np.ndarray, ...]:
     """Validate shapes, zero the padding rows, convert to float64 numpy."""
     if u_des.ndim != 2 or u_des.shape[-1] != 2:
         raise ValueError(f"u_des must be [B, 2], got {tuple(u_des.shape)}")
@@ -219,14 +218,12 @@ def _as_numpy(
     rows = lg.shape[1]
     if tuple(offset.shape) != (batch, rows):
         raise ValueError(f"offset must be [B, N] = {(batch, rows)}, got {tuple(offset.shape)}")
-    if mask is None:
-        mask = torch.ones(batch, rows, dtype=torch.bool)
-    if tuple(mask.shape) != (batch, rows) or mask.dtype != torch.bool:
-        raise ValueError(f"mask must be a bool [B, N] = {(batch, rows)} tensor")
-    m_np = mask.detach().cpu().numpy()
-    a_np = np.where(m_np[..., None], lg.detach().cpu().double().numpy(), 0.0)
-    b_np = np.where(m_np, offset.detach().cpu().double().numpy(), 0.0)
-    u_np = u_des.detach().cpu().double().numpy()
+    m_np = np.ones((batch, rows), dtype=bool) if mask is None else numpy_bool(mask)
+    if m_np.shape != (batch, rows) or m_np.dtype != np.bool_:
+        raise ValueError(f"mask must be a bool [B, N] = {(batch, rows)} array")
+    a_np = np.where(m_np[..., None], numpy64(lg), 0.0)
+    b_np = np.where(m_np, numpy64(offset), 0.0)
+    u_np = numpy64(u_des)
     if not (np.isfinite(a_np).all() and np.isfinite(b_np).all() and np.isfinite(u_np).all()):
         raise ValueError("u_des, lg or offset contains NaN or inf in an unmasked row")
     return u_np, a_np, b_np, m_np

@@ -69,9 +69,6 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-import shapely
-import torch
-from shapely.geometry.polygon import orient
 
 from racbf.config import validate_finite
 from racbf.data.drivable import drivable_region
@@ -153,6 +150,9 @@ def boundary_segments(scene_map: SceneMap | None) -> np.ndarray:
     (:func:`racbf.data.drivable.drivable_region`: cracks between polygons closed), road on
     the left. Empty ``[0, 2, 2]`` without drivable polygons.
     """
+    import shapely  # the [deploy] extra has it: a road needs the union of its polygons
+    from shapely.geometry.polygon import orient
+
     area = drivable_region(scene_map)
     if area is None:
         return np.zeros((0, 2, 2))
@@ -198,13 +198,13 @@ def segment_joints(segments: np.ndarray) -> np.ndarray:
 
 
 class RoadRows(NamedTuple):
-    """Rows ``lg · u + offset ≥ 0`` for B agents: lg ``[B, M, 2]``, offset ``[B, M]``, mask
-    ``[B, M]`` bool, room ``[B, M]`` (the branch's d, m)."""
+    """Rows ``lg · u + offset ≥ 0`` for B agents, float64 numpy: lg ``[B, M, 2]``, offset
+    ``[B, M]``, mask ``[B, M]`` bool, room ``[B, M]`` (the branch's d, m)."""
 
-    lg: torch.Tensor
-    offset: torch.Tensor
-    mask: torch.Tensor
-    room: torch.Tensor
+    lg: np.ndarray
+    offset: np.ndarray
+    mask: np.ndarray
+    room: np.ndarray
 
 
 def road_rows(
@@ -261,17 +261,17 @@ def road_rows(
         now = states.copy()
         now[:, 2] = 0.0  # a standing flow: every sample at σ = 0
         rows_now = _arc_rows(now, extents, segments, joints, alpha, horizon, config, kappa[:, 0])
-        over = torch.from_numpy(off.numpy() & (_least_room(rows_now) < 0).numpy())
-        least[1:, over] = -torch.inf
-    pick = least.argmax(0) * num + torch.arange(num)  # [B]; ties: the first
+        over = off & (_least_room(rows_now) < 0)
+        least[1:, over] = -np.inf
+    pick = least.argmax(0) * num + np.arange(num)  # [B]; ties: the first
     return RoadRows(*(t[pick] for t in rows))
 
 
-def _least_room(rows: RoadRows) -> torch.Tensor:
+def _least_room(rows: RoadRows) -> np.ndarray:
     """``[B]`` each agent's least room over its used rows, +inf without any."""
     if rows.mask.shape[1] == 0:
-        return torch.full(rows.mask.shape[:1], torch.inf, dtype=torch.float64)
-    return torch.where(rows.mask, rows.room, torch.inf).amin(-1)
+        return np.full(rows.mask.shape[:1], np.inf)
+    return np.where(rows.mask, rows.room, np.inf).min(-1)
 
 
 def _arc_rows(
@@ -306,8 +306,8 @@ def _arc_rows(
         keep = reach.any(0)
         segments, joints, reach = segments[keep], joints[keep], reach[:, keep]
     if segments.shape[0] == 0 and tips.shape[0] == 0:
-        empty = torch.zeros(num, 0, dtype=torch.float64)
-        return RoadRows(torch.zeros(num, 0, 2, dtype=torch.float64), empty, empty.bool(), empty)
+        empty = np.zeros((num, 0))
+        return RoadRows(np.zeros((num, 0, 2)), empty, empty.astype(bool), empty)
     flow = _flow(pos, theta, kappa, travel, rate, config.samples)
     tip_flow = _flow(pos, theta, kappa, travel, rate, TIP_SAMPLES)
     tip = _tip_rows(tips, pos, extents, speed, theta, kappa, tip_flow, alpha, config)
@@ -536,18 +536,18 @@ def _compact(used: np.ndarray, lg: np.ndarray, offset: np.ndarray, room: np.ndar
     order = np.argsort(~used, axis=1, kind="stable")[:, : int(used.sum(1).max(initial=0))]
     mask = np.take_along_axis(used, order, 1)
 
-    def pick(values: np.ndarray, fill: float) -> torch.Tensor:
+    def pick(values: np.ndarray, fill: float) -> np.ndarray:
         flat = values.reshape(num, used.shape[1], -1)
         taken = np.take_along_axis(flat, order[..., None], 1)
         taken = np.where(mask[..., None], taken, fill).reshape(
             num, order.shape[1], *values.shape[2:]
         )
-        return torch.from_numpy(np.ascontiguousarray(taken, dtype=np.float64))
+        return np.ascontiguousarray(taken, dtype=np.float64)
 
     return RoadRows(
         lg=pick(lg, 0.0),
         offset=pick(offset.reshape(num, -1), 0.0),
-        mask=torch.from_numpy(mask),
+        mask=mask,
         room=pick(room.reshape(num, -1), np.inf),
     )
 

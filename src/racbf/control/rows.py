@@ -5,8 +5,8 @@ calls per row kind) used to cost more than the arithmetic. Here every row kind o
 pair rows at the actual headings, the two one-sided kink rows and the ``heading_margin`` rows —
 comes from ONE call of the compiled barrier kernel (:func:`racbf.barrier_kernel.
 barrier_terms_packed`) on the stacked pairs, and the rows are formed from its packed output
-with a few numpy operations. The torch functions :func:`constraint_rows` and :func:`kink_rows`
-are views of the same computation.
+with a few numpy operations. :func:`constraint_rows` and :func:`kink_rows` are views of the same
+computation; they take numpy arrays or torch tensors and answer in the caller's kind.
 
 Packed terms ``[P, 10]``: h, ∂h/∂x_i (4), ∂h/∂x_j (4), L_f h (the kernel's layout); with
 g = [[0,0],[0,0],[1,0],[0,1]], L_{g_i}h = columns 3:5 and L_{g_j}h = columns 7:9.
@@ -15,16 +15,20 @@ g = [[0,0],[0,0],[1,0],[0,1]], L_{g_i}h = columns 3:5 and L_{g_j}h = columns 7:9
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
-import torch
 
-from racbf.barrier import BarrierConfig, BarrierTerms, barrier_terms
+from racbf.arrays import like, numpy64, numpy_bool
+from racbf.barrier import BarrierConfig, BarrierTerms
 from racbf.barrier_kernel import barrier_terms_packed
 
 if TYPE_CHECKING:  # the config lives with the filter, which imports this module
+    import torch
+
     from racbf.control.filter import FilterConfig
+
+__all__ = ["AffineRows", "ConstraintRows", "RowGroup", "numpy64"]
 
 # the one-sided gradients are taken this far (rad) either side of a kink heading
 ONE_SIDED = 1e-6
@@ -38,12 +42,36 @@ class ConstraintRows(NamedTuple):
     Attributes:
         lg: ``[B, N, 2]`` L_{g_i}h.   offset: ``[B, N]`` the u_i-free part for the mode.
         terms: :class:`BarrierTerms` with fields ``[B, N, ...]`` seen from agent i.
-    Masked rows hold zeros in every field.
+    Masked rows hold zeros in every field; numpy arrays, or tensors for a caller that passed
+    tensors.
     """
 
-    lg: torch.Tensor
-    offset: torch.Tensor
+    lg: Any
+    offset: Any
     terms: BarrierTerms
+
+
+class AffineRows(NamedTuple):
+    """Rows ``lg · u + offset ≥ 0`` on the input u = (a, ω) of B agents, M rows each: the one
+    form in which every row enters the filter's QP beside the pair rows (road rows, a user's
+    own rows; :class:`racbf.control.filter.SafetyFilter`'s ``extra``).
+
+    Attributes:
+        lg: ``[B, M, 2]`` the rows' input part (per m/s² of a, per rad/s of ω).
+        offset: ``[B, M]`` the input-free part.
+        mask: ``[B, M]`` bool, False = padding (its values are never read).
+        owner: ``[B, M]`` int, the neighbour a row belongs to (its slot in the neighbour
+            arrays) or −1 (a row of no neighbour); None = all −1. Read by
+            :class:`racbf.agents.safety.SafetyFilter` (a neighbour's constraint value and
+            slack are the worst over its rows); the QP does not use it.
+        weight: the rows enter the QP multiplied by this (ℓ1 slack penalty ρ·weight), > 0.
+    """
+
+    lg: np.ndarray
+    offset: np.ndarray
+    mask: np.ndarray
+    owner: np.ndarray | None = None
+    weight: float = 1.0
 
 
 class RowGroup(NamedTuple):
@@ -152,6 +180,10 @@ def packed_terms(
     if xi.shape[0] == 0:
         return np.zeros((0, 10))
     if config.backend == "torch":
+        import torch
+
+        from racbf.barrier import barrier_terms
+
         as_t = torch.from_numpy
         t = barrier_terms(as_t(xi), as_t(xj), as_t(ei), as_t(ej), config)
         return torch.cat((t.h[:, None], t.grad_i, t.grad_j, t.lf_h[:, None]), -1).numpy()
@@ -174,33 +206,28 @@ def packed_terms(
     )
 
 
-def as_rows(group: RowGroup, shape: tuple[int, ...], like: torch.Tensor) -> ConstraintRows:
-    """A group scattered to :class:`ConstraintRows` ``[B, N]`` (zeros at the other slots), in
-    ``like``'s dtype and device."""
+def as_rows(group: RowGroup, shape: tuple[int, ...], reference: object) -> ConstraintRows:
+    """A group scattered to :class:`ConstraintRows` ``[B, N]`` (zeros at the other slots):
+    numpy arrays, or tensors of ``reference``'s dtype and device when it is a tensor."""
     full = np.zeros((*shape, 10))
     offset = np.zeros(shape)
     full[group.b, group.n] = group.packed
     offset[group.b, group.n] = group.offset
-    t = torch.from_numpy(full).to(like)
+    t = like(full, reference)
     terms = BarrierTerms(
         t[..., 0], t[..., 1:5], t[..., 5:9], t[..., 9], t[..., _LG_I], t[..., _LG_J]
     )
-    return ConstraintRows(terms.lg_i_h, torch.from_numpy(offset).to(like), terms)
-
-
-def numpy64(tensor: torch.Tensor) -> np.ndarray:
-    """A float64 numpy copy-or-view of a tensor (on CPU)."""
-    return tensor.detach().cpu().to(torch.float64).numpy()
+    return ConstraintRows(terms.lg_i_h, like(offset, reference), terms)
 
 
 def constraint_rows(
-    states: torch.Tensor,
-    extents: torch.Tensor,
-    nbr_states: torch.Tensor,
-    nbr_extents: torch.Tensor,
-    mask: torch.Tensor,
+    states: np.ndarray | torch.Tensor,
+    extents: np.ndarray | torch.Tensor,
+    nbr_states: np.ndarray | torch.Tensor,
+    nbr_extents: np.ndarray | torch.Tensor,
+    mask: np.ndarray | torch.Tensor,
     config: FilterConfig,
-    gamma: torch.Tensor | None = None,
+    gamma: np.ndarray | torch.Tensor | None = None,
 ) -> ConstraintRows:
     """Barrier terms and constraint rows of the mode for B agents against N neighbours each.
 
@@ -210,7 +237,7 @@ def constraint_rows(
         config: the mode (``none`` gets the even-split rows, for diagnostics), α, bounds.
         gamma: ``[B, N]`` γ_i for mode ``learned`` (required there, refused elsewhere).
     Returns:
-        :class:`ConstraintRows`.
+        :class:`ConstraintRows` in the kind of ``states`` (numpy, or tensors of its dtype).
     """
     arrays = check_inputs(states, extents, nbr_states, nbr_extents, mask, config, gamma)
     group = row_groups(*arrays[:5], config, arrays[5], kinks=False, margins=False)[0]
@@ -218,14 +245,14 @@ def constraint_rows(
 
 
 def kink_rows(
-    states: torch.Tensor,
-    extents: torch.Tensor,
-    nbr_states: torch.Tensor,
-    nbr_extents: torch.Tensor,
-    mask: torch.Tensor,
+    states: np.ndarray | torch.Tensor,
+    extents: np.ndarray | torch.Tensor,
+    nbr_states: np.ndarray | torch.Tensor,
+    nbr_extents: np.ndarray | torch.Tensor,
+    mask: np.ndarray | torch.Tensor,
     config: FilterConfig,
-    gamma: torch.Tensor | None = None,
-) -> tuple[list[ConstraintRows], torch.Tensor]:
+    gamma: np.ndarray | torch.Tensor | None = None,
+) -> tuple[list[ConstraintRows], Any]:
     """Rows of both one-sided branches of h at the nearest kink in θ_i
     (:mod:`racbf.control.filter`).
 
@@ -238,45 +265,47 @@ def kink_rows(
     groups = row_groups(*arrays[:5], config, arrays[5], margins=False)
     shape = tuple(mask.shape)
     assert len(shape) == 2
-    near = torch.zeros(shape, dtype=torch.bool)
+    near = np.zeros(shape, dtype=bool)
     if len(groups) == 1:  # kink rows off
         empty = RowGroup(groups[0].b[:0], groups[0].n[:0], np.zeros((0, 10)), np.zeros(0))
-        return [as_rows(empty, shape, states)] * 2, near
-    near[torch.from_numpy(groups[1].b), torch.from_numpy(groups[1].n)] = True
-    return [as_rows(g, shape, states) for g in groups[1:3]], near.to(mask.device)
+        return [as_rows(empty, shape, states)] * 2, like(near, mask)
+    near[groups[1].b, groups[1].n] = True
+    return [as_rows(g, shape, states) for g in groups[1:3]], like(near, mask)
 
 
 def check_inputs(
-    states: torch.Tensor,
-    extents: torch.Tensor,
-    nbr_states: torch.Tensor,
-    nbr_extents: torch.Tensor,
-    mask: torch.Tensor,
+    states: Any,
+    extents: Any,
+    nbr_states: Any,
+    nbr_extents: Any,
+    mask: Any,
     config: FilterConfig,
-    gamma: torch.Tensor | None,
+    gamma: Any,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
-    """Check shapes and the γ rule; the inputs as float64 numpy (mask as bool)."""
-    batch, num = tuple(mask.shape) if mask.ndim == 2 else (-1, -1)
+    """Check shapes and the γ rule; the inputs (numpy arrays or torch tensors) as float64
+    numpy (mask as bool)."""
+    mask_np = numpy_bool(mask)
+    batch, num = mask_np.shape if mask_np.ndim == 2 else (-1, -1)
     expected = {
         "states": (states, (batch, 4)),
         "extents": (extents, (batch, 2)),
         "nbr_states": (nbr_states, (batch, num, 4)),
         "nbr_extents": (nbr_extents, (batch, num, 2)),
     }
-    if mask.ndim != 2 or mask.dtype != torch.bool:
-        raise ValueError(f"mask must be a bool [B, N] tensor, got {tuple(mask.shape)}")
+    if mask_np.ndim != 2 or mask_np.dtype != np.bool_:
+        raise ValueError(f"mask must be a bool [B, N] array, got {tuple(mask_np.shape)}")
     for name, (tensor, shape) in expected.items():
-        if tuple(tensor.shape) != shape:
-            raise ValueError(f"{name} must have shape {shape}, got {tuple(tensor.shape)}")
+        if tuple(np.shape(tensor)) != shape:
+            raise ValueError(f"{name} must have shape {shape}, got {tuple(np.shape(tensor))}")
     if (gamma is None) == (config.mode == "learned"):
         raise ValueError("gamma [B, N] is required for mode 'learned' and only there")
-    if gamma is not None and tuple(gamma.shape) != (batch, num):
+    if gamma is not None and tuple(np.shape(gamma)) != (batch, num):
         raise ValueError(f"gamma must be [B, N] = {(batch, num)}")
     return (
         numpy64(states),
         numpy64(extents),
         numpy64(nbr_states),
         numpy64(nbr_extents),
-        mask.detach().cpu().numpy(),
+        mask_np,
         None if gamma is None else numpy64(gamma),
     )

@@ -12,93 +12,106 @@ when the model asks for them:
 * ``type_features`` — :data:`racbf.learn.model.TYPE_FEATURES`: one-hot agent types of i and j (``"other"`` is all
   zeros), so pedestrian and cyclist pairs (prepare with ``--all-types``) get their own shares.
 
-Distances are divided by ``position_scale`` as the state features are.
+Distances are divided by ``position_scale`` as the state features are. Torch index tensors give
+torch features (training, a run's γ), numpy index arrays numpy features (the torch-free filter,
+:class:`racbf.agents.safety.SafetyFilter`): the same operations, by the inputs' library.
 """
 
 from __future__ import annotations
 
 import numpy as np
-import torch
 
+from racbf.arrays import numpy64
 from racbf.data.lanes import LaneIndex
 from racbf.data.scene import Scene
-from racbf.learn.model import TYPE_CLASSES, ModelConfig, relative_features
+from racbf.learn.spec import TYPE_CLASSES, Array, ModelConfig, namespace, relative_features
 
 
 def pair_features(
     scene: Scene,
-    i: torch.Tensor,
-    j: torch.Tensor,
-    t: torch.Tensor,
+    i: Array,
+    j: Array,
+    t: Array,
     config: ModelConfig,
     lanes: LaneIndex | None = None,
-) -> tuple[torch.Tensor, torch.Tensor]:
+) -> tuple[Array, Array]:
     """Features of pairs (i[p], j[p]) at steps t[p] seen from i and from j: ``[P]`` int tensors
-    -> two ``[P, len(feature_names(config))]`` (:func:`racbf.learn.model.feature_names`) float64 tensors.
+    (or numpy arrays) -> two ``[P, len(feature_names(config))]``
+    (:func:`racbf.learn.model.feature_names`) float64 tensors (or numpy arrays).
 
     ``lanes`` is the scene map's :class:`LaneIndex` (built here when lane features are asked
     for and none is given; pass it to reuse one across calls on the same map).
     """
-    # a read-only array (a loaded scene's) is copied: torch warns on tensors it cannot write
-    states = torch.as_tensor(np.require(scene.states, requirements="W"), dtype=torch.float64)
+    xp = namespace(i)
+    if xp is np:
+        states = np.asarray(scene.states, dtype=np.float64)
+    else:  # a read-only array (a loaded scene's) is copied: torch warns on tensors it cannot write
+        states = xp.as_tensor(np.require(scene.states, requirements="W"), dtype=xp.float64)
     x_i, x_j = states[i, t], states[j, t]
     parts_i, parts_j = [relative_features(x_i, x_j, config)], [relative_features(x_j, x_i, config)]
     if config.lane_features:
         index = lanes if lanes is not None else LaneIndex(scene.map)
-        m_i, m_j = _matches(index, states, i, j, t)
-        parts_i.append(_lane_columns(x_i, x_j, m_i, m_j, config))
-        parts_j.append(_lane_columns(x_j, x_i, m_j, m_i, config))
+        m_i, m_j = _matches(xp, index, states, i, j, t)
+        parts_i.append(_lane_columns(xp, x_i, x_j, m_i, m_j, config))
+        parts_j.append(_lane_columns(xp, x_j, x_i, m_j, m_i, config))
     if config.type_features:
-        onehot = _type_onehot(scene.agent_types)
-        parts_i.append(torch.cat((onehot[i], onehot[j]), dim=-1))
-        parts_j.append(torch.cat((onehot[j], onehot[i]), dim=-1))
-    return torch.cat(parts_i, dim=-1), torch.cat(parts_j, dim=-1)
+        onehot = _type_onehot(xp, scene.agent_types)
+        parts_i.append(_cat(xp, (onehot[i], onehot[j])))
+        parts_j.append(_cat(xp, (onehot[j], onehot[i])))
+    return _cat(xp, parts_i), _cat(xp, parts_j)
 
 
-def _matches(index: LaneIndex, states: torch.Tensor, i, j, t) -> tuple[tuple, tuple]:
+def _cat(xp, parts) -> Array:
+    """``parts`` joined along the last axis."""
+    return xp.concatenate(parts, -1) if xp is np else xp.cat(parts, dim=-1)
+
+
+def _as(xp, array: np.ndarray) -> Array:
+    """A float64 numpy array as the library ``xp``'s."""
+    return array if xp is np else xp.as_tensor(array)
+
+
+def _matches(xp, index: LaneIndex, states, i, j, t) -> tuple[tuple, tuple]:
     """(found, lane heading, lateral offset), each ``[P]`` float64, of agents i and of agents j
     at steps t; every (agent, step) is located once, however many pairs it is in."""
     steps = states.shape[1]
-    keys, inverse = torch.unique(torch.cat((i, j)) * steps + torch.cat((t, t)), return_inverse=True)
-    pose = states[keys // steps, keys % steps].detach().cpu().numpy()
+    keys, inverse = xp.unique(_cat(xp, (i, j)) * steps + _cat(xp, (t, t)), return_inverse=True)
+    pose = numpy64(states[keys // steps, keys % steps])
     m = index.locate(pose[:, :2], pose[:, 3])
-    columns = [
-        torch.as_tensor(np.asarray(a, dtype=np.float64)) for a in (m.found, m.heading, m.lateral)
-    ]
+    columns = [_as(xp, np.asarray(a, dtype=np.float64)) for a in (m.found, m.heading, m.lateral)]
     n = i.shape[0]
     return tuple(c[inverse[:n]] for c in columns), tuple(c[inverse[n:]] for c in columns)
 
 
-def _lane_columns(x_i, x_j, m_i, m_j, config: ModelConfig) -> torch.Tensor:
+def _lane_columns(xp, x_i, x_j, m_i, m_j, config: ModelConfig) -> Array:
     """:data:`racbf.learn.model.LANE_FEATURES` of j seen from i, ``[P, 10]``."""
     found_i, phi_i, offset_i = m_i
     found_j, phi_j, offset_j = m_j
     gap = x_j[:, :2] - x_i[:, :2]
-    c, s = torch.cos(phi_i), torch.sin(phi_i)
+    c, s = xp.cos(phi_i), xp.sin(phi_i)
     along = (c * gap[:, 0] + s * gap[:, 1]) / config.position_scale
     across = (-s * gap[:, 0] + c * gap[:, 1]) / config.position_scale
     rel_i = x_i[:, 3] - phi_i
     rel_lanes = phi_j - phi_i
-    return torch.stack(
+    return xp.stack(
         (
             found_i,
-            torch.sin(rel_i),
-            torch.cos(rel_i),
+            xp.sin(rel_i),
+            xp.cos(rel_i),
             offset_i / config.position_scale,
             along,
             across,
             found_j,
             offset_j / config.position_scale,
-            torch.sin(rel_lanes),
-            torch.cos(rel_lanes),
+            xp.sin(rel_lanes),
+            xp.cos(rel_lanes),
         ),
-        dim=-1,
+        -1,
     )
 
 
-def _type_onehot(agent_types) -> torch.Tensor:
+def _type_onehot(xp, agent_types) -> Array:
     """``[A, 3]`` float64 one-hot of :data:`TYPE_CLASSES` (zeros for ``"other"``)."""
     types = np.asarray(agent_types, dtype=object)
-    return torch.as_tensor(
-        np.stack([types == c for c in TYPE_CLASSES], axis=-1).astype(np.float64)
-    ).reshape(len(types), len(TYPE_CLASSES))
+    onehot = np.stack([types == c for c in TYPE_CLASSES], axis=-1).astype(np.float64)
+    return _as(xp, onehot).reshape(len(types), len(TYPE_CLASSES))

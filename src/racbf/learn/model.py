@@ -22,118 +22,37 @@ index of agent i's and agent j's raster.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
 from torch import nn
 
-from racbf.config import validate_finite
-
-ENCODERS = ("resnet18", "small_cnn", "none")
-PAIR_OUTPUTS = ("projected", "penalty")
-#: relative-state features, in i's frame (x forward, y left): i's speed, j's position, j's speed,
-#: heading difference θ_j − θ_i as (sin, cos) so that it is continuous.
-STATE_FEATURES = ("v_i", "x_j", "y_j", "v_j", "sin_dtheta", "cos_dtheta")
-#: lane features (``lane_features: true``, :mod:`racbf.learn.features`): i / j in a lane running
-#: its way (0/1), i's heading and lateral offset relative to its lane, j's position along (s)
-#: and across (d) i's lane, j's offset from its own lane, the angle between their lanes.
-LANE_FEATURES = (
-    "lane_i",
-    "sin_lane_i",
-    "cos_lane_i",
-    "offset_i",
-    "s_j_lane",
-    "d_j_lane",
-    "lane_j",
-    "offset_j",
-    "sin_lanes",
-    "cos_lanes",
+from racbf.learn.spec import (  # the layout and feature columns need no torch: racbf.learn.spec
+    ENCODERS,
+    LANE_FEATURES,
+    PAIR_OUTPUTS,
+    STATE_FEATURES,
+    TYPE_CLASSES,
+    TYPE_FEATURES,
+    ModelConfig,
+    feature_names,
+    relative_features,
 )
-#: agent types with a one-hot column each for i and j (``type_features: true``); "other": zeros
-TYPE_CLASSES = ("vehicle", "pedestrian", "cyclist")
-TYPE_FEATURES = tuple(f"{c}_{k}" for k in ("i", "j") for c in TYPE_CLASSES)
 
-
-@dataclass(frozen=True)
-class ModelConfig:
-    """Network layout (paper Sec. V-B MLP; encoder and lane features chosen on real data).
-
-    The defaults were chosen by held-out figures on the shared real corpus (README, "Learning
-    γ"): without an image encoder and with lane features, γ beat the small CNN (which barely
-    left γ ≈ 0 in the time a 2-core CPU allows) and the paper's state features alone.
-    :meth:`racbf.learn.config.TrainConfig.paper` is the paper's layout.
-
-    Attributes:
-        encoder: ``"none"`` (state-only MLP, the default), ``"small_cnn"`` (64 px raster) or
-            ``"resnet18"`` (paper preset, use with a 224 px raster).
-        feature_dim: image features (256 in the paper).
-        hidden: MLP hidden layer widths.
-        negative_slopes: leaky-ReLU negative slope after each hidden layer (ℓ1, ℓ2).
-        pair_output: ``"projected"`` (Σγ ≥ 0 by construction) or ``"penalty"`` (paper).
-        position_scale: metres per unit of the position features.
-        speed_scale: m/s per unit of the speed features.
-        lane_features: add :data:`LANE_FEATURES` (γ knows the lanes' directions).
-        type_features: add :data:`TYPE_FEATURES` (γ knows the agents' types).
-    """
-
-    encoder: str = "none"
-    feature_dim: int = 256
-    hidden: tuple[int, ...] = (128, 128)
-    negative_slopes: tuple[float, ...] = (0.1, 0.01)
-    pair_output: str = "projected"
-    position_scale: float = 10.0
-    speed_scale: float = 10.0
-    lane_features: bool = True
-    type_features: bool = False
-
-    def __post_init__(self) -> None:
-        validate_finite(self)
-        if self.encoder not in ENCODERS:
-            raise ValueError(f"encoder must be one of {ENCODERS}, got {self.encoder!r}")
-        if self.pair_output not in PAIR_OUTPUTS:
-            raise ValueError(f"pair_output must be one of {PAIR_OUTPUTS}, got {self.pair_output!r}")
-        if len(self.negative_slopes) != len(self.hidden):
-            raise ValueError("negative_slopes needs one slope per hidden layer")
-        if self.feature_dim < 1 or any(h < 1 for h in self.hidden):
-            raise ValueError("feature_dim and hidden widths must be ≥ 1")
-        if self.position_scale <= 0 or self.speed_scale <= 0:
-            raise ValueError("position_scale and speed_scale must be > 0")
-
-
-def feature_names(config: ModelConfig) -> tuple[str, ...]:
-    """Names of the feature columns a model of ``config`` takes, in order."""
-    names: tuple[str, ...] = STATE_FEATURES
-    if config.lane_features:
-        names += LANE_FEATURES
-    if config.type_features:
-        names += TYPE_FEATURES
-    return names
-
-
-def relative_features(
-    state_i: torch.Tensor, state_j: torch.Tensor, config: ModelConfig
-) -> torch.Tensor:
-    """:data:`STATE_FEATURES` of j relative to i: states ``[..., 4]`` (x, y, v, θ) -> ``[..., 6]``.
-
-    Positions are divided by ``position_scale``, speeds by ``speed_scale``.
-    """
-    gap = state_j[..., :2] - state_i[..., :2]
-    c, s = torch.cos(state_i[..., 3]), torch.sin(state_i[..., 3])
-    x = (c * gap[..., 0] + s * gap[..., 1]) / config.position_scale
-    y = (-s * gap[..., 0] + c * gap[..., 1]) / config.position_scale
-    dtheta = state_j[..., 3] - state_i[..., 3]
-    return torch.stack(
-        (
-            state_i[..., 2] / config.speed_scale,
-            x,
-            y,
-            state_j[..., 2] / config.speed_scale,
-            torch.sin(dtheta),
-            torch.cos(dtheta),
-        ),
-        dim=-1,
-    )
-
+__all__ = [
+    "ENCODERS",
+    "LANE_FEATURES",
+    "PAIR_OUTPUTS",
+    "STATE_FEATURES",
+    "TYPE_CLASSES",
+    "TYPE_FEATURES",
+    "GammaNet",
+    "ModelConfig",
+    "feature_names",
+    "mlp_head",
+    "project_pair",
+    "relative_features",
+    "resnet18_encoder",
+    "small_cnn_encoder",
+]
 
 def resnet18_encoder(in_channels: int, feature_dim: int) -> nn.Module:
     """torchvision ResNet-18 (random init, no download), ``[N, C, H, W] -> [N, feature_dim]``."""
