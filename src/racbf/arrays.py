@@ -21,6 +21,8 @@ if TYPE_CHECKING:
 
 #: what a command or function that needs torch says when it is not installed
 NEEDS_TORCH = "needs PyTorch: pip install 'racbf[learn]'"
+#: the top-level packages of the ``[learn]`` extra whose absence :func:`missing_torch` names
+TORCH_PACKAGES = ("torch", "torchvision", "lightning", "pytorch_lightning")
 
 
 def is_tensor(value: object) -> bool:
@@ -67,6 +69,13 @@ def require_torch(what: str = "this") -> Any:
     except ImportError as err:
         raise RacbfError(f"{what} {NEEDS_TORCH}") from err
     return torch
+
+
+def missing_torch(err: BaseException) -> bool:
+    """Whether ``err`` is the ImportError of a missing PyTorch (torch, torchvision or
+    Lightning, which the ``[learn]`` extra installs)."""
+    name = getattr(err, "name", None) or ""
+    return isinstance(err, ImportError) and name.split(".")[0] in TORCH_PACKAGES
 
 
 def as_torch(value: Any) -> torch.Tensor:

@@ -17,6 +17,7 @@ LAYERS = (
         "core",
         (
             "errors",
+            "arrays",
             "atomic",
             "config",
             "dynamics",

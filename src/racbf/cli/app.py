@@ -5,7 +5,9 @@ only parse options, call a pipeline (:mod:`racbf.pipelines`) and print. Heavy im
 inside the commands so ``racbf --help`` stays fast.
 
 :func:`main` maps every failure to one line on stderr and an exit status, never a traceback:
-bad input (:class:`~racbf.errors.RacbfError`), usage errors, configuration errors and OS errors
+bad input (:class:`~racbf.errors.RacbfError`), usage errors, a command that needs PyTorch where
+it is not installed (``racbf train needs PyTorch: pip install 'racbf[learn]'``: the filter and
+an exported γ do not need it), configuration errors and OS errors
 (a read-only or full disk) exit 1, the line's control characters escaped (a path with a
 newline in it); Ctrl-C exits 130 and SIGTERM 143, saying what was
 interrupted (outputs are staged, so an interrupted run leaves ``--out`` as it was).
@@ -23,6 +25,7 @@ from types import FrameType
 
 import typer
 
+from racbf.arrays import NEEDS_TORCH, missing_torch
 from racbf.errors import RacbfError
 
 app = typer.Typer(
@@ -175,6 +178,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     except SystemExit as err:
         if err.code is None and err.__class__.__name__ == "SIGTERMException":
             _fail(f"{_command(args)} terminated (SIGTERM); {_kept(_command(args))}", 143)
+        raise
+    except ImportError as err:
+        if missing_torch(err):
+            _fail(f"error: {_command(args)} {NEEDS_TORCH}", 1)
         raise
     except Exception as err:
         if isinstance(err, _config_errors()):

@@ -10,11 +10,15 @@ def register(app: typer.Typer) -> None:
     def version() -> None:
         """Print the racbf and torch versions and whether CUDA works.
 
-        One line: racbf X  torch Y  cuda=True|False.
+        One line: racbf X  torch Y  cuda=True|False (``torch none`` where PyTorch is not
+        installed: the filter and an exported γ run without it).
         """
-        import torch
-
         import racbf
 
+        try:
+            import torch
+        except ImportError:
+            typer.echo(f"racbf {racbf.__version__}  torch none  cuda=False")
+            return
         cuda = torch.cuda.is_available()
         typer.echo(f"racbf {racbf.__version__}  torch {torch.__version__}  cuda={cuda}")
