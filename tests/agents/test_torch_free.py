@@ -49,6 +49,8 @@ NO_TORCH = textwrap.dedent(
     sys.meta_path.insert(0, NoTorch())
     """
 )
+
+
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     """(run folder, export folder) of a γ trained and exported by the project's code."""
@@ -105,9 +107,7 @@ print(json.dumps({"torch_modules": blocked, "onnxruntime": "onnxruntime" in sys.
 
 def run_without_torch(export: Path, work: Path) -> dict:
     env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join(
-        [str(ROOT / "src"), str(ROOT), env.get("PYTHONPATH", "")]
-    )
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "src"), str(ROOT), env.get("PYTHONPATH", "")])
     done = subprocess.run(
         [sys.executable, "-c", NO_TORCH + CHILD, str(export), str(work)],
         capture_output=True,

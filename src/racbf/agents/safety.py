@@ -302,7 +302,9 @@ class SafetyFilter:
         owner = np.concatenate(
             [np.full(p.mask.shape, -1) if p.owner is None else p.owner for p in parts], 1
         )
-        result = _QPFilter(cfg)(
+        result = _QPFilter(
+            cfg
+        )(
             context.ego_state,
             context.ego_extent,
             context.ego_state[:, None],  # one masked neighbour slot: every row is an extra row

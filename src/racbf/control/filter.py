@@ -133,8 +133,8 @@ INFEASIBLE = 1e-6
 COSTS = ("input", "acceleration")
 __all__ = [  # the row functions live in racbf.control.rows; importable from here as before
     "COSTS",
-    "AffineRows",
     "MODES",
+    "AffineRows",
     "ConstraintRows",
     "FilterConfig",
     "FilterResult",

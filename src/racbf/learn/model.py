@@ -54,6 +54,7 @@ __all__ = [
     "small_cnn_encoder",
 ]
 
+
 def resnet18_encoder(in_channels: int, feature_dim: int) -> nn.Module:
     """torchvision ResNet-18 (random init, no download), ``[N, C, H, W] -> [N, feature_dim]``."""
     from torchvision.models import resnet18
