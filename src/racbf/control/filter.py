@@ -432,19 +432,21 @@ def _keep_braking(
     if redo.size == 0:
         return
     w = np.broadcast_to(np.asarray(weights, dtype=np.float64), u.shape)
-    for b in redo:  # a handful per step: each is one agent's 1-D problem in ω
-        a = float(max(u_des[b, 0], config.bounds.accel[0]))
-        fixed = InputBounds(accel=(a, a), yaw_rate=config.bounds.yaw_rate)
-        u[b] = solve_arrays(
-            u_des[b : b + 1],
-            lg[b : b + 1],
-            offset[b : b + 1],
-            used[b : b + 1],
-            bounds=fixed,
-            slack_penalty=config.slack_penalty,
-            solver=config.solver,
-            input_weights=w[b : b + 1],
-        )[0][0]
+    # each agent's own 1-D problem in ω (its box with a fixed), all in one batched solve
+    accel = np.maximum(u_des[redo, 0], config.bounds.accel[0])
+    yaw = config.bounds.yaw_rate
+    lower = np.stack((accel, np.full(redo.size, yaw[0])), -1)
+    upper = np.stack((accel, np.full(redo.size, yaw[1])), -1)
+    u[redo] = solve_arrays(
+        u_des[redo],
+        lg[redo],
+        offset[redo],
+        used[redo],
+        slack_penalty=config.slack_penalty,
+        solver=config.solver,
+        input_weights=w[redo],
+        box=(lower, upper),
+    )[0]
 
 
 Rows = tuple[np.ndarray, np.ndarray, np.ndarray]

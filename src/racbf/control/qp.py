@@ -120,9 +120,11 @@ def solve_arrays(
     solver: str = "fast",
     input_weights: tuple[float, float] | np.ndarray = (1.0, 1.0),
     tolerance: float = 1e-8,
+    box: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`solve_filter_qp` on float64 arrays whose padding rows are zeros (no torch, for
-    the filter's per-step call): (u ``[B, 2]``, slack ``[B, N]``, solved ``[B]``)."""
+    the filter's per-step call): (u ``[B, 2]``, slack ``[B, N]``, solved ``[B]``). ``box``
+    (lower, upper ``[B, 2]``), when given, is one input box per problem instead of ``bounds``."""
     if solver not in SOLVERS:
         raise ValueError(f"unknown solver {solver!r}; choose one of {SOLVERS}")
     if not slack_penalty > 0:
@@ -131,8 +133,13 @@ def solve_arrays(
     if root_w.shape not in ((2,), (u_des.shape[0], 2)) or not (root_w > 0).all():
         raise ValueError(f"input_weights must be two numbers > 0 (or [B, 2]), got {input_weights}")
     root_w = np.broadcast_to(root_w, u_des.shape)
-    lower = np.array((bounds.accel[0], bounds.yaw_rate[0]), dtype=np.float64)
-    upper = np.array((bounds.accel[1], bounds.yaw_rate[1]), dtype=np.float64)
+    if box is None:
+        lower = np.array((bounds.accel[0], bounds.yaw_rate[0]), dtype=np.float64)
+        upper = np.array((bounds.accel[1], bounds.yaw_rate[1]), dtype=np.float64)
+    else:
+        lower, upper = (np.broadcast_to(np.asarray(x, np.float64), u_des.shape) for x in box)
+        if not (lower <= upper).all():
+            raise ValueError("box: every lower corner must be <= its upper corner")
     u_scaled, ok = _solve_scaled(
         u_des * root_w,
         a / root_w[:, None, :],
