@@ -10,6 +10,12 @@ folder. For P pairs it times, per call, ``model(features_i, features_j)`` (numpy
 :class:`racbf.learn.torch_gamma.TorchGammaModel`, both on ``--threads`` threads, and the whole
 ego step: that γ call, then :class:`racbf.control.filter.SafetyFilter` (``learned``, fast
 solver) with P neighbours drawn like bench/filter.py's traffic. Prints p50 and p99 in µs.
+
+Then the filter as a component, one ego step of :class:`racbf.SafetyFilter` with P neighbours
+and road rows on (a straight road 6 m to the ego's right and 12 m to its left, so the right
+edge gives rows): its γ features, γ, pair, kink and road rows and the QP, numpy in and out.
+Through onnxruntime this is the path of ``racbf.SafetyFilter.load(export folder)``, which
+imports no torch (tests/agents/test_torch_free.py); through torch, the run's network.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).parent))
 from filter import traffic
 
+import racbf
 from racbf import atomic
 from racbf.config import config_to_yaml
 from racbf.control.filter import FilterConfig, SafetyFilter
@@ -85,6 +92,25 @@ def timings(models: dict[str, object], pairs: int, repeats: int) -> dict[str, tu
     return out
 
 
+#: the road of the component step: x from −100 to 200 m, y from −6 to 12 m (ego at the origin)
+ROAD = [np.array([[-100.0, -6.0], [200.0, -6.0], [200.0, 12.0], [-100.0, 12.0]])]
+
+
+def component(models: dict[str, object], pairs: int, repeats: int) -> dict[str, tuple]:
+    """(p50, p99) µs of one :class:`racbf.SafetyFilter` step with road rows, per γ model."""
+    states, ext, nbr, nbr_ext, _, u_des = (t.numpy() for t in traffic(1, pairs))
+    road = racbf.Road.from_polygons(ROAD)
+    out = {}
+    for name, model in models.items():
+        filt = racbf.SafetyFilter(gamma_model=model, mode="learned")  # type: ignore[arg-type]
+
+        def ego_step(f=filt) -> None:
+            f.step(states[0], ext[0], nbr[0], nbr_ext[0], u_des[0], road=road)
+
+        out[f"step, road rows, γ {name}"] = percentiles_us(ego_step, repeats)
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pairs", type=int, nargs="+", default=[8, 32])
@@ -102,13 +128,15 @@ def main() -> None:
         )
         both = {"onnxruntime": onnx_model, "torch": torch_model}
         results = {p: timings(both, p, args.repeats) for p in args.pairs}
+        for p in args.pairs:
+            results[p].update(component(both, p, args.repeats))
     header = "".join(f"{f'P = {p} p50':>14s}{'p99':>10s}" for p in args.pairs)
-    print(f"\nµs per call\n{'':28s}{header}")
+    print(f"\nµs per call\n{'':34s}{header}")
     for name in results[args.pairs[0]]:
         cells = "".join(
             f"{results[p][name][0]:14.1f}{results[p][name][1]:10.1f}" for p in args.pairs
         )
-        print(f"{name:28s}{cells}")
+        print(f"{name:34s}{cells}")
 
 
 if __name__ == "__main__":

@@ -94,22 +94,18 @@ def neighbour_rows(context: StepContext, others_state: np.ndarray, mask: np.ndar
         gamma,
     )
     batch = mask.shape[0]
-    count = np.zeros(batch, dtype=np.int64)
-    for group in groups:
-        np.add.at(count, group.b, 1)
-    width = int(count.max(initial=0))
+    # every group's rows in order, each ego's rows packed to the front in that order
+    b = np.concatenate([g.b for g in groups])
+    order = np.argsort(b, kind="stable")
+    b = b[order]
+    slot = np.arange(b.shape[0]) - np.searchsorted(b, b)  # rank of each row within its ego
+    width = int(slot.max(initial=-1)) + 1
     lg, offset = np.zeros((batch, width, 2)), np.zeros((batch, width))
     used, owner = np.zeros((batch, width), bool), np.full((batch, width), -1, dtype=np.int64)
-    fill = np.zeros(batch, dtype=np.int64)
-    for group in groups:
-        for k in range(group.b.shape[0]):  # a handful of pairs per step
-            b = group.b[k]
-            slot = fill[b]
-            fill[b] += 1
-            lg[b, slot] = group.packed[k, 3:5]
-            offset[b, slot] = group.offset[k]
-            used[b, slot] = True
-            owner[b, slot] = group.n[k]
+    lg[b, slot] = np.concatenate([g.packed[:, 3:5] for g in groups])[order]
+    offset[b, slot] = np.concatenate([g.offset for g in groups])[order]
+    used[b, slot] = True
+    owner[b, slot] = np.concatenate([g.n for g in groups])[order]
     return AffineRows(lg, offset, used, owner)
 
 

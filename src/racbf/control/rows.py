@@ -104,11 +104,15 @@ def row_groups(
         mode ``none``).
     """
     b, n = np.nonzero(mask)
+    kinked = kinks and config.kink_margin >= 0 and config.mode != "none"
+    if b.shape[0] == 0:  # no pair: every group empty
+        count = 1 + 2 * kinked + 2 * (margins and config.heading_margin > 0)
+        return [RowGroup(b, n, np.zeros((0, 10)), np.zeros(0))] * count
     xi, xj, ei, ej = states[b], nbr_states[b, n], extents[b], nbr_extents[b, n]
     heads = [xi]  # agent i's state per group (the heading is what differs)
     picks = [np.arange(b.shape[0])]  # which of the P pairs each group holds
     shifts: list[np.ndarray | None] = [None]
-    if kinks and config.kink_margin >= 0 and config.mode != "none":
+    if kinked:
         psi = xj[:, 3] - xi[:, 3]
         delta = psi - np.round(psi / _QUARTER) * _QUARTER  # θ_k − θ_i, in [−π/4, π/4]
         near = np.flatnonzero(np.abs(delta) <= config.kink_margin)
