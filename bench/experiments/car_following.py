@@ -18,7 +18,8 @@ import numpy as np
 import torch
 
 from racbf.data import load_scenes, pairs
-from racbf.learn.annotate import GammaPredictor, annotate
+from racbf.learn.annotate import SceneGamma, annotate
+from racbf.learn.deploy import load_gamma_model
 from racbf.learn.heldout import following_roles as heldout_roles
 from racbf.learn.model import ModelConfig, relative_features
 
@@ -41,7 +42,7 @@ def main() -> None:
     parser.add_argument("--source", required=True)
     parser.add_argument("--path", required=True)
     args = parser.parse_args()
-    predictor = GammaPredictor.from_run(args.model)
+    predictor = SceneGamma(load_gamma_model(args.model))
     counts = {"learned": 0, "even_split": 0, "worst_case": 0, "constraints": 0}
     following = follower_more = 0
     for scene in load_scenes(args.source, args.path):

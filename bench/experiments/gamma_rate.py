@@ -37,7 +37,7 @@ def main() -> None:
             spent[0] += time.perf_counter() - start
 
     filtered.FilteredEgo.gamma = timed  # type: ignore[method-assign]
-    filtered.load_predictor(args.model)  # load once, outside the timings
+    filtered.shared_scene_gamma(args.model)  # load once, outside the timings
     # one rollout first: compiled kernels and lazy imports load outside the timings
     evaluate_methods(specs[:1], args.model, EvaluationConfig(methods=("learned",), gifs=0), False)
     first: tuple[float, float] | None = None

@@ -23,8 +23,9 @@ import torch
 
 from racbf.data.pairs import pairs
 from racbf.data.scene import Scene
-from racbf.learn.annotate import GammaPredictor
+from racbf.learn.annotate import SceneGamma
 from racbf.learn.config import TrainConfig
+from racbf.learn.deploy import load_gamma_model
 from racbf.learn.identifiability import DemoConfig, demonstration_scenes, evaluate_recovery
 from racbf.learn.loss import LossConfig
 from racbf.learn.model import ModelConfig
@@ -93,10 +94,10 @@ def run_variant(
     started = time.perf_counter()
     metrics = fit(train, [pairs(s) for s in train], run, config, progress=False)
     seconds = time.perf_counter() - started
-    predictor = GammaPredictor.from_run(run)
+    predictor = SceneGamma(load_gamma_model(run))
     rec = evaluate_recovery(predictor, test, demo)
     probe = probe_scene()
-    g_i, g_j = predictor.predict(
+    g_i, g_j = predictor(
         probe, np.arange(probe.num_steps), np.zeros(probe.num_steps), np.ones(probe.num_steps)
     )
     return {

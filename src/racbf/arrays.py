@@ -48,7 +48,7 @@ def numpy_bool(value: Any) -> np.ndarray:
     return np.asarray(value)
 
 
-def like(array: np.ndarray, reference: object) -> Any:
+def like(array: np.ndarray, reference: Any) -> Any:
     """``array`` in the kind of ``reference``: a tensor of its dtype (for a floating array) and
     device when ``reference`` is a torch tensor, else ``array`` itself."""
     if not is_tensor(reference):

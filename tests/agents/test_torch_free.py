@@ -158,3 +158,34 @@ def test_exported_filter_without_torch_matches_the_torch_model_of_the_run(traine
     assert np.abs(u_onnx - np.array(u)).max() <= 1e-4
     # the comparison is of filtered inputs, on scenes with road rows
     assert changed >= len(STEPS) // 10 and road_rows > 0
+
+
+def cli_without_torch(*args: str) -> subprocess.CompletedProcess:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "src"), env.get("PYTHONPATH", "")])
+    script = NO_TORCH + "from racbf.cli.app import main\nmain(sys.argv[1:])\n"
+    return subprocess.run(
+        [sys.executable, "-c", script, *args],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+        env=env,
+    )
+
+
+def test_cli_without_torch_helps_and_names_what_needs_it(tmp_path):
+    """``racbf --help`` and ``racbf version`` run; a command that needs PyTorch says so in one
+    line and exits 1."""
+    assert cli_without_torch("--help").returncode == 0
+    version = cli_without_torch("version")
+    assert version.returncode == 0 and "torch none" in version.stdout
+    for args in (
+        ("train", "--data", str(tmp_path), "--out", str(tmp_path / "run")),
+        ("export", "--model", str(tmp_path), "--out", str(tmp_path / "out")),
+    ):
+        done = cli_without_torch(*args)
+        assert done.returncode == 1
+        assert done.stderr.strip().splitlines() == [
+            f"racbf: error: racbf {args[0]} needs PyTorch: pip install 'racbf[learn]'"
+        ]

@@ -93,7 +93,7 @@ def test_bad_model_is_a_one_line_error(tmp_path, monkeypatch, capsys):
         str(tmp_path / "F"),
     )
     err = capsys.readouterr().err
-    assert code == 1 and err.count("\n") == 1 and "not a training run directory" in err
+    assert code == 1 and err.count("\n") == 1 and "missing: not a folder" in err
     assert not (tmp_path / "F").exists()
 
 

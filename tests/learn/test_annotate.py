@@ -1,4 +1,4 @@
-"""GammaPredictor and `racbf responsibility` (racbf.learn.annotate)."""
+"""SceneGamma and `racbf responsibility` (racbf.learn.annotate)."""
 
 from __future__ import annotations
 
@@ -12,8 +12,9 @@ import torch
 from racbf.barrier import pairwise_barrier
 from racbf.data import pairs
 from racbf.data.raster import RasterConfig
-from racbf.learn.annotate import CSV_COLUMNS, GammaPredictor, annotate, write_csv
+from racbf.learn.annotate import CSV_COLUMNS, SceneGamma, annotate, write_csv
 from racbf.learn.config import TrainConfig
+from racbf.learn.deploy import load_gamma_model
 from racbf.learn.model import ModelConfig
 from racbf.learn.train import fit
 from tests.learn.scenes import traffic_scene
@@ -64,14 +65,14 @@ def test_predictor_views_chunks_and_frames(runs):
     scene = traffic_scene(7, agents=5, steps=8)
     rows = pairs(scene)
     for name in ("mlp", "cnn", "lanes"):
-        p = GammaPredictor.from_run(runs / name)
-        g_i, g_j = p.predict(scene, rows[:, 2], rows[:, 0], rows[:, 1])
-        assert g_i.dtype == torch.float64 and g_i.shape == (len(rows),)
-        h_j, h_i = p.predict(scene, rows[:, 2], rows[:, 1], rows[:, 0])
-        assert torch.allclose(g_i, h_i, atol=1e-6) and torch.allclose(g_j, h_j, atol=1e-6)
+        p = SceneGamma(load_gamma_model(runs / name))
+        g_i, g_j = p(scene, rows[:, 2], rows[:, 0], rows[:, 1])
+        assert g_i.dtype == np.float64 and g_i.shape == (len(rows),)
+        h_j, h_i = p(scene, rows[:, 2], rows[:, 1], rows[:, 0])
+        assert np.allclose(g_i, h_i, atol=1e-6) and np.allclose(g_j, h_j, atol=1e-6)
         p.chunk_pairs = 3
-        c_i, c_j = p.predict(scene, rows[:, 2], rows[:, 0], rows[:, 1])
-        assert torch.allclose(g_i, c_i, atol=1e-6) and torch.allclose(g_j, c_j, atol=1e-6)
+        c_i, c_j = p(scene, rows[:, 2], rows[:, 0], rows[:, 1])
+        assert np.allclose(g_i, c_i, atol=1e-6) and np.allclose(g_j, c_j, atol=1e-6)
         assert bool((g_i + g_j >= 0).all())  # projected pair output, the default
 
 
@@ -85,10 +86,10 @@ def test_state_only_gamma_is_invariant_to_the_world_frame(runs):
     moved[..., 3] += angle
     from dataclasses import replace
 
-    p = GammaPredictor.from_run(runs / "mlp")
-    a = p.predict(scene, rows[:, 2], rows[:, 0], rows[:, 1])
-    b = p.predict(replace(scene, states=moved), rows[:, 2], rows[:, 0], rows[:, 1])
-    assert torch.allclose(a[0], b[0], atol=1e-5) and torch.allclose(a[1], b[1], atol=1e-5)
+    p = SceneGamma(load_gamma_model(runs / "mlp"))
+    a = p(scene, rows[:, 2], rows[:, 0], rows[:, 1])
+    b = p(replace(scene, states=moved), rows[:, 2], rows[:, 0], rows[:, 1])
+    assert np.allclose(a[0], b[0], atol=1e-5) and np.allclose(a[1], b[1], atol=1e-5)
 
 
 def test_lane_aware_gamma_is_invariant_to_the_world_frame(runs):
@@ -115,10 +116,10 @@ def test_lane_aware_gamma_is_invariant_to_the_world_frame(runs):
     ]
     areas = [move(a) for a in scene.map.drivable_areas]
     other = replace(scene, states=moved, map=SceneMap(areas, lanes, []))
-    p = GammaPredictor.from_run(runs / "lanes")
-    a = p.predict(scene, rows[:, 2], rows[:, 0], rows[:, 1])
-    b = p.predict(other, rows[:, 2], rows[:, 0], rows[:, 1])
-    assert torch.allclose(a[0], b[0], atol=1e-5) and torch.allclose(a[1], b[1], atol=1e-5)
+    p = SceneGamma(load_gamma_model(runs / "lanes"))
+    a = p(scene, rows[:, 2], rows[:, 0], rows[:, 1])
+    b = p(other, rows[:, 2], rows[:, 0], rows[:, 1])
+    assert np.allclose(a[0], b[0], atol=1e-5) and np.allclose(a[1], b[1], atol=1e-5)
 
 
 def test_closed_loop_calls_reuse_the_map_and_match_fresh_predictors(runs):
@@ -128,7 +129,7 @@ def test_closed_loop_calls_reuse_the_map_and_match_fresh_predictors(runs):
 
     scene = traffic_scene(10, agents=4, steps=8)
     for name in ("cnn", "lanes"):
-        cached = GammaPredictor.from_run(runs / name)
+        cached = SceneGamma(load_gamma_model(runs / name))
         for steps in (3, 5, 8):
             prefix = replace(
                 scene,
@@ -139,17 +140,17 @@ def test_closed_loop_calls_reuse_the_map_and_match_fresh_predictors(runs):
             )
             rows = pairs(prefix)
             rows = rows[rows[:, 2] == steps - 1]
-            a = cached.predict(prefix, rows[:, 2], rows[:, 0], rows[:, 1])
-            b = GammaPredictor.from_run(runs / name).predict(
+            a = cached(prefix, rows[:, 2], rows[:, 0], rows[:, 1])
+            b = SceneGamma(load_gamma_model(runs / name))(
                 prefix, rows[:, 2], rows[:, 0], rows[:, 1]
             )
-            assert torch.allclose(a[0], b[0], atol=2e-3) and torch.allclose(a[1], b[1], atol=2e-3)
+            assert np.allclose(a[0], b[0], atol=2e-3) and np.allclose(a[1], b[1], atol=2e-3)
 
 
 def test_annotation_table(runs, tmp_path):
     scene = traffic_scene(9, agents=4, steps=6)
     rows = pairs(scene)
-    table = annotate(GammaPredictor.from_run(runs / "cnn"), scene, rows)
+    table = annotate(SceneGamma(load_gamma_model(runs / "cnn")), scene, rows)
     n = write_csv([table, table], tmp_path / "out.csv")
     with (tmp_path / "out.csv").open() as handle:
         read = list(csv.reader(handle))
@@ -259,7 +260,9 @@ def test_t_is_the_recording_time_of_the_step(runs, tmp_path):
     stamps = 42.0 + 0.1 * np.arange(6)  # the window starts 42 s into the recording
     scene = replace(scene, timestamps=stamps)
     rows = pairs(scene)
-    write_csv([annotate(GammaPredictor.from_run(runs / "mlp"), scene, rows)], tmp_path / "w.csv")
+    write_csv(
+        [annotate(SceneGamma(load_gamma_model(runs / "mlp")), scene, rows)], tmp_path / "w.csv"
+    )
     with (tmp_path / "w.csv").open() as handle:
         read = list(csv.DictReader(handle))
     assert [int(r["step"]) for r in read] == rows[:, 2].tolist()
@@ -278,7 +281,7 @@ def test_a_model_with_non_finite_weights_is_refused(runs, tmp_path):
     torch.save(state, tmp_path / "run" / "model.pt")
     record_checksum(tmp_path / "run" / "model.pt")  # an intact file of non-finite weights
     with pytest.raises(RacbfError) as err:
-        GammaPredictor.from_run(tmp_path / "run")
+        SceneGamma(load_gamma_model(tmp_path / "run"))
     assert str(err.value) == (
         f"{tmp_path / 'run' / 'model.pt'}: model has non-finite weights (nan) in head.0.bias"
     )

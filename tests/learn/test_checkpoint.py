@@ -179,17 +179,21 @@ def test_flipped_bytes_are_refused_and_nothing_changes_results(tmp_path):
 
 
 def test_every_loader_of_a_run_verifies_the_checksum(tmp_path):
-    """The two loaders of ``RUN/model.pt``: GammaPredictor (responsibility, forensics,
+    """The two loaders of ``RUN/model.pt``: SceneGamma (responsibility, forensics,
     evaluation) and evaluate_run."""
-    from racbf.learn.annotate import GammaPredictor
+    from racbf.learn.annotate import SceneGamma
+    from racbf.learn.deploy import load_gamma_model
     from racbf.learn.train import evaluate_run
 
     config = TrainConfig()
     (tmp_path / "config.yaml").write_text(config_to_yaml(config))
     save_state_dict(GammaNet(config.model, len(config.raster.channels)), tmp_path / "model.pt")
-    assert GammaPredictor.from_run(tmp_path) is not None
+    assert SceneGamma(load_gamma_model(tmp_path)) is not None
     flip_weight_bytes(tmp_path / "model.pt", "head.0.weight")
-    for load in (lambda: GammaPredictor.from_run(tmp_path), lambda: evaluate_run(tmp_path, [], [])):
+    for load in (
+        lambda: SceneGamma(load_gamma_model(tmp_path)),
+        lambda: evaluate_run(tmp_path, [], []),
+    ):
         with pytest.raises(RacbfError, match="model.pt: does not match its checksum"):
             load()
 

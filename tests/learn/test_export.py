@@ -210,22 +210,21 @@ def test_load_gamma_model_of_a_run_is_the_torch_model(exported):
     np.testing.assert_allclose(g_j, ref_j, atol=1e-4)
 
 
-def test_gamma_predictor_runs_the_torch_model(exported):
-    """GammaPredictor of a state-only run gives the γ of its TorchGammaModel on the scene's
+def test_scene_gamma_runs_the_torch_model(exported):
+    """SceneGamma of a state-only run gives the γ of its TorchGammaModel on the scene's
     pair features."""
-    from racbf.learn.annotate import GammaPredictor
+    from racbf.learn.annotate import SceneGamma
+    from racbf.learn.deploy import load_gamma_model
 
     run, _, config = exported
     scene = traffic_scene(7, agents=4, steps=12)
     rows = pairs(scene)
-    gamma_i, gamma_j = GammaPredictor.from_run(run).predict(
-        scene, rows[:, 2], rows[:, 0], rows[:, 1]
-    )
+    gamma_i, gamma_j = SceneGamma(load_gamma_model(run))(scene, rows[:, 2], rows[:, 0], rows[:, 1])
     t = torch.as_tensor(rows)
     f_i, f_j = pair_features(scene, t[:, 0], t[:, 1], t[:, 2], config.model)
     ref_i, ref_j = numpy_gamma(run, config.model, f_i.numpy(), f_j.numpy())
-    np.testing.assert_allclose(gamma_i.numpy(), ref_i, atol=1e-4)
-    np.testing.assert_allclose(gamma_j.numpy(), ref_j, atol=1e-4)
+    np.testing.assert_allclose(gamma_i, ref_i, atol=1e-4)
+    np.testing.assert_allclose(gamma_j, ref_j, atol=1e-4)
 
 
 def test_empty_batch_gives_empty_gamma(exported):
@@ -246,19 +245,20 @@ def test_export_refuses_a_raster_model(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-def test_gamma_predictor_of_an_export_runs_onnx_and_matches_the_run(exported):
-    """GammaPredictor.from_run on the export folder (the route of `--model` in forensics,
+def test_scene_gamma_of_an_export_runs_onnx_and_matches_the_run(exported):
+    """SceneGamma of the export folder (the route of `--model` in forensics,
     evaluate and responsibility) scores with onnxruntime, with the run's training config."""
     from racbf.gamma import OnnxGammaModel
-    from racbf.learn.annotate import GammaPredictor, annotate
+    from racbf.learn.annotate import SceneGamma, annotate
+    from racbf.learn.deploy import load_gamma_model
 
     run, out, config = exported
-    predictor = GammaPredictor.from_run(out)
+    predictor = SceneGamma(load_gamma_model(out))
     assert isinstance(predictor.model, OnnxGammaModel) and predictor.config == config
     scene = traffic_scene(8, agents=5, steps=15)
     rows = pairs(scene)
     onnx_table = annotate(predictor, scene, rows)
-    torch_table = annotate(GammaPredictor.from_run(run), scene, rows)
+    torch_table = annotate(SceneGamma(load_gamma_model(run)), scene, rows)
     for key in ("gamma_i", "gamma_j", "constraint_i", "constraint_j"):
         assert np.abs(onnx_table[key] - torch_table[key]).max() <= 1e-5
     assert np.array_equal(onnx_table["h"], torch_table["h"])

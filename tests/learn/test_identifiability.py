@@ -10,8 +10,9 @@ import torch
 
 from racbf.barrier import barrier_terms
 from racbf.data import pairs
-from racbf.learn.annotate import GammaPredictor
+from racbf.learn.annotate import SceneGamma
 from racbf.learn.config import TrainConfig
+from racbf.learn.deploy import load_gamma_model
 from racbf.learn.identifiability import (
     DemoConfig,
     active_constraints,
@@ -79,7 +80,7 @@ def test_gamma_is_recovered_from_demonstrations(tmp_path):
     config = TrainConfig(model=model, epochs=15, steps_per_batch=64, step_stride=1)
     fit(scenes, [pairs(s) for s in scenes], tmp_path / "run", config, progress=False)
     test = demonstration_scenes(replace(DEMO, seed=1000, scenes=2))
-    rec = evaluate_recovery(GammaPredictor.from_run(tmp_path / "run"), test, DEMO)
+    rec = evaluate_recovery(SceneGamma(load_gamma_model(tmp_path / "run")), test, DEMO)
     assert rec.pairs > 200
     assert rec.sign_agreement >= 0.9
     assert rec.difference_correlation > 0.8

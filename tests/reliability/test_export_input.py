@@ -156,15 +156,16 @@ def test_cli_refusals_leave_out_as_it_was(export, tmp_path):
 
 
 def test_an_export_whose_training_config_disagrees_is_refused_by_the_predictor(copy):
-    from racbf.learn.annotate import GammaPredictor
+    from racbf.learn.annotate import SceneGamma
+    from racbf.learn.deploy import load_gamma_model
 
     manifest = json.loads((copy / "model.json").read_text())
     manifest["train"]["model"]["lane_features"] = False
     (copy / "model.json").write_text(json.dumps(manifest))
     with pytest.raises(RacbfError, match="do not match") as err:
-        GammaPredictor.from_run(copy)
+        SceneGamma(load_gamma_model(copy))
     assert str(copy / "model.json") in str(err.value) and "\n" not in str(err.value)
     del manifest["train"]
     (copy / "model.json").write_text(json.dumps(manifest))
     with pytest.raises(RacbfError, match="'train'"):
-        GammaPredictor.from_run(copy)
+        SceneGamma(load_gamma_model(copy))

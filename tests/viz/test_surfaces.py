@@ -97,10 +97,10 @@ def test_surface_values_follow_the_grid():
 
 
 def test_plot_surfaces_with_a_trained_run_layout(tmp_path):
-    from racbf.forensics import predictor_gamma
-    from racbf.learn.annotate import GammaPredictor
+    from racbf.learn.annotate import SceneGamma
     from racbf.learn.checkpoint import save_state_dict
     from racbf.learn.config import TrainConfig, config_to_yaml
+    from racbf.learn.deploy import load_gamma_model
     from racbf.learn.model import GammaNet, ModelConfig
 
     run = tmp_path / "run"
@@ -109,7 +109,7 @@ def test_plot_surfaces_with_a_trained_run_layout(tmp_path):
     torch.manual_seed(0)
     save_state_dict(GammaNet(config.model, len(config.raster.channels)), run / "model.pt")
     (run / "config.yaml").write_text(config_to_yaml(config))
-    gamma_fn = predictor_gamma(GammaPredictor.from_run(run))
+    gamma_fn = SceneGamma(load_gamma_model(run))
     out = tmp_path / "S"
     with output_dir(out) as staging:
         written = plot_surfaces(gamma_fn, staging, COARSE, progress=False)

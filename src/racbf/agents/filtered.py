@@ -39,13 +39,14 @@ from racbf.control.road import (
 )
 from racbf.data.scene import SceneMap
 from racbf.dynamics import brake_floor
-from racbf.learn.annotate import GammaPredictor
+from racbf.learn.annotate import SceneGamma
+from racbf.learn.deploy import load_gamma_model
 
 
 @lru_cache(maxsize=4)
-def load_predictor(model_dir: str) -> GammaPredictor:
-    """The trained γ of a run directory (cached: rollouts of one worker share it)."""
-    return GammaPredictor.from_run(model_dir)
+def shared_scene_gamma(model_dir: str) -> SceneGamma:
+    """``SceneGamma(load_gamma_model(model_dir))``, cached: rollouts of one worker share it."""
+    return SceneGamma(load_gamma_model(model_dir))
 
 
 class FilteredEgo:
@@ -60,9 +61,7 @@ class FilteredEgo:
         self, config: FilterConfig, model_dir: str | None = None, gamma_every: int = 1
     ) -> None:
         self.filter = SafetyFilter(config)
-        self.predictor = (
-            load_predictor(model_dir) if config.mode == "learned" and model_dir else None
-        )
+        self.predictor = shared_scene_gamma(model_dir) if config.mode == "learned" and model_dir else None
         if config.mode == "learned" and self.predictor is None:
             raise ValueError("the 'learned' filter needs a trained model directory")
         self.gamma_every = max(1, gamma_every)
@@ -89,9 +88,7 @@ class FilteredEgo:
             ids = obs.scene.agent_ids
             j_idx = np.array([ids.index(n) for n in todo])
             i_idx = np.full(len(j_idx), ids.index(obs.scene.ego_id))
-            gamma_i, _ = self.predictor.predict(
-                obs.scene, np.full(len(j_idx), obs.step), i_idx, j_idx
-            )
+            gamma_i, _ = self.predictor(obs.scene, np.full(len(j_idx), obs.step), i_idx, j_idx)
             self._held.update(zip(todo, gamma_i.tolist(), strict=True))
         values = [self._held[n] for n in obs.neighbour_ids]
         return torch.tensor(values, dtype=torch.float64).unsqueeze(0)

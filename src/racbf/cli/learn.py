@@ -190,12 +190,13 @@ def responsibility(
     from racbf import atomic
     from racbf.data import load_scenes, pairs
     from racbf.data.skipped import counting
-    from racbf.learn.annotate import GammaPredictor, annotate, write_csv
+    from racbf.learn.annotate import SceneGamma, annotate, write_csv
+    from racbf.learn.deploy import load_gamma_model
 
     inputs: list[str | Path] = [model, path]
     target = atomic.check_output_file(out, overwrite=overwrite, inputs=inputs)
     with atomic.lock(target):
-        predictor = GammaPredictor.from_run(model)
+        predictor = SceneGamma(load_gamma_model(model))
         with counting() as skipped:  # a bad file of a folder is skipped with one line
             scenes = load_scenes(source, path)
         tables = []

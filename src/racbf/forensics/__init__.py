@@ -10,7 +10,6 @@ from racbf.forensics.verdict import (
     VerdictConfig,
     analyze_crash,
     even_split,
-    predictor_gamma,
 )
 
 __all__ = [
@@ -25,6 +24,5 @@ __all__ = [
     "analyze_crash",
     "even_split",
     "find_crashes",
-    "predictor_gamma",
     "rss_verdict",
 ]

@@ -31,7 +31,9 @@ from racbf.data.scene import Scene
 from racbf.forensics.crashes import Crash
 
 GammaFn = Callable[[Scene, np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
-"""γ for pairs: ``(scene, t_idx [P], i_idx [P], j_idx [P]) -> (γ_i [P], γ_j [P])``."""
+"""The signature of γ for a scene's pairs, ``(scene, t_idx [P], i_idx [P], j_idx [P]) -> (γ_i
+[P], γ_j [P])``, for annotations: :class:`racbf.learn.annotate.SceneGamma` (the one route from
+a :class:`racbf.GammaModel`) and :func:`even_split` have it."""
 
 UNCLEAR = "unclear"
 
@@ -42,19 +44,6 @@ def even_split(
     """γ ≡ 0: the even split of the burden (the paper's "Even-Sharing" baseline)."""
     zeros = np.zeros(np.asarray(t_idx).shape[0])
     return zeros, zeros.copy()
-
-
-def predictor_gamma(predictor) -> GammaFn:
-    """A :data:`GammaFn` from a :class:`racbf.learn.annotate.GammaPredictor` (torch -> numpy)."""
-
-    def gamma(scene: Scene, t_idx, i_idx, j_idx) -> tuple[np.ndarray, np.ndarray]:
-        gamma_i, gamma_j = predictor.predict(scene, t_idx, i_idx, j_idx)
-        return (
-            np.asarray(torch.as_tensor(gamma_i).double().cpu()),
-            np.asarray(torch.as_tensor(gamma_j).double().cpu()),
-        )
-
-    return gamma
 
 
 @dataclass(frozen=True)
@@ -206,9 +195,17 @@ def decide(
 
 
 def analyze_crash(
-    scene: Scene, crash: Crash, gamma_fn: GammaFn, config: VerdictConfig = VerdictConfig()
+    scene: Scene,
+    crash: Crash,
+    gamma_fn: GammaFn,
+    config: VerdictConfig = VerdictConfig(),
 ) -> CrashAnalysis:
-    """γ, constraint values, inputs and the verdict for ``crash`` (see the module docstring)."""
+    """γ, constraint values, inputs and the verdict for ``crash`` (see the module docstring).
+
+    ``gamma_fn(scene, t_idx, i_idx, j_idx) -> (γ_i, γ_j)``, each ``[P]``: the γ of the scene's
+    pairs, a :class:`racbf.learn.annotate.SceneGamma` of a :class:`racbf.GammaModel` or
+    :func:`even_split`.
+    """
     a, b = crash.agent_a, crash.agent_b
     agents = (scene.agent_ids[a], scene.agent_ids[b])
     steps = window_steps(scene, crash, config.window)

@@ -11,7 +11,8 @@ Modules, in the order data flows:
 * :mod:`~racbf.learn.train`: the Lightning module and :func:`fit` (``racbf train``).
 * :mod:`~racbf.learn.checkpoint`: tensors-only ``model.pt`` and its checksum.
 * :mod:`~racbf.learn.resume`: the run's Lightning checkpoints, for ``--resume``.
-* :mod:`~racbf.learn.annotate`: :class:`GammaPredictor` and ``racbf responsibility`` rows.
+* :mod:`~racbf.learn.annotate`: :class:`SceneGamma` (γ of a scene's pairs by a
+  :class:`racbf.GammaModel`) and ``racbf responsibility`` rows.
 * :mod:`~racbf.learn.identifiability`: QP demonstrators with a known γ*, recovery metrics.
 
 Names below are imported on first use, so ``import racbf.learn`` stays light.
@@ -29,13 +30,13 @@ _EXPORTS = {
     "TrainConfig": "config",
     "load_train_config": "config",
     "fit": "train",
-    "GammaPredictor": "annotate",
+    "SceneGamma": "annotate",
 }
 __all__ = [
     "GammaNet",
-    "GammaPredictor",
     "LossConfig",
     "ModelConfig",
+    "SceneGamma",
     "TrainConfig",
     "fit",
     "load_train_config",

@@ -1,7 +1,7 @@
-"""Using a trained γ: the closed-loop predictor and per-pair annotation of a log (Sec. V-B, V-D).
+"""Using a trained γ: the γ of a scene's pairs and per-pair annotation of a log (Sec. V-B, V-D).
 
-:class:`GammaPredictor` loads ``RUN/config.yaml`` and ``RUN/model.pt`` and scores pairs of any
-:class:`Scene` (a recorded log or the rollout so far). :func:`annotate` adds, for every pair and
+:class:`SceneGamma` scores pairs of any :class:`Scene` (a recorded log or the rollout so far)
+with a :class:`racbf.gamma.GammaModel` (:func:`racbf.load_gamma_model` of a run or an export). :func:`annotate` adds, for every pair and
 step, the barrier value, the RA-CBF constraint values with the learned γ (eq. 8), the even split
 (γ ≡ 0) and the worst case (eq. 6): the rows of ``racbf responsibility``.
 """
@@ -24,7 +24,7 @@ from racbf.learn.config import TrainConfig, export_train_config
 from racbf.learn.dataset import quantize_raster, scene_samples
 from racbf.learn.features import pair_features
 from racbf.learn.model import GammaNet
-from racbf.learn.torch_gamma import TorchGammaModel, load_run
+from racbf.learn.torch_gamma import TorchGammaModel
 
 #: extra map drawn around a closed-loop scene's agents, m (about 10 s of highway driving)
 MAP_MARGIN_M = 300.0
@@ -47,47 +47,43 @@ CSV_COLUMNS = (
 )
 
 
-class GammaPredictor:
-    """γ(i, x) and γ(j, x) for pairs of a scene, from a trained network.
+class SceneGamma:
+    """γ(i, x) and γ(j, x) for pairs of a scene, from one :class:`racbf.gamma.GammaModel`.
+
+    The one way from a γ model to the γ of a scene's pairs (``racbf responsibility``, the
+    forensic verdicts, the closed-loop filter, the surfaces): the pairs' features by the
+    model's spec (:func:`racbf.learn.features.pair_features`), then the model; a raster
+    model's rasters are drawn here and go through its torch network. Load the model with
+    :func:`racbf.load_gamma_model` (a ``racbf export`` or ``racbf train`` folder):
+    ``SceneGamma(racbf.load_gamma_model(folder))``.
 
     Args:
-        net: the network (put in eval mode here), or the :class:`racbf.gamma.GammaModel` of a
-            state-only model (e.g. the onnxruntime one of a ``racbf export`` folder).
-        config: the configuration it was trained with (features, raster, α).
-        device: torch device for the network.
+        model: a :class:`racbf.learn.torch_gamma.TorchGammaModel` (its training config) or an
+            :class:`racbf.gamma.OnnxGammaModel` (the training config in its ``model.json``).
         chunk_pairs: pairs scored per forward pass (bounds memory).
     """
 
-    def __init__(
-        self,
-        net: GammaNet | GammaModel,
-        config: TrainConfig,
-        device: str = "cpu",
-        chunk_pairs: int = 1024,
-    ):
-        self.model = TorchGammaModel(net, config, device) if isinstance(net, GammaNet) else net
-        self.net = self.model.net if isinstance(self.model, TorchGammaModel) else None
-        if self.net is None and self.model.spec.uses_rasters:
-            raise ValueError("a raster model needs its torch network")
-        self.config, self.device, self.chunk_pairs = config, torch.device(device), chunk_pairs
+    def __init__(self, model: GammaModel, chunk_pairs: int = 1024):
+        if isinstance(model, TorchGammaModel):
+            self.config: TrainConfig = model.config
+            self.net: GammaNet | None = model.net
+            self.device = model.device
+        elif isinstance(model, OnnxGammaModel):
+            self.config = export_train_config(model.manifest, model.folder / MANIFEST)
+            self.net, self.device = None, torch.device("cpu")
+        else:
+            raise TypeError(
+                f"{type(model).__name__}: SceneGamma takes a TorchGammaModel or an "
+                "OnnxGammaModel (racbf.load_gamma_model), whose training config it reads"
+            )
+        self.model, self.chunk_pairs = model, chunk_pairs
         self._lane_cache: tuple[object, LaneIndex] | None = None
         self._map_cache: tuple[object, MapBitmap | None] | None = None
 
-    @classmethod
-    def from_run(cls, run: str | Path, device: str = "cpu") -> GammaPredictor:
-        """Load ``run/config.yaml`` and the tensors-only ``run/model.pt`` (RacbfError for a
-        model file that is not tensors only, does not match the config or holds NaN / inf);
-        for a ``racbf export`` folder, its ``gamma.onnx`` (onnxruntime) and the training
-        config in its ``model.json``."""
-        if (Path(run) / MANIFEST).exists():
-            model = OnnxGammaModel(run)
-            return cls(model, export_train_config(model.manifest, Path(run) / MANIFEST), device)
-        return cls(*load_run(run), device)
-
     @torch.no_grad()
-    def predict(self, scene: Scene, t_idx, i_idx, j_idx) -> tuple[torch.Tensor, torch.Tensor]:
+    def __call__(self, scene: Scene, t_idx, i_idx, j_idx) -> tuple[np.ndarray, np.ndarray]:
         """(γ_i, γ_j) for pairs (i_idx[p], j_idx[p]) at steps t_idx[p]; each ``[P]`` int
-        arrays or tensors -> two ``[P]`` float64 CPU tensors. States of the pair agents must
+        arrays or tensors -> two ``[P]`` float64 numpy arrays. States of the pair agents must
         be valid at those steps."""
         t, i, j = (
             torch.as_tensor(np.asarray(a), dtype=torch.long).reshape(-1)
@@ -104,8 +100,8 @@ class GammaPredictor:
             out_i.append(gi)
             out_j.append(gj)
         if not out_i:
-            return torch.zeros(0, dtype=torch.float64), torch.zeros(0, dtype=torch.float64)
-        return torch.cat(out_i), torch.cat(out_j)
+            return np.zeros(0), np.zeros(0)
+        return torch.cat(out_i).numpy(), torch.cat(out_j).numpy()
 
     def _rasterizer(self, scene: Scene):
         """A rasterizer of ``scene`` that reuses the map bitmap of the last call on the same
@@ -145,7 +141,7 @@ class GammaPredictor:
         return gamma_i.double().cpu(), gamma_j.double().cpu()
 
 
-def annotate(predictor: GammaPredictor, scene: Scene, rows: np.ndarray) -> dict[str, np.ndarray]:
+def annotate(predictor: SceneGamma, scene: Scene, rows: np.ndarray) -> dict[str, np.ndarray]:
     """The :data:`CSV_COLUMNS` for pair rows ``[P, 3]`` (i, j, t) of ``scene``, each ``[P]``.
 
     ``t`` is the time of the step, s since the recording's first timestamp
@@ -159,7 +155,7 @@ def annotate(predictor: GammaPredictor, scene: Scene, rows: np.ndarray) -> dict[
     samples = scene_samples(
         scene, 0, rows, cfg.model, cfg.barrier, cfg.loss.alpha, dtype=torch.float64
     )
-    gamma_i, gamma_j = predictor.predict(scene, rows[:, 2], rows[:, 0], rows[:, 1])
+    gamma_i, gamma_j = map(torch.from_numpy, predictor(scene, rows[:, 2], rows[:, 0], rows[:, 1]))
     ids = np.asarray(scene.agent_ids, dtype=object)
     c_i, c_j = samples.c_i, samples.c_j
     return {

@@ -13,7 +13,7 @@ file (or none), never a truncated one.
 
 Integrity: every save also writes ``model.pt.sha256``, the SHA-256 of the file's bytes in the
 format of ``sha256sum`` (``<64 hex digits>  model.pt``), and every load (:func:`read_state_dict`,
-so :func:`load_state_dict`, :class:`racbf.learn.annotate.GammaPredictor` and
+so :func:`load_state_dict`, :class:`racbf.learn.annotate.SceneGamma` and
 :func:`racbf.learn.train.evaluate_run`) hashes the bytes it parses and refuses a file that
 does not match with one line naming it: a flipped byte never changes results silently. A
 model written before checksums were recorded (no ``.sha256`` beside it) still loads, with a

@@ -197,7 +197,7 @@ def step_groups(samples: PairSamples) -> list[torch.Tensor]:
 
 def quantize_raster(raster: torch.Tensor) -> torch.Tensor:
     """Rasters in [0, 1] -> uint8 (256 levels); training caches them this way and
-    :class:`racbf.learn.annotate.GammaPredictor` applies the same rounding, so both see the same
+    :class:`racbf.learn.annotate.SceneGamma` applies the same rounding, so both see the same
     input. ``[..., C, H, W]`` float -> uint8."""
     return torch.round(raster.clamp(0.0, 1.0) * 255.0).to(torch.uint8)
 

@@ -117,7 +117,9 @@ def demonstrate(
 
     terms = barrier_terms(state_i, state_j, extent, extent, BarrierConfig())
     offset = ra_cbf_offset(terms, true_gamma(state_i, state_j, config), config.alpha)
-    return solve_filter_qp(u_des, terms.lg_i_h[:, None, :], offset[:, None], bounds=bounds).u
+    u = solve_filter_qp(u_des, terms.lg_i_h[:, None, :], offset[:, None], bounds=bounds).u
+    assert isinstance(u, torch.Tensor)  # the solution comes in u_des's kind
+    return u
 
 
 def demonstration_scenes(config: DemoConfig = DemoConfig()) -> list[Scene]:
@@ -231,14 +233,14 @@ def active_constraints(
 
 
 def evaluate_recovery(predictor, scenes: list[Scene], config: DemoConfig) -> Recovery:
-    """:class:`Recovery` of a trained :class:`racbf.learn.annotate.GammaPredictor` on every
+    """:class:`Recovery` of a trained :class:`racbf.learn.annotate.SceneGamma` on every
     pair of ``scenes`` (demonstrations made with ``config``)."""
     from racbf.data.pairs import pairs
 
     parts = []
     for scene in scenes:
         rows = pairs(scene)
-        gamma = predictor.predict(scene, rows[:, 2], rows[:, 0], rows[:, 1])
+        gamma = map(torch.from_numpy, predictor(scene, rows[:, 2], rows[:, 0], rows[:, 1]))
         parts.append((*gamma, *active_constraints(scene, rows, config)))
     g_i, g_j, s_i, s_j, a_i, a_j = (torch.cat(column) for column in zip(*parts, strict=True))
     return recovery((g_i, g_j), (s_i, s_j), (a_i, a_j))

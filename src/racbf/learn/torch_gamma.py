@@ -78,7 +78,7 @@ class TorchGammaModel:
         if self._spec.uses_rasters:
             raise RacbfError(
                 f"encoder {self._spec.encoder!r} needs rasters: score pairs of a scene with "
-                "racbf.learn.annotate.GammaPredictor"
+                "racbf.learn.annotate.SceneGamma"
             )
         f_i = features_i.to(device=self.device, dtype=torch.float32)
         f_j = features_j.to(device=self.device, dtype=torch.float32)

@@ -41,7 +41,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from racbf import atomic
-from racbf.agents.filtered import FilteredPolicyFactory, load_predictor
+from racbf.agents.filtered import FilteredPolicyFactory
 from racbf.agents.nominal import NominalConfig
 from racbf.config import config_to_yaml, validate_finite
 from racbf.control.filter import MODES, FilterConfig
@@ -573,7 +573,7 @@ def evaluate(
     (named ``model_label`` in the outputs, default its path)."""
     validation = load_validation(model)
     if "learned" in config.methods:
-        load_predictor(str(model))  # a bad model fails here, not after the other methods ran
+        load_gamma(str(model))  # a bad model fails here, not after the other methods ran
     judge = collision_judge(model, config.judge, model_label)
     start = time.perf_counter()
     results = evaluate_methods(

@@ -10,7 +10,7 @@ From a ``racbf train`` run folder (state-only model, ``encoder: none``), writes 
                   meant for (mode ``learned``, the run's α and barrier), the barrier config, the
                   racbf version, the sha256 of the run's ``model.pt`` and of ``gamma.onnx``, the
                   run's full training config (``train``: so
-                  :meth:`racbf.learn.annotate.GammaPredictor.from_run`, and every ``--model``
+                  :class:`racbf.learn.annotate.SceneGamma`, and every ``--model``
                   that goes through it, takes the folder) and the export-time check of the
                   graph against the torch network
     config.yaml   the :class:`ExportConfig` used

@@ -16,7 +16,7 @@ from racbf.config import config_to_yaml, validate_finite
 from racbf.data.scene import Scene
 from racbf.forensics import analyze_crash, even_split, find_crashes, rss_verdict
 from racbf.forensics.rss import RssConfig
-from racbf.forensics.verdict import GammaFn, VerdictConfig, predictor_gamma
+from racbf.forensics.verdict import GammaFn, VerdictConfig
 from racbf.viz.forensics_figure import forensics_figure, save_figure
 
 EVEN_SPLIT = "even-split"  # ``--model even-split``: γ ≡ 0 instead of a trained run
@@ -51,14 +51,17 @@ class ForensicsConfig:
 
 
 def load_gamma(model: str | Path) -> tuple[GammaFn, VerdictConfig]:
-    """(γ function, VerdictConfig with the run's α and barrier) for ``--model``."""
+    """(γ of a scene's pairs, VerdictConfig with the run's α and barrier) for ``--model``: the
+    even split, or the :class:`racbf.learn.annotate.SceneGamma` of
+    :func:`racbf.load_gamma_model` (a ``racbf train`` run or a ``racbf export`` folder)."""
     if str(model) == EVEN_SPLIT:
         return even_split, VerdictConfig()
-    from racbf.learn.annotate import GammaPredictor
+    from racbf.learn.annotate import SceneGamma
+    from racbf.learn.deploy import load_gamma_model
 
-    predictor = GammaPredictor.from_run(model)
-    cfg = predictor.config
-    return predictor_gamma(predictor), VerdictConfig(alpha=cfg.loss.alpha, barrier=cfg.barrier)
+    gamma = SceneGamma(load_gamma_model(model))
+    cfg = gamma.config
+    return gamma, VerdictConfig(alpha=cfg.loss.alpha, barrier=cfg.barrier)
 
 
 def with_model(config: ForensicsConfig, model_verdict: VerdictConfig) -> ForensicsConfig:

@@ -13,7 +13,7 @@ Three static scenes, built synthetically with a map (drivable areas, lanes), rig
 Every panel is one speed: the common speed of both cars in ``two_lane``, the other car's speed
 in the two intersection scenes (the ego is stopped there). The grid is scored in one
 :class:`Scene` whose step g puts the other car at grid point g, so any γ (a trained
-:class:`GammaPredictor` or a hand-written :data:`racbf.forensics.GammaFn`) scores all of it at
+:class:`racbf.learn.annotate.SceneGamma` or a hand-written :data:`racbf.forensics.GammaFn`) scores all of it at
 once. Points whose centre is off that road or lane, or where the boxes would overlap, are
 masked (NaN).
 """
