@@ -216,3 +216,35 @@ def test_bad_input_is_refused():
         solve_filter_qp(u, a, b, slack_penalty=0.0)
     with pytest.raises(ValueError, match="NaN"):
         solve_filter_qp(u, a, torch.full((2, 3), float("nan")))
+
+
+def test_one_box_per_problem_matches_each_problem_solved_with_its_own_box():
+    """``solve_arrays(box=...)``: B problems with their own boxes in one call give what each
+    gives alone with that box as its InputBounds (fast solver and Clarabel alike)."""
+    from racbf.control.qp import solve_arrays
+
+    rng = np.random.default_rng(7)
+    batch = 12
+    u_des = rng.normal(size=(batch, 2)) * [3.0, 0.3]
+    lg, off = rng.normal(size=(batch, 4, 2)), rng.normal(size=(batch, 4))
+    used = rng.random((batch, 4)) < 0.8
+    lg, off = np.where(used[..., None], lg, 0.0), np.where(used, off, 0.0)
+    accel = rng.uniform(-9.0, 3.0, batch)
+    lower = np.stack((accel, np.full(batch, -0.5)), -1)
+    upper = np.stack((accel + rng.uniform(0.0, 4.0, batch), np.full(batch, 0.7)), -1)
+    for solver in ("fast", "clarabel"):
+        together = solve_arrays(u_des, lg, off, used, solver=solver, box=(lower, upper))[0]
+        for b in range(batch):
+            box = InputBounds(accel=(lower[b, 0], upper[b, 0]), yaw_rate=(-0.5, 0.7))
+            alone = solve_arrays(
+                u_des[b : b + 1],
+                lg[b : b + 1],
+                off[b : b + 1],
+                used[b : b + 1],
+                bounds=box,
+                solver=solver,
+            )[0]
+            np.testing.assert_array_equal(together[b], alone[0])
+        assert ((together >= lower - 1e-12) & (together <= upper + 1e-12)).all()
+    with pytest.raises(ValueError, match="lower corner"):
+        solve_arrays(u_des, lg, off, used, box=(upper + 1.0, upper))

@@ -285,7 +285,8 @@ class SafetyFilter:
         extra: Sequence[AffineRows] = (),
     ) -> FilterResult:
         """Filter ``u_des [B, 2]``; shapes as in :func:`constraint_rows`, numpy arrays or torch
-        tensors (the result comes in the kind of ``u_des``).
+        tensors (the result comes in the inputs' kind: tensors of ``u_des``'s dtype and device
+        for tensors).
 
         Besides the pair rows of the neighbours, the QP takes affine rows on u: ``road``, the
         road-boundary rows (``[B, M]``, :func:`racbf.control.road.road_rows`), enters as
