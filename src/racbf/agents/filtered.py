@@ -61,7 +61,9 @@ class FilteredEgo:
         self, config: FilterConfig, model_dir: str | None = None, gamma_every: int = 1
     ) -> None:
         self.filter = SafetyFilter(config)
-        self.predictor = shared_scene_gamma(model_dir) if config.mode == "learned" and model_dir else None
+        self.predictor = (
+            shared_scene_gamma(model_dir) if config.mode == "learned" and model_dir else None
+        )
         if config.mode == "learned" and self.predictor is None:
             raise ValueError("the 'learned' filter needs a trained model directory")
         self.gamma_every = max(1, gamma_every)
