@@ -14,43 +14,26 @@ Built in:
 * :class:`ChordRows`: the rows of the chord neighbours of turning neighbours
   (:mod:`racbf.agents.prediction`).
 
-A user's own source is any callable ``(context) -> AffineRows``.
+A user's own source is any callable ``(context) -> AffineRows``. :class:`AffineRows` is the
+control filter's own form of extra rows (:mod:`racbf.control.rows`; the ``extra`` argument of
+:class:`racbf.control.filter.SafetyFilter`), so every source's rows enter the QP the same way,
+each at its weight.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, NamedTuple, Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 
 from racbf.control.filter import FilterConfig
-from racbf.control.rows import row_groups
+from racbf.control.rows import AffineRows, row_groups
 
 if TYPE_CHECKING:
     from racbf.agents.road import Road
 
 __all__ = ["AffineRows", "ChordRows", "PairRows", "RoadRowSource", "RowSource", "StepContext"]
-
-
-class AffineRows(NamedTuple):
-    """Rows ``lg · u + offset ≥ 0`` of B egos.
-
-    Attributes:
-        lg: ``[B, M, 2]`` the rows' input part (per m/s² of a, per rad/s of ω).
-        offset: ``[B, M]`` the input-free part.
-        mask: ``[B, M]`` bool, False = padding (its values are never read).
-        owner: ``[B, M]`` int, the neighbour a row belongs to (its slot in ``others_state``)
-            or −1 (a row of no neighbour); None = all −1. A neighbour's constraint value and
-            slack are the worst over its rows.
-        weight: the rows enter the QP multiplied by this (ℓ1 slack penalty ρ·weight), > 0.
-    """
-
-    lg: np.ndarray
-    offset: np.ndarray
-    mask: np.ndarray
-    owner: np.ndarray | None = None
-    weight: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -111,22 +94,18 @@ def neighbour_rows(context: StepContext, others_state: np.ndarray, mask: np.ndar
         gamma,
     )
     batch = mask.shape[0]
-    count = np.zeros(batch, dtype=np.int64)
-    for group in groups:
-        np.add.at(count, group.b, 1)
-    width = int(count.max(initial=0))
+    # every group's rows in order, each ego's rows packed to the front in that order
+    b = np.concatenate([g.b for g in groups])
+    order = np.argsort(b, kind="stable")
+    b = b[order]
+    slot = np.arange(b.shape[0]) - np.searchsorted(b, b)  # rank of each row within its ego
+    width = int(slot.max(initial=-1)) + 1
     lg, offset = np.zeros((batch, width, 2)), np.zeros((batch, width))
     used, owner = np.zeros((batch, width), bool), np.full((batch, width), -1, dtype=np.int64)
-    fill = np.zeros(batch, dtype=np.int64)
-    for group in groups:
-        for k in range(group.b.shape[0]):  # a handful of pairs per step
-            b = group.b[k]
-            slot = fill[b]
-            fill[b] += 1
-            lg[b, slot] = group.packed[k, 3:5]
-            offset[b, slot] = group.offset[k]
-            used[b, slot] = True
-            owner[b, slot] = group.n[k]
+    lg[b, slot] = np.concatenate([g.packed[:, 3:5] for g in groups])[order]
+    offset[b, slot] = np.concatenate([g.offset for g in groups])[order]
+    used[b, slot] = True
+    owner[b, slot] = np.concatenate([g.n for g in groups])[order]
     return AffineRows(lg, offset, used, owner)
 
 
@@ -165,6 +144,4 @@ class RoadRowSource:
         rows = context.road.rows(
             context.ego_state, context.ego_extent, cfg.barrier.horizon, cfg.road
         )
-        return AffineRows(
-            rows.lg.numpy(), rows.offset.numpy(), rows.mask.numpy(), None, cfg.road.priority
-        )
+        return AffineRows(rows.lg, rows.offset, rows.mask, None, cfg.road.priority)
