@@ -149,3 +149,14 @@ def test_interaction_features_against_the_world_frame_geometry():
             assert got["closing"] * 10.0 == pytest.approx(closing, abs=1e-3)
     # the car and the crossing pedestrian: the pedestrian reaches the conflict point first
     assert 0 < f_i[0, 7] < f_i[0, 6] < 1
+
+
+def test_interaction_features_are_the_same_from_numpy_and_torch():
+    scene = road_scene()
+    config = ModelConfig(lane_features=False, type_features=True, interaction_features=True)
+    idx = ([0, 0, 1, 2], [3, 1, 3, 3], [0, 0, 0, 0])
+    torch_i, torch_j = pair_features(scene, *(torch.tensor(a) for a in idx), config)
+    numpy_i, numpy_j = pair_features(scene, *(np.array(a) for a in idx), config)
+    assert isinstance(numpy_i, np.ndarray) and numpy_i.shape == (4, len(feature_names(config)))
+    np.testing.assert_allclose(numpy_i, torch_i.numpy(), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(numpy_j, torch_j.numpy(), rtol=0, atol=1e-12)
