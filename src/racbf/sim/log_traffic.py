@@ -12,11 +12,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from racbf.agents.nominal import NominalConfig, idm_acceleration, leader_gap
+from racbf.agents.nominal import NominalConfig, idm_acceleration
 from racbf.data.recording import AgentStates
 from racbf.data.route import Route
 from racbf.data.scene import Scene
-from racbf.geometry import wrap_angle
+from racbf.geometry import arctan2, wrap_angle
+from racbf.sim import path_kernel
 from racbf.sim.agents import EGO_ID
 
 OTHERS_MODES = ("replay", "idm")
@@ -48,24 +49,6 @@ def interpolate_states(scene: Scene, t: float) -> tuple[np.ndarray, np.ndarray]:
     return out, scene.valid[:, i] & scene.valid[:, i + 1]
 
 
-@dataclass
-class _PathDriver:
-    """One logged agent driving its logged path with IDM (state: arc length s, speed v)."""
-
-    index: int
-    route: Route
-    start_time: float
-    s: float = 0.0
-    v: float = 0.0
-    active: bool = False
-    done: bool = False
-
-    def state(self) -> np.ndarray:
-        p = self.route.point_at(self.s)
-        ahead = self.route.point_at(self.s + 0.5) - self.route.point_at(self.s - 0.5)
-        return np.array([p[0], p[1], self.v, np.arctan2(ahead[1], ahead[0])])
-
-
 class LogTraffic:
     """The other agents of a logged scene, replayed or driven along their paths by IDM.
 
@@ -90,15 +73,20 @@ class LogTraffic:
         self.time = start_time
         self.config = config or NominalConfig(extra_accel=0.0)
         self.ego_state: np.ndarray | None = None
-        self.drivers = self._make_drivers() if mode == "idm" else {}
+        self.drivers = (
+            self._make_drivers()
+            if mode == "idm"
+            else _Drivers.pack([], [], [], [], scene.extents, 0.0)
+        )
+        self._now: AgentStates | None = None  # the agents at ``time`` (computed once)
         # a logged agent called "ego" that is not the rollout's ego keeps its track as "log-ego"
         self.names = [
             f"log-{a}" if a == EGO_ID and i != ego_index else a
             for i, a in enumerate(scene.agent_ids)
         ]
 
-    def _make_drivers(self) -> dict[int, _PathDriver]:
-        drivers = {}
+    def _make_drivers(self) -> _Drivers:
+        rows, routes, starts, speeds = [], [], [], []
         sc = self.scene
         for a in range(sc.num_agents):
             if a == self.ego_index or sc.agent_types[a] not in ("vehicle", "cyclist"):
@@ -110,24 +98,25 @@ class LogTraffic:
             if len(path) < 3:
                 continue
             limit = max(float(np.abs(sc.states[a, valid, 2]).max()), 0.5)
-            route = Route(path, np.full(len(path), limit))
             first = int(np.flatnonzero(valid)[0])
-            start = float(sc.timestamps[first])
-            drivers[a] = _PathDriver(
-                a,
-                route,
-                start,
-                v=max(float(sc.states[a, first, 2]), 0.0),
-                active=start <= self.time + 1e-9,  # observed at the start: there from step 0
-            )
-        return drivers
+            rows.append(a)
+            routes.append(Route(path, np.full(len(path), limit)))
+            starts.append(float(sc.timestamps[first]))
+            speeds.append(max(float(sc.states[a, first, 2]), 0.0))
+        return _Drivers.pack(rows, routes, starts, speeds, sc.extents, self.time)
 
     def agents(self) -> AgentStates:
+        if self._now is None:
+            self._now = self._agents()
+        return self._now
+
+    def _agents(self) -> AgentStates:
         states, valid = interpolate_states(self.scene, self.time)
-        for a, d in self.drivers.items():
-            valid[a] = d.active and not d.done
-            if valid[a]:
-                states[a] = d.state()
+        d = self.drivers
+        if d.count:
+            live = d.active & ~d.done
+            valid[d.rows] = live
+            states[d.rows[live]] = d.states()[live]
         valid[self.ego_index] = False
         idx = np.flatnonzero(valid)
         sc = self.scene
@@ -140,7 +129,7 @@ class LogTraffic:
 
     def step(self, ego_next: np.ndarray | None = None) -> None:
         """Drivers decide on the current state (ego included), then everyone moves by dt."""
-        if self.drivers:
+        if self.drivers.count:
             now = self.agents()
             ego = self.ego_state
             if ego is not None:
@@ -148,25 +137,117 @@ class LogTraffic:
                 ext = np.vstack([now.extents, self.scene.extents[self.ego_index][None]])
             else:
                 others, ext = now.states, now.extents
-            for d in self.drivers.values():
-                self._advance(d, others, ext)
+            self._advance(others, ext)
         self.time += self.dt
+        self._now = None
         self.ego_state = None if ego_next is None else np.asarray(ego_next, dtype=float)
 
-    def _advance(self, d: _PathDriver, others: np.ndarray, extents: np.ndarray) -> None:
-        if d.done:
+    def _advance(self, others: np.ndarray, extents: np.ndarray) -> None:
+        """Every driver's IDM step at once on the same snapshot ``others [M, 4]``: a driver not
+        yet active becomes active (and moves from the next step on)."""
+        d, cfg, dt = self.drivers, self.config, self.dt
+        moving = np.flatnonzero(d.active & ~d.done)
+        arriving = ~d.active & ~d.done & (self.time + dt >= d.start_time - 1e-9)
+        d.active |= arriving
+        if len(moving) == 0:
             return
-        if not d.active:
-            if self.time + self.dt >= d.start_time - 1e-9:
-                d.active = True
-            return
-        me = d.state()
-        near = np.linalg.norm(others[:, :2] - me[:2], axis=1)
-        keep = (near > 1e-6) & (near < self.config.leader_range + 10.0)
-        extent = self.scene.extents[d.index]
-        leader = leader_gap(me, extent, d.s, others[keep], extents[keep], d.route, self.config)
-        acc = idm_acceleration(d.v, float(d.route.speed_limits[0]), leader, self.config)
-        acc = max(acc, -d.v / self.dt, self.config.bounds.accel[0])
-        d.s += d.v * self.dt + 0.5 * acc * self.dt**2
-        d.v = max(d.v + acc * self.dt, 0.0)
-        d.done = d.s >= d.route.length
+        me = d.states()[moving]
+        row, agent, s, lateral, seg_x, seg_y = path_kernel.project_near(
+            d.points, d.arc, d.offsets, moving, me[:, :2], others, cfg.leader_range + 10.0
+        )
+        rel = others[agent, 3] - arctan2(seg_y, seg_x)
+        has, gap, speed = path_kernel.nearest_leaders(
+            len(moving),
+            row,
+            agent,
+            s,
+            lateral,
+            np.sin(rel),
+            np.cos(rel),
+            d.s[moving],
+            d.extents[moving],
+            others,
+            extents,
+            cfg.leader_range,
+            cfg.corridor_margin,
+        )
+        floor = cfg.bounds.accel[0]
+        acc = np.empty(len(moving))
+        for k, i in enumerate(moving.tolist()):
+            v = float(d.v[i])
+            leader = (float(gap[k]), float(speed[k])) if has[k] else None
+            acc[k] = max(idm_acceleration(v, float(d.limit[i]), leader, cfg), -v / dt, floor)
+        v = d.v[moving]
+        d.s[moving] += v * dt + 0.5 * acc * dt**2
+        d.v[moving] = np.maximum(v + acc * dt, 0.0)
+        d.done[moving] = d.s[moving] >= d.length[moving]
+        d.invalidate()
+
+
+@dataclass
+class _Drivers:
+    """The path drivers of a :class:`LogTraffic`, as arrays over drivers ``[D]``.
+
+    Attributes:
+        rows: each driver's agent index in the scene.
+        points ``[P, 2]``, arc ``[P]``, offsets ``[D + 1]``: the packed paths
+            (:mod:`racbf.sim.path_kernel`); length: each path's length, m.
+        limit: desired speed (the top logged speed), m/s; start_time: first valid time, s.
+        extents ``[D, 2]``; s: arc length, m; v: speed, m/s; active, done: flags.
+    """
+
+    rows: np.ndarray
+    points: np.ndarray
+    arc: np.ndarray
+    offsets: np.ndarray
+    length: np.ndarray
+    limit: np.ndarray
+    start_time: np.ndarray
+    extents: np.ndarray
+    s: np.ndarray
+    v: np.ndarray
+    active: np.ndarray
+    done: np.ndarray
+    _states: np.ndarray | None = None
+
+    @property
+    def count(self) -> int:
+        return len(self.rows)
+
+    @classmethod
+    def pack(
+        cls,
+        rows: list[int],
+        routes: list[Route],
+        starts: list[float],
+        speeds: list[float],
+        extents: np.ndarray,
+        time: float,
+    ) -> _Drivers:
+        sizes = [len(r.points) for r in routes]
+        start = np.array(starts, dtype=float)
+        return cls(
+            rows=np.array(rows, dtype=np.int64),
+            points=np.concatenate([r.points for r in routes]) if routes else np.zeros((0, 2)),
+            arc=np.concatenate([r.arc_length for r in routes]) if routes else np.zeros(0),
+            offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+            length=np.array([r.length for r in routes], dtype=float),
+            limit=np.array([float(r.speed_limits[0]) for r in routes], dtype=float),
+            start_time=start,
+            extents=extents[rows].astype(float).reshape(-1, 2),
+            s=np.zeros(len(rows)),
+            v=np.array(speeds, dtype=float),
+            active=start <= time + 1e-9,  # observed at the start: there from step 0
+            done=np.zeros(len(rows), dtype=bool),
+        )
+
+    def states(self) -> np.ndarray:
+        """``[D, 4]`` (x, y, v, θ) of every driver on its path (θ along the path at s)."""
+        if self._states is None:
+            xy, chord = path_kernel.path_poses(self.points, self.arc, self.offsets, self.s)
+            heading = arctan2(chord[:, 1], chord[:, 0])
+            self._states = np.column_stack((xy, self.v, heading))
+        return self._states
+
+    def invalidate(self) -> None:
+        self._states = None

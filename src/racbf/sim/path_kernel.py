@@ -1,0 +1,164 @@
+"""Compiled kernels of the log replay (:mod:`racbf.sim.log_traffic`): every path driver at once.
+
+The drivers' paths are packed into one polyline array (``points [P, 2]``, ``arc [P]``, driver
+``d``'s points ``offsets[d] : offsets[d + 1]``). The kernels do only the arithmetic of
+:meth:`racbf.data.route.Route.point_at`, :meth:`~racbf.data.route.Route.project` and
+:func:`racbf.agents.nominal.leader_gap` (the same operations in the same order, so the same
+float64 results); the angles (arctan2, sin, cos) are left to numpy between the kernels.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True)
+def _interp(x: float, xp: np.ndarray, fp: np.ndarray) -> float:
+    """``np.interp(x, xp, fp)`` for one x (numpy's formula: clamped, exact at a knot)."""
+    n = len(xp)
+    if x < xp[0]:
+        return fp[0]
+    if x >= xp[n - 1]:
+        return fp[n - 1]
+    j = np.searchsorted(xp, x, side="right") - 1
+    if xp[j] == x:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    value = slope * (x - xp[j]) + fp[j]
+    if np.isnan(value):
+        value = slope * (x - xp[j + 1]) + fp[j + 1]
+        if np.isnan(value) and fp[j] == fp[j + 1]:
+            value = fp[j]
+    return value
+
+
+@numba.njit(cache=True)
+def path_poses(
+    points: np.ndarray, arc: np.ndarray, offsets: np.ndarray, s: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each driver's point at arc length ``s [D]`` and its chord over s ± 0.5 m.
+
+    Returns: positions ``[D, 2]`` and chords ``[D, 2]`` (the heading is their arctan2).
+    """
+    count = len(s)
+    xy = np.empty((count, 2))
+    chord = np.empty((count, 2))
+    for d in range(count):
+        lo, hi = offsets[d], offsets[d + 1]
+        xp = arc[lo:hi]
+        px, py = points[lo:hi, 0], points[lo:hi, 1]
+        xy[d, 0] = _interp(s[d], xp, px)
+        xy[d, 1] = _interp(s[d], xp, py)
+        chord[d, 0] = _interp(s[d] + 0.5, xp, px) - _interp(s[d] - 0.5, xp, px)
+        chord[d, 1] = _interp(s[d] + 0.5, xp, py) - _interp(s[d] - 0.5, xp, py)
+    return xy, chord
+
+
+@numba.njit(cache=True)
+def project_near(
+    points: np.ndarray,
+    arc: np.ndarray,
+    offsets: np.ndarray,
+    drivers: np.ndarray,
+    positions: np.ndarray,
+    others: np.ndarray,
+    reach: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Every agent within ``reach`` of each driver (but not at its place), projected onto that
+    driver's path.
+
+    Args:
+        drivers: ``[K]`` the drivers' path indices; positions: ``[K, 2]`` where they are.
+        others: ``[M, 4]`` everyone (x, y, v, θ).
+    Returns: per pair, in driver then agent order: the pair's row in ``drivers`` and in
+        ``others``, arc length s, signed lateral offset, and the closest segment's direction
+        (dx, dy).
+    """
+    total = len(drivers) * len(others)
+    row = np.empty(total, np.int64)
+    agent = np.empty(total, np.int64)
+    s_out = np.empty(total)
+    lat_out = np.empty(total)
+    seg_x = np.empty(total)
+    seg_y = np.empty(total)
+    n = 0
+    for k in range(len(drivers)):
+        d = drivers[k]
+        lo, hi = offsets[d], offsets[d + 1]
+        for j in range(len(others)):
+            x, y = others[j, 0], others[j, 1]
+            ex, ey = x - positions[k, 0], y - positions[k, 1]
+            near = np.sqrt(ex * ex + ey * ey)
+            if not (near > 1e-6 and near < reach):
+                continue
+            best, best_dist, best_t = -1, 0.0, 0.0
+            for p in range(lo, hi - 1):
+                sx = points[p + 1, 0] - points[p, 0]
+                sy = points[p + 1, 1] - points[p, 1]
+                length_sq = max(sx * sx + sy * sy, 1e-12)
+                rx, ry = x - points[p, 0], y - points[p, 1]
+                t = min(max((rx * sx + ry * sy) / length_sq, 0.0), 1.0)
+                cx = x - (points[p, 0] + t * sx)
+                cy = y - (points[p, 1] + t * sy)
+                dist = cx * cx + cy * cy
+                if best < 0 or dist < best_dist:
+                    best, best_dist, best_t = p, dist, t
+            sx = points[best + 1, 0] - points[best, 0]
+            sy = points[best + 1, 1] - points[best, 1]
+            length_sq = max(sx * sx + sy * sy, 1e-12)
+            rx, ry = x - points[best, 0], y - points[best, 1]
+            cross = sx * ry - sy * rx
+            row[n], agent[n] = k, j
+            lat_out[n] = np.sign(cross) * np.sqrt(best_dist)
+            s_out[n] = arc[best] + best_t * np.sqrt(length_sq)
+            seg_x[n], seg_y[n] = sx, sy
+            n += 1
+    return row[:n], agent[:n], s_out[:n], lat_out[:n], seg_x[:n], seg_y[:n]
+
+
+@numba.njit(cache=True)
+def nearest_leaders(
+    count: int,
+    row: np.ndarray,
+    agent: np.ndarray,
+    s: np.ndarray,
+    lateral: np.ndarray,
+    sin_rel: np.ndarray,
+    cos_rel: np.ndarray,
+    s_driver: np.ndarray,
+    extents: np.ndarray,
+    others: np.ndarray,
+    other_extents: np.ndarray,
+    leader_range: float,
+    corridor_margin: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each driver's nearest agent ahead in its corridor (``leader_gap``'s rule) from the pairs
+    of :func:`project_near` (``sin_rel``/``cos_rel``: of the agent's heading relative to the
+    path there).
+
+    Args:
+        count: K drivers; s_driver ``[K]`` their arc lengths; extents ``[K, 2]`` their boxes.
+    Returns: has_leader ``[K]``, bumper gap ``[K]`` m, the leader's speed along the path
+        ``[K]`` m/s.
+    """
+    has = np.zeros(count, np.bool_)
+    gap = np.zeros(count)
+    speed = np.zeros(count)
+    best = np.full(count, np.inf)
+    for n in range(len(row)):
+        k, j = row[n], agent[n]
+        half_l, half_w = 0.5 * other_extents[j, 0], 0.5 * other_extents[j, 1]
+        across = np.abs(half_l * sin_rel[n]) + np.abs(half_w * cos_rel[n])
+        ahead = s[n] - s_driver[k]
+        inside = (
+            ahead > 0.0
+            and ahead < leader_range
+            and np.abs(lateral[n]) < 0.5 * extents[k, 1] + across + corridor_margin
+        )
+        if inside and (not has[k] or ahead < best[k]):
+            along = np.abs(half_l * cos_rel[n]) + np.abs(half_w * sin_rel[n])
+            has[k], best[k] = True, ahead
+            gap[k] = ahead - 0.5 * extents[k, 0] - along
+            speed[k] = others[j, 2] * cos_rel[n]
+    return has, gap, speed
