@@ -28,6 +28,7 @@ import torch
 
 from racbf.agents.base import EgoObservation, PolicyOutput
 from racbf.agents.prediction import chord_neighbours, yaw_rates
+from racbf.agents.timing import StageTimer
 from racbf.constraints import InputBounds
 from racbf.control.filter import FilterConfig, SafetyFilter
 from racbf.control.road import (
@@ -54,7 +55,12 @@ class FilteredEgo:
     With a learned γ, γ(ego, x) against every neighbour is evaluated in one batched call every
     ``gamma_every`` steps (1, the default: every control step; a neighbour seen for the first
     time is scored at once) and held in between.
+
+    ``timer`` (None by default): a :class:`~racbf.agents.timing.StageTimer` that gets the
+    stages of each call (road rows, γ, neighbour prediction, filter).
     """
+
+    timer: StageTimer | None = None
 
     def __init__(
         self, config: FilterConfig, model_dir: str | None = None, gamma_every: int = 1
@@ -155,6 +161,7 @@ class FilteredEgo:
         safety = self.ego_filter(obs)
         cfg = safety.config
         road = None
+        timer = self.timer
         if cfg.road.enabled and cfg.mode != "none" and obs.scene.map is not None:
             ego = np.asarray(obs.ego_state, dtype=float)[None]
             segments, joints = self._boundary(obs.scene.map)
@@ -168,15 +175,24 @@ class FilteredEgo:
                 backup_arcs(obs.route, ego, cfg.barrier.horizon, cfg.road),
                 joints,
             )
+        if timer is not None:
+            timer.lap("road rows")
         if n == 0 and road is None:
             bounds = cfg.bounds
             u = torch.minimum(torch.maximum(u_des, bounds.lower(u_des)), bounds.upper(u_des))
             return PolicyOutput(u=u[0].numpy())
         gamma = self.gamma(obs) if self.predictor is not None and n > 0 else None
+        if timer is not None:
+            timer.lap("γ")
         nbr_states, nbr_extents, nbr_gamma = self._neighbours(obs, gamma)
+        if timer is not None:
+            timer.lap("neighbour prediction")
         if n == 0:  # the road rows alone: one masked placeholder neighbour
             assert road is not None
-            return self._road_only(obs, u_des, road, safety)
+            out = self._road_only(obs, u_des, road, safety)
+            if timer is not None:
+                timer.lap("filter")
+            return out
         result = safety(
             torch.as_tensor(obs.ego_state, dtype=torch.float64).unsqueeze(0),
             torch.as_tensor(obs.ego_extent, dtype=torch.float64).unsqueeze(0),
@@ -187,6 +203,8 @@ class FilteredEgo:
             nbr_gamma,
             road,
         )
+        if timer is not None:
+            timer.lap("filter")
         unconstrained = cfg.mode == "none"
         road_slack = 0.0 if result.road_slack is None else float(result.road_slack.sum())
         return PolicyOutput(

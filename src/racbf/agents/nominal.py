@@ -25,11 +25,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from racbf.agents import route_kernel
 from racbf.agents.base import EgoObservation, PolicyOutput
 from racbf.config import validate_finite
 from racbf.constraints import InputBounds
 from racbf.data.route import Route
 from racbf.dynamics import brake_floor
+from racbf.geometry import arctan2
 
 
 @dataclass(frozen=True)
@@ -68,6 +70,18 @@ class NominalConfig:
 
     def __post_init__(self) -> None:
         validate_finite(self)
+
+
+def project(route: Route, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:meth:`Route.project` of ``xy [N, 2]`` (s, lateral, heading ``[N]``; the same numbers)
+    by the compiled kernel of :mod:`racbf.agents.route_kernel` for float64 routes."""
+    points = route.points
+    if points.dtype != np.float64 or len(xy) == 0:
+        return route.project(xy)
+    s, lateral, dx, dy = route_kernel.project_points(
+        np.ascontiguousarray(points), route.arc_length, np.ascontiguousarray(xy, dtype=float)
+    )
+    return s, lateral, arctan2(dy, dx)
 
 
 def pure_pursuit_yaw_rate(
@@ -113,7 +127,7 @@ def leader_gap(
     """(bumper gap m, speed along the route m/s) of the nearest agent ahead in the corridor."""
     if len(neighbour_states) == 0:
         return None
-    s, lateral, heading = route.project(neighbour_states[:, :2])
+    s, lateral, heading = project(route, neighbour_states[:, :2])
     rel = neighbour_states[:, 3] - heading
     half_l, half_w = 0.5 * neighbour_extents[:, 0], 0.5 * neighbour_extents[:, 1]
     across = np.abs(half_l * np.sin(rel)) + np.abs(half_w * np.cos(rel))
@@ -164,7 +178,7 @@ def nominal_input(
         neighbour_states: ``[N, 4]``; neighbour_extents: ``[N, 2]``.
         route: the ego's planned path; dt: control period, s (no reversing within one step).
     """
-    s_ego = float(route.project(state[None, :2])[0][0])
+    s_ego = float(project(route, state[None, :2])[0][0])
     omega = pure_pursuit_yaw_rate(state, route, s_ego, config)
     v0 = desired_speed(route, s_ego, config)
     leader = leader_gap(state, extent, s_ego, neighbour_states, neighbour_extents, route, config)

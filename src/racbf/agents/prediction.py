@@ -31,15 +31,15 @@ def yaw_rates(scene: Scene, step: int, ids: tuple[str, ...], window: int = 3) ->
     """
     rates = np.zeros(len(ids))
     start = step - window
-    if start < 0:
+    if start < 0 or len(ids) == 0:
         return rates
     index = {agent: a for a, agent in enumerate(scene.agent_ids)}
-    for n, agent in enumerate(ids):
-        a = index.get(agent)
-        if a is None or not scene.valid[a, start : step + 1].all():
-            continue
-        turns = np.diff(scene.states[a, start : step + 1, 3])
-        rates[n] = np.median((turns + 0.5 * math.pi) % math.pi - 0.5 * math.pi)
+    rows = np.array([index.get(agent, -1) for agent in ids])
+    seen = np.flatnonzero(rows >= 0)
+    seen = seen[scene.valid[rows[seen], start : step + 1].all(axis=1)]
+    if len(seen):
+        turns = np.diff(scene.states[rows[seen], start : step + 1, 3], axis=1)
+        rates[seen] = np.median((turns + 0.5 * math.pi) % math.pi - 0.5 * math.pi, axis=1)
     return rates / scene.dt
 
 

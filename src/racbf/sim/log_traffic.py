@@ -12,12 +12,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from racbf.agents import route_kernel
 from racbf.agents.nominal import NominalConfig, idm_acceleration
 from racbf.data.recording import AgentStates
 from racbf.data.route import Route
 from racbf.data.scene import Scene
 from racbf.geometry import arctan2, wrap_angle
-from racbf.sim import path_kernel
 from racbf.sim.agents import EGO_ID
 
 OTHERS_MODES = ("replay", "idm")
@@ -152,11 +152,11 @@ class LogTraffic:
         if len(moving) == 0:
             return
         me = d.states()[moving]
-        row, agent, s, lateral, seg_x, seg_y = path_kernel.project_near(
+        row, agent, s, lateral, seg_x, seg_y = route_kernel.project_near(
             d.points, d.arc, d.offsets, moving, me[:, :2], others, cfg.leader_range + 10.0
         )
         rel = others[agent, 3] - arctan2(seg_y, seg_x)
-        has, gap, speed = path_kernel.nearest_leaders(
+        has, gap, speed = route_kernel.nearest_leaders(
             len(moving),
             row,
             agent,
@@ -191,7 +191,7 @@ class _Drivers:
     Attributes:
         rows: each driver's agent index in the scene.
         points ``[P, 2]``, arc ``[P]``, offsets ``[D + 1]``: the packed paths
-            (:mod:`racbf.sim.path_kernel`); length: each path's length, m.
+            (:mod:`racbf.agents.route_kernel`); length: each path's length, m.
         limit: desired speed (the top logged speed), m/s; start_time: first valid time, s.
         extents ``[D, 2]``; s: arc length, m; v: speed, m/s; active, done: flags.
     """
@@ -244,7 +244,7 @@ class _Drivers:
     def states(self) -> np.ndarray:
         """``[D, 4]`` (x, y, v, θ) of every driver on its path (θ along the path at s)."""
         if self._states is None:
-            xy, chord = path_kernel.path_poses(self.points, self.arc, self.offsets, self.s)
+            xy, chord = route_kernel.path_poses(self.points, self.arc, self.offsets, self.s)
             heading = arctan2(chord[:, 1], chord[:, 0])
             self._states = np.column_stack((xy, self.v, heading))
         return self._states

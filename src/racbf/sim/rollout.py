@@ -19,6 +19,7 @@ import torch
 
 from racbf.agents.base import EgoObservation, Policy, PolicyFactory, PolicyOutput
 from racbf.agents.nominal import NominalConfig, nominal_input
+from racbf.agents.timing import StageTimer
 from racbf.config import validate_finite
 from racbf.data.parallel import ray_map
 from racbf.data.recording import AgentStates, SceneRecorder
@@ -143,16 +144,30 @@ class _Log:
 
 
 def _observe(
-    world: World, recorder: SceneRecorder, log: _Log, k: int, ego: np.ndarray, config: RolloutConfig
+    world: World,
+    recorder: SceneRecorder,
+    log: _Log,
+    k: int,
+    ego: np.ndarray,
+    config: RolloutConfig,
+    timer: StageTimer | None = None,
 ) -> tuple[AgentStates, np.ndarray]:
     """Record step k, check for a collision; returns the agents and the neighbour indices."""
     agents = world.traffic.agents()
+    if timer is not None:
+        timer.lap("simulator")
     recorder.record(k, AgentStates((EGO_ID,), ("vehicle",), world.ego_extent[None], ego[None]))
     recorder.record(k, agents)
+    if timer is not None:
+        timer.lap("recording")
     near = _neighbours(ego, agents, config.neighbour_radius)
+    if timer is not None:
+        timer.lap("neighbours")
     hit = first_overlap(ego, world.ego_extent, agents.states[near], agents.extents[near])
     if hit is not None and log.collision is None:
         log.collision = (k * world.dt, agents.ids[near[hit]])
+    if timer is not None:
+        timer.lap("metrics")
     return agents, near
 
 
@@ -165,6 +180,7 @@ def rollout(
     ego_id: str = "ego",
     config: RolloutConfig = RolloutConfig(),
     nominal: NominalConfig | None = None,
+    timer: StageTimer | None = None,
 ) -> RolloutResult:
     """Roll the ego out in a simulated (:class:`ScenarioSpec`) or logged (:class:`Scene`) scenario.
 
@@ -174,6 +190,8 @@ def rollout(
         policy: ``policy(obs: EgoObservation) -> PolicyOutput``.
         seed: seeds torch's RNG for the policy during the rollout (restored after); the
             traffic's randomness is the spec's seed.
+        timer: adds each stage's time of every step to it (:mod:`racbf.agents.timing`; the
+            world's set-up is not timed).
     """
     world = build_world(
         scenario,
@@ -185,16 +203,22 @@ def rollout(
     )
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        return _run(world, policy, config, nominal or NominalConfig())
+        return _run(world, policy, config, nominal or NominalConfig(), timer)
 
 
 def _run(
-    world: World, policy: Policy, config: RolloutConfig, nominal: NominalConfig
+    world: World,
+    policy: Policy,
+    config: RolloutConfig,
+    nominal: NominalConfig,
+    timer: StageTimer | None = None,
 ) -> RolloutResult:
     recorder = SceneRecorder(world.scenario_id, world.dt, world.num_steps + 1, world.map, EGO_ID)
     log, ego = _Log(), world.ego_state.copy()
+    if timer is not None:
+        timer.start()
     for k in range(world.num_steps):
-        agents, near = _observe(world, recorder, log, k, ego, config)
+        agents, near = _observe(world, recorder, log, k, ego, config, timer)
         log.ego.append(ego)
         if config.stop_on_collision and log.collision is not None:
             break
@@ -202,6 +226,8 @@ def _run(
         u_des = nominal_input(
             ego, world.ego_extent, n_states, n_extents, world.route, world.dt, nominal
         )
+        if timer is not None:
+            timer.lap("nominal")
         history = recorder.scene(k, {EGO_ID: np.array(log.inputs).reshape(-1, 2)})
         obs = EgoObservation(
             k * world.dt,
@@ -216,7 +242,11 @@ def _run(
             world.route,
             history,
         )
+        if timer is not None:
+            timer.lap("recording")
         out = policy(obs)
+        if timer is not None:
+            timer.lap("policy, other")
         if not isinstance(out, PolicyOutput):
             raise TypeError(f"policy returned {type(out).__name__}, expected PolicyOutput")
         u = np.asarray(out.u, dtype=float)
@@ -227,12 +257,22 @@ def _run(
         log.extents.append(n_extents)
         log.slack.append(float(out.slack))
         log.outputs.append(out)
+        if timer is not None:
+            timer.lap("recording")
         ego = unicycle_step(torch.as_tensor(ego), torch.as_tensor(u), world.dt).numpy()
+        if timer is not None:
+            timer.lap("ego step")
         world.traffic.step(ego)
+        if timer is not None:
+            timer.lap("simulator")
+            timer.steps += 1
     else:
-        _observe(world, recorder, log, world.num_steps, ego, config)
+        _observe(world, recorder, log, world.num_steps, ego, config, timer)
         log.ego.append(ego)
-    return _result(world, recorder, log)
+    result = _result(world, recorder, log)
+    if timer is not None:
+        timer.lap("metrics")
+    return result
 
 
 def _result(world: World, recorder: SceneRecorder, log: _Log) -> RolloutResult:

@@ -1,7 +1,8 @@
-"""Compiled kernels of the log replay (:mod:`racbf.sim.log_traffic`): every path driver at once.
+"""Compiled kernels on routes: projection onto one polyline (:mod:`racbf.agents.nominal`), and
+the log replay's path drivers all at once (:mod:`racbf.sim.log_traffic`).
 
-The drivers' paths are packed into one polyline array (``points [P, 2]``, ``arc [P]``, driver
-``d``'s points ``offsets[d] : offsets[d + 1]``). The kernels do only the arithmetic of
+Several paths are packed into one polyline array (``points [P, 2]``, ``arc [P]``, path ``d``'s
+points ``offsets[d] : offsets[d + 1]``). The kernels do only the arithmetic of
 :meth:`racbf.data.route.Route.point_at`, :meth:`~racbf.data.route.Route.project` and
 :func:`racbf.agents.nominal.leader_gap` (the same operations in the same order, so the same
 float64 results); the angles (arctan2, sin, cos) are left to numpy between the kernels.
@@ -31,6 +32,49 @@ def _interp(x: float, xp: np.ndarray, fp: np.ndarray) -> float:
         if np.isnan(value) and fp[j] == fp[j + 1]:
             value = fp[j]
     return value
+
+
+@numba.njit(cache=True)
+def _project(
+    points: np.ndarray, arc: np.ndarray, lo: int, hi: int, x: float, y: float
+) -> tuple[float, float, float, float]:
+    """(x, y) projected onto the polyline ``points[lo:hi]``: arc length s, signed lateral
+    offset (left positive) and the closest segment's direction (dx, dy); its first closest
+    segment on a tie."""
+    best, best_dist, best_t = -1, 0.0, 0.0
+    for p in range(lo, hi - 1):
+        sx = points[p + 1, 0] - points[p, 0]
+        sy = points[p + 1, 1] - points[p, 1]
+        length_sq = max(sx * sx + sy * sy, 1e-12)
+        rx, ry = x - points[p, 0], y - points[p, 1]
+        t = min(max((rx * sx + ry * sy) / length_sq, 0.0), 1.0)
+        cx = x - (points[p, 0] + t * sx)
+        cy = y - (points[p, 1] + t * sy)
+        dist = cx * cx + cy * cy
+        if best < 0 or dist < best_dist:
+            best, best_dist, best_t = p, dist, t
+    sx = points[best + 1, 0] - points[best, 0]
+    sy = points[best + 1, 1] - points[best, 1]
+    length_sq = max(sx * sx + sy * sy, 1e-12)
+    rx, ry = x - points[best, 0], y - points[best, 1]
+    cross = sx * ry - sy * rx
+    return arc[best] + best_t * np.sqrt(length_sq), np.sign(cross) * np.sqrt(best_dist), sx, sy
+
+
+@numba.njit(cache=True)
+def project_points(
+    points: np.ndarray, arc: np.ndarray, xy: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``xy [N, 2]`` projected onto the polyline ``points [P, 2]`` (arc lengths ``arc [P]``):
+    s ``[N]``, lateral ``[N]`` and the closest segments' directions dx, dy ``[N]``."""
+    count = len(xy)
+    s, lateral = np.empty(count), np.empty(count)
+    seg_x, seg_y = np.empty(count), np.empty(count)
+    for n in range(count):
+        s[n], lateral[n], seg_x[n], seg_y[n] = _project(
+            points, arc, 0, len(points), xy[n, 0], xy[n, 1]
+        )
+    return s, lateral, seg_x, seg_y
 
 
 @numba.njit(cache=True)
@@ -92,27 +136,8 @@ def project_near(
             near = np.sqrt(ex * ex + ey * ey)
             if not (near > 1e-6 and near < reach):
                 continue
-            best, best_dist, best_t = -1, 0.0, 0.0
-            for p in range(lo, hi - 1):
-                sx = points[p + 1, 0] - points[p, 0]
-                sy = points[p + 1, 1] - points[p, 1]
-                length_sq = max(sx * sx + sy * sy, 1e-12)
-                rx, ry = x - points[p, 0], y - points[p, 1]
-                t = min(max((rx * sx + ry * sy) / length_sq, 0.0), 1.0)
-                cx = x - (points[p, 0] + t * sx)
-                cy = y - (points[p, 1] + t * sy)
-                dist = cx * cx + cy * cy
-                if best < 0 or dist < best_dist:
-                    best, best_dist, best_t = p, dist, t
-            sx = points[best + 1, 0] - points[best, 0]
-            sy = points[best + 1, 1] - points[best, 1]
-            length_sq = max(sx * sx + sy * sy, 1e-12)
-            rx, ry = x - points[best, 0], y - points[best, 1]
-            cross = sx * ry - sy * rx
+            s_out[n], lat_out[n], seg_x[n], seg_y[n] = _project(points, arc, lo, hi, x, y)
             row[n], agent[n] = k, j
-            lat_out[n] = np.sign(cross) * np.sqrt(best_dist)
-            s_out[n] = arc[best] + best_t * np.sqrt(length_sq)
-            seg_x[n], seg_y[n] = sx, sy
             n += 1
     return row[:n], agent[:n], s_out[:n], lat_out[:n], seg_x[:n], seg_y[:n]
 

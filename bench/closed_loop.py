@@ -1,0 +1,175 @@
+"""Benchmark: where a closed-loop step's time goes, per stage, method and scene source.
+
+    python bench/closed_loop.py [--sim 8] [--real 8] [--methods none,even_split,worst_case]
+                                [--model RUN] [--data ../shared/data/commonroad]
+
+Rolls out the ``racbf evaluate`` settings (10 s at 10 Hz, neighbour radius 30 m, the evaluation
+filter config) on simulated highway-env scenes (``make_scenario_set(--sim, 0)``) and on the
+first ``--real`` windows of each shared CommonRoad recording set (US101, Peach) found under
+``--data``, with a :class:`racbf.agents.timing.StageTimer` (wall clock, ``perf_counter``)
+handed to the rollout and to the filtered ego. Stages per step: simulator (log replay or
+highway-env, and reading its agents), recording (the scene so far, the observation), neighbours
+(the ego's neighbour search), nominal (u_des), metrics (collision test; off-road and the result
+once per rollout), ego step (eq. 10), and inside the filtered ego: road rows, γ (learned only),
+neighbour prediction (yaw rates, chord neighbours), pair rows and QP (the filter's own
+functions, wrapped here only), filter other (input checks, stacking, keep-braking, outputs).
+The learned method runs only with ``--model``.
+
+The reference, measured in the same run: one ``racbf.SafetyFilter().step`` (the even split)
+with 8 neighbours (the traffic of ``bench/filter.py``), median of 300 calls. The table gives ms
+per step and, per column, the ratio of the whole closed-loop step to that reference, and the
+CPU s (process time) per scene.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import statistics
+import time
+from collections.abc import Iterator
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import racbf
+import racbf.control.filter as filter_module
+from racbf.agents.filtered import FilteredEgo
+from racbf.agents.timing import StageTimer
+from racbf.pipelines.evaluate import DT, HORIZON_S, EvaluationConfig, log_scenarios
+from racbf.sim.rollout import RolloutConfig, rollout
+from racbf.sim.scenarios import make_scenario_set
+
+STAGES = (
+    "simulator",
+    "recording",
+    "neighbours",
+    "nominal",
+    "road rows",
+    "γ",
+    "neighbour prediction",
+    "pair rows",
+    "QP",
+    "filter, other",
+    "ego step",
+    "metrics",
+)
+
+
+@contextlib.contextmanager
+def filter_stages(timer: StageTimer) -> Iterator[None]:
+    """Laps around the filter's pair rows and QP (its module's functions, wrapped for the run)."""
+    rows, solve = filter_module.row_groups, filter_module.solve_arrays
+
+    def timed_rows(*args, **kwargs):
+        timer.lap("filter, other")
+        out = rows(*args, **kwargs)
+        timer.lap("pair rows")
+        return out
+
+    def timed_solve(*args, **kwargs):
+        timer.lap("filter, other")
+        out = solve(*args, **kwargs)
+        timer.lap("QP")
+        return out
+
+    filter_module.row_groups, filter_module.solve_arrays = timed_rows, timed_solve
+    try:
+        yield
+    finally:
+        filter_module.row_groups, filter_module.solve_arrays = rows, solve
+
+
+def reference_step_ms(repeats: int = 300) -> float:
+    """Median ms of one ``racbf.SafetyFilter().step`` with 8 neighbours."""
+    rng = np.random.default_rng(0)
+    others = np.column_stack(
+        (
+            rng.uniform(-40, 40, 8),
+            rng.uniform(-10, 10, 8),
+            rng.uniform(0, 15, 8),
+            0.2 * rng.standard_normal(8) + np.pi * (rng.random(8) < 0.3),
+        )
+    )
+    ego, extent = np.array([0.0, 0.0, 10.0, 0.0]), np.array([4.5, 1.9])
+    extents = np.tile(extent, (8, 1))
+    f = racbf.SafetyFilter()
+    u_des = np.array([2.0, 0.05])
+    f.step(ego, extent, others, extents, u_des)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        f.step(ego, extent, others, extents, u_des)
+        times.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(times)
+
+
+def run(scenes: list, method: str, model: str | None) -> tuple[StageTimer, float]:
+    """The rollouts of one method with the stages timed; returns the timer and CPU s."""
+    cfg = EvaluationConfig()
+    rollout_cfg = RolloutConfig(neighbour_radius=cfg.neighbour_radius, dt=DT, duration_s=HORIZON_S)
+    timer = StageTimer()
+    cpu = time.process_time()
+    with filter_stages(timer):
+        for scene in scenes:
+            ego = FilteredEgo(replace(cfg.filter, mode=method), model)
+            ego.timer = timer
+            rollout(scene, ego, seed=cfg.seed, config=rollout_cfg, nominal=cfg.nominal, timer=timer)
+    return timer, time.process_time() - cpu
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sim", type=int, default=8, help="simulated scenes")
+    parser.add_argument("--real", type=int, default=8, help="windows per real recording set")
+    parser.add_argument("--methods", default="none,even_split,worst_case")
+    parser.add_argument("--model", default=None, help="trained run (adds 'learned')")
+    parser.add_argument("--data", default="../shared/data/commonroad")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    methods = args.methods.split(",") + (["learned"] if args.model else [])
+    sources: dict[str, list] = {}
+    if args.sim:
+        sources["sim"] = make_scenario_set(args.sim, 0)
+    for name in ("USA_US101", "USA_Peach"):
+        path = Path(args.data) / name
+        if args.real and path.is_dir():
+            sources[name] = log_scenarios([("commonroad", str(path))], args.real)
+    for scenes in sources.values():  # warm-up: numba kernels, caches
+        run(scenes[:1], "even_split", None)
+    reference = reference_step_ms()
+    print(
+        f"torch {torch.__version__}, 1 thread; reference: racbf.SafetyFilter().step with 8 "
+        f"neighbours {reference:.3f} ms (median of 300)"
+    )
+    columns = {}
+    for source, scenes in sources.items():
+        for method in methods:
+            timer, cpu = run(scenes, method, args.model)
+            columns[f"{source} {method}"] = (timer, cpu / len(scenes))
+    names = list(columns)
+    width = max(14, *(len(n) + 2 for n in names))
+    print(f"\nms per closed-loop step ({', '.join(f'{k}: {len(v)}' for k, v in sources.items())})")
+    print(f"{'stage':24s}" + "".join(f"{n:>{width}s}" for n in names))
+    for stage in STAGES:
+        cells = []
+        for n in names:
+            timer = columns[n][0]
+            seconds = timer.seconds.get(stage, 0.0) + (
+                timer.seconds.get("filter", 0.0) + timer.seconds.get("policy, other", 0.0)
+                if stage == "filter, other"
+                else 0.0
+            )
+            cells.append(f"{1e3 * seconds / max(timer.steps, 1):{width}.3f}")
+        print(f"{stage:24s}" + "".join(cells))
+    totals = [1e3 * sum(c[0].seconds.values()) / max(c[0].steps, 1) for c in columns.values()]
+    print(f"{'whole step':24s}" + "".join(f"{t:{width}.3f}" for t in totals))
+    print(f"{'÷ SafetyFilter().step':24s}" + "".join(f"{t / reference:{width}.1f}" for t in totals))
+    print(f"{'CPU s per scene':24s}" + "".join(f"{c[1]:{width}.3f}" for c in columns.values()))
+    print(f"{'steps':24s}" + "".join(f"{c[0].steps:{width}d}" for c in columns.values()))
+
+
+if __name__ == "__main__":
+    main()
