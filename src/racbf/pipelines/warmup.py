@@ -24,7 +24,9 @@ import numpy as np
 
 def warm_kernels() -> None:
     """Call each compiled kernel once with the argument types the library passes them (float64
-    arrays, Python ints and floats): the barrier kernel's serial and threaded loops and the QP."""
+    arrays, Python ints and floats): the barrier kernel's serial and threaded loops, the QP and
+    the route kernels of the nominal driver and the log replay."""
+    from racbf.agents import route_kernel
     from racbf.barrier import BarrierConfig
     from racbf.barrier_kernel import PARALLEL_MIN_PAIRS, barrier_terms_packed
     from racbf.control import fast_qp
@@ -54,6 +56,31 @@ def warm_kernels() -> None:
         np.array([-9.0, -0.5]),
         np.array([3.0, 0.5]),
         1.0e3,
+    )
+    points = np.array([[0.0, 0.0], [10.0, 0.0], [20.0, 5.0]])
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    offsets = np.array([0, 3], dtype=np.int64)
+    route_kernel.project_points(points, arc, np.zeros((1, 2)))
+    route_kernel.path_poses(points, arc, offsets, np.zeros(1))
+    others = np.array([[12.0, 0.5, 5.0, 0.0], [3.0, 0.0, 5.0, 0.0]])
+    row, agent, s, lateral, _, _ = route_kernel.project_near(
+        points, arc, offsets, np.zeros(1, dtype=np.int64), np.zeros((1, 2)), others, 90.0
+    )
+    ones = np.ones(len(row))
+    route_kernel.nearest_leaders(
+        1,
+        row,
+        agent,
+        s,
+        lateral,
+        ones,
+        ones,
+        np.zeros(1),
+        np.ones((1, 2)),
+        others,
+        np.ones((2, 2)),
+        80.0,
+        0.3,
     )
 
 

@@ -153,7 +153,13 @@ class LogTraffic:
             return
         me = d.states()[moving]
         row, agent, s, lateral, seg_x, seg_y = route_kernel.project_near(
-            d.points, d.arc, d.offsets, moving, me[:, :2], others, cfg.leader_range + 10.0
+            d.points,
+            d.arc,
+            d.offsets,
+            moving,
+            np.ascontiguousarray(me[:, :2]),
+            others,
+            cfg.leader_range + 10.0,
         )
         rel = others[agent, 3] - arctan2(seg_y, seg_x)
         has, gap, speed = route_kernel.nearest_leaders(
