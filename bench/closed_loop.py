@@ -2,13 +2,15 @@
 
     python bench/closed_loop.py [--sim 8] [--real 8] [--methods none,even_split,worst_case]
                                 [--model RUN] [--data ../shared/data/commonroad]
+                                [--clock process|wall]
 
 Rolls out the ``racbf evaluate`` settings (10 s at 10 Hz, neighbour radius 30 m, the evaluation
 filter config) on simulated highway-env scenes (``make_scenario_set(--sim, 0)``) and on the
 first ``--real`` windows of each shared CommonRoad recording set (US101, Peach) found under
-``--data``, with a :class:`racbf.agents.timing.StageTimer` (wall clock, ``perf_counter``)
-handed to the rollout and to the filtered ego. Stages per step: simulator (log replay or
-highway-env, and reading its agents), recording (the scene so far, the observation), neighbours
+``--data``, with a :class:`racbf.agents.timing.StageTimer` (``--clock process``, the default:
+CPU time, ``time.process_time``, robust to other load on the machine; ``wall``:
+``time.perf_counter``) handed to the rollout and to the filtered ego. Stages per step:
+simulator (log replay or highway-env, and reading its agents), recording (the scene so far, the observation), neighbours
 (the ego's neighbour search), nominal (u_des), metrics (collision test; off-road and the result
 once per rollout), ego step (eq. 10), and inside the filtered ego: road rows, γ (learned only),
 neighbour prediction (yaw rates, chord neighbours), pair rows and QP (the filter's own
@@ -16,9 +18,10 @@ functions, wrapped here only), filter other (input checks, stacking, keep-brakin
 The learned method runs only with ``--model``.
 
 The reference, measured in the same run: one ``racbf.SafetyFilter().step`` (the even split)
-with 8 neighbours (the traffic of ``bench/filter.py``), median of 300 calls. The table gives ms
-per step and, per column, the ratio of the whole closed-loop step to that reference, and the
-CPU s (process time) per scene.
+with 8 neighbours (traffic like ``bench/filter.py``'s), median of 300 calls, and the filter
+inside it (``racbf.control.SafetyFilter`` on torch tensors, the "whole filter" of
+``bench/filter.py``). The table gives ms per step and, per column, the ratio of the whole
+closed-loop step to each reference, and the CPU s (process time) per scene.
 """
 
 from __future__ import annotations
@@ -38,6 +41,8 @@ import racbf
 import racbf.control.filter as filter_module
 from racbf.agents.filtered import FilteredEgo
 from racbf.agents.timing import StageTimer
+from racbf.control import FilterConfig
+from racbf.control import SafetyFilter as ControlFilter
 from racbf.pipelines.evaluate import DT, HORIZON_S, EvaluationConfig, log_scenarios
 from racbf.sim.rollout import RolloutConfig, rollout
 from racbf.sim.scenarios import make_scenario_set
@@ -82,8 +87,9 @@ def filter_stages(timer: StageTimer) -> Iterator[None]:
         filter_module.row_groups, filter_module.solve_arrays = rows, solve
 
 
-def reference_step_ms(repeats: int = 300) -> float:
-    """Median ms of one ``racbf.SafetyFilter().step`` with 8 neighbours."""
+def reference_step_ms(clock, repeats: int = 300) -> tuple[float, float]:
+    """Median ms of one ``racbf.SafetyFilter().step`` with 8 neighbours, and of the filter
+    inside it (``racbf.control.SafetyFilter``, torch tensors in, as ``bench/filter.py``)."""
     rng = np.random.default_rng(0)
     others = np.column_stack(
         (
@@ -97,20 +103,37 @@ def reference_step_ms(repeats: int = 300) -> float:
     extents = np.tile(extent, (8, 1))
     f = racbf.SafetyFilter()
     u_des = np.array([2.0, 0.05])
-    f.step(ego, extent, others, extents, u_des)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        f.step(ego, extent, others, extents, u_des)
-        times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
+    inner = ControlFilter(FilterConfig())
+    t = torch.as_tensor
+    args = (
+        t(ego)[None],
+        t(extent)[None],
+        t(others)[None],
+        t(extents)[None],
+        torch.ones(1, 8, dtype=torch.bool),
+        t(u_des)[None],
+    )
+
+    def median_ms(fn) -> float:
+        fn()
+        times = []
+        for _ in range(repeats):
+            t0 = clock()
+            fn()
+            times.append(clock() - t0)
+        return 1e3 * statistics.median(times)
+
+    return (
+        median_ms(lambda: f.step(ego, extent, others, extents, u_des)),
+        median_ms(lambda: inner(*args)),
+    )
 
 
-def run(scenes: list, method: str, model: str | None) -> tuple[StageTimer, float]:
+def run(scenes: list, method: str, model: str | None, clock) -> tuple[StageTimer, float]:
     """The rollouts of one method with the stages timed; returns the timer and CPU s."""
     cfg = EvaluationConfig()
     rollout_cfg = RolloutConfig(neighbour_radius=cfg.neighbour_radius, dt=DT, duration_s=HORIZON_S)
-    timer = StageTimer()
+    timer = StageTimer(clock)
     cpu = time.process_time()
     with filter_stages(timer):
         for scene in scenes:
@@ -127,7 +150,11 @@ def main() -> None:
     parser.add_argument("--methods", default="none,even_split,worst_case")
     parser.add_argument("--model", default=None, help="trained run (adds 'learned')")
     parser.add_argument("--data", default="../shared/data/commonroad")
+    parser.add_argument(
+        "--clock", choices=("process", "wall"), default="process", help="stage clock"
+    )
     args = parser.parse_args()
+    clock = time.process_time if args.clock == "process" else time.perf_counter
     torch.set_num_threads(1)
     methods = args.methods.split(",") + (["learned"] if args.model else [])
     sources: dict[str, list] = {}
@@ -138,16 +165,17 @@ def main() -> None:
         if args.real and path.is_dir():
             sources[name] = log_scenarios([("commonroad", str(path))], args.real)
     for scenes in sources.values():  # warm-up: numba kernels, caches
-        run(scenes[:1], "even_split", None)
-    reference = reference_step_ms()
+        run(scenes[:1], "even_split", None, clock)
+    reference, inner = reference_step_ms(clock)
     print(
-        f"torch {torch.__version__}, 1 thread; reference: racbf.SafetyFilter().step with 8 "
-        f"neighbours {reference:.3f} ms (median of 300)"
+        f"torch {torch.__version__}, 1 thread, {args.clock} clock; reference: racbf.SafetyFilter().step with 8 "
+        f"neighbours {reference:.3f} ms, racbf.control.SafetyFilter {inner:.3f} ms "
+        "(medians of 300)"
     )
     columns = {}
     for source, scenes in sources.items():
         for method in methods:
-            timer, cpu = run(scenes, method, args.model)
+            timer, cpu = run(scenes, method, args.model, clock)
             columns[f"{source} {method}"] = (timer, cpu / len(scenes))
     names = list(columns)
     width = max(14, *(len(n) + 2 for n in names))
@@ -167,6 +195,7 @@ def main() -> None:
     totals = [1e3 * sum(c[0].seconds.values()) / max(c[0].steps, 1) for c in columns.values()]
     print(f"{'whole step':24s}" + "".join(f"{t:{width}.3f}" for t in totals))
     print(f"{'÷ SafetyFilter().step':24s}" + "".join(f"{t / reference:{width}.1f}" for t in totals))
+    print(f"{'÷ control filter':24s}" + "".join(f"{t / inner:{width}.1f}" for t in totals))
     print(f"{'CPU s per scene':24s}" + "".join(f"{c[1]:{width}.3f}" for c in columns.values()))
     print(f"{'steps':24s}" + "".join(f"{c[0].steps:{width}d}" for c in columns.values()))
 

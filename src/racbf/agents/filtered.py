@@ -20,7 +20,8 @@ neighbour it must assume will come at it, backed across a simulated intersection
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+import copy
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -109,7 +110,7 @@ class FilteredEgo:
         if floor <= bounds.accel[0]:
             return self.filter
         box = InputBounds(accel=(floor, bounds.accel[1]), yaw_rate=bounds.yaw_rate)
-        return SafetyFilter(replace(self.filter.config, bounds=box))
+        return SafetyFilter(_with_bounds(self.filter.config, box))
 
     def _neighbours(
         self, obs: EgoObservation, gamma: torch.Tensor | None
@@ -212,6 +213,14 @@ class FilteredEgo:
             slack=0.0 if unconstrained else float(result.slack.sum()) + road_slack,
             gamma=None if gamma is None else gamma[0].numpy(),
         )
+
+
+def _with_bounds(config: FilterConfig, bounds: InputBounds) -> FilterConfig:
+    """``replace(config, bounds=bounds)`` without validating every field again (a third of a
+    millisecond per step): ``config`` is valid and ``bounds`` lies inside its box."""
+    out = copy.copy(config)
+    object.__setattr__(out, "bounds", bounds)
+    return out
 
 
 @dataclass(frozen=True)
