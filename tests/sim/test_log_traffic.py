@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from racbf.agents.nominal import NominalConfig, project
+from racbf.agents.nominal import NominalConfig, idm_acceleration, idm_accelerations, project
 from racbf.agents.prediction import yaw_rates
 from racbf.data.route import Route
 from racbf.data.scene import Scene
@@ -166,3 +166,19 @@ def test_yaw_rates_are_the_median_turn_of_each_observed_neighbour():
         ]
         assert got[n] == pytest.approx(sorted(turns)[1] / DT, abs=1e-12)
     assert np.any(got != 0.0)
+
+
+def test_idm_of_many_drivers_is_the_scalar_idm_bit_for_bit():
+    rng = np.random.default_rng(5)
+    cfg = NominalConfig(extra_accel=0.0)
+    v, v0 = rng.uniform(-1, 30, 2000), rng.uniform(0, 30, 2000)
+    has = rng.random(2000) < 0.7
+    gap, v_lead = rng.uniform(-1, 60, 2000), rng.uniform(0, 30, 2000)
+    got = idm_accelerations(v, v0, has, gap, v_lead, cfg)
+    want = [
+        idm_acceleration(float(v[k]), float(v0[k]), (float(gap[k]), float(v_lead[k])), cfg)
+        if has[k]
+        else idm_acceleration(float(v[k]), float(v0[k]), None, cfg)
+        for k in range(2000)
+    ]
+    np.testing.assert_array_equal(got, want)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from racbf.agents import route_kernel
-from racbf.agents.nominal import NominalConfig, idm_acceleration
+from racbf.agents.nominal import NominalConfig, idm_accelerations
 from racbf.data.recording import AgentStates
 from racbf.data.route import Route
 from racbf.data.scene import Scene
@@ -177,13 +177,9 @@ class LogTraffic:
             cfg.leader_range,
             cfg.corridor_margin,
         )
-        floor = cfg.bounds.accel[0]
-        acc = np.empty(len(moving))
-        for k, i in enumerate(moving.tolist()):
-            v = float(d.v[i])
-            leader = (float(gap[k]), float(speed[k])) if has[k] else None
-            acc[k] = max(idm_acceleration(v, float(d.limit[i]), leader, cfg), -v / dt, floor)
         v = d.v[moving]
+        acc = idm_accelerations(v, d.limit[moving], has, gap, speed, cfg)
+        acc = np.maximum(np.maximum(acc, -v / dt), cfg.bounds.accel[0])
         d.s[moving] += v * dt + 0.5 * acc * dt**2
         d.v[moving] = np.maximum(v + acc * dt, 0.0)
         d.done[moving] = d.s[moving] >= d.length[moving]
