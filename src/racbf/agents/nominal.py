@@ -25,11 +25,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from racbf.agents import route_kernel
 from racbf.agents.base import EgoObservation, PolicyOutput
 from racbf.config import validate_finite
 from racbf.constraints import InputBounds
 from racbf.data.route import Route
 from racbf.dynamics import brake_floor
+from racbf.geometry import arctan2
 
 
 @dataclass(frozen=True)
@@ -68,6 +70,18 @@ class NominalConfig:
 
     def __post_init__(self) -> None:
         validate_finite(self)
+
+
+def project(route: Route, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:meth:`Route.project` of ``xy [N, 2]`` (s, lateral, heading ``[N]``; the same numbers)
+    by the compiled kernel of :mod:`racbf.agents.route_kernel` for float64 routes."""
+    points = route.points
+    if points.dtype != np.float64 or len(xy) == 0:
+        return route.project(xy)
+    s, lateral, dx, dy = route_kernel.project_points(
+        np.ascontiguousarray(points), route.arc_length, np.ascontiguousarray(xy, dtype=float)
+    )
+    return s, lateral, arctan2(dy, dx)
 
 
 def pure_pursuit_yaw_rate(
@@ -113,7 +127,7 @@ def leader_gap(
     """(bumper gap m, speed along the route m/s) of the nearest agent ahead in the corridor."""
     if len(neighbour_states) == 0:
         return None
-    s, lateral, heading = route.project(neighbour_states[:, :2])
+    s, lateral, heading = project(route, neighbour_states[:, :2])
     rel = neighbour_states[:, 3] - heading
     half_l, half_w = 0.5 * neighbour_extents[:, 0], 0.5 * neighbour_extents[:, 1]
     across = np.abs(half_l * np.sin(rel)) + np.abs(half_w * np.cos(rel))
@@ -148,6 +162,35 @@ def idm_acceleration(
     return float(acc)
 
 
+def _pow(base: np.ndarray, exponent: float) -> np.ndarray:
+    """``base ** exponent`` by libm's pow, as Python's float power (numpy turns a scalar
+    exponent 2 into a square, which differs from pow in the last bit now and then)."""
+    return np.power(base, np.full_like(base, exponent))
+
+
+def idm_accelerations(
+    v: np.ndarray,
+    v0: np.ndarray,
+    has_leader: np.ndarray,
+    gap: np.ndarray,
+    v_lead: np.ndarray,
+    config: NominalConfig,
+) -> np.ndarray:
+    """:func:`idm_acceleration` of many drivers at once (the same numbers): speeds ``v [K]``,
+    desired speeds ``v0 [K]``, and where ``has_leader [K]`` the leader's gap and speed ``[K]``."""
+    a_max, b = config.accel_max, config.decel_comfort
+    free = a_max * (1.0 - _pow(np.maximum(v, 0.0) / np.maximum(v0, 0.1), config.delta))
+    s_star = config.min_gap + np.maximum(
+        0.0, v * config.time_headway + v * (v - v_lead) / (2.0 * np.sqrt(a_max * b))
+    )
+    near = has_leader & (gap <= 0.05)
+    follow = has_leader & ~near
+    acc = free.copy()
+    acc[follow] -= a_max * _pow(s_star[follow] / gap[follow], 2.0)
+    acc[near] = config.bounds.accel[0]
+    return acc
+
+
 def nominal_input(
     state: np.ndarray,
     extent: np.ndarray,
@@ -164,7 +207,7 @@ def nominal_input(
         neighbour_states: ``[N, 4]``; neighbour_extents: ``[N, 2]``.
         route: the ego's planned path; dt: control period, s (no reversing within one step).
     """
-    s_ego = float(route.project(state[None, :2])[0][0])
+    s_ego = float(project(route, state[None, :2])[0][0])
     omega = pure_pursuit_yaw_rate(state, route, s_ego, config)
     v0 = desired_speed(route, s_ego, config)
     leader = leader_gap(state, extent, s_ego, neighbour_states, neighbour_extents, route, config)
