@@ -55,7 +55,7 @@ def train(
     """
     from racbf import atomic
     from racbf.learn.config import TrainConfig, load_train_config
-    from racbf.learn.train import fit
+    from racbf.learn.train import fit_prepared
 
     if resume and overwrite:
         raise RacbfError("--resume continues the run in --out; --overwrite would replace it")
@@ -77,24 +77,20 @@ def train(
         cfg = replace(cfg, **chosen)
     except ValueError as err:
         raise RacbfError(f"bad training option: {err}") from err
-    scenes, rows, sources, recordings = load_datasets(data)
     started = time.perf_counter()
     with atomic.lock(out):
         atomic.remove_stale_siblings(out)  # what killed runs left beside it
         replacing = overwrite and out.is_dir() and any(out.iterdir())
         # an overwritten run is set aside in a marked folder, restored if this run fails
         with atomic.set_aside(out) if replacing else contextlib.nullcontext():
-            metrics = fit(
-                scenes,
-                rows,
+            metrics = fit_prepared(
+                data,
                 out,
                 cfg,
                 resume=resume,
                 epochs=epochs,
                 progress=progress,
                 trainer_overrides=chosen,
-                sources=sources,
-                recordings=recordings,
             )
     if metrics is None:  # another rank of a DDP run: rank 0 reports
         return

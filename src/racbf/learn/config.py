@@ -51,6 +51,10 @@ class TrainConfig:
         num_workers: DataLoader worker processes (rasters are rendered in them), at most
             :data:`MAX_NUM_WORKERS`.
         raster_cache_mb: rendered rasters kept (uint8) for later epochs, MiB per process.
+        shuffle_buffer_groups: (scene, step) groups the training stream's shuffle buffer holds
+            (:mod:`racbf.learn.stream`; ≈ 11 KiB each with the default features): memory is
+            bounded by it, and an epoch is a uniform permutation of up to this many groups
+            (the shared real corpus at ``step_stride`` 5 has ≈ 2,500).
         accelerator, devices, strategy, num_nodes: Lightning Trainer settings (CPU by default).
         checkpoint_every_steps: also checkpoint every this many optimizer steps (0: per epoch).
         step_stride: train and validate on the pairs of every ``step_stride``-th step of each
@@ -71,6 +75,7 @@ class TrainConfig:
     val_fraction: float = 0.2
     num_workers: int = 0
     raster_cache_mb: float = 2048.0
+    shuffle_buffer_groups: int = 4096
     accelerator: str = "cpu"
     devices: int = 1
     strategy: str = "auto"
@@ -80,7 +85,14 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         validate_finite(self)
-        for name in ("epochs", "steps_per_batch", "devices", "num_nodes", "step_stride"):
+        for name in (
+            "epochs",
+            "steps_per_batch",
+            "devices",
+            "num_nodes",
+            "step_stride",
+            "shuffle_buffer_groups",
+        ):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be ≥ 1, got {getattr(self, name)}")
         for name in ("num_workers", "checkpoint_every_steps"):

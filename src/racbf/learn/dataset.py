@@ -128,9 +128,10 @@ def build_samples(
     return PairSamples.concat(parts)
 
 
-def check_finite_samples(samples: PairSamples, scenes: Sequence[Scene]) -> None:
-    """RacbfError naming the scene, step and agents of the first sample with a NaN / inf
-    value (non-finite states or inputs in the data): the loss would turn NaN at its batch."""
+def check_finite_samples(samples: PairSamples, scene: Scene) -> None:
+    """RacbfError naming the scene, step and agents of the first sample of ``scene`` with a
+    NaN / inf value (non-finite states or inputs in the data): the loss would turn NaN at its
+    batch."""
     for f in fields(PairSamples):
         values = getattr(samples, f.name)
         if not values.is_floating_point():
@@ -138,7 +139,6 @@ def check_finite_samples(samples: PairSamples, scenes: Sequence[Scene]) -> None:
         bad = ~torch.isfinite(values.reshape(len(samples), -1)).all(dim=1)
         if bool(bad.any()):
             k = int(torch.nonzero(bad)[0])
-            scene = scenes[int(samples.scene[k])]
             i, j = int(samples.agent_i[k]), int(samples.agent_j[k])
             raise RacbfError(
                 f"scene {scene.scene_id!r} step {int(samples.t[k])} agents "
@@ -147,19 +147,28 @@ def check_finite_samples(samples: PairSamples, scenes: Sequence[Scene]) -> None:
             )
 
 
-def data_fingerprint(scenes: Sequence[Scene], rows: Sequence[np.ndarray]) -> str:
-    """BLAKE2b digest of everything training reads from the data (every scene's arrays, ids,
-    map and pair rows): equal digests mean the same training data. ``"blake2b:<hex>"``."""
-    digest = hashlib.blake2b(digest_size=16)
+def strided(rows: np.ndarray, stride: int) -> np.ndarray:
+    """The pair rows ``[P, 3]`` (i, j, t) of the steps ``t % stride == 0``."""
+    rows = np.asarray(rows, dtype=np.int64).reshape(-1, 3)
+    return rows if stride == 1 else rows[rows[:, 2] % stride == 0]
 
-    def feed(value) -> None:
+
+class DataDigest:
+    """BLAKE2b digest of everything training reads from the data, fed scene by scene (every
+    scene's arrays, ids, map and pair rows): equal digests mean the same training data."""
+
+    def __init__(self) -> None:
+        self._digest = hashlib.blake2b(digest_size=16)
+
+    def _feed(self, value) -> None:
         array = np.ascontiguousarray(value)
         if array.dtype == object or array.dtype.kind == "U":
             array = np.ascontiguousarray(array.astype(str).astype(np.str_))
-        digest.update(f"{array.dtype.str}{array.shape};".encode())
-        digest.update(array.tobytes())
+        self._digest.update(f"{array.dtype.str}{array.shape};".encode())
+        self._digest.update(array.tobytes())
 
-    for scene, scene_rows in zip(scenes, rows, strict=True):
+    def add(self, scene: Scene, rows: np.ndarray) -> None:
+        feed = self._feed
         for value in (
             scene.scene_id,
             scene.dt,
@@ -170,7 +179,7 @@ def data_fingerprint(scenes: Sequence[Scene], rows: Sequence[np.ndarray]) -> str
             scene.states,
             scene.inputs,
             scene.valid,
-            np.asarray(scene_rows, dtype=np.int64),
+            np.asarray(rows, dtype=np.int64),
         ):
             feed(value)
         scene_map = scene.map
@@ -182,17 +191,18 @@ def data_fingerprint(scenes: Sequence[Scene], rows: Sequence[np.ndarray]) -> str
                 for line in (lane.centerline, lane.left_boundary, lane.right_boundary):
                     feed(np.zeros((0, 2)) if line is None else line)
             feed([len(scene_map.drivable_areas), len(scene_map.crossings), len(scene_map.lanes)])
-    return f"blake2b:{digest.hexdigest()}"
+
+    def hexdigest(self) -> str:
+        """``"blake2b:<hex>"``."""
+        return f"blake2b:{self._digest.hexdigest()}"
 
 
-def step_groups(samples: PairSamples) -> list[torch.Tensor]:
-    """Sample indices grouped by (scene, step), groups ordered by scene then step."""
-    if len(samples) == 0:
-        return []
-    key = samples.scene * (int(samples.t.max()) + 1) + samples.t
-    order = torch.argsort(key, stable=True)
-    _, counts = torch.unique_consecutive(key[order], return_counts=True)
-    return list(torch.split(order, counts.tolist()))
+def data_fingerprint(scenes: Sequence[Scene], rows: Sequence[np.ndarray]) -> str:
+    """:class:`DataDigest` of ``scenes`` and their pair rows. ``"blake2b:<hex>"``."""
+    digest = DataDigest()
+    for scene, scene_rows in zip(scenes, rows, strict=True):
+        digest.add(scene, scene_rows)
+    return digest.hexdigest()
 
 
 def quantize_raster(raster: torch.Tensor) -> torch.Tensor:
@@ -202,143 +212,49 @@ def quantize_raster(raster: torch.Tensor) -> torch.Tensor:
     return torch.round(raster.clamp(0.0, 1.0) * 255.0).to(torch.uint8)
 
 
-class StepDataset(torch.utils.data.Dataset):
-    """Items are (scene, step) groups of samples; the collate turns a list of them into a batch.
+@dataclass(frozen=True)
+class Split:
+    """Which samples a run validates on: the scenes of whole held-out recordings
+    (``kind == "recording"``, ``held`` their indices), or, with one recording, the samples after
+    ``cut`` on its clock (``kind == "time"``)."""
 
-    Args:
-        samples: all samples.
-        scenes: the scenes the samples index (for rasters).
-        raster: raster geometry, or None for a state-only model (no rasters rendered).
-        cache_mb: rendered rasters (uint8) are kept for later epochs up to this many MiB per
-            process; 0 renders every batch anew.
-    """
+    kind: str
+    held: frozenset[int] = frozenset()
+    cut: float = 0.0
 
-    def __init__(
-        self, samples: PairSamples, scenes: Sequence[Scene], raster=None, cache_mb: float = 2048.0
-    ):
-        self.samples, self.scenes, self.raster = samples, list(scenes), raster
-        self.groups = step_groups(samples)
-        self.cache_bytes = int(cache_mb * 2**20)
-        self._rasterizers: dict[int, object] = {}  # per process, built on first use
-        self._cache: dict[tuple[int, int, int], torch.Tensor] = {}
-        self._cached_bytes = 0
-
-    def __len__(self) -> int:
-        return len(self.groups)
-
-    def __getitem__(self, k: int) -> torch.Tensor:
-        return self.groups[k]
-
-    def collate(self, groups: list[torch.Tensor]) -> dict[str, torch.Tensor | None]:
-        """Batch of the samples of ``groups``: the :class:`PairSamples` fields, plus ``rasters``
-        ``[K, C, H, W]`` of the K unique (scene, agent, step) keys (None without raster) and
-        ``raster_i``, ``raster_j`` ``[B]`` indices into them, and ``index`` ``[B]`` (each
-        pair's index into the dataset's samples)."""
-        batch = self.samples.subset(torch.cat(groups))
-        out: dict[str, torch.Tensor | None] = {
-            f.name: getattr(batch, f.name) for f in fields(PairSamples)
-        }
-        out["index"] = torch.cat(groups)  # each pair's index into ``samples``
-        if self.raster is None:
-            n = len(batch)
-            out.update(
-                rasters=None,
-                raster_i=torch.zeros(n, dtype=torch.long),
-                raster_j=torch.zeros(n, dtype=torch.long),
-            )
-            return out
-        rasters, raster_i, raster_j = self.render(batch)
-        out.update(rasters=rasters, raster_i=raster_i, raster_j=raster_j)
-        return out
-
-    def render(self, batch: PairSamples) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Unique rasters of a batch (the agent-j channel empty, see
-        :meth:`racbf.data.raster.SceneRasterizer.render`), float in [0, 1] after
-        :func:`quantize_raster`, and each pair's two indices into them."""
-        n = len(batch)
-        keys = torch.stack(
-            (
-                torch.cat((batch.scene, batch.scene)),
-                torch.cat((batch.agent_i, batch.agent_j)),
-                torch.cat((batch.t, batch.t)),
-            ),
-            dim=1,
-        )
-        unique, inverse = torch.unique(keys, dim=0, return_inverse=True)
-        wanted = [tuple(k) for k in unique.tolist()]
-        fresh = self._render_missing([k for k in wanted if k not in self._cache])
-        images = torch.stack([self._cache[k] if k in self._cache else fresh[k] for k in wanted])
-        return images.to(torch.float32) / 255.0, inverse[:n], inverse[n:]
-
-    def _render_missing(self, keys: list[tuple[int, int, int]]) -> dict:
-        """Render ``keys`` (scene, agent, step) as uint8, caching them while the budget lasts."""
-        out = {}
-        for s in sorted({k[0] for k in keys}):
-            mine = [k for k in keys if k[0] == s]
-            agent = np.array([k[1] for k in mine])
-            step = np.array([k[2] for k in mine])
-            images = quantize_raster(self._rasterizer(s).render(agent, step))
-            for key, image in zip(mine, images, strict=True):
-                out[key] = image
-                if self._cached_bytes + image.numel() <= self.cache_bytes:
-                    self._cache[key] = image.clone()
-                    self._cached_bytes += image.numel()
-        return out
-
-    def _rasterizer(self, scene_index: int):
-        if scene_index not in self._rasterizers:
-            from racbf.data.raster import SceneRasterizer
-
-            self._rasterizers[scene_index] = SceneRasterizer(self.scenes[scene_index], self.raster)
-        return self._rasterizers[scene_index]
-
-
-class EpochSampler(torch.utils.data.Sampler[int]):
-    """A permutation of ``range(n)`` drawn from ``seed + epoch``: the same order after a resume
-    (Lightning calls :meth:`set_epoch` before every epoch)."""
-
-    def __init__(self, n: int, seed: int, shuffle: bool = True):
-        self.n, self.seed, self.shuffle, self.epoch = n, seed, shuffle, 0
-
-    def set_epoch(self, epoch: int) -> None:
-        self.epoch = epoch
-
-    def __len__(self) -> int:
-        return self.n
-
-    def __iter__(self):
-        if not self.shuffle:
-            return iter(range(self.n))
-        generator = torch.Generator().manual_seed(self.seed + self.epoch)
-        return iter(torch.randperm(self.n, generator=generator).tolist())
+    def held_out(self, scene: np.ndarray, time: np.ndarray) -> np.ndarray:
+        """``[P]`` bool: the samples of scenes ``scene [P]`` at times ``time [P]`` (s) that
+        are validated on."""
+        if self.kind == "time":
+            return np.asarray(time) > self.cut
+        return np.isin(np.asarray(scene), np.fromiter(self.held, dtype=np.int64))
 
 
 def validation_split(
-    samples: PairSamples,
+    present: Sequence[int],
     val_fraction: float,
     seed: int,
     recordings: Sequence[str] | None = None,
     strata: Sequence[str] | None = None,
-    times: torch.Tensor | None = None,
-) -> tuple[torch.Tensor, torch.Tensor, str]:
+    span: tuple[float, float] = (0.0, 0.0),
+) -> Split:
     """Hold out whole recordings (``"recording"``), never single windows of one: windows cut
     from one recording overlap (:mod:`racbf.data.windows`), so a split by window would put the
     same seconds on both sides. With one recording, hold out the last part of its time span
     (``"time"``) instead.
 
     Args:
+        present: the scene indices that have samples.
         recordings: the recording of each scene index (e.g. ``(source, recording_id)`` as a
             string); None: every scene is its own recording.
         strata: the source of each scene index; recordings are drawn for the validation side
             within each source (``round(val_fraction · n)`` of its n recordings, at least one,
             and never all of them), so every source with two or more recordings is held out
             in proportion. None: one stratum.
-        times: ``[P]`` time of each sample on its recording's clock, for the time split
-            (default: the step ``samples.t``).
-    Returns:
-        (train indices, validation indices, kind).
+        span: (first, last) time of the samples on their recording's clock, s, for the time
+            split: the samples after ``first + (1 − val_fraction)·(last − first)`` are held out.
     """
-    present = torch.unique(samples.scene).tolist()
+    present = sorted(int(k) for k in present)
     recording_of = {k: recordings[k] if recordings is not None else str(k) for k in present}
     stratum_of = {k: strata[k] if strata is not None else "" for k in present}
     by_stratum: dict[str, list[str]] = {}
@@ -346,26 +262,19 @@ def validation_split(
         names = by_stratum.setdefault(stratum_of[k], [])
         if recording_of[k] not in names:
             names.append(recording_of[k])
-    if sum(len(v) for v in by_stratum.values()) > 1:
-        generator = torch.Generator().manual_seed(seed)
-        held_recordings: set[str] = set()
-        for stratum in sorted(by_stratum):
-            names = sorted(by_stratum[stratum])
-            if len(names) < 2:
-                continue  # a one-recording source trains only
-            order = torch.randperm(len(names), generator=generator).tolist()
-            n_val = min(max(1, round(val_fraction * len(names))), len(names) - 1)
-            held_recordings.update(names[k] for k in order[:n_val])
-        if not held_recordings:  # every source has one recording: hold out one of them
-            names = sorted({recording_of[k] for k in present})
-            held_recordings = {names[int(torch.randint(len(names), (1,), generator=generator))]}
-        held_scenes = torch.tensor([k for k in present if recording_of[k] in held_recordings])
-        held = torch.isin(samples.scene, held_scenes)
-        kind = "recording"
-    else:
-        clock = samples.t.to(torch.float64) if times is None else times.to(torch.float64)
-        t0, t1 = (float(clock.min()), float(clock.max())) if len(samples) else (0.0, 0.0)
-        cut = t0 + (1.0 - val_fraction) * (t1 - t0)
-        held = clock > cut
-        kind = "time"
-    return torch.nonzero(~held).flatten(), torch.nonzero(held).flatten(), kind
+    if sum(len(v) for v in by_stratum.values()) <= 1:
+        t0, t1 = span
+        return Split("time", cut=t0 + (1.0 - val_fraction) * (t1 - t0))
+    generator = torch.Generator().manual_seed(seed)
+    held_recordings: set[str] = set()
+    for stratum in sorted(by_stratum):
+        names = sorted(by_stratum[stratum])
+        if len(names) < 2:
+            continue  # a one-recording source trains only
+        order = torch.randperm(len(names), generator=generator).tolist()
+        n_val = min(max(1, round(val_fraction * len(names))), len(names) - 1)
+        held_recordings.update(names[k] for k in order[:n_val])
+    if not held_recordings:  # every source has one recording: hold out one of them
+        names = sorted({recording_of[k] for k in present})
+        held_recordings = {names[int(torch.randint(len(names), (1,), generator=generator))]}
+    return Split("recording", frozenset(k for k in present if recording_of[k] in held_recordings))

@@ -57,6 +57,56 @@ def following_roles(
     return aligned & (i_follows | j_follows), i_follows
 
 
+def group_counts(
+    gamma_i: torch.Tensor,
+    gamma_j: torch.Tensor,
+    c_i: torch.Tensor,
+    c_j: torch.Tensor,
+    worst_i: torch.Tensor,
+    worst_j: torch.Tensor,
+    following: torch.Tensor,
+    i_follows: torch.Tensor,
+) -> dict[str, int]:
+    """The counts behind :func:`group_figures` of one group of ``[P]`` samples; the counts of
+    two groups add up to those of their union (:func:`add_counts`)."""
+    counts = {
+        k: int(v) for k, v in violation_counts(gamma_i, gamma_j, c_i, c_j, worst_i, worst_j).items()
+    }
+    g_follow = torch.where(i_follows, gamma_i, gamma_j)[following]
+    g_lead = torch.where(i_follows, gamma_j, gamma_i)[following]
+    counts["pairs"] = int(gamma_i.shape[0])
+    counts["following"] = int(following.sum())
+    counts["follower_more"] = int((g_follow > g_lead).sum())
+    return counts
+
+
+def add_counts(total: dict[str, int], counts: dict[str, int]) -> dict[str, int]:
+    """``total`` with ``counts`` added (in place), for streamed groups."""
+    for k, v in counts.items():
+        total[k] = total.get(k, 0) + v
+    return total
+
+
+def figures_of_counts(counts: dict[str, int]) -> dict:
+    """The figures of the module docstring from :func:`group_counts`."""
+    n = max(counts["constraints"], 1)
+    rates = {k: counts[k] / n for k in ("learned", "even_split", "worst_case")}
+    samples = counts["following"]
+    return {
+        "pairs": counts["pairs"],
+        "constraints": counts["constraints"],
+        "violation": rates,
+        "learned_over_even": rates["learned"] / rates["even_split"]
+        if rates["even_split"] > 0
+        else None,
+        "sum_gamma_negative": counts["sum_negative"] / max(counts["pairs"], 1),
+        "car_following": {
+            "samples": samples,
+            "follower_more": counts["follower_more"] / samples if samples else None,
+        },
+    }
+
+
 def group_figures(
     gamma_i: torch.Tensor,
     gamma_j: torch.Tensor,
@@ -68,28 +118,9 @@ def group_figures(
     i_follows: torch.Tensor,
 ) -> dict:
     """The figures of the module docstring for one group of ``[P]`` samples."""
-    counts = {
-        k: int(v) for k, v in violation_counts(gamma_i, gamma_j, c_i, c_j, worst_i, worst_j).items()
-    }
-    n = max(counts["constraints"], 1)
-    rates = {k: counts[k] / n for k in ("learned", "even_split", "worst_case")}
-    g_follow = torch.where(i_follows, gamma_i, gamma_j)[following]
-    g_lead = torch.where(i_follows, gamma_j, gamma_i)[following]
-    samples = int(following.sum())
-    more = int((g_follow > g_lead).sum())
-    return {
-        "pairs": int(gamma_i.shape[0]),
-        "constraints": counts["constraints"],
-        "violation": rates,
-        "learned_over_even": rates["learned"] / rates["even_split"]
-        if rates["even_split"] > 0
-        else None,
-        "sum_gamma_negative": counts["sum_negative"] / max(int(gamma_i.shape[0]), 1),
-        "car_following": {
-            "samples": samples,
-            "follower_more": more / samples if samples else None,
-        },
-    }
+    return figures_of_counts(
+        group_counts(gamma_i, gamma_j, c_i, c_j, worst_i, worst_j, following, i_follows)
+    )
 
 
 def grouped_figures(

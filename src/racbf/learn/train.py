@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import tempfile
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -43,18 +44,18 @@ from racbf.data.windows import recording_id
 from racbf.errors import RacbfError
 from racbf.learn.checkpoint import first_non_finite, save_state_dict
 from racbf.learn.config import TrainConfig, load_train_config
-from racbf.learn.dataset import (
-    EpochSampler,
-    PairSamples,
-    StepDataset,
-    build_samples,
-    check_finite_samples,
-    data_fingerprint,
-    validation_split,
+from racbf.learn.corpus import TrainingData, prepared_data, prepared_fingerprint, scene_data
+from racbf.learn.dataset import Split, data_fingerprint, validation_split
+from racbf.learn.heldout import (
+    add_counts,
+    figures_of_counts,
+    following_roles,
+    group_counts,
+    type_pair,
 )
-from racbf.learn.heldout import following_roles, grouped_figures, type_pair
 from racbf.learn.loss import responsibility_loss, violation_counts
 from racbf.learn.model import GammaNet, ModelConfig
+from racbf.learn.stream import PairStream, stream_loader
 from racbf.learn.resume import (
     CHECKPOINTS,
     RunCheckpoint,
@@ -133,11 +134,16 @@ class GammaModule(L.LightningModule):
         return loss
 
     def on_validation_epoch_start(self) -> None:
-        self._val_counts = {k: torch.zeros((), device=self.device) for k in COUNT_KEYS}
+        keys = (*COUNT_KEYS, "non_finite")
+        self._val_counts = {k: torch.zeros((), device=self.device) for k in keys}
 
     def validation_step(self, batch: dict, batch_idx: int) -> None:
         loss, gamma_i, gamma_j = self._loss(batch, "val")
-        self._check_finite(loss, "validation")
+        # checked at the epoch's end: ranks may hold different numbers of validation batches,
+        # so no collective runs per step
+        self._val_counts["non_finite"] = self._val_counts["non_finite"] + (
+            ~torch.isfinite(loss.detach())
+        ).to(self._val_counts["non_finite"].dtype)
         counts = violation_counts(
             gamma_i, gamma_j, batch["c_i"], batch["c_j"], batch["worst_i"], batch["worst_j"]
         )
@@ -149,6 +155,12 @@ class GammaModule(L.LightningModule):
             k: self.trainer.strategy.reduce(v.float(), reduce_op="sum")
             for k, v in self._val_counts.items()
         }
+        if float(total["non_finite"]) > 0:
+            raise TrainingDiverged(
+                f"training diverged at epoch {self.current_epoch} step "
+                f"{self.global_step}: validation loss is not finite in "
+                f"{int(total['non_finite'])} batch(es)"
+            )
         n = total["constraints"].clamp(min=1)
         for key in ("learned", "even_split", "worst_case"):
             self.log(f"val/violation_{key}", total[key] / n, sync_dist=True)  # equal on all ranks
@@ -159,33 +171,22 @@ class GammaModule(L.LightningModule):
         )
 
 
-def make_loader(
-    samples: PairSamples, scenes: Sequence[Scene], config: TrainConfig, shuffle: bool
-) -> torch.utils.data.DataLoader:
-    """DataLoader of (scene, step) groups, ``steps_per_batch`` per batch."""
-    raster = config.raster if config.model.encoder != "none" else None
-    dataset = StepDataset(samples, scenes, raster, config.raster_cache_mb)
-    return torch.utils.data.DataLoader(
-        dataset,
-        batch_size=config.steps_per_batch,
-        sampler=EpochSampler(len(dataset), config.seed, shuffle),
-        collate_fn=dataset.collate,
-        num_workers=config.num_workers,
-        persistent_workers=config.num_workers > 0,
-    )
-
-
 @torch.no_grad()
-def predict(
-    net: GammaNet, loader: torch.utils.data.DataLoader
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """(γ_i, γ_j) ``[P]`` of every sample of ``loader``'s dataset, in the samples' order."""
+def score(
+    net: GammaNet, stream: PairStream, types: Sequence[str], sources: Sequence[str]
+) -> dict:
+    """Held-out counts (:func:`racbf.learn.heldout.group_counts`) of ``net`` over every batch
+    of ``stream``: ``"overall"``, ``"per_source"`` (``sources[scene]``) and
+    ``"per_type_pair"`` (of the agents' type names ``types[code]``), and ``"gamma_sum"``, the
+    sum of every γ_i + γ_j."""
     was_training = net.training
     net.eval()
-    n = len(loader.dataset.samples)  # type: ignore[attr-defined]
-    gamma_i = torch.full((n,), float("nan"))
-    gamma_j = torch.full((n,), float("nan"))
-    for batch in loader:
+    model = net.config
+    overall: dict[str, int] = {}
+    per_source: dict[str, dict[str, int]] = {}
+    per_type: dict[str, dict[str, int]] = {}
+    gamma_sum = 0.0
+    for batch in stream_loader(stream, 0):
         g_i, g_j = net(
             batch["rasters"],
             batch["raster_i"],
@@ -193,65 +194,56 @@ def predict(
             batch["features_i"],
             batch["features_j"],
         )
-        gamma_i[batch["index"]], gamma_j[batch["index"]] = g_i.float().cpu(), g_j.float().cpu()
+        g_i, g_j = g_i.float().cpu(), g_j.float().cpu()
+        gamma_sum += float((g_i + g_j).sum())
+        following, i_follows = following_roles(batch["features_i"], batch["features_j"], model)
+        args = (g_i, g_j, batch["c_i"], batch["c_j"], batch["worst_i"], batch["worst_j"])
+        roles = (following, i_follows)
+        add_counts(overall, group_counts(*args, *roles))
+        labels = {
+            "source": (batch["scene"], lambda k: sources[k], per_source),
+            "type": (
+                batch["type_i"] * len(types) + batch["type_j"],
+                lambda k: type_pair(types[k // len(types)], types[k % len(types)]),
+                per_type,
+            ),
+        }
+        for key, name_of, table in labels.values():
+            names = np.array([name_of(k) for k in range(int(key.max()) + 1)], dtype=object)
+            named = names[key.numpy()]
+            for name in sorted(set(named.tolist())):
+                m = torch.from_numpy(named == name)
+                picked = [x[m] for x in (*args, *roles)]
+                add_counts(table.setdefault(name, {}), group_counts(*picked))
     net.train(was_training)
-    return gamma_i, gamma_j
-
-
-def evaluate(
-    net: GammaNet, loader: torch.utils.data.DataLoader
-) -> dict[str, float | dict[str, float]]:
-    """Violation rates (Table 1 row 1), share of pairs with Σγ < 0 and mean γ over ``loader``."""
-    gamma_i, gamma_j = predict(net, loader)
-    return _summary(loader.dataset.samples, gamma_i, gamma_j)  # type: ignore[attr-defined]
-
-
-def _summary(samples: PairSamples, gamma_i: torch.Tensor, gamma_j: torch.Tensor) -> dict:
-    found = violation_counts(
-        gamma_i, gamma_j, samples.c_i, samples.c_j, samples.worst_i, samples.worst_j
-    )
-    counts = {k: int(found[k]) for k in COUNT_KEYS}
-    n, pairs = max(counts["constraints"], 1), len(samples)
     return {
-        "violation": {k: counts[k] / n for k in ("learned", "even_split", "worst_case")},
-        "sum_gamma_negative": counts["sum_negative"] / max(pairs, 1),
-        "mean_gamma": float((gamma_i + gamma_j).sum()) / max(2 * pairs, 1),
-        "constraints": counts["constraints"],
+        "overall": overall,
+        "per_source": dict(sorted(per_source.items())),
+        "per_type_pair": dict(sorted(per_type.items())),
+        "gamma_sum": gamma_sum,
     }
 
 
-def heldout_figures(
-    samples: PairSamples,
-    gamma_i: torch.Tensor,
-    gamma_j: torch.Tensor,
-    scenes: Sequence[Scene],
-    sources: Sequence[str],
-    model: ModelConfig,
-) -> dict[str, dict]:
-    """:func:`racbf.learn.heldout.group_figures` of ``samples`` overall (``"overall"``), per
-    source (``"per_source"``) and per agent-type pair (``"per_type_pair"``)."""
-    following, i_follows = following_roles(samples.features_i, samples.features_j, model)
-    args = (
-        gamma_i,
-        gamma_j,
-        samples.c_i,
-        samples.c_j,
-        samples.worst_i,
-        samples.worst_j,
-        following,
-        i_follows,
-    )
-    scene_of = samples.scene.tolist()
-    types = [
-        type_pair(scenes[s].agent_types[i], scenes[s].agent_types[j])
-        for s, i, j in zip(
-            scene_of, samples.agent_i.tolist(), samples.agent_j.tolist(), strict=True
-        )
-    ]
+def heldout_figures(scored: dict) -> dict[str, dict]:
+    """:func:`racbf.learn.heldout.figures_of_counts` of :func:`score`'s counts, overall,
+    per source and per agent-type pair."""
     return {
-        "overall": grouped_figures(["all"] * len(samples), *args).get("all", {}),
-        "per_source": grouped_figures([sources[s] for s in scene_of], *args),
-        "per_type_pair": grouped_figures(types, *args),
+        "overall": figures_of_counts(scored["overall"]) if scored["overall"] else {},
+        "per_source": {k: figures_of_counts(v) for k, v in scored["per_source"].items()},
+        "per_type_pair": {k: figures_of_counts(v) for k, v in scored["per_type_pair"].items()},
+    }
+
+
+def _summary(scored: dict) -> dict:
+    """Violation rates (Table 1 row 1), share of pairs with Σγ < 0 and mean γ of
+    :func:`score`'s counts."""
+    counts = scored["overall"] or {k: 0 for k in (*COUNT_KEYS, "pairs")}
+    n, pairs = max(counts["constraints"], 1), counts["pairs"]
+    return {
+        "violation": {k: counts[k] / n for k in ("learned", "even_split", "worst_case")},
+        "sum_gamma_negative": counts["sum_negative"] / max(pairs, 1),
+        "mean_gamma": scored["gamma_sum"] / max(2 * pairs, 1),
+        "constraints": counts["constraints"],
     }
 
 
@@ -269,13 +261,12 @@ def evaluate_run(
     run = Path(run)
     config = load_train_config(run / "config.yaml")
     net = load_state_dict(GammaNet(config.model, len(config.raster.channels)), run / "model.pt")
-    rows = [strided(r, config.step_stride) for r in rows]
-    samples = build_samples(scenes, rows, config.model, config.barrier, config.loss.alpha)
-    check_finite_samples(samples, scenes)
-    loader = make_loader(samples, scenes, config, False)
-    gamma_i, gamma_j = predict(net, loader)
     sources = [str(s) for s in sources] if sources is not None else ["all"] * len(scenes)
-    return heldout_figures(samples, gamma_i, gamma_j, scenes, sources, config.model)
+    with tempfile.TemporaryDirectory(prefix="racbf-samples-") as folder:
+        data = scene_data(scenes, rows, sources, None, config, Path(folder))
+        everything = Split("recording", frozenset(range(len(scenes))))
+        stream = _stream(data, config, everything, held=True, shuffle=False, deal=False)
+        return heldout_figures(score(net, stream, data.types, data.sources))
 
 
 def plan_run(
@@ -340,7 +331,9 @@ def _recorded_fingerprint(out: Path) -> str:
         raise RacbfError(f"{file}: not a data record of `racbf train` ({err})") from err
 
 
-def write_run_files(out: Path, config: TrainConfig, samples: PairSamples, fingerprint: str) -> None:
+def write_run_files(
+    out: Path, config: TrainConfig, scenes: int, pair_samples: int, fingerprint: str
+) -> None:
     """``config.yaml`` and ``data.json`` of the run (rewritten only when they change: a resume
     that raises the epochs or changes the hardware)."""
     out.mkdir(parents=True, exist_ok=True)
@@ -348,11 +341,7 @@ def write_run_files(out: Path, config: TrainConfig, samples: PairSamples, finger
     if not (out / "config.yaml").is_file() or (out / "config.yaml").read_text() != text:
         atomic.write_text(out / "config.yaml", text)
     if not (out / DATA_RECORD).is_file():
-        record = {
-            "fingerprint": fingerprint,
-            "scenes": int(torch.unique(samples.scene).numel()),
-            "pair_samples": len(samples),
-        }
+        record = {"fingerprint": fingerprint, "scenes": scenes, "pair_samples": pair_samples}
         atomic.write_text(out / DATA_RECORD, json.dumps(record, indent=2) + "\n")
 
 
@@ -417,7 +406,9 @@ def fit(
     sources: Sequence[str] | None = None,
     recordings: Sequence[str] | None = None,
 ) -> dict | None:
-    """Train γ on the pairs ``rows[k]`` ``[P_k, 3]`` of ``scenes[k]`` and write ``out/``.
+    """Train γ on the pairs ``rows[k]`` ``[P_k, 3]`` of ``scenes[k]`` and write ``out/``
+    (their samples are written to a temporary folder and streamed, as by
+    :func:`fit_prepared`).
 
     Everything (options, run directory, data, Lightning's hardware settings) is checked before
     the first file is written, so a refused run leaves ``out`` as it was.
@@ -447,67 +438,154 @@ def fit(
     out = Path(out)
     if not scenes:
         raise RacbfError("no scenes to train on")
-    fingerprint = data_fingerprint(scenes, rows)
-    overrides = {**(trainer_overrides or {}), **({} if epochs is None else {"epochs": epochs})}
-    config, latest = plan_run(out, config or TrainConfig(), resume, overrides, fingerprint)
-    L.seed_everything(config.seed, workers=True, verbose=False)
-    rows = [strided(r, config.step_stride) for r in rows]
-    samples = build_samples(scenes, rows, config.model, config.barrier, config.loss.alpha)
-    check_finite_samples(samples, scenes)
     sources = [str(s) for s in sources] if sources is not None else ["all"] * len(scenes)
     if len(sources) != len(scenes):
         raise ValueError(f"{len(sources)} sources for {len(scenes)} scenes")
     if recordings is not None and len(recordings) != len(scenes):
         raise ValueError(f"{len(recordings)} recordings for {len(scenes)} scenes")
-    recording_of = (
-        [str(r) for r in recordings]
-        if recordings is not None
-        else [recording_id(s.scene_id) for s in scenes]
+    fingerprint = data_fingerprint(scenes, rows)
+    overrides = {**(trainer_overrides or {}), **({} if epochs is None else {"epochs": epochs})}
+    config, latest = plan_run(out, config or TrainConfig(), resume, overrides, fingerprint)
+    with tempfile.TemporaryDirectory(prefix="racbf-samples-") as folder:
+        data = scene_data(scenes, rows, sources, recordings, config, Path(folder))
+        return train_data(data, out, config, latest, fingerprint, progress, callbacks)
+
+
+def fit_prepared(
+    folders: Sequence[Path],
+    out: str | Path,
+    config: TrainConfig | None = None,
+    *,
+    resume: bool = False,
+    epochs: int | None = None,
+    progress: bool = True,
+    callbacks: Sequence = (),
+    trainer_overrides: dict | None = None,
+) -> dict | None:
+    """:func:`fit` on the prepared directories ``folders``, streaming their sample shards
+    (:func:`racbf.learn.corpus.prepared_data`): memory does not grow with the corpus."""
+    out = Path(out)
+    fingerprint = prepared_fingerprint(folders)
+    overrides = {**(trainer_overrides or {}), **({} if epochs is None else {"epochs": epochs})}
+    config, latest = plan_run(out, config or TrainConfig(), resume, overrides, fingerprint)
+    parent = out.absolute().parent
+    scratch_root = parent if parent.is_dir() else None  # samples of other settings: beside out
+    with tempfile.TemporaryDirectory(prefix=f".{out.name}.samples-", dir=scratch_root) as folder:
+        data = prepared_data(folders, config, Path(folder))
+        return train_data(data, out, config, latest, fingerprint, progress, callbacks)
+
+
+def _split(data: TrainingData, config: TrainConfig) -> tuple[Split, int, int]:
+    """The validation split of ``data``, its scenes with samples and its samples."""
+    rows = np.concatenate([p.samples.scene_rows for p in data.parts])
+    spans = np.concatenate([p.samples.scene_span for p in data.parts])
+    present = np.flatnonzero(rows > 0)
+    span = (
+        (float(spans[present, 0].min()), float(spans[present, 1].max()))
+        if len(present)
+        else (0.0, 0.0)
     )
-    recordings = [f"{src}:{rec}" for src, rec in zip(sources, recording_of, strict=True)]
-    times = _sample_times(samples, scenes)
-    train_idx, val_idx, split = validation_split(
-        samples, config.val_fraction, config.seed, recordings, sources, times
+    split = validation_split(
+        present.tolist(), config.val_fraction, config.seed, data.recordings, data.sources, span
     )
-    if len(train_idx) == 0 or len(val_idx) == 0:
+    return split, len(present), int(rows.sum())
+
+
+def _stream(
+    data: TrainingData,
+    config: TrainConfig,
+    split: Split,
+    held: bool,
+    shuffle: bool,
+    deal: bool = True,
+) -> PairStream:
+    raster = config.raster if config.model.encoder != "none" else None
+    return PairStream(
+        data.parts,
+        split,
+        held,
+        config.steps_per_batch,
+        config.seed,
+        shuffle,
+        config.shuffle_buffer_groups,
+        deal=deal,
+        num_workers=config.num_workers if deal else 0,
+        raster=raster,
+        scene_of=data.scene_of,
+        cache_mb=config.raster_cache_mb,
+    )
+
+
+def train_data(
+    data: TrainingData,
+    out: Path,
+    config: TrainConfig,
+    latest: tuple[Path, dict] | None,
+    fingerprint: str,
+    progress: bool = True,
+    callbacks: Sequence = (),
+) -> dict | None:
+    """Train on ``data`` with ``config`` (checked by :func:`plan_run`) into ``out``; see
+    :func:`fit`."""
+    L.seed_everything(config.seed, workers=True, verbose=False)
+    split, scenes, pair_samples = _split(data, config)
+    train_stream = _stream(data, config, split, held=False, shuffle=True)
+    val_stream = _stream(data, config, split, held=True, shuffle=False)
+    if train_stream.groups == 0 or val_stream.groups == 0:
         raise RacbfError(
-            f"too few interacting pairs ({len(samples)}) to hold out a validation split"
+            f"too few interacting pairs ({pair_samples}) to hold out a validation split"
         )
-    train_loader = make_loader(samples.subset(train_idx), scenes, config, True)
-    val_loader = make_loader(samples.subset(val_idx), scenes, config, False)
     module = GammaModule(config)
     if latest is not None:
         check_fits(latest[0], latest[1], module)
     trainer = _trainer(out, config, progress, list(callbacks))
     created = not out.exists()
-    write_run_files(out, config, samples, fingerprint)
+    write_run_files(out, config, scenes, pair_samples, fingerprint)
     start = None if latest is None else point_last_at(out, latest[0])
-    _train(trainer, module, train_loader, val_loader, out, start, created)
+    loaders = (stream_loader(s, config.num_workers) for s in (train_stream, val_stream))
+    _train(trainer, module, *loaders, out, start, created)
     if not trainer.is_global_zero:
         return None
-    bad = first_non_finite(module.net.state_dict())
+    return finish(module.net, data, config, split, trainer, out)
+
+
+def finish(
+    net: GammaNet,
+    data: TrainingData,
+    config: TrainConfig,
+    split: Split,
+    trainer: L.Trainer | None,
+    out: Path,
+) -> dict:
+    """Score the trained ``net`` (one process, every sample), write model.pt and
+    metrics.json; returns the metrics."""
+    bad = first_non_finite(net.state_dict())
     if bad is not None:
         raise RacbfError(
             f"training diverged in the last step: weight {bad[0]} is {bad[1]}; {_kept(out)}"
         )
-    val_samples = val_loader.dataset.samples  # type: ignore[attr-defined]
-    gamma_i, gamma_j = predict(module.net.cpu(), val_loader)
-    val = _summary(val_samples, gamma_i, gamma_j)
-    metrics = _metrics(module.net, train_loader, val, config, split, trainer)
-    metrics.update(
-        {
-            f"validation_{k}": v
-            for k, v in heldout_figures(
-                val_samples, gamma_i, gamma_j, scenes, sources, config.model
-            ).items()
-        }
+    net = net.cpu()
+    val = score(net, _stream(data, config, split, True, False, deal=False), data.types, data.sources)
+    train = score(
+        net, _stream(data, config, split, False, False, deal=False), data.types, data.sources
     )
-    metrics["validation_recordings"] = sorted(
-        {recordings[s] for s in torch.unique(val_samples.scene).tolist()}
-    )
-    save_state_dict(module.net, out / "model.pt")
+    logged = {}
+    if trainer is not None:
+        logged = {k: float(v) for k, v in trainer.callback_metrics.items() if k.endswith("total")}
+    metrics = _metrics(_summary(val), _summary(train), config, split.kind, logged)
+    metrics.update({f"validation_{k}": v for k, v in heldout_figures(val).items()})
+    metrics["validation_recordings"] = sorted(_held_recordings(data, split))
+    save_state_dict(net, out / "model.pt")
     atomic.write_text(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
     return metrics
+
+
+def _held_recordings(data: TrainingData, split: Split) -> set[str]:
+    if split.kind == "recording":
+        return {data.recordings[k] for k in split.held}
+    spans = np.concatenate([p.samples.scene_span for p in data.parts])
+    rows = np.concatenate([p.samples.scene_rows for p in data.parts])
+    return {data.recordings[k] for k in np.flatnonzero((rows > 0) & (spans[:, 1] > split.cut))}
 
 
 def _train(
@@ -524,6 +602,7 @@ def _train(
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", ".*does not have many workers.*")
         warnings.filterwarnings("ignore", ".*LeafSpec.*")
+        warnings.filterwarnings("ignore", ".*IterableDataset.*has .__len__. defined.*")
         warnings.filterwarnings("ignore", ".*exists and is not empty.*")  # resuming
         try:
             trainer.fit(
@@ -542,22 +621,6 @@ def _train(
             raise RacbfError(
                 f"bad training option ({_hardware(module.config)}): {_one_line(err)}"
             ) from err
-
-
-def strided(rows: np.ndarray, stride: int) -> np.ndarray:
-    """The pair rows ``[P, 3]`` (i, j, t) of the steps ``t % stride == 0``."""
-    rows = np.asarray(rows, dtype=np.int64).reshape(-1, 3)
-    return rows if stride == 1 else rows[rows[:, 2] % stride == 0]
-
-
-def _sample_times(samples: PairSamples, scenes: Sequence[Scene]) -> torch.Tensor:
-    """``[P]`` time of each sample on its recording's clock (windows keep the recording's)."""
-    times = torch.zeros(len(samples), dtype=torch.float64)
-    for s in torch.unique(samples.scene).tolist():
-        mask = samples.scene == s
-        clock = torch.as_tensor(np.asarray(scenes[s].timestamps, dtype=np.float64))
-        times[mask] = clock[samples.t[mask]]
-    return times
 
 
 def _kept(out: Path) -> str:
@@ -592,13 +655,9 @@ def _one_line(err: Exception) -> str:
     return " ".join(str(err).split()) or type(err).__name__
 
 
-def _metrics(
-    net: GammaNet, train_loader, val: dict, config: TrainConfig, split: str, trainer: L.Trainer
-) -> dict:
-    """The contents of metrics.json (deterministic: no timings); ``val``: :func:`_summary` of
-    the validation samples."""
-    train = evaluate(net, train_loader)
-    logged = {k: float(v) for k, v in trainer.callback_metrics.items() if k.endswith("total")}
+def _metrics(val: dict, train: dict, config: TrainConfig, split: str, logged: dict) -> dict:
+    """The contents of metrics.json (deterministic: no timings); ``val``, ``train``:
+    :func:`_summary` of the validation and training samples."""
     return {
         "validation_constraint_violation": val["violation"],
         "train_constraint_violation": train["violation"],
