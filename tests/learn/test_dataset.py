@@ -7,14 +7,9 @@ import torch
 
 from racbf.barrier import pairwise_barrier
 from racbf.data import pairs
-from racbf.data.raster import RasterConfig, SceneRasterizer
 from racbf.learn.dataset import (
-    PairSamples,
-    StepDataset,
     build_samples,
-    quantize_raster,
     scene_samples,
-    step_groups,
     validation_split,
 )
 from racbf.learn.model import ModelConfig, relative_features
@@ -80,52 +75,31 @@ def test_features_of_both_views():
     assert torch.allclose(s.features_j[:, :6], f_j.float())
 
 
-def test_groups_and_splits():
+def split_masks(samples, split, times=None):
+    """(train, validation) sample indices of ``split``."""
+    clock = samples.t.numpy().astype(float) if times is None else np.asarray(times)
+    held = split.held_out(samples.scene.numpy(), clock)
+    return np.flatnonzero(~held), np.flatnonzero(held)
+
+
+def present(samples) -> list[int]:
+    return torch.unique(samples.scene).tolist()
+
+
+def test_splits():
     scenes = [traffic_scene(k, steps=20) for k in range(5)]
     samples = build_samples(scenes, [pairs(s) for s in scenes], ModelConfig())
-    groups = step_groups(samples)
-    assert sorted(torch.cat(groups).tolist()) == list(range(len(samples)))
-    for g in groups:
-        assert len(set(samples.scene[g].tolist())) == 1 and len(set(samples.t[g].tolist())) == 1
-    train, val, kind = validation_split(samples, 0.2, seed=0)
-    assert kind == "recording" and len(train) + len(val) == len(samples)
+    split = validation_split(present(samples), 0.2, seed=0)
+    train, val = split_masks(samples, split)
+    assert split.kind == "recording" and len(train) + len(val) == len(samples)
     assert not set(samples.scene[train].tolist()) & set(samples.scene[val].tolist())
     assert len(set(samples.scene[val].tolist())) == 1  # 20 % of 5 scenes
     one = samples.subset(torch.nonzero(samples.scene == 2).flatten())
-    train, val, kind = validation_split(one, 0.25, seed=0)
-    assert kind == "time" and int(one.t[train].max()) < int(one.t[val].min())
+    span = (float(one.t.min()), float(one.t.max()))
+    split = validation_split(present(one), 0.25, seed=0, span=span)
+    train, val = split_masks(one, split)
+    assert split.kind == "time" and int(one.t[train].max()) < int(one.t[val].min())
     assert abs(len(set(one.t[val].tolist())) - 5) <= 1  # the last quarter of 20 steps
-
-
-def test_collate_renders_each_agent_step_once_and_indexes_it():
-    scenes = [traffic_scene(k, agents=4, steps=6) for k in range(2)]
-    samples = build_samples(scenes, [pairs(s) for s in scenes], ModelConfig())
-    config = RasterConfig()
-    data = StepDataset(samples, scenes, config)
-    batch = data.collate([data[k] for k in (0, 3, 7)])
-    chosen = PairSamples.subset(samples, torch.cat([data[k] for k in (0, 3, 7)]))
-    keys = {
-        (int(s), int(a), int(t))
-        for s, a, t in zip(
-            torch.cat((chosen.scene, chosen.scene)),
-            torch.cat((chosen.agent_i, chosen.agent_j)),
-            torch.cat((chosen.t, chosen.t)),
-            strict=True,
-        )
-    }
-    assert batch["rasters"].shape == (len(keys), 6, 64, 64)
-    for p in range(len(chosen)):
-        s, t = int(chosen.scene[p]), int(chosen.t[p])
-        for agent, idx in (
-            (chosen.agent_i[p], batch["raster_i"][p]),
-            (chosen.agent_j[p], batch["raster_j"][p]),
-        ):
-            direct = SceneRasterizer(scenes[s], config).render([int(agent)], [t])[0]
-            expected = quantize_raster(direct).float() / 255
-            assert torch.equal(batch["rasters"][idx], expected)
-    again = data.collate([data[k] for k in (0, 3, 7)])  # from the cache, identical
-    assert torch.equal(again["rasters"], batch["rasters"])
-    assert torch.equal(batch["c_i"], chosen.c_i)
 
 
 def test_data_fingerprint_sees_every_input_training_reads():
@@ -171,10 +145,10 @@ def test_non_finite_samples_name_scene_step_and_agents():
     rows = [pairs(s) for s in scenes]
     samples = build_samples(scenes, rows, ModelConfig(encoder="none"))
     check_finite_samples(
-        build_samples(scenes[:1], rows[:1], ModelConfig(encoder="none")), scenes[:1]
+        build_samples(scenes[:1], rows[:1], ModelConfig(encoder="none")), scenes[0]
     )
     with pytest.raises(RacbfError) as err:
-        check_finite_samples(samples, scenes)
+        check_finite_samples(samples, scenes[1])
     first = next(
         k
         for k in range(len(samples))
@@ -206,8 +180,9 @@ def test_split_keeps_the_windows_of_a_recording_on_one_side():
     samples = build_samples(scenes, [pairs(s) for s in scenes], ModelConfig())
     recordings = [recording_id(s.scene_id) for s in scenes]
     for seed in range(5):
-        train, val, kind = validation_split(samples, 0.3, seed, recordings)
-        assert kind == "recording"
+        split = validation_split(present(samples), 0.3, seed, recordings)
+        train, val = split_masks(samples, split)
+        assert split.kind == "recording"
         train_rec = {recordings[k] for k in samples.scene[train].tolist()}
         val_rec = {recordings[k] for k in samples.scene[val].tolist()}
         assert not train_rec & val_rec and train_rec | val_rec == set(recordings)
@@ -220,7 +195,8 @@ def test_split_holds_out_recordings_of_every_source():
     samples = build_samples(scenes, [pairs(s) for s in scenes], ModelConfig())
     recordings = [s.scene_id.split("@")[0] for s in scenes]
     strata = [r[0] for r in recordings]
-    train, val, _ = validation_split(samples, 0.25, 0, recordings, strata)
+    split = validation_split(present(samples), 0.25, 0, recordings, strata)
+    train, val = split_masks(samples, split)
     held = {recordings[k] for k in samples.scene[val].tolist()}
     assert len([r for r in held if r[0] == "a"]) == 1  # round(0.25 * 4)
     assert len([r for r in held if r[0] == "b"]) == 1  # at least one, never both
@@ -236,7 +212,9 @@ def test_time_split_of_one_recording_uses_its_clock():
     times = torch.tensor(
         [float(scenes[s].timestamps[t]) for s, t in zip(samples.scene, samples.t, strict=True)]
     )
-    train, val, kind = validation_split(samples, 0.25, 0, ["rec"] * 3, times=times)
-    assert kind == "time" and float(times[train].max()) < float(times[val].min())
+    span = (float(times.min()), float(times.max()))
+    split = validation_split(present(samples), 0.25, 0, ["rec"] * 3, span=span)
+    train, val = split_masks(samples, split, times)
+    assert split.kind == "time" and float(times[train].max()) < float(times[val].min())
     # the last quarter of 0 .. 1.5 s: after 1.125 s, only the last windows reach it
     assert abs(float(times[val].min()) - 1.2) < 1e-6

@@ -18,6 +18,10 @@ Layout of a prepared directory ``D``::
         map_lane_center, map_lane_left, map_lane_right (an empty left/right polyline: unknown
         boundary), plus map_lane_ids [L] str, and dataset () str (:attr:`Scene.dataset`).
 
+    D/samples/             the pair samples of the scenes for training, in shards
+                           (:mod:`racbf.learn.shards`; written by ``racbf data prepare`` when
+                           the ``learn`` extra is installed)
+
 A scene's ``dataset`` label (in ``files`` and the keys of ``per_source``) is the dataset it was
 recorded in where its source reads several (``scenarionet/waymo``, ``commonroad/NGSIM``), else
 the source's name; its ``recording`` is the recording it was cut from, the unit a validation

@@ -12,7 +12,8 @@ input (a RacbfError) ends the run and removes the staging folder, since a rerun 
 same way; any other failure keeps it. A recording of a folder that cannot be read is skipped
 instead, with one line naming it (:mod:`racbf.data.skipped`, counted by the command). The output is the same, byte for byte, whatever the
 number of workers, and the same as :func:`~racbf.data.prepared.save_prepared` of
-:func:`~racbf.data.load_scenes` of the whole path. Every scene is checked finite
+:func:`~racbf.data.load_scenes` of the whole path, plus ``D/samples``: the pair samples
+training streams (:func:`write_pair_samples`). Every scene is checked finite
 (:func:`check_finite_output`) before anything of its recording is stored: a value the fit
 overflowed is that recording's RacbfError, never an inf in the output.
 """
@@ -171,11 +172,27 @@ def run_prepare(
             summary = run.assemble(tmp, source, path, summary_options, pairs_options)
             if summary["scenes"] == 0:
                 raise RacbfError(f"{path}: the {source} source found no scenes")
+            write_pair_samples(tmp, summary)
         except RacbfError:
             run.remove()
             raise
     run.remove()
     return summary
+
+
+def write_pair_samples(folder: Path, summary: dict) -> None:
+    """The pair samples of the default training settings into ``folder/samples``
+    (:mod:`racbf.learn.shards`), from the scene files, one scene at a time; nothing without
+    the ``learn`` extra (``racbf train`` then writes them itself)."""
+    try:
+        from racbf.learn.config import TrainConfig
+        from racbf.learn.shards import SAMPLES, write_samples
+    except ImportError:
+        return
+    from racbf.data.prepared import load_scene_file
+
+    scenes = (load_scene_file(folder / entry["file"]) for entry in summary["files"])
+    write_samples(folder / SAMPLES, scenes, TrainConfig())
 
 
 def _prepare_all(
