@@ -45,18 +45,29 @@ def train(
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace a non-empty --out (never an input).")
     ] = False,
+    workers: Annotated[
+        int,
+        typer.Option("--workers", help="Data-parallel Ray Train workers (1: this process)."),
+    ] = 1,
+    ray_address: Annotated[
+        str | None, typer.Option("--ray-address", help="Existing Ray cluster to train on.")
+    ] = None,
 ) -> None:
     """Learn the responsibility allocation γ from prepared data.
 
     Paper Sec. IV, V-B. Writes RUN/model.pt, RUN/config.yaml and
     RUN/metrics.json (held-out constraint violation rates, Table 1 row 1,
     overall and per source: the source of each --data is its summary.json's
-    "source").
+    "source"). The pair samples are streamed from the prepared shards
+    (D/samples), so memory does not grow with the corpus. With --workers K
+    (or --ray-address) it trains data-parallel on Ray Train, K workers.
     """
     from racbf import atomic
     from racbf.learn.config import TrainConfig, load_train_config
     from racbf.learn.train import fit_prepared
 
+    if workers < 1:
+        raise RacbfError(f"--workers must be at least 1, got {workers}")
     if resume and overwrite:
         raise RacbfError("--resume continues the run in --out; --overwrite would replace it")
     if epochs is not None and epochs < 1:
@@ -83,15 +94,29 @@ def train(
         replacing = overwrite and out.is_dir() and any(out.iterdir())
         # an overwritten run is set aside in a marked folder, restored if this run fails
         with atomic.set_aside(out) if replacing else contextlib.nullcontext():
-            metrics = fit_prepared(
-                data,
-                out,
-                cfg,
-                resume=resume,
-                epochs=epochs,
-                progress=progress,
-                trainer_overrides=chosen,
-            )
+            if workers > 1 or ray_address is not None:
+                from racbf.learn.distributed import fit_on_ray
+
+                metrics = fit_on_ray(
+                    data,
+                    out,
+                    cfg,
+                    workers=workers,
+                    address=ray_address,
+                    resume=resume,
+                    epochs=epochs,
+                    trainer_overrides=chosen,
+                )
+            else:
+                metrics = fit_prepared(
+                    data,
+                    out,
+                    cfg,
+                    resume=resume,
+                    epochs=epochs,
+                    progress=progress,
+                    trainer_overrides=chosen,
+                )
     if metrics is None:  # another rank of a DDP run: rank 0 reports
         return
     rates = metrics["validation_constraint_violation"]

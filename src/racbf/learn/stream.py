@@ -4,8 +4,9 @@ A batch holds every pair of ``steps_per_batch`` (scene, step) groups, so an agen
 step is rendered and encoded once for all of its pairs. An epoch reads the shards one at a
 time (in an order drawn from ``seed + epoch`` when shuffling) and passes their groups through a
 buffer of ``buffer_groups`` groups that emits a random one for each one it takes in: memory is
-bounded by the buffer and one shard, whatever the corpus. With a buffer at least as large as the
-corpus, the order is a uniform permutation of its groups.
+bounded by the buffer and one shard, whatever the corpus. A corpus whose groups all fit in the
+buffer is read in order and permuted whole (``torch.randperm`` of ``seed + epoch``, groups
+ordered by scene and step).
 
 Several processes (DDP ranks, DataLoader workers) read the same stream and each keeps every
 ``n``-th group of it (``n`` the processes in all): in training, the stream is cut to a multiple of
@@ -152,6 +153,12 @@ class PairStream(torch.utils.data.IterableDataset):
     def _buffered(self, rng: np.random.Generator) -> Iterator[np.ndarray]:
         if not self.shuffle:
             yield from self._groups(rng, shuffle=False)
+            return
+        if self.groups <= self.buffer_groups:  # all of it fits: one permutation of the whole
+            every = list(self._groups(rng, shuffle=False))
+            generator = torch.Generator().manual_seed(self.seed + self.epoch)
+            for k in torch.randperm(len(every), generator=generator).tolist():
+                yield every[k]
             return
         buffer: list[np.ndarray] = []
         for group in self._groups(rng, shuffle=True):

@@ -28,7 +28,7 @@ import json
 import shutil
 import tempfile
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Literal
 
@@ -345,9 +345,12 @@ def write_run_files(
         atomic.write_text(out / DATA_RECORD, json.dumps(record, indent=2) + "\n")
 
 
-def _trainer(out: Path, config: TrainConfig, progress: bool, callbacks: list) -> L.Trainer:
+def _trainer(
+    out: Path, config: TrainConfig, progress: bool, callbacks: list, hardware: dict | None = None
+) -> L.Trainer:
     """The Lightning Trainer (touches no file yet); a hardware setting Lightning refuses is a
-    RacbfError."""
+    RacbfError. ``hardware``: Trainer arguments that replace the config's hardware settings
+    (a Ray Train run's strategy and environment, :mod:`racbf.learn.distributed`)."""
     import logging
 
     from lightning.pytorch.callbacks import RichProgressBar
@@ -373,10 +376,13 @@ def _trainer(out: Path, config: TrainConfig, progress: bool, callbacks: list) ->
     try:
         return L.Trainer(
             max_epochs=config.epochs,
-            accelerator=config.accelerator,
-            devices=config.devices,
-            strategy=config.strategy,
-            num_nodes=config.num_nodes,
+            **{
+                "accelerator": config.accelerator,
+                "devices": config.devices,
+                "strategy": config.strategy,
+                "num_nodes": config.num_nodes,
+                **(hardware or {}),
+            },
             deterministic=deterministic,
             logger=[
                 CSVLogger(out / "logs", name="csv"),
@@ -524,9 +530,12 @@ def train_data(
     fingerprint: str,
     progress: bool = True,
     callbacks: Sequence = (),
+    hardware: dict | None = None,
+    prepare: Callable[[L.Trainer], L.Trainer] | None = None,
 ) -> dict | None:
     """Train on ``data`` with ``config`` (checked by :func:`plan_run`) into ``out``; see
-    :func:`fit`."""
+    :func:`fit`. ``hardware`` and ``prepare``: Trainer arguments replacing the config's
+    hardware settings and a function applied to the Trainer (Ray Train's)."""
     L.seed_everything(config.seed, workers=True, verbose=False)
     split, scenes, pair_samples = _split(data, config)
     train_stream = _stream(data, config, split, held=False, shuffle=True)
@@ -538,7 +547,9 @@ def train_data(
     module = GammaModule(config)
     if latest is not None:
         check_fits(latest[0], latest[1], module)
-    trainer = _trainer(out, config, progress, list(callbacks))
+    trainer = _trainer(out, config, progress, list(callbacks), hardware)
+    if prepare is not None:
+        trainer = prepare(trainer)
     created = not out.exists()
     write_run_files(out, config, scenes, pair_samples, fingerprint)
     start = None if latest is None else point_last_at(out, latest[0])
