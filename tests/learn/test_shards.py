@@ -198,3 +198,28 @@ def test_batches_render_each_agent_step_once_and_index_it(tmp_path):
             assert torch.equal(batch["rasters"][idx], quantize_raster(direct).float() / 255)
     again = next(iter(data))  # from the cache, identical
     assert torch.equal(again["rasters"], batch["rasters"])
+
+
+def test_prepared_shards_scratch_samples_and_scenes_train_alike(tmp_path):
+    """A run streams the same samples from ``D/samples``, from samples it writes itself (a
+    folder prepared without them) and from scenes in memory: equal metrics and weights."""
+    from racbf.data.prepared import load_prepared_pairs, read_summary, save_prepared
+    from racbf.learn.model import ModelConfig
+    from racbf.learn.train import fit, fit_prepared
+    from racbf.pipelines.prepare import write_pair_samples
+
+    scenes = [traffic_scene(k, agents=4, steps=16) for k in range(4)]
+    for name in ("with", "without"):
+        save_prepared(scenes, tmp_path / name, source="sim")
+    write_pair_samples(tmp_path / "with", read_summary(tmp_path / "with"))
+    cfg = TrainConfig(model=ModelConfig(encoder="none"), epochs=1, steps_per_batch=2)
+    a = fit_prepared([tmp_path / "with"], tmp_path / "a", cfg, progress=False)
+    b = fit_prepared([tmp_path / "without"], tmp_path / "b", cfg, progress=False)
+    rows = load_prepared_pairs(tmp_path / "with")
+    c = fit(scenes, rows, tmp_path / "c", cfg, progress=False, sources=["sim"] * 4)
+    assert a == b == c and a is not None and a["train_constraints"] > 0
+    weights = [torch.load(tmp_path / r / "model.pt", weights_only=True) for r in "abc"]
+    assert all(torch.equal(weights[0][k], w[k]) for w in weights[1:] for k in weights[0])
+    records = [json.loads((tmp_path / r / "data.json").read_text()) for r in "abc"]
+    assert records[0] == records[1] == records[2]
+    assert not [p for p in tmp_path.iterdir() if ".samples-" in p.name]  # scratch removed
