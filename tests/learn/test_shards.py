@@ -15,7 +15,7 @@ from racbf.errors import RacbfError
 from racbf.learn.config import TrainConfig
 from racbf.learn.dataset import Split, quantize_raster, scene_samples, strided
 from racbf.learn.shards import MANIFEST, open_samples, read_shard, write_samples
-from racbf.learn.stream import Part, PairStream
+from racbf.learn.stream import PairStream, Part
 from tests.learn.scenes import traffic_scene
 
 EVERY_STEP = TrainConfig(step_stride=1)
@@ -193,7 +193,10 @@ def test_batches_render_each_agent_step_once_and_index_it(tmp_path):
     assert batch["rasters"].shape == (len(keys), 6, 64, 64)
     for p in range(len(batch["scene"])):
         s, t = int(batch["scene"][p]), int(batch["t"][p])
-        for agent, idx in ((batch["agent_i"][p], batch["raster_i"][p]), (batch["agent_j"][p], batch["raster_j"][p])):
+        for agent, idx in (
+            (batch["agent_i"][p], batch["raster_i"][p]),
+            (batch["agent_j"][p], batch["raster_j"][p]),
+        ):
             direct = SceneRasterizer(scenes[s], config).render([int(agent)], [t])[0]
             assert torch.equal(batch["rasters"][idx], quantize_raster(direct).float() / 255)
     again = next(iter(data))  # from the cache, identical

@@ -94,6 +94,7 @@ def train(
         replacing = overwrite and out.is_dir() and any(out.iterdir())
         # an overwritten run is set aside in a marked folder, restored if this run fails
         with atomic.set_aside(out) if replacing else contextlib.nullcontext():
+            metrics: dict | None
             if workers > 1 or ray_address is not None:
                 from racbf.learn.distributed import fit_on_ray
 

@@ -74,7 +74,7 @@ def fit_on_ray(
     overrides = {**(trainer_overrides or {}), **({} if epochs is None else {"epochs": epochs})}
     config, latest = plan_run(out, config or TrainConfig(), resume, overrides, fingerprint)
     start_ray(workers, address)
-    from ray.train import RunConfig, ScalingConfig
+    from ray.train import RunConfig, ScalingConfig, TrainingFailedError
     from ray.train.torch import TorchTrainer
 
     job = {
@@ -94,7 +94,7 @@ def fit_on_ray(
     )
     try:
         trainer.fit()
-    except Exception as err:  # a worker's error, as Ray wraps it
+    except TrainingFailedError as err:  # a worker's error, as Ray wraps it
         raise RacbfError(_worker_error(err)) from None
     finally:
         shutil.rmtree(storage, ignore_errors=True)

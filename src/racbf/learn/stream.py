@@ -174,7 +174,9 @@ class PairStream(torch.utils.data.IterableDataset):
     def _groups(self, rng: np.random.Generator, shuffle: bool) -> Iterator[np.ndarray]:
         """The (scene, step) groups of this side, shard by shard, as structured arrays with
         global scene indices and type codes."""
-        shards = [(p, k) for p, part in enumerate(self.parts) for k in range(len(part.samples.shards))]
+        shards = [
+            (p, k) for p, part in enumerate(self.parts) for k in range(len(part.samples.shards))
+        ]
         order = rng.permutation(len(shards)) if shuffle else range(len(shards))
         for s in order:
             p, k = shards[s]

@@ -40,7 +40,6 @@ from lightning.fabric.utilities.exceptions import MisconfigurationException
 from racbf import atomic
 from racbf.config import config_to_yaml, replace_from_mapping
 from racbf.data.scene import Scene
-from racbf.data.windows import recording_id
 from racbf.errors import RacbfError
 from racbf.learn.checkpoint import first_non_finite, save_state_dict
 from racbf.learn.config import TrainConfig, load_train_config
@@ -54,8 +53,7 @@ from racbf.learn.heldout import (
     type_pair,
 )
 from racbf.learn.loss import responsibility_loss, violation_counts
-from racbf.learn.model import GammaNet, ModelConfig
-from racbf.learn.stream import PairStream, stream_loader
+from racbf.learn.model import GammaNet
 from racbf.learn.resume import (
     CHECKPOINTS,
     RunCheckpoint,
@@ -64,6 +62,7 @@ from racbf.learn.resume import (
     point_last_at,
     reached_epochs,
 )
+from racbf.learn.stream import PairStream, stream_loader
 
 COUNT_KEYS = ("learned", "even_split", "worst_case", "sum_negative", "constraints")
 DATA_RECORD = "data.json"
@@ -172,9 +171,7 @@ class GammaModule(L.LightningModule):
 
 
 @torch.no_grad()
-def score(
-    net: GammaNet, stream: PairStream, types: Sequence[str], sources: Sequence[str]
-) -> dict:
+def score(net: GammaNet, stream: PairStream, types: Sequence[str], sources: Sequence[str]) -> dict:
     """Held-out counts (:func:`racbf.learn.heldout.group_counts`) of ``net`` over every batch
     of ``stream``: ``"overall"``, ``"per_source"`` (``sources[scene]``) and
     ``"per_type_pair"`` (of the agents' type names ``types[code]``), and ``"gamma_sum"``, the
@@ -553,8 +550,9 @@ def train_data(
     created = not out.exists()
     write_run_files(out, config, scenes, pair_samples, fingerprint)
     start = None if latest is None else point_last_at(out, latest[0])
-    loaders = (stream_loader(s, config.num_workers) for s in (train_stream, val_stream))
-    _train(trainer, module, *loaders, out, start, created)
+    train_loader = stream_loader(train_stream, config.num_workers)
+    val_loader = stream_loader(val_stream, config.num_workers)
+    _train(trainer, module, train_loader, val_loader, out, start, created)
     if not trainer.is_global_zero:
         return None
     return finish(module.net, data, config, split, trainer, out)
@@ -576,7 +574,9 @@ def finish(
             f"training diverged in the last step: weight {bad[0]} is {bad[1]}; {_kept(out)}"
         )
     net = net.cpu()
-    val = score(net, _stream(data, config, split, True, False, deal=False), data.types, data.sources)
+    val = score(
+        net, _stream(data, config, split, True, False, deal=False), data.types, data.sources
+    )
     train = score(
         net, _stream(data, config, split, False, False, deal=False), data.types, data.sources
     )
