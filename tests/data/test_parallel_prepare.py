@@ -71,10 +71,16 @@ def prepare(source: str, path: Path | None, out: Path, workers: int = 1, **optio
 
 
 def reference(source: str, path: Path, out: Path) -> dict[str, bytes]:
-    """The prepared directory of the whole path loaded at once, without the pipeline."""
+    """The prepared directory of the whole path loaded at once, without the pipeline (its
+    scenes, then the pair samples of them)."""
+    from racbf.pipelines.prepare import write_pair_samples
+
     scenes = load_scenes(source, str(path), fit=FitConfig())
     options = {"fit": asdict(FitConfig())}
-    save_prepared(scenes, out, source=source, path=str(path), options=options, pairs_options=PAIRS)
+    summary = save_prepared(
+        scenes, out, source=source, path=str(path), options=options, pairs_options=PAIRS
+    )
+    write_pair_samples(out, summary)
     return contents(out)
 
 

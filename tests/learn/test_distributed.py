@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 
 import pytest
 import torch
@@ -55,11 +57,18 @@ def test_two_workers_match_one_process_with_the_same_effective_batch(tmp_path):
     assert (tmp_path / "two" / "checkpoints" / "last.ckpt").exists()
 
 
-def test_unreachable_ray_address_is_one_line(tmp_path):
-    from racbf.learn.distributed import fit_on_ray
-
+def test_cli_refuses_an_unreachable_ray_address_in_one_line(tmp_path):
     scenes = [traffic_scene(k, agents=3, steps=4) for k in range(2)]
     write_pair_samples(tmp_path / "d", save_prepared(scenes, tmp_path / "d"))
-    with pytest.raises(RacbfError, match="--ray-address 127.0.0.1:9"):
-        fit_on_ray([tmp_path / "d"], tmp_path / "run", config(2), workers=2, address="127.0.0.1:9")
-    assert not (tmp_path / "run").exists()
+    args = ["--data", str(tmp_path / "d"), "--out", str(tmp_path / "run"), "--workers", "2"]
+    done = subprocess.run(
+        [sys.executable, "-m", "racbf.cli", "train", *args, "--ray-address", "127.0.0.1:9"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert done.returncode == 1
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--ray-address 127.0.0.1:9" in lines[0], done.stderr
+    assert "Traceback" not in done.stderr and not (tmp_path / "run").exists()

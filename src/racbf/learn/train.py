@@ -206,8 +206,9 @@ def score(net: GammaNet, stream: PairStream, types: Sequence[str], sources: Sequ
             ),
         }
         for key, name_of, table in labels.values():
-            names = np.array([name_of(k) for k in range(int(key.max()) + 1)], dtype=object)
-            named = names[key.numpy()]
+            unique, inverse = torch.unique(key, return_inverse=True)
+            names = np.array([name_of(int(k)) for k in unique], dtype=object)
+            named = names[inverse.numpy()]
             for name in sorted(set(named.tolist())):
                 m = torch.from_numpy(named == name)
                 picked = [x[m] for x in (*args, *roles)]
