@@ -10,7 +10,6 @@ import pytest
 import torch
 
 from racbf.data.prepared import save_prepared
-from racbf.errors import RacbfError
 from racbf.learn.config import TrainConfig
 from racbf.learn.model import ModelConfig
 from racbf.learn.train import fit_prepared
