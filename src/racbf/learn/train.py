@@ -183,6 +183,10 @@ def score(net: GammaNet, stream: PairStream, types: Sequence[str], sources: Sequ
     per_source: dict[str, dict[str, int]] = {}
     per_type: dict[str, dict[str, int]] = {}
     gamma_sum = 0.0
+
+    def pair_name(code: int) -> str:
+        return type_pair(types[code // len(types)], types[code % len(types)])
+
     for batch in stream_loader(stream, 0):
         g_i, g_j = net(
             batch["rasters"],
@@ -196,23 +200,11 @@ def score(net: GammaNet, stream: PairStream, types: Sequence[str], sources: Sequ
         following, i_follows = following_roles(batch["features_i"], batch["features_j"], model)
         args = (g_i, g_j, batch["c_i"], batch["c_j"], batch["worst_i"], batch["worst_j"])
         roles = (following, i_follows)
-        add_counts(overall, group_counts(*args, *roles))
-        labels = {
-            "source": (batch["scene"], lambda k: sources[k], per_source),
-            "type": (
-                batch["type_i"] * len(types) + batch["type_j"],
-                lambda k: type_pair(types[k // len(types)], types[k % len(types)]),
-                per_type,
-            ),
-        }
-        for key, name_of, table in labels.values():
-            unique, inverse = torch.unique(key, return_inverse=True)
-            names = np.array([name_of(int(k)) for k in unique], dtype=object)
-            named = names[inverse.numpy()]
-            for name in sorted(set(named.tolist())):
-                m = torch.from_numpy(named == name)
-                picked = [x[m] for x in (*args, *roles)]
-                add_counts(table.setdefault(name, {}), group_counts(*picked))
+        values = (*args, *roles)
+        add_counts(overall, group_counts(*values))
+        _add_by_label(per_source, _names(batch["scene"], lambda k: sources[k]), values)
+        pair_codes = batch["type_i"] * len(types) + batch["type_j"]
+        _add_by_label(per_type, _names(pair_codes, pair_name), values)
     net.train(was_training)
     return {
         "overall": overall,
@@ -220,6 +212,20 @@ def score(net: GammaNet, stream: PairStream, types: Sequence[str], sources: Sequ
         "per_type_pair": dict(sorted(per_type.items())),
         "gamma_sum": gamma_sum,
     }
+
+
+def _names(keys: torch.Tensor, name_of: Callable[[int], str]) -> np.ndarray:
+    """``[B]`` names of the integer ``keys [B]`` (``name_of`` called once per distinct key)."""
+    unique, inverse = torch.unique(keys, return_inverse=True)
+    return np.array([name_of(int(k)) for k in unique], dtype=object)[inverse.numpy()]
+
+
+def _add_by_label(table: dict, names: np.ndarray, values: tuple) -> None:
+    """Add the :func:`racbf.learn.heldout.group_counts` of the samples of each name of
+    ``names [B]`` (``values``: that function's ``[B]`` arguments) to ``table[name]``."""
+    for name in sorted(set(names.tolist())):
+        m = torch.from_numpy(names == name)
+        add_counts(table.setdefault(name, {}), group_counts(*(x[m] for x in values)))
 
 
 def heldout_figures(scored: dict) -> dict[str, dict]:
