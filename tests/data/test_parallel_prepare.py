@@ -172,6 +172,8 @@ def test_two_workers_give_the_same_bytes(tmp_path, caplog):
     assert [f["scene_id"] for f in serial["files"]] == ids
     assert serial["agents"] == sum(dynamic_obstacles(f) for f in good)
     assert sorted(files) == [
+        "samples/00000.npy",
+        "samples/manifest.json",
         "scenes/00000.npz",
         "scenes/00001.npz",
         "scenes/00002.npz",

@@ -226,3 +226,14 @@ def test_prepared_shards_scratch_samples_and_scenes_train_alike(tmp_path):
     records = [json.loads((tmp_path / r / "data.json").read_text()) for r in "abc"]
     assert records[0] == records[1] == records[2]
     assert not [p for p in tmp_path.iterdir() if ".samples-" in p.name]  # scratch removed
+
+
+def test_a_scene_without_pairs_keeps_its_place(tmp_path):
+    scenes = [traffic_scene(0, agents=3, steps=6), traffic_scene(1, agents=1, steps=6)]
+    scenes.append(traffic_scene(2, agents=3, steps=6))
+    rows = [pairs(s) for s in scenes]
+    assert len(rows[1]) == 0
+    write_samples(tmp_path, zip(scenes, rows, strict=True), EVERY_STEP)
+    samples = open_samples(tmp_path, 3)
+    assert samples.scene_rows.tolist() == [len(rows[0]), 0, len(rows[2])]
+    assert set(everything(samples)["scene"].tolist()) == {0, 2}

@@ -132,6 +132,8 @@ def check_finite_samples(samples: PairSamples, scene: Scene) -> None:
     """RacbfError naming the scene, step and agents of the first sample of ``scene`` with a
     NaN / inf value (non-finite states or inputs in the data): the loss would turn NaN at its
     batch."""
+    if len(samples) == 0:
+        return
     for f in fields(PairSamples):
         values = getattr(samples, f.name)
         if not values.is_floating_point():
