@@ -13,16 +13,21 @@ from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from racbf.data import load_scenes, pairs
 from racbf.learn.config import TrainConfig
-from racbf.learn.dataset import StepDataset, build_samples
+from racbf.learn.dataset import Split
 from racbf.learn.loss import responsibility_loss
 from racbf.learn.model import GammaNet, ModelConfig
+from racbf.learn.shards import open_samples, write_samples
+from racbf.learn.stream import PairStream, Part
 
 SENSOR_LOG = Path(__file__).resolve().parents[1].parent / "shared/data/av2/sensor"
 PRESETS = {
@@ -42,17 +47,31 @@ def load_scene():
 
 
 def bench_preset(name: str, config: TrainConfig, scene, rows, args) -> None:
-    samples = build_samples([scene], [rows], config.model, config.barrier)
     raster = None if config.model.encoder == "none" else config.raster
-    data = StepDataset(samples, [scene], raster, cache_mb=0)
+    with tempfile.TemporaryDirectory(prefix="bench_train_") as folder:
+        write_samples(Path(folder), [(scene, rows)], replace(config, step_stride=1))
+        samples = open_samples(Path(folder), 1)
+        part = Part(samples, 0, np.arange(max(len(samples.types), 1), dtype=np.int16))
+        data = PairStream(
+            [part],
+            Split("recording"),  # nothing held out
+            False,
+            args.steps_per_batch,
+            0,
+            False,
+            1,
+            raster=raster,
+            scene_of=[scene].__getitem__,
+        )
+        groups = list(data.read_groups())
     generator = torch.Generator().manual_seed(0)
-    order = torch.randperm(len(data), generator=generator).tolist()
-    groups = [
+    order = torch.randperm(len(groups), generator=generator).tolist()
+    chosen = [
         order[k * args.steps_per_batch : (k + 1) * args.steps_per_batch]
         for k in range(args.batches)
     ]
     started = time.perf_counter()
-    batches = [data.collate([data[g] for g in group]) for group in groups]
+    batches = [data.collate(np.concatenate([groups[g] for g in group])) for group in chosen]
     render_s = time.perf_counter() - started
     rasters = sum(0 if b["rasters"] is None else b["rasters"].shape[0] for b in batches)
     pairs_n = sum(int(b["c_i"].shape[0]) for b in batches)

@@ -171,6 +171,11 @@ class PairStream(torch.utils.data.IterableDataset):
         for k in rng.permutation(len(buffer)):
             yield buffer[k]
 
+    def read_groups(self) -> Iterator[np.ndarray]:
+        """The (scene, step) groups of this side in order (shard by shard, scene by scene,
+        step by step), unshuffled and undealt."""
+        return self._groups(np.random.default_rng(0), shuffle=False)
+
     def _groups(self, rng: np.random.Generator, shuffle: bool) -> Iterator[np.ndarray]:
         """The (scene, step) groups of this side, shard by shard, as structured arrays with
         global scene indices and type codes."""
