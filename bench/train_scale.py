@@ -4,7 +4,8 @@ The prepared directories given (``racbf data prepare`` output, with their ``samp
 replicated K times without copying any data: each copy is a folder of links to the scene files
 and sample shards, with the recordings renamed per copy (so the split holds out recordings of
 every copy alike). Each K trains in a fresh process with the default config for one epoch, which
-prints its peak resident memory (``VmHWM``) and the training epoch's pairs/s; the figures are
+prints its peak resident memory (``VmHWM``) and the training epoch's pairs per second of wall
+time and of the process's CPU time (the steadier figure on a shared machine); the figures are
 compared with those of the first K in the same run.
 
     python bench/train_scale.py --data real_sn --data real_cr --data real_av2 [--copies 1 4 16]
@@ -29,9 +30,10 @@ from racbf.learn.train import fit_prepared
 
 class Clock(L.Callback):
     def on_train_epoch_start(self, trainer, module):
-        self.start = time.perf_counter()
+        self.start, self.cpu = time.perf_counter(), time.process_time()
     def on_train_epoch_end(self, trainer, module):
         self.seconds = time.perf_counter() - self.start
+        self.cpu = time.process_time() - self.cpu
 
 args = json.loads(sys.argv[1])
 clock = Clock()
@@ -40,7 +42,8 @@ metrics = fit_prepared([Path(d) for d in args["data"]], Path(args["out"]), Train
                        epochs=1, progress=False, callbacks=[clock])
 total = time.perf_counter() - started
 hwm = next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmHWM"))
-print(json.dumps({"peak_kib": hwm, "epoch_s": clock.seconds, "total_s": total,
+print(json.dumps({"peak_kib": hwm, "epoch_s": clock.seconds, "epoch_cpu_s": clock.cpu,
+                  "total_s": total,
                   "train_pairs": metrics["train_constraints"] // 2,
                   "val_pairs": metrics["validation_constraints"] // 2}))
 """
@@ -86,11 +89,13 @@ def main() -> None:
                 raise SystemExit(f"{k} copies failed:\n{done.stderr[-3000:]}")
             fig = json.loads(done.stdout.strip().splitlines()[-1])
             rate = fig["train_pairs"] / fig["epoch_s"]
-            base = base or (fig["peak_kib"], rate)
+            cpu_rate = fig["train_pairs"] / fig["epoch_cpu_s"]
+            base = base or (fig["peak_kib"], rate, cpu_rate)
             print(
                 f"{k:3d} copies: {fig['train_pairs']:9d} training pairs, peak RSS "
                 f"{fig['peak_kib'] / 1024:7.0f} MiB ({fig['peak_kib'] / base[0]:.2f}×), "
                 f"epoch {fig['epoch_s']:7.1f} s, {rate:9.0f} pairs/s ({rate / base[1]:.2f}×), "
+                f"{cpu_rate:9.0f} pairs per CPU s ({cpu_rate / base[2]:.2f}×), "
                 f"run {fig['total_s']:.1f} s",
                 flush=True,
             )
