@@ -45,6 +45,13 @@ def train(
     overwrite: Annotated[
         bool, typer.Option("--overwrite", help="Replace a non-empty --out (never an input).")
     ] = False,
+    workers: Annotated[
+        int,
+        typer.Option("--workers", help="Data-parallel Ray Train workers (1: this process)."),
+    ] = 1,
+    ray_address: Annotated[
+        str | None, typer.Option("--ray-address", help="Existing Ray cluster to train on.")
+    ] = None,
 ) -> None:
     """Learn the responsibility allocation γ from prepared data.
 
@@ -53,13 +60,18 @@ def train(
     overall and per source: the source of each --data is its summary.json's
     "source"). Without --config, data prepared with --all-types or a
     --theta-max above 100 train the every-user preset (agent-type features);
-    vehicle pairs within 100° train the defaults.
+    vehicle pairs within 100° train the defaults. The pair samples are
+    streamed from the prepared shards (D/samples), so memory does not grow
+    with the corpus. With --workers K (or --ray-address) it trains
+    data-parallel on Ray Train, K workers.
     """
     from racbf import atomic
     from racbf.data.prepared import read_summary
     from racbf.learn.config import load_train_config, preset_for
-    from racbf.learn.train import fit
+    from racbf.learn.train import fit_prepared
 
+    if workers < 1:
+        raise RacbfError(f"--workers must be at least 1, got {workers}")
     if resume and overwrite:
         raise RacbfError("--resume continues the run in --out; --overwrite would replace it")
     if epochs is not None and epochs < 1:
@@ -84,25 +96,36 @@ def train(
         cfg = replace(cfg, **chosen)
     except ValueError as err:
         raise RacbfError(f"bad training option: {err}") from err
-    scenes, rows, sources, recordings = load_datasets(data)
     started = time.perf_counter()
     with atomic.lock(out):
         atomic.remove_stale_siblings(out)  # what killed runs left beside it
         replacing = overwrite and out.is_dir() and any(out.iterdir())
         # an overwritten run is set aside in a marked folder, restored if this run fails
         with atomic.set_aside(out) if replacing else contextlib.nullcontext():
-            metrics = fit(
-                scenes,
-                rows,
-                out,
-                cfg,
-                resume=resume,
-                epochs=epochs,
-                progress=progress,
-                trainer_overrides=chosen,
-                sources=sources,
-                recordings=recordings,
-            )
+            metrics: dict | None
+            if workers > 1 or ray_address is not None:
+                from racbf.learn.distributed import fit_on_ray
+
+                metrics = fit_on_ray(
+                    data,
+                    out,
+                    cfg,
+                    workers=workers,
+                    address=ray_address,
+                    resume=resume,
+                    epochs=epochs,
+                    trainer_overrides=chosen,
+                )
+            else:
+                metrics = fit_prepared(
+                    data,
+                    out,
+                    cfg,
+                    resume=resume,
+                    epochs=epochs,
+                    progress=progress,
+                    trainer_overrides=chosen,
+                )
     if metrics is None:  # another rank of a DDP run: rank 0 reports
         return
     rates = metrics["validation_constraint_violation"]

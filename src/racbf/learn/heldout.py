@@ -90,6 +90,77 @@ def crossing_roles(
     return angled & moving & ahead & (t_i != t_j), t_i > t_j
 
 
+def group_counts(
+    gamma_i: torch.Tensor,
+    gamma_j: torch.Tensor,
+    c_i: torch.Tensor,
+    c_j: torch.Tensor,
+    worst_i: torch.Tensor,
+    worst_j: torch.Tensor,
+    following: torch.Tensor,
+    i_follows: torch.Tensor,
+    crossing: torch.Tensor | None = None,
+    i_later: torch.Tensor | None = None,
+) -> dict[str, int]:
+    """The counts behind :func:`group_figures` of one group of ``[P]`` samples (the crossing
+    counts only with ``crossing`` and ``i_later``, :func:`crossing_roles`); the counts of two
+    groups add up to those of their union (:func:`add_counts`)."""
+    counts = {
+        k: int(v) for k, v in violation_counts(gamma_i, gamma_j, c_i, c_j, worst_i, worst_j).items()
+    }
+    g_follow = torch.where(i_follows, gamma_i, gamma_j)[following]
+    g_lead = torch.where(i_follows, gamma_j, gamma_i)[following]
+    counts["pairs"] = int(gamma_i.shape[0])
+    counts["following"] = int(following.sum())
+    counts["follower_more"] = int((g_follow > g_lead).sum())
+    if crossing is not None and i_later is not None:
+
+        def later_more(a: torch.Tensor, b: torch.Tensor) -> int:
+            later = torch.where(i_later, a, b)[crossing]
+            earlier = torch.where(i_later, b, a)[crossing]
+            return int((later > earlier).sum())
+
+        counts["crossing"] = int(crossing.sum())
+        counts["crossing_later_more"] = later_more(gamma_i, gamma_j)
+        counts["crossing_data_later_more"] = later_more(c_i, c_j)
+    return counts
+
+
+def add_counts(total: dict[str, int], counts: dict[str, int]) -> dict[str, int]:
+    """``total`` with ``counts`` added (in place), for streamed groups."""
+    for k, v in counts.items():
+        total[k] = total.get(k, 0) + v
+    return total
+
+
+def figures_of_counts(counts: dict[str, int]) -> dict:
+    """The figures of the module docstring from :func:`group_counts`."""
+    n = max(counts["constraints"], 1)
+    rates = {k: counts[k] / n for k in ("learned", "even_split", "worst_case")}
+    samples = counts["following"]
+    out = {
+        "pairs": counts["pairs"],
+        "constraints": counts["constraints"],
+        "violation": rates,
+        "learned_over_even": rates["learned"] / rates["even_split"]
+        if rates["even_split"] > 0
+        else None,
+        "sum_gamma_negative": counts["sum_negative"] / max(counts["pairs"], 1),
+        "car_following": {
+            "samples": samples,
+            "follower_more": counts["follower_more"] / samples if samples else None,
+        },
+    }
+    if "crossing" in counts:  # over the crossing samples: the later agent's γ and c the larger
+        crossing = counts["crossing"]
+        out["crossing"] = {
+            "samples": crossing,
+            "later_more": counts["crossing_later_more"] / crossing if crossing else None,
+            "data_later_more": counts["crossing_data_later_more"] / crossing if crossing else None,
+        }
+    return out
+
+
 def group_figures(
     gamma_i: torch.Tensor,
     gamma_j: torch.Tensor,
@@ -104,56 +175,11 @@ def group_figures(
 ) -> dict:
     """The figures of the module docstring for one group of ``[P]`` samples (``crossing``
     only with ``crossing`` and ``i_later``, :func:`crossing_roles`)."""
-    counts = {
-        k: int(v) for k, v in violation_counts(gamma_i, gamma_j, c_i, c_j, worst_i, worst_j).items()
-    }
-    n = max(counts["constraints"], 1)
-    rates = {k: counts[k] / n for k in ("learned", "even_split", "worst_case")}
-    g_follow = torch.where(i_follows, gamma_i, gamma_j)[following]
-    g_lead = torch.where(i_follows, gamma_j, gamma_i)[following]
-    samples = int(following.sum())
-    more = int((g_follow > g_lead).sum())
-    out = {
-        "pairs": int(gamma_i.shape[0]),
-        "constraints": counts["constraints"],
-        "violation": rates,
-        "learned_over_even": rates["learned"] / rates["even_split"]
-        if rates["even_split"] > 0
-        else None,
-        "sum_gamma_negative": counts["sum_negative"] / max(int(gamma_i.shape[0]), 1),
-        "car_following": {
-            "samples": samples,
-            "follower_more": more / samples if samples else None,
-        },
-    }
-    if crossing is not None and i_later is not None:
-        out["crossing"] = later_figures(gamma_i, gamma_j, c_i, c_j, crossing, i_later)
-    return out
-
-
-def later_figures(
-    gamma_i: torch.Tensor,
-    gamma_j: torch.Tensor,
-    c_i: torch.Tensor,
-    c_j: torch.Tensor,
-    crossing: torch.Tensor,
-    i_later: torch.Tensor,
-) -> dict:
-    """Over the crossing samples (``[P]`` bool masks of :func:`crossing_roles`): how many, the
-    share where the later agent's γ is the larger (``later_more``), and the share where its
-    c is the larger (``data_later_more``, the demonstrations' own ordering)."""
-    n = int(crossing.sum())
-
-    def share(a: torch.Tensor, b: torch.Tensor) -> float | None:
-        later = torch.where(i_later, a, b)[crossing]
-        earlier = torch.where(i_later, b, a)[crossing]
-        return int((later > earlier).sum()) / n if n else None
-
-    return {
-        "samples": n,
-        "later_more": share(gamma_i, gamma_j),
-        "data_later_more": share(c_i, c_j),
-    }
+    return figures_of_counts(
+        group_counts(
+            gamma_i, gamma_j, c_i, c_j, worst_i, worst_j, following, i_follows, crossing, i_later
+        )
+    )
 
 
 def grouped_figures(
