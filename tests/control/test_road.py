@@ -361,24 +361,30 @@ def test_tip_rows_match_finite_differences_of_the_distance_to_the_box():
     """For a tip ahead and beside a turning flow, the tip row's room is the shapely distance
     from the tip to the box at the least sample, and its ∂/∂v, ∂/∂θ match finite differences
     of that distance at the same fraction of the flow."""
-    from racbf.control import road as road_module
+    from racbf.control import road_kernel
 
     state = np.array([8.0, 3.2, 12.0, 0.05])
     kappa = -0.02
     tip = np.array([[19.0, 1.2]])
-    flow = road_module._flow(
-        state[None, :2], state[None, 3], np.array([kappa]), state[None, 2], np.ones(1), 16
-    )
-    used, lg, offset, room = road_module._tip_rows(
-        tip,
-        state[None, :2],
+    used, lg = np.zeros((1, 16), bool), np.zeros((1, 16, 2))
+    offset, room = np.zeros((1, 16)), np.zeros((1, 16))
+    road_kernel._tip_rows(
+        0,
+        state[None],
         EXTENT[None],
-        state[None, 2],
-        state[None, 3],
-        np.array([kappa]),
-        flow,
+        kappa,
+        tip,
+        np.linspace(0.0, 1.0, 16),
         2.0,
-        RoadConfig(),
+        RoadConfig().d_min,
+        RoadConfig().radius,
+        state[None, 2],  # σ_e = v · 1 s
+        np.ones(1),
+        0,
+        used,
+        lg,
+        offset,
+        room,
     )
     (b,) = np.flatnonzero(used[0])
     fraction = b / 15

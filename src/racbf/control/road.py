@@ -65,12 +65,15 @@ with ∂σ/∂v = f T (idle) or f |v|/b (braking); at κ = 0 these are the strai
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 
 from racbf.config import validate_finite
+from racbf.control.road_kernel import arc_rows
+from racbf.control.road_kernel import reach as segment_reach
 from racbf.data.drivable import drivable_region
 from racbf.data.route import Route
 from racbf.data.scene import SceneMap
@@ -284,211 +287,54 @@ def _arc_rows(
     config: RoadConfig,
     kappa: np.ndarray,
 ) -> RoadRows:
-    """:func:`road_rows` for one backup arc per agent, κ ``[B]``."""
-    num = states.shape[0]
-    pos, half_w = states[:, :2], extents[:, 1] / 2
-    speed, theta = states[:, 2], states[:, 3]
-    travel, rate = _backup_travel(speed, horizon, config.brake)  # σ_e, ∂σ_e/∂v: [B]
-    tips = segments[~joints[:, 1], 1]  # the reflex vertices: [V, 2]
-    tips = tips[(np.linalg.norm(tips[None] - pos[:, None], axis=-1) <= config.radius).any(0)]
-    if segments.shape[0]:
-        # only edges near some agent can give a row: the rest are dropped before the [B, S, 4K]
-        # work (a roundabout has ~570 segments, of which a handful are within reach)
-        start, end = segments[:, 0], segments[:, 1]
-        centre_gap = np.linalg.norm(pos[:, None] - _closest_points(pos, start, end), axis=-1)
-        # an edge the centre is already beyond (by more than half the width) belongs to another
-        # road (e.g. the carriageway beside an on-ramp), not to the ego's
-        facing = _centre_room(pos, start, end) >= -half_w[:, None]
-        # the braking backup looks as far ahead as it travels (the idle one, the default, keeps
-        # the radius it was measured with)
-        ahead = config.radius + (np.abs(travel) if config.brake > 0 else 0.0)
-        reach = facing & (centre_gap <= np.broadcast_to(ahead, speed.shape)[:, None])  # [B, S]
-        keep = reach.any(0)
-        segments, joints, reach = segments[keep], joints[keep], reach[:, keep]
-    if segments.shape[0] == 0 and tips.shape[0] == 0:
-        empty = np.zeros((num, 0))
-        return RoadRows(np.zeros((num, 0, 2)), empty, empty.astype(bool), empty)
-    flow = _flow(pos, theta, kappa, travel, rate, config.samples)
-    tip_flow = _flow(pos, theta, kappa, travel, rate, TIP_SAMPLES)
-    tip = _tip_rows(tips, pos, extents, speed, theta, kappa, tip_flow, alpha, config)
-    start, end = segments[:, 0], segments[:, 1]  # [S, 2]
-    length = np.linalg.norm(end - start, axis=-1)
-    tangent = (end - start) / length[:, None]
+    """:func:`road_rows` for one backup arc per agent, κ ``[B]`` (the compiled
+    :func:`racbf.control.road_kernel.arc_rows`)."""
+    states = np.ascontiguousarray(states, dtype=np.float64)
+    extents = np.ascontiguousarray(extents, dtype=np.float64)
+    segments = np.ascontiguousarray(segments, dtype=np.float64)
+    travel, rate = _backup_travel(states[:, 2], horizon, config.brake)  # σ_e, ∂σ_e/∂v: [B]
+    # only edges near some agent can give a row: the rest are dropped before the [B, S, 4K]
+    # work (a roundabout has ~570 segments, of which a handful are within reach); an edge the
+    # centre is already beyond (by more than half the width) belongs to another road (e.g. the
+    # carriageway beside an on-ramp), not to the ego's. The braking backup looks as far ahead
+    # as it travels (the idle one, the default, keeps the radius it was measured with).
+    ahead = np.abs(travel) if config.brake > 0 else np.zeros_like(travel)
+    reach = segment_reach(states, extents, segments, float(config.radius), ahead)  # [B, S]
+    keep = reach.any(0)
+    near, near_joints = segments[keep], joints[keep]
+    start, end = near[:, 0], near[:, 1]
+    tangent = (end - start) / np.linalg.norm(end - start, axis=-1)[:, None]
     normal = np.stack((tangent[:, 1], -tangent[:, 0]), -1)  # outward (road on the left)
-    heading = np.stack((np.cos(theta), np.sin(theta)), -1)  # [B, 2]
-    point, point_turn, point_speed = _flow_points(flow, extents, kappa)
-    samples = config.samples
-    branches = 4 * samples
-    rel = point[:, None] - start[None, :, None]  # [B, S, 4K, 2]
-    room = -(rel * normal[None, :, None]).sum(-1) - config.d_min  # [B, S, 4K]
-    along = (rel * tangent[None, :, None]).sum(-1)
-    # where the flow carries a corner across a segment's line between two samples (room ≥ 0
-    # at the first, < 0 at the next), its branches beyond the line count only if the crossing
-    # lies on the segment: a flow passing beside a short edge's end crosses its line, not the
-    # edge
-    room_k = room.reshape(*room.shape[:2], 4, samples)
-    along_k = along.reshape(room_k.shape)
-    along_at = along_k.copy()
-    crossing = np.full(room_k.shape[:-1], np.nan)  # [B, S, 4]: the latest crossing's along
-    for j in range(1, samples):
-        before, after = room_k[..., j - 1], room_k[..., j]
-        crosses = (before >= 0) & (after < 0)
-        fraction = before / np.where(crosses, before - after, 1.0)
-        here = along_k[..., j - 1] + fraction * (along_k[..., j] - along_k[..., j - 1])
-        crossing = np.where(crosses, here, crossing)
-        beyond = (after < 0) & ~np.isnan(crossing)
-        along_at[..., j] = np.where(beyond, crossing, along_k[..., j])
-    along_at = along_at.reshape(along.shape)
-    # ± span beyond an end only where the boundary is convex (a reflex end is an island's tip:
-    # the line beyond it runs across the road)
-    before_start = np.where(joints[:, 0], config.span, 0.0)[None, :, None]
-    after_end = (length + np.where(joints[:, 1], config.span, 0.0))[None, :, None]
-    on_span = (along_at >= -before_start) & (along_at <= after_end)
-    near = reach[..., None] & on_span & (room <= config.radius)
-    # a point beyond a segment's line is that deep off the road only where that segment is the
-    # nearest (of those it counts for): inside a thin sliver of non-road the nearest side is the
-    # way out, and a far side's half-plane overstates the depth
-    on_segment = np.clip(along / length[None, :, None], 0.0, 1.0)[..., None]
-    closest = start[None, :, None] + on_segment * (end - start)[None, :, None]
-    gap = np.where(near, np.linalg.norm(point[:, None] - closest, axis=-1), np.inf)
-    # no segment left (a centre beyond every near edge, e.g. inside an island): tip rows only
-    closest_index = gap.argmin(1)[:, None] if gap.shape[1] else 0
-    nearest = np.arange(gap.shape[1])[None, :, None] == closest_index
-    near &= (room >= 0) | nearest
-    least = np.where(near, room, np.inf).min(-1, keepdims=True)
-    used = near & (room <= least + config.active)
-    assert point.shape[1] == branches
-    n_dot_e = normal @ heading.T  # [S, B]
-    d_speed = -(point_speed[:, None] * normal[None, :, None]).sum(-1)  # [B, S, 4K]
-    d_turn = -(point_turn[:, None] * normal[None, :, None]).sum(-1)
-    lf = np.broadcast_to(-(speed[:, None] * n_dot_e.T)[..., None], room.shape)
-    offset = lf + alpha * room
-    lg = np.stack((d_speed, d_turn), -1)
-    return _compact(
-        np.concatenate((used.reshape(num, -1), tip[0]), 1),
-        np.concatenate((lg.reshape(num, -1, 2), tip[1]), 1),
-        np.concatenate((offset.reshape(num, -1), tip[2]), 1),
-        np.concatenate((room.reshape(num, -1), tip[3]), 1),
+    heading = np.stack((np.cos(states[:, 3]), np.sin(states[:, 3])), -1)  # [B, 2]
+    return RoadRows(
+        *arc_rows(
+            states,
+            extents,
+            np.ascontiguousarray(kappa, dtype=np.float64),
+            travel,
+            rate,
+            near,
+            np.ascontiguousarray(near_joints, dtype=np.bool_),
+            np.ascontiguousarray(reach[:, keep]),
+            normal @ heading.T,  # n·e_θ [S, B]
+            segments[~joints[:, 1], 1],  # the reflex vertices [V, 2]
+            _fractions(config.samples),
+            _fractions(TIP_SAMPLES),
+            float(alpha),
+            float(config.d_min),
+            float(config.radius),
+            float(config.active),
+            float(config.span),
+        )
     )
 
 
-class _Flow(NamedTuple):
-    """The box centre along the backup arc at K samples σ = f σ_e (f evenly in [0, 1]), each
-    ``[B, K, 2]`` unless noted: centre c, ∂c/∂θ, heading e_φ (= ∂c/∂σ) and e_φ⊥ at the sample
-    (φ = θ + κσ), ∂σ/∂v ``[B, K]``."""
-
-    centre: np.ndarray
-    centre_turn: np.ndarray
-    head: np.ndarray
-    across: np.ndarray
-    d_sigma: np.ndarray
-
-
-def _flow(
-    pos: np.ndarray,
-    theta: np.ndarray,
-    kappa: np.ndarray,
-    travel: np.ndarray,
-    rate: np.ndarray,
-    samples: int,
-) -> _Flow:
-    """:class:`_Flow` of B agents (module docstring: c(σ) = p + σ S(κσ/2) e_{θ+κσ/2})."""
+@functools.cache
+def _fractions(samples: int) -> np.ndarray:
+    """``[K]`` the samples' fractions f of the flow's length, evenly in [0, 1]."""
     fraction = np.linspace(0.0, 1.0, samples)
-    sigma = travel[:, None] * fraction[None]  # [B, K]
-    half_turn = kappa[:, None] * sigma / 2
-    chord = sigma * np.sinc(half_turn / np.pi)  # |c(σ) − p| = 2 sin(κσ/2)/κ, σ at κ = 0
-    mid = theta[:, None] + half_turn  # the chord's direction
-    end = theta[:, None] + 2 * half_turn  # the heading at σ
-    unit = np.stack((np.cos(mid), np.sin(mid)), -1)  # [B, K, 2]
-    unit_turn = np.stack((-np.sin(mid), np.cos(mid)), -1)
-    return _Flow(
-        centre=pos[:, None] + chord[..., None] * unit,
-        centre_turn=chord[..., None] * unit_turn,
-        head=np.stack((np.cos(end), np.sin(end)), -1),
-        across=np.stack((-np.sin(end), np.cos(end)), -1),
-        d_sigma=rate[:, None] * fraction[None],
-    )
-
-
-def _flow_points(
-    flow: _Flow, extents: np.ndarray, kappa: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The box corners along the backup arc and their derivatives (module docstring), each
-    ``[B, 4K, 2]``, corner-major: the point q, ∂q/∂θ and ∂q/∂v."""
-    num, samples = flow.d_sigma.shape
-    head, across = flow.head, flow.across
-    signs = np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]], dtype=float)  # corners, body frame
-    body = signs[None] * (extents / 2)[:, None]  # [B, 4, 2]
-    bx, by = body[:, :, None, :1], body[:, :, None, 1:]  # [B, 4, 1, 1]
-    corner = bx * head[:, None] + by * across[:, None]  # R(θ + κσ) c_k: [B, 4, K, 2]
-    corner_turn = bx * across[:, None] - by * head[:, None]  # R(θ + κσ) c_k⊥
-    point = flow.centre[:, None] + corner
-    point_turn = flow.centre_turn[:, None] + corner_turn
-    # ∂q/∂σ = e_{θ+κσ} + κ R(θ + κσ) c_k⊥, times ∂σ/∂v
-    point_speed = flow.d_sigma[:, None, :, None] * (
-        head[:, None] + kappa[:, None, None, None] * corner_turn
-    )
-    shape = (num, 4 * samples, 2)
-    return point.reshape(shape), point_turn.reshape(shape), point_speed.reshape(shape)
-
-
-def _tip_rows(
-    tips: np.ndarray,
-    pos: np.ndarray,
-    extents: np.ndarray,
-    speed: np.ndarray,
-    theta: np.ndarray,
-    kappa: np.ndarray,
-    flow: _Flow,
-    alpha: float,
-    config: RoadConfig,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Rows keeping each reflex vertex P (an island's tip, ``tips [V, 2]``) outside the box
-    along the flow. The room is P's distance to the box at the sample less d̲: with P's body
-    coordinates r = R(φ)ᵀ(P − c) and q = |r| − (L, W)/2, |max(q, 0)| outside the box (C¹ there:
-    no switching between faces) and max(q) inside; g, its gradient in r, is a unit vector and
-    n = R(φ) g. Since ∂r/∂φ = (r_y, −r_x) and ∂r/∂c = −R(φ)ᵀ,
-
-        ∂/∂θ = g·(r_y, −r_x) − n·∂c/∂θ,   ∂/∂σ = κ g·(r_y, −r_x) − n·e_φ,   L_f = −v n·e_θ.
-
-    Returns used ``[B, V·K]``, lg ``[B, V·K, 2]``, offset and room ``[B, V·K]``."""
-    num = flow.d_sigma.shape[0]
-    half = (extents / 2)[:, None, None]  # [B, 1, 1, 2]
-    head, across = flow.head[:, None], flow.across[:, None]  # [B, 1, K, 2]
-    rel = tips[None, :, None] - flow.centre[:, None]  # [B, V, K, 2]
-    r = np.stack(((rel * head).sum(-1), (rel * across).sum(-1)), -1)  # body frame
-    q = np.abs(r) - half
-    outside = np.maximum(q, 0.0)
-    gap = np.linalg.norm(outside, axis=-1)  # [B, V, K]
-    is_out = gap > 0
-    inner_face = q.argmax(-1)  # inside: the nearest face
-    g_in = np.eye(2)[inner_face] * np.sign(r)
-    g_out = outside / np.where(is_out, gap, 1.0)[..., None] * np.sign(r)
-    g = np.where(is_out[..., None], g_out, g_in)
-    room = np.where(is_out, gap, q.max(-1)) - config.d_min
-    normal = g[..., :1] * head + g[..., 1:] * across  # n = R(φ) g
-    d_phi = g[..., 0] * r[..., 1] - g[..., 1] * r[..., 0]
-    d_turn = d_phi - (normal * flow.centre_turn[:, None]).sum(-1)
-    d_speed = flow.d_sigma[:, None] * (kappa[:, None, None] * d_phi - (normal * head).sum(-1))
-    heading = np.stack((np.cos(theta), np.sin(theta)), -1)  # [B, 2]
-    lf = -speed[:, None, None] * (normal * heading[:, None, None]).sum(-1)
-    near = np.linalg.norm(tips[None] - pos[:, None], axis=-1) <= config.radius  # [B, V]
-    # the samples sample one continuous flow: h = min over it has the derivative of its
-    # minimiser (the envelope theorem), so each tip gets the row of its least sample alone
-    # (TIP_SAMPLES of them, closer than a box length, so that the least is beside the box
-    # where the distance is flat along the flow); the other samples' rows would ask a tip the
-    # box passes at 0.7 m to be approached no faster than α·d, braking a car that keeps its
-    # lane (tests/control/test_road.py)
-    least = room.argmin(-1)[..., None]  # [B, V, 1]
-    used = near[..., None] & (np.arange(room.shape[-1]) == least) & (room <= config.radius)
-    lg = np.stack((d_speed, d_turn), -1)
-    flat = (num, -1)
-    return (
-        used.reshape(flat),
-        lg.reshape(num, -1, 2),
-        (lf + alpha * room).reshape(flat),
-        (room.reshape(flat)),
-    )
+    fraction.flags.writeable = False
+    return fraction
 
 
 def route_curvature(
@@ -527,41 +373,3 @@ def _backup_travel(
     if brake == 0:
         return speed * horizon, np.full_like(speed, horizon)
     return speed * np.abs(speed) / (2 * brake), np.abs(speed) / brake
-
-
-def _compact(used: np.ndarray, lg: np.ndarray, offset: np.ndarray, room: np.ndarray) -> RoadRows:
-    """The used branch rows ``[B, R]`` moved to the front (in order), padded to the most any
-    agent uses: the QP never walks the unused ones."""
-    num = used.shape[0]
-    order = np.argsort(~used, axis=1, kind="stable")[:, : int(used.sum(1).max(initial=0))]
-    mask = np.take_along_axis(used, order, 1)
-
-    def pick(values: np.ndarray, fill: float) -> np.ndarray:
-        flat = values.reshape(num, used.shape[1], -1)
-        taken = np.take_along_axis(flat, order[..., None], 1)
-        taken = np.where(mask[..., None], taken, fill).reshape(
-            num, order.shape[1], *values.shape[2:]
-        )
-        return np.ascontiguousarray(taken, dtype=np.float64)
-
-    return RoadRows(
-        lg=pick(lg, 0.0),
-        offset=pick(offset.reshape(num, -1), 0.0),
-        mask=mask,
-        room=pick(room.reshape(num, -1), np.inf),
-    )
-
-
-def _centre_room(pos: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
-    """``[B, S]`` the signed room of each centre ``[B, 2]`` over each segment's line (> 0 on the
-    road's side)."""
-    tangent = (end - start) / np.linalg.norm(end - start, axis=-1)[:, None]
-    normal = np.stack((tangent[:, 1], -tangent[:, 0]), -1)
-    return -((pos[:, None] - start[None]) * normal[None]).sum(-1)
-
-
-def _closest_points(pos: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
-    """``[B, S, 2]`` the point of each segment nearest each position ``[B, 2]``."""
-    seg = end - start
-    t = ((pos[:, None] - start[None]) * seg[None]).sum(-1) / (seg * seg).sum(-1)[None]
-    return start[None] + np.clip(t, 0.0, 1.0)[..., None] * seg[None]
