@@ -176,20 +176,29 @@ class SafetyFilter:
         extent = _array("ego_extent", ego_extent, (2,))
         others = np.asarray(others_state, dtype=np.float64)
         num = others.shape[0] if others.ndim == 2 else -1
+        if num > MAX_NEIGHBOURS:
+            raise ValueError(f"others_state must have shape [N, 4], N <= {MAX_NEIGHBOURS}")
         others = _array("others_state", others, (num, 4))
         sizes = _array("others_extent", others_extent, (num, 2))
         desired = _array("u_des", u_des, (2,))
         rates = None
         if others_yaw_rate is not None:
             rates = _array("others_yaw_rate", others_yaw_rate, (num,))[None]
-        out = self.step_many(
+        if (extent <= 0).any():
+            raise ValueError("ego_extent (length, width) must be > 0")
+        if (sizes <= 0).any():
+            raise ValueError("others_extent (length, width) must be > 0")
+        _check_road(road)
+        # checked as one ego with every slot used: step_many's checks would find the same
+        out = self._filter(
             ego[None],
             extent[None],
             others[None],
             sizes[None],
+            np.ones((1, num), dtype=bool),
             desired[None],
-            others_yaw_rate=rates,
-            road=road,
+            rates,
+            road,
         )
         return FilterStep(
             u=out.u[0],
@@ -244,8 +253,22 @@ class SafetyFilter:
         rates = None
         if others_yaw_rate is not None:
             rates = _array("others_yaw_rate", others_yaw_rate, (batch, num), used)
-        if road is not None and not isinstance(road, Road):
-            raise ValueError(f"road must be a racbf.Road, got {type(road).__name__}")
+        _check_road(road)
+        return self._filter(ego, extent, others, sizes, used, desired, rates, road)
+
+    def _filter(
+        self,
+        ego: np.ndarray,
+        extent: np.ndarray,
+        others: np.ndarray,
+        sizes: np.ndarray,
+        used: np.ndarray,
+        desired: np.ndarray,
+        rates: np.ndarray | None,
+        road: Road | None,
+    ) -> FilterStep:
+        """:meth:`step_many` on checked float64 inputs (padding zeroed, its extents 1)."""
+        batch, num = used.shape
         gamma = np.zeros((batch, num))
         if self._features is not None and used.any():
             gamma = self._features.gamma(ego, others, used, road)
@@ -391,6 +414,12 @@ class _FeatureMaker:
         out = np.zeros((batch, num))
         out[b, n] = gamma_i
         return out
+
+
+def _check_road(road: object) -> None:
+    """ValueError unless ``road`` is None or a :class:`Road`."""
+    if road is not None and not isinstance(road, Road):
+        raise ValueError(f"road must be a racbf.Road, got {type(road).__name__}")
 
 
 def _array(
