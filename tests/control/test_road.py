@@ -432,3 +432,29 @@ def test_a_centre_inside_an_island_gets_its_tip_rows_only():
     rows = road_rows(state, EXTENT[None], segments, 0.5, 1.0, RoadConfig())
     assert int(rows.mask.sum()) == 4
     assert np.isfinite(rows.lg[rows.mask]).all() and np.isfinite(rows.offset[rows.mask]).all()
+
+
+def test_segment_reach_matches_shapely_distances_and_the_side_of_each_line():
+    """A segment is reached where the centre's distance to it (shapely) is within the radius
+    (plus the braking backup's look-ahead) and the centre lies at most half the width beyond
+    its line, for random centres around a star-shaped road with reflex vertices."""
+    from racbf.control.road_kernel import reach
+
+    rng = np.random.default_rng(3)
+    angle = np.sort(rng.uniform(0.0, 2 * np.pi, 11))
+    radius = rng.uniform(8.0, 30.0, 11)
+    star = np.stack((radius * np.cos(angle), radius * np.sin(angle)), 1)
+    seg = boundary_segments(SceneMap([star]))
+    xy = rng.uniform(-35.0, 35.0, (200, 2))
+    states = np.concatenate((xy, rng.uniform(0, 30, (200, 1)), rng.uniform(-3, 3, (200, 1))), 1)
+    extents = np.stack((rng.uniform(3, 6, 200), rng.uniform(1.5, 2.5, 200)), 1)
+    ahead = rng.uniform(0.0, 10.0, 200)
+    got = reach(states, extents, seg, 15.0, ahead)
+    for b, (x, y) in enumerate(states[:, :2]):
+        for s, (a, e) in enumerate(seg):
+            gap = shapely.LineString([a, e]).distance(shapely.Point(x, y))
+            t = (e - a) / np.hypot(*(e - a))
+            beyond = (x - a[0]) * t[1] - (y - a[1]) * t[0]  # n·(p − a), n = (t_y, −t_x)
+            if abs(gap - 15.0 - ahead[b]) > 1e-9 and abs(beyond - extents[b, 1] / 2) > 1e-9:
+                assert got[b, s] == (gap <= 15.0 + ahead[b] and beyond <= extents[b, 1] / 2)
+    assert 0 < got.sum() < got.size
