@@ -40,9 +40,9 @@ Two backups (``RoadConfig.brake``):
 
 Corners against edges miss one contact: a reflex vertex of the boundary (an island's tip, a
 spike of the edge) poking into the box between its corners. Each reflex vertex P near the ego
-adds the branch "P's distance to the box along the flow" (:func:`_tip_rows`; C¹ outside the
-box, so no switching between faces), taken at ``TIP_SAMPLES`` points and, since it samples one
-continuous minimum, imposed at its least sample alone.
+adds the branch "P's distance to the box along the flow" (:mod:`racbf.control.road_kernel`;
+C¹ outside the box, so no switching between faces), taken at ``TIP_SAMPLES`` points and, since
+it samples one continuous minimum, imposed at its least sample alone.
 
 h_road is a minimum of smooth branches. Like the heading kink (:mod:`racbf.control.filter`), the
 nonsmooth-CBF condition L_g d·u + L_f d + α d ≥ 0 is imposed for every *almost active* branch:

@@ -234,9 +234,22 @@ def _tip_rows(
     b, states, extents, k_b, tips, fraction, alpha, d_min, radius, travel, rate, first, used,
     lg, offset, room,
 ):  # fmt: skip
-    """Agent b's rows of each reflex vertex P along the flow (P's distance to the box less d̲;
-    :func:`racbf.control.road._tip_rows` of the module docstring), written from column
-    ``first``: only each vertex's least sample is used."""
+    """Agent b's rows keeping each reflex vertex P (an island's tip, ``tips [V, 2]``) outside
+    the box along the flow, written from column ``first`` of ``used``, ``lg``, ``offset`` and
+    ``room`` ``[B, R]``, V·K_T columns, vertex-major. The room is P's distance to the box at
+    the sample less d̲: with P's body coordinates r = R(φ)ᵀ(P − c) and q = |r| − (L, W)/2,
+    |max(q, 0)| outside the box (C¹ there: no switching between faces) and max(q) inside; g,
+    its gradient in r, is a unit vector and n = R(φ) g. Since ∂r/∂φ = (r_y, −r_x) and
+    ∂r/∂c = −R(φ)ᵀ,
+
+        ∂/∂θ = g·(r_y, −r_x) − n·∂c/∂θ,   ∂/∂σ = κ g·(r_y, −r_x) − n·e_φ,   L_f = −v n·e_θ.
+
+    The samples sample one continuous flow: h = min over it has the derivative of its minimiser
+    (the envelope theorem), so each vertex gets the row of its least sample alone (K_T of them,
+    closer than a box length, so that the least is beside the box where the distance is flat
+    along the flow); the other samples' rows would ask a tip the box passes at 0.7 m to be
+    approached no faster than α·d, braking a car that keeps its lane
+    (tests/control/test_road.py)."""
     px, py = states[b, 0], states[b, 1]
     speed, theta = states[b, 2], states[b, 3]
     half_l, half_w = extents[b, 0] / 2, extents[b, 1] / 2
