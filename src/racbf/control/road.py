@@ -72,8 +72,7 @@ from typing import NamedTuple
 import numpy as np
 
 from racbf.config import validate_finite
-from racbf.control.road_kernel import arc_rows
-from racbf.control.road_kernel import reach as segment_reach
+from racbf.control.road_kernel import arc_rows, near_segments
 from racbf.data.drivable import drivable_region
 from racbf.data.route import Route
 from racbf.data.scene import SceneMap
@@ -242,9 +241,12 @@ def road_rows(
         joints = segment_joints(segments)
     candidates = kappa.shape[1]
     # every candidate arc as one more agent of a single call: index c·B + b
+    every, every_extent = states, extents
+    if candidates > 1:
+        every, every_extent = np.tile(states, (candidates, 1)), np.tile(extents, (candidates, 1))
     rows = _arc_rows(
-        np.tile(states, (candidates, 1)),
-        np.tile(extents, (candidates, 1)),
+        every,
+        every_extent,
         segments,
         joints,
         alpha,
@@ -291,7 +293,6 @@ def _arc_rows(
     :func:`racbf.control.road_kernel.arc_rows`)."""
     states = np.ascontiguousarray(states, dtype=np.float64)
     extents = np.ascontiguousarray(extents, dtype=np.float64)
-    segments = np.ascontiguousarray(segments, dtype=np.float64)
     travel, rate = _backup_travel(states[:, 2], horizon, config.brake)  # σ_e, ∂σ_e/∂v: [B]
     # only edges near some agent can give a row: the rest are dropped before the [B, S, 4K]
     # work (a roundabout has ~570 segments, of which a handful are within reach); an edge the
@@ -299,13 +300,14 @@ def _arc_rows(
     # carriageway beside an on-ramp), not to the ego's. The braking backup looks as far ahead
     # as it travels (the idle one, the default, keeps the radius it was measured with).
     ahead = np.abs(travel) if config.brake > 0 else np.zeros_like(travel)
-    reach = segment_reach(states, extents, segments, float(config.radius), ahead)  # [B, S]
-    keep = reach.any(0)
-    near, near_joints = segments[keep], joints[keep]
-    start, end = near[:, 0], near[:, 1]
-    tangent = (end - start) / np.linalg.norm(end - start, axis=-1)[:, None]
-    normal = np.stack((tangent[:, 1], -tangent[:, 0]), -1)  # outward (road on the left)
-    heading = np.stack((np.cos(states[:, 3]), np.sin(states[:, 3])), -1)  # [B, 2]
+    near, near_joints, reach, normal, heading, tips = near_segments(
+        states,
+        extents,
+        np.ascontiguousarray(segments, dtype=np.float64),
+        np.ascontiguousarray(joints, dtype=np.bool_),
+        float(config.radius),
+        ahead,
+    )
     return RoadRows(
         *arc_rows(
             states,
@@ -314,10 +316,10 @@ def _arc_rows(
             travel,
             rate,
             near,
-            np.ascontiguousarray(near_joints, dtype=np.bool_),
-            np.ascontiguousarray(reach[:, keep]),
-            normal @ heading.T,  # n·e_θ [S, B]
-            segments[~joints[:, 1], 1],  # the reflex vertices [V, 2]
+            near_joints,
+            reach,
+            normal @ heading.T,  # n·e_θ [S, B], as the rows have always taken it
+            tips,
             _fractions(config.samples),
             _fractions(TIP_SAMPLES),
             float(alpha),

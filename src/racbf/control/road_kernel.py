@@ -80,6 +80,47 @@ def reach(states, extents, segments, radius, ahead_extra):
 
 
 @numba.njit(cache=True)
+def near_segments(states, extents, segments, joints, radius, ahead_extra):
+    """The segments some agent reaches (:func:`reach`) and what :func:`arc_rows` takes of
+    them: segments ``[S', 2, 2]``, joints ``[S', 2]``, reach ``[B, S']``, outward normals
+    ``[S', 2]``; the agents' headings e_θ ``[B, 2]``; the reflex vertices ``[V, 2]`` (the
+    ends of segments whose end joint is not convex), all in the segments' order."""
+    num, n_seg = states.shape[0], segments.shape[0]
+    reached = reach(states, extents, segments, radius, ahead_extra)
+    keep = np.zeros(n_seg, dtype=np.bool_)
+    for s in range(n_seg):
+        for b in range(num):
+            keep[s] |= reached[b, s]
+    kept = np.flatnonzero(keep)
+    n_kept = kept.shape[0]
+    near = np.empty((n_kept, 2, 2))
+    near_joints = np.empty((n_kept, 2), dtype=np.bool_)
+    near_reach = np.empty((num, n_kept), dtype=np.bool_)
+    normal = np.empty((n_kept, 2))
+    for i in range(n_kept):
+        s = kept[i]
+        near[i] = segments[s]
+        near_joints[i] = joints[s]
+        near_reach[:, i] = reached[:, s]
+        dx, dy = segments[s, 1, 0] - segments[s, 0, 0], segments[s, 1, 1] - segments[s, 0, 1]
+        length = math.sqrt(dx * dx + dy * dy)
+        normal[i, 0], normal[i, 1] = dy / length, -(dx / length)
+    heading = np.empty((num, 2))
+    for b in range(num):
+        heading[b, 0], heading[b, 1] = math.cos(states[b, 3]), math.sin(states[b, 3])
+    n_tip = 0
+    for s in range(n_seg):
+        n_tip += not joints[s, 1]
+    tips = np.empty((n_tip, 2))
+    v = 0
+    for s in range(n_seg):
+        if not joints[s, 1]:
+            tips[v] = segments[s, 1]
+            v += 1
+    return near, near_joints, near_reach, normal, heading, tips
+
+
+@numba.njit(cache=True)
 def arc_rows(
     states,
     extents,
