@@ -23,12 +23,13 @@ each at its weight.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 
 from racbf.control.filter import FilterConfig
-from racbf.control.rows import AffineRows, row_groups
+from racbf.control.rows import AffineRows, RowGroup, row_groups
 
 if TYPE_CHECKING:
     from racbf.agents.road import Road
@@ -66,6 +67,13 @@ class StepContext:
     def batch(self) -> int:
         return int(self.ego_state.shape[0])
 
+    @cached_property
+    def pair_groups(self) -> list[RowGroup]:
+        """The row groups of the neighbours (:func:`racbf.control.rows.row_groups`: the
+        actual heading's, then the kink rows'), computed once per step: the first holds h of
+        every used pair (``packed[:, 0]``)."""
+        return _groups(self, self.others_state, self.mask)
+
 
 @runtime_checkable
 class RowSource(Protocol):
@@ -79,12 +87,12 @@ def empty_rows(batch: int) -> AffineRows:
     return AffineRows(np.zeros((batch, 0, 2)), np.zeros((batch, 0)), np.zeros((batch, 0), bool))
 
 
-def neighbour_rows(context: StepContext, others_state: np.ndarray, mask: np.ndarray) -> AffineRows:
-    """The pair and kink rows of the mode against ``others_state [B, N, 4]`` where ``mask``,
-    each owned by its slot n (the neighbours' extents and γ are the context's)."""
+def _groups(context: StepContext, others_state: np.ndarray, mask: np.ndarray) -> list[RowGroup]:
+    """The row groups of the mode against ``others_state [B, N, 4]`` where ``mask`` (the
+    neighbours' extents and γ are the context's)."""
     cfg = context.config
     gamma = context.gamma if cfg.mode == "learned" else None
-    groups = row_groups(
+    return row_groups(
         context.ego_state,
         context.ego_extent,
         others_state,
@@ -93,7 +101,16 @@ def neighbour_rows(context: StepContext, others_state: np.ndarray, mask: np.ndar
         cfg,
         gamma,
     )
-    batch = mask.shape[0]
+
+
+def neighbour_rows(context: StepContext, others_state: np.ndarray, mask: np.ndarray) -> AffineRows:
+    """The pair and kink rows of the mode against ``others_state [B, N, 4]`` where ``mask``,
+    each owned by its slot n (the neighbours' extents and γ are the context's)."""
+    return packed_rows(_groups(context, others_state, mask), mask.shape[0])
+
+
+def packed_rows(groups: list[RowGroup], batch: int) -> AffineRows:
+    """Row groups as :class:`AffineRows` of ``batch`` egos, each owned by its slot n."""
     # every group's rows in order, each ego's rows packed to the front in that order
     b = np.concatenate([g.b for g in groups])
     order = np.argsort(b, kind="stable")
@@ -113,7 +130,7 @@ class PairRows:
     """The pairwise RA-CBF rows (and kink rows) of every neighbour for the filter's mode."""
 
     def __call__(self, context: StepContext) -> AffineRows:
-        return neighbour_rows(context, context.others_state, context.mask)
+        return packed_rows(context.pair_groups, context.batch)
 
 
 class ChordRows:

@@ -45,7 +45,6 @@ from racbf.agents.row_sources import (
 from racbf.constraints import InputBounds
 from racbf.control.filter import FilterConfig
 from racbf.control.filter import SafetyFilter as _QPFilter
-from racbf.control.rows import packed_terms
 from racbf.dynamics import brake_floor
 from racbf.gamma import GammaModel
 
@@ -274,6 +273,7 @@ class SafetyFilter:
             gamma = self._features.gamma(ego, others, used, road)
         u = np.zeros((batch, 2))
         slack, constraint = np.zeros(batch), np.full((batch, num), np.inf)
+        h = np.full((batch, num), np.inf)  # the pairwise barrier (+inf at padding)
         for rows, config in self._groups(ego):
             context = StepContext(
                 ego[rows],
@@ -288,11 +288,13 @@ class SafetyFilter:
                 self.dt,
             )
             u[rows], slack[rows], constraint[rows] = self._solve(context, desired[rows])
+            actual = context.pair_groups[0]  # h of the context's used pairs
+            h[rows[actual.b], actual.n] = actual.packed[:, 0]
         return FilterStep(
             u=u,
             slack=slack,
             gamma=gamma,
-            h=_barrier(ego, extent, others, sizes, used, self.config),
+            h=h,
             constraint=constraint,
             intervened=np.abs(u - desired).max(-1) > INTERVENED,
         )
@@ -469,18 +471,3 @@ def _checked(rows: AffineRows, batch: int, num: int, source: object) -> AffineRo
     if not (np.isfinite(rows.weight) and rows.weight > 0):
         raise ValueError(f"row source {source!r}: weight must be > 0")
     return AffineRows(lg, offset, mask, owner, float(rows.weight))
-
-
-def _barrier(
-    ego: np.ndarray,
-    extent: np.ndarray,
-    others: np.ndarray,
-    sizes: np.ndarray,
-    used: np.ndarray,
-    config: FilterConfig,
-) -> np.ndarray:
-    """h ``[B, N]`` of every used pair (+inf at padding)."""
-    b, n = np.nonzero(used)
-    h = np.full(used.shape, np.inf)
-    h[b, n] = packed_terms(ego[b], others[b, n], extent[b], sizes[b, n], config.barrier)[:, 0]
-    return h
