@@ -46,6 +46,8 @@ def test_the_warmup_compiles_every_kernel_signature_the_library_uses(tmp_path: P
         "barrier_kernel._terms_loop-",
         "barrier_kernel._terms_loop_parallel-",
         "fast_qp._solve_all-",
+        "road_kernel.arc_rows-",
+        "road_kernel.near_segments-",
     ):
         assert any(name.startswith(kernel) for name in warmed), kernel
     subprocess.run([sys.executable, "-c", USE], env=env, check=True, timeout=900)

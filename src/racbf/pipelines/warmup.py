@@ -1,9 +1,10 @@
 """Compiling the numba kernels ahead of their first use, in a background process.
 
-numba compiles :mod:`racbf.barrier_kernel` and :mod:`racbf.control.fast_qp` on their first call
-and keeps the machine code in its on-disk cache (``cache=True``, written atomically). On a fresh
-copy of the code that first call costs about 25 s of one CPU (measured on the 2-core machine:
-barrier kernel 9 + 2 s, QP 14 s), paid by the first process that needs each kernel and again by
+numba compiles :mod:`racbf.barrier_kernel`, :mod:`racbf.control.fast_qp` and
+:mod:`racbf.control.road_kernel` on their first call and keeps the machine code in its on-disk
+cache (``cache=True``, written atomically). On a fresh copy of the code that first call costs
+about 40 s of one CPU (measured on the 2-core machine: barrier kernel 9 + 2 s, QP 14 s, road
+rows 16 s), paid by the first process that needs each kernel and again by
 every Ray worker that starts before the cache is written. ``racbf demo`` and ``racbf evaluate``
 run inside :func:`background_warmup`: this module, run as a script, calls every kernel once on a
 tiny input while the command does its first, single-threaded work (simulating or loading scenes),
@@ -25,11 +26,12 @@ import numpy as np
 def warm_kernels() -> None:
     """Call each compiled kernel once with the argument types the library passes them (float64
     arrays, Python ints and floats): the barrier kernel's serial and threaded loops, the QP and
-    the route kernels of the nominal driver and the log replay."""
+    the route kernels of the nominal driver and the log replay, and the road-boundary rows."""
     from racbf.agents import route_kernel
     from racbf.barrier import BarrierConfig
     from racbf.barrier_kernel import PARALLEL_MIN_PAIRS, barrier_terms_packed
     from racbf.control import fast_qp
+    from racbf.control.road import RoadConfig, road_rows, segment_joints
 
     config = BarrierConfig()
     for pairs in (1, PARALLEL_MIN_PAIRS):  # below the threshold serial, at it threaded
@@ -57,6 +59,12 @@ def warm_kernels() -> None:
         np.array([3.0, 0.5]),
         1.0e3,
     )
+    # a square road (its corners convex) around one ego, along one arc and two candidates
+    square = np.array([[-50.0, -6.0], [50.0, -6.0], [50.0, 6.0], [-50.0, 6.0]])
+    segments = np.stack((square, np.roll(square, -1, 0)), 1)
+    ego, box = np.array([[0.0, -3.0, 10.0, 0.0]]), np.array([[4.5, 1.9]])
+    for curvature in (None, np.array([[0.0, 0.01]])):
+        road_rows(ego, box, segments, 2.0, 3.0, RoadConfig(), curvature, segment_joints(segments))
     points = np.array([[0.0, 0.0], [10.0, 0.0], [20.0, 5.0]])
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
     offsets = np.array([0, 3], dtype=np.int64)
