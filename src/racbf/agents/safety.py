@@ -45,7 +45,6 @@ from racbf.agents.row_sources import (
 from racbf.constraints import InputBounds
 from racbf.control.filter import FilterConfig
 from racbf.control.filter import SafetyFilter as _QPFilter
-from racbf.control.rows import packed_terms
 from racbf.dynamics import brake_floor
 from racbf.gamma import GammaModel
 
@@ -176,20 +175,29 @@ class SafetyFilter:
         extent = _array("ego_extent", ego_extent, (2,))
         others = np.asarray(others_state, dtype=np.float64)
         num = others.shape[0] if others.ndim == 2 else -1
+        if num > MAX_NEIGHBOURS:
+            raise ValueError(f"others_state must have shape [N, 4], N <= {MAX_NEIGHBOURS}")
         others = _array("others_state", others, (num, 4))
         sizes = _array("others_extent", others_extent, (num, 2))
         desired = _array("u_des", u_des, (2,))
         rates = None
         if others_yaw_rate is not None:
             rates = _array("others_yaw_rate", others_yaw_rate, (num,))[None]
-        out = self.step_many(
+        if (extent <= 0).any():
+            raise ValueError("ego_extent (length, width) must be > 0")
+        if (sizes <= 0).any():
+            raise ValueError("others_extent (length, width) must be > 0")
+        _check_road(road)
+        # checked as one ego with every slot used: step_many's checks would find the same
+        out = self._filter(
             ego[None],
             extent[None],
             others[None],
             sizes[None],
+            np.ones((1, num), dtype=bool),
             desired[None],
-            others_yaw_rate=rates,
-            road=road,
+            rates,
+            road,
         )
         return FilterStep(
             u=out.u[0],
@@ -244,13 +252,28 @@ class SafetyFilter:
         rates = None
         if others_yaw_rate is not None:
             rates = _array("others_yaw_rate", others_yaw_rate, (batch, num), used)
-        if road is not None and not isinstance(road, Road):
-            raise ValueError(f"road must be a racbf.Road, got {type(road).__name__}")
+        _check_road(road)
+        return self._filter(ego, extent, others, sizes, used, desired, rates, road)
+
+    def _filter(
+        self,
+        ego: np.ndarray,
+        extent: np.ndarray,
+        others: np.ndarray,
+        sizes: np.ndarray,
+        used: np.ndarray,
+        desired: np.ndarray,
+        rates: np.ndarray | None,
+        road: Road | None,
+    ) -> FilterStep:
+        """:meth:`step_many` on checked float64 inputs (padding zeroed, its extents 1)."""
+        batch, num = used.shape
         gamma = np.zeros((batch, num))
         if self._features is not None and used.any():
             gamma = self._features.gamma(ego, others, used, road)
         u = np.zeros((batch, 2))
         slack, constraint = np.zeros(batch), np.full((batch, num), np.inf)
+        h = np.full((batch, num), np.inf)  # the pairwise barrier (+inf at padding)
         for rows, config in self._groups(ego):
             context = StepContext(
                 ego[rows],
@@ -265,11 +288,13 @@ class SafetyFilter:
                 self.dt,
             )
             u[rows], slack[rows], constraint[rows] = self._solve(context, desired[rows])
+            actual = context.pair_groups[0]  # h of the context's used pairs
+            h[rows[actual.b], actual.n] = actual.packed[:, 0]
         return FilterStep(
             u=u,
             slack=slack,
             gamma=gamma,
-            h=_barrier(ego, extent, others, sizes, used, self.config),
+            h=h,
             constraint=constraint,
             intervened=np.abs(u - desired).max(-1) > INTERVENED,
         )
@@ -393,6 +418,12 @@ class _FeatureMaker:
         return out
 
 
+def _check_road(road: object) -> None:
+    """ValueError unless ``road`` is None or a :class:`Road`."""
+    if road is not None and not isinstance(road, Road):
+        raise ValueError(f"road must be a racbf.Road, got {type(road).__name__}")
+
+
 def _array(
     name: str, value: object, shape: tuple[int, ...], mask: np.ndarray | None = None
 ) -> np.ndarray:
@@ -440,18 +471,3 @@ def _checked(rows: AffineRows, batch: int, num: int, source: object) -> AffineRo
     if not (np.isfinite(rows.weight) and rows.weight > 0):
         raise ValueError(f"row source {source!r}: weight must be > 0")
     return AffineRows(lg, offset, mask, owner, float(rows.weight))
-
-
-def _barrier(
-    ego: np.ndarray,
-    extent: np.ndarray,
-    others: np.ndarray,
-    sizes: np.ndarray,
-    used: np.ndarray,
-    config: FilterConfig,
-) -> np.ndarray:
-    """h ``[B, N]`` of every used pair (+inf at padding)."""
-    b, n = np.nonzero(used)
-    h = np.full(used.shape, np.inf)
-    h[b, n] = packed_terms(ego[b], others[b, n], extent[b], sizes[b, n], config.barrier)[:, 0]
-    return h
