@@ -111,6 +111,11 @@ def neighbour_rows(context: StepContext, others_state: np.ndarray, mask: np.ndar
 
 def packed_rows(groups: list[RowGroup], batch: int) -> AffineRows:
     """Row groups as :class:`AffineRows` of ``batch`` egos, each owned by its slot n."""
+    if batch == 1:  # one ego: its rows are every group's, in order
+        lg = np.concatenate([g.packed[:, 3:5] for g in groups])[None]
+        offset = np.concatenate([g.offset for g in groups])[None]
+        owner = np.concatenate([g.n for g in groups]).astype(np.int64)[None]
+        return AffineRows(lg, offset, np.ones(owner.shape, bool), owner)
     # every group's rows in order, each ego's rows packed to the front in that order
     b = np.concatenate([g.b for g in groups])
     order = np.argsort(b, kind="stable")

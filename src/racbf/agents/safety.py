@@ -43,8 +43,7 @@ from racbf.agents.row_sources import (
     empty_rows,
 )
 from racbf.constraints import InputBounds
-from racbf.control.filter import FilterConfig
-from racbf.control.filter import SafetyFilter as _QPFilter
+from racbf.control.filter import FilterConfig, solve_rows, stack_rows
 from racbf.dynamics import brake_floor
 from racbf.gamma import GammaModel
 
@@ -305,6 +304,8 @@ class SafetyFilter:
         lo, hi = bounds.accel
         floors = np.array([max(lo, min(brake_floor(v, self.dt), hi)) for v in ego[:, 2]])
         free = floors <= lo
+        if free.all():
+            return [(np.arange(ego.shape[0]), self.config)]
         groups = [(np.flatnonzero(free), self.config)] if free.any() else []
         for floor in np.unique(floors[~free]):
             box = InputBounds(accel=(float(floor), hi), yaw_rate=bounds.yaw_rate)
@@ -327,19 +328,14 @@ class SafetyFilter:
         owner = np.concatenate(
             [np.full(p.mask.shape, -1) if p.owner is None else p.owner for p in parts], 1
         )
-        result = _QPFilter(
-            cfg
-        )(
-            context.ego_state,
-            context.ego_extent,
-            context.ego_state[:, None],  # one masked neighbour slot: every row is an extra row
-            context.ego_extent[:, None],
-            np.zeros((batch, 1), dtype=bool),
-            u_des,
-            np.zeros((batch, 1)) if cfg.mode == "learned" else None,
-            extra=parts[1:],
+        # every row an affine row of its source's weight, each its own slack group
+        qp_lg, qp_offset, qp_used, weight = stack_rows(
+            (lg[:, :0], offset[:, :0], used[:, :0]), parts[1:]
         )
-        u = result.u
+        slot = np.arange(qp_lg.shape[1])
+        u, _ = solve_rows(
+            cfg, context.ego_state[:, 2], u_des, (qp_lg, qp_offset, qp_used), weight, 0, slot
+        )
         value = np.where(used, np.einsum("bmk,bk->bm", lg, u) + offset, np.inf)
         constraint = np.full((batch, num), np.inf)
         owned = used & (owner >= 0)
@@ -357,6 +353,7 @@ class _FeatureMaker:
     """γ of a model for the step's pairs (module docstring)."""
 
     def __init__(self, model: GammaModel) -> None:
+        from racbf.learn.features import type_onehot
         from racbf.learn.spec import (
             INTERACTION_FEATURES,
             LANE_FEATURES,
@@ -382,40 +379,42 @@ class _FeatureMaker:
         if feature_names(self.config) != spec.names:
             raise ValueError(f"γ model's feature columns {spec.names} are not racbf's")
         self.model = model
+        self._vehicle = type_onehot(np, ["vehicle"])  # [1, 3]
 
     def gamma(
         self, ego: np.ndarray, others: np.ndarray, used: np.ndarray, road: Road | None
     ) -> np.ndarray:
-        """γ_i ``[B, N]`` of ego b against neighbour n (0 at padding): one scene of 1 + N
-        agents over B steps, step b holding ego b and its neighbours."""
-        from racbf.data.lanes import LaneIndex
-        from racbf.data.scene import Scene
-        from racbf.learn.features import pair_features
+        """γ_i ``[B, N]`` of ego b against neighbour n (0 at padding): the features of
+        :func:`racbf.learn.features.pair_features` for the pairs (ego b, neighbour n), every
+        agent a ``"vehicle"``."""
+        from racbf.learn.features import state_pair_features
 
-        batch, num = used.shape
-        states = np.concatenate(
-            (ego[None], np.where(used[..., None], others, 0.0).transpose(1, 0, 2))
-        )
-        agents = num + 1
-        scene = Scene(
-            scene_id="filter-step",
-            dt=1.0,
-            timestamps=np.arange(batch, dtype=np.float64),
-            agent_ids=[str(a) for a in range(agents)],
-            agent_types=["vehicle"] * agents,
-            extents=np.ones((agents, 2)),
-            states=states,
-            inputs=np.zeros((agents, batch, 2)),
-            valid=np.concatenate((np.ones((1, batch), bool), used.T)),
-            map=None if road is None else road.scene_map,
-        )
         b, n = np.nonzero(used)
-        lanes = LaneIndex(None) if road is None else road.lanes
-        f_i, f_j = pair_features(scene, np.zeros_like(n), n + 1, b, self.config, lanes)
+        x_i, x_j = ego[b], others[b, n]
+        matches = None
+        if self.config.lane_features:
+            matches = self._lane_matches(x_i, x_j, road)
+        types = None
+        if self.config.type_features:
+            types = (self._vehicle[np.zeros_like(b)],) * 2
+        f_i, f_j = state_pair_features(x_i, x_j, self.config, matches, types)
         gamma_i, _ = self.model(f_i, f_j)
-        out = np.zeros((batch, num))
+        out = np.zeros(used.shape)
         out[b, n] = gamma_i
         return out
+
+    @staticmethod
+    def _lane_matches(x_i: np.ndarray, x_j: np.ndarray, road: Road | None) -> tuple[tuple, tuple]:
+        """(found, lane heading, lateral offset) ``[P]`` of the pairs' agents i and j: the road's
+        lanes, or "in no lane" (module docstring) without them."""
+        if road is None:
+            nowhere = np.zeros(x_i.shape[0])
+            return (nowhere, x_i[:, 3].copy(), nowhere), (nowhere, x_j[:, 3].copy(), nowhere)
+        poses = np.concatenate((x_i, x_j))
+        m = road.lanes.locate(poses[:, :2], poses[:, 3])
+        columns = [np.asarray(a, dtype=np.float64) for a in (m.found, m.heading, m.lateral)]
+        count = x_i.shape[0]
+        return tuple(c[:count] for c in columns), tuple(c[count:] for c in columns)
 
 
 def _check_road(road: object) -> None:
@@ -443,9 +442,18 @@ def _array(
     return array
 
 
+#: the row sources of racbf itself: float64 rows, zero padding, bool masks, owners in range
+_OWN_SOURCES = (PairRows, RoadRowSource, ChordRows)
+
+
 def _checked(rows: AffineRows, batch: int, num: int, source: object) -> AffineRows:
     """A source's rows, checked: lg ``[B, M, 2]``, offset and mask ``[B, M]``, finite where
-    used, owners in [−1, N); ValueError naming the source otherwise."""
+    used, owners in [−1, N); ValueError naming the source otherwise. The rows of racbf's own
+    sources (:data:`_OWN_SOURCES`, built in that form) are checked only for finiteness."""
+    if type(source) in _OWN_SOURCES:
+        if not (np.isfinite(rows.lg).all() and np.isfinite(rows.offset).all()):
+            raise ValueError(f"row source {source!r} returned a non-finite row")
+        return rows
     lg, offset, mask = (np.asarray(a) for a in rows[:3])
     width = lg.shape[1] if lg.ndim == 3 else -1
     if (

@@ -309,63 +309,21 @@ class SafetyFilter:
         batch = lg.shape[0]
         affine = [] if road is None else [road_affine(road, cfg.road.priority)]
         affine += [checked_rows(rows, batch) for rows in extra]
-        lower, upper = _box(cfg.bounds)
-        if cfg.mode == "none":
-            u = np.clip(u_np, lower, upper)
-            converged = np.ones(u.shape[0], dtype=bool)
-        else:
-            all_lg, all_offset = lg.reshape(batch, -1, 2), offset.reshape(batch, -1)
-            all_used = used.reshape(batch, -1)
-            pairs = all_lg.shape[1]  # rows [0, pairs) are pair rows, the rest affine rows
-            row_weight = np.ones(pairs)
-            if affine:  # weighted rows: the same set, a slack penalty ρ·weight
-                all_lg = np.concatenate([all_lg] + [r.weight * r.lg for r in affine], 1)
-                all_offset = np.concatenate([all_offset] + [r.weight * r.offset for r in affine], 1)
-                all_used = np.concatenate([all_used] + [r.mask for r in affine], 1)
-                row_weight = np.concatenate(
-                    [row_weight] + [np.full(r.mask.shape[1], r.weight) for r in affine]
-                )
-            finite = np.isfinite(all_lg).all() and np.isfinite(all_offset).all()
-            if not (finite and np.isfinite(u_np).all()):
-                raise ValueError("u_des, lg or offset contains NaN or inf in an unmasked row")
-            weights = _weights(cfg, x[:, 2])
-            qp_lg, qp_offset = all_lg, all_offset
-            if cfg.mode in cfg.neighbour_slack:  # group = neighbour slot; each other row its own
-                slot = np.concatenate(
-                    (
-                        np.repeat(np.arange(m.shape[1]), lg.shape[2]),
-                        m.shape[1] + np.arange(all_lg.shape[1] - pairs),
-                    )
-                )
-                qp_lg, qp_offset = neighbour_rows(all_lg, all_offset, all_used, slot, weights)
-                qp_lg[:, pairs:] *= row_weight[pairs:, None]  # the normalisation undid it
-                qp_offset[:, pairs:] *= row_weight[pairs:]
-            u, slack, converged = solve_arrays(
-                u_np,
-                qp_lg,
-                qp_offset,
-                all_used,
-                bounds=cfg.bounds,
-                slack_penalty=cfg.slack_penalty,
-                solver=cfg.solver,
-                input_weights=weights,
+        pair_rows = (lg.reshape(batch, -1, 2), offset.reshape(batch, -1), used.reshape(batch, -1))
+        all_lg, all_offset, all_used, row_weight = stack_rows(pair_rows, affine)
+        finite = np.isfinite(all_lg).all() and np.isfinite(all_offset).all()
+        if cfg.mode != "none" and not (finite and np.isfinite(u_np).all()):
+            raise ValueError("u_des, lg or offset contains NaN or inf in an unmasked row")
+        pairs = pair_rows[0].shape[1]  # rows [0, pairs) are pair rows, the rest affine rows
+        # neighbour_slack's groups: a neighbour slot's rows, then each affine row its own
+        slot = np.concatenate(
+            (
+                np.repeat(np.arange(m.shape[1]), lg.shape[2]),
+                m.shape[1] + np.arange(all_lg.shape[1] - pairs),
             )
-            hold = cfg.mode in cfg.road_first and cfg.mode not in cfg.least_violation
-            if hold and pairs < all_lg.shape[1]:
-                rows = (all_lg, all_offset, all_used)
-                _hold_road(u, slack, u_np, rows, pairs, row_weight, weights, cfg)
-            if cfg.keep_braking:
-                _keep_braking(u, slack, u_np, qp_lg, qp_offset, all_used, weights, cfg)
-            if cfg.mode in cfg.least_violation:
-                _least_violating(
-                    u,
-                    slack,
-                    u_np,
-                    (all_lg / row_weight[:, None], all_offset / row_weight, all_used),
-                    pairs,
-                    weights,
-                    cfg,
-                )
+        )
+        rows = (all_lg, all_offset, all_used)
+        u, converged = solve_rows(cfg, x[:, 2], u_np, rows, row_weight, pairs, slot)
         value = np.where(used, (lg * u[:, None, None, :]).sum(-1) + offset, np.inf).min(-1)
         violation = [_total_violation(r, u) for r in affine]
         road_slack = None if road is None else violation[0]
@@ -381,6 +339,92 @@ class SafetyFilter:
             road_slack=None if road_slack is None else like(road_slack, like_u),
             extra_slack=like(extra_slack, like_u) if extra else None,
         )
+
+
+def stack_rows(
+    pair_rows: Rows, affine: Sequence[AffineRows]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The QP's rows: ``pair_rows`` (lg ``[B, P, 2]``, offset, used ``[B, P]``), then every
+    affine row multiplied by its weight -> lg ``[B, M, 2]``, offset, used ``[B, M]`` and each
+    row's weight ``[M]`` (1 for the pair rows)."""
+    all_lg, all_offset, all_used = pair_rows
+    row_weight = np.ones(all_lg.shape[1])
+    if affine:  # weighted rows: the same set, a slack penalty ρ·weight
+        all_lg = np.concatenate([all_lg] + [_weighted(r.weight, r.lg) for r in affine], 1)
+        all_offset = np.concatenate(
+            [all_offset] + [_weighted(r.weight, r.offset) for r in affine], 1
+        )
+        all_used = np.concatenate([all_used] + [r.mask for r in affine], 1)
+        row_weight = np.concatenate(
+            [row_weight] + [np.full(r.mask.shape[1], r.weight) for r in affine]
+        )
+    return all_lg, all_offset, all_used, row_weight
+
+
+def _weighted(weight: float, values: np.ndarray) -> np.ndarray:
+    """``weight · values`` (``values`` itself for weight 1, which is the same numbers)."""
+    return values if weight == 1.0 else weight * values
+
+
+def solve_rows(
+    config: FilterConfig,
+    speed: np.ndarray,
+    u_des: np.ndarray,
+    rows: Rows,
+    row_weight: np.ndarray,
+    pairs: int,
+    slot: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The filter's input over finite rows (:func:`stack_rows`): the slack QP, then
+    ``road_first``, ``keep_braking`` and ``least_violation`` as the config asks (module
+    docstring); u_des clipped to the box for mode ``none``.
+
+    Args:
+        speed: ``[B]`` the agents' speeds, m/s (the cost's weights).
+        u_des: ``[B, 2]`` desired inputs (a m/s², ω rad/s).
+        rows: lg ``[B, M, 2]``, offset, used ``[B, M]``, each row multiplied by its weight.
+        row_weight: ``[M]`` those weights; the first ``pairs`` rows are pair rows (weight 1),
+            the others affine rows (road rows, a caller's own).
+        slot: ``[M]`` the group of each row for ``neighbour_slack``.
+    Returns:
+        u ``[B, 2]`` and the solver's converged flags ``[B]``.
+    """
+    cfg = config
+    if cfg.mode == "none":
+        return np.clip(u_des, *_box(cfg.bounds)), np.ones(u_des.shape[0], dtype=bool)
+    all_lg, all_offset, all_used = rows
+    weights = _weights(cfg, speed)
+    qp_lg, qp_offset = all_lg, all_offset
+    if cfg.mode in cfg.neighbour_slack:  # group = neighbour slot; each other row its own
+        qp_lg, qp_offset = neighbour_rows(all_lg, all_offset, all_used, slot, weights)
+        qp_lg[:, pairs:] *= row_weight[pairs:, None]  # the normalisation undid it
+        qp_offset[:, pairs:] *= row_weight[pairs:]
+    u, slack, converged = solve_arrays(
+        u_des,
+        qp_lg,
+        qp_offset,
+        all_used,
+        bounds=cfg.bounds,
+        slack_penalty=cfg.slack_penalty,
+        solver=cfg.solver,
+        input_weights=weights,
+    )
+    hold = cfg.mode in cfg.road_first and cfg.mode not in cfg.least_violation
+    if hold and pairs < all_lg.shape[1]:
+        _hold_road(u, slack, u_des, (all_lg, all_offset, all_used), pairs, row_weight, weights, cfg)
+    if cfg.keep_braking:
+        _keep_braking(u, slack, u_des, qp_lg, qp_offset, all_used, weights, cfg)
+    if cfg.mode in cfg.least_violation:
+        _least_violating(
+            u,
+            slack,
+            u_des,
+            (all_lg / row_weight[:, None], all_offset / row_weight, all_used),
+            pairs,
+            weights,
+            cfg,
+        )
+    return u, converged
 
 
 def _total_violation(rows: AffineRows, u: np.ndarray) -> np.ndarray:

@@ -52,25 +52,61 @@ def pair_features(
     else:  # a read-only array (a loaded scene's) is copied: torch warns on tensors it cannot write
         states = xp.as_tensor(np.require(scene.states, requirements="W"), dtype=xp.float64)
     x_i, x_j = states[i, t], states[j, t]
-    parts_i, parts_j = [relative_features(x_i, x_j, config)], [relative_features(x_j, x_i, config)]
+    matches = None
     if config.lane_features:
         index = lanes if lanes is not None else LaneIndex(scene.map)
-        m_i, m_j = _matches(xp, index, states, i, j, t)
-        parts_i.append(_lane_columns(xp, x_i, x_j, m_i, m_j, config))
-        parts_j.append(_lane_columns(xp, x_j, x_i, m_j, m_i, config))
+        matches = _matches(xp, index, states, i, j, t)
+    types = None
     if config.type_features:
-        onehot = _type_onehot(xp, scene.agent_types)
-        parts_i.append(_cat(xp, (onehot[i], onehot[j])))
-        parts_j.append(_cat(xp, (onehot[j], onehot[i])))
+        onehot = type_onehot(xp, scene.agent_types)
+        types = (onehot[i], onehot[j])
+    return state_pair_features(x_i, x_j, config, matches, types)
+
+
+def state_pair_features(
+    x_i: Array,
+    x_j: Array,
+    config: ModelConfig,
+    matches: tuple[tuple, tuple] | None = None,
+    types: tuple[Array, Array] | None = None,
+) -> tuple[Array, Array]:
+    """:func:`pair_features` of pairs already gathered: states ``x_i``, ``x_j [P, 4]`` (x, y m,
+    v m/s, θ rad), their lane matches (found, lane heading rad, lateral offset m; each ``[P]``,
+    of i and of j; required for ``lane_features``) and one-hot types ``[P, 3]`` of i and of j
+    (required for ``type_features``) -> (seen from i, seen from j), each ``[P, F]`` float64.
+    """
+    xp = namespace(x_i)
+    # both views in one pass (elementwise, so each row is what a call per view would give):
+    # rows [0, P) seen from i, rows [P, 2P) seen from j
+    first = _cat0(xp, (x_i, x_j))
+    second = _cat0(xp, (x_j, x_i))
+    parts = [relative_features(first, second, config)]
+    if config.lane_features:
+        if matches is None:
+            raise ValueError("lane features need the pairs' lane matches")
+        m_i, m_j = matches
+        m_first = tuple(_cat0(xp, pair) for pair in zip(m_i, m_j, strict=True))
+        m_second = tuple(_cat0(xp, pair) for pair in zip(m_j, m_i, strict=True))
+        parts.append(_lane_columns(xp, first, second, m_first, m_second, config))
+    if config.type_features:
+        if types is None:
+            raise ValueError("type features need the pairs' one-hot types")
+        parts.append(_cat(xp, (_cat0(xp, types), _cat0(xp, types[::-1]))))
     if config.interaction_features:
-        parts_i.append(interaction_columns(parts_i[0], config))
-        parts_j.append(interaction_columns(parts_j[0], config))
-    return _cat(xp, parts_i), _cat(xp, parts_j)
+        parts.append(interaction_columns(parts[0], config))
+    both = _cat(xp, parts)
+    count = x_i.shape[0]
+    return both[:count], both[count:]
 
 
 def _cat(xp, parts) -> Array:
     """``parts`` joined along the last axis."""
     return xp.concatenate(parts, -1) if xp is np else xp.cat(parts, dim=-1)
+
+
+def _cat0(xp, parts) -> Array:
+    """``parts`` joined along the first axis."""
+    return xp.concatenate(parts) if xp is np else xp.cat(parts)
 
 
 def _as(xp, array: np.ndarray) -> Array:
@@ -117,7 +153,7 @@ def _lane_columns(xp, x_i, x_j, m_i, m_j, config: ModelConfig) -> Array:
     )
 
 
-def _type_onehot(xp, agent_types) -> Array:
+def type_onehot(xp, agent_types) -> Array:
     """``[A, 3]`` float64 one-hot of :data:`TYPE_CLASSES` (zeros for ``"other"``)."""
     types = np.asarray(agent_types, dtype=object)
     onehot = np.stack([types == c for c in TYPE_CLASSES], axis=-1).astype(np.float64)
