@@ -3,6 +3,7 @@ give its input; custom rows join the same QP; shapes and bad input are refused i
 
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 import sys
@@ -264,7 +265,7 @@ def test_load_gives_the_learned_gamma_of_an_export(export_folder):
     np.testing.assert_allclose(out.gamma, expected, atol=1e-6)
     assert np.abs(out.gamma).max() > 1e-2  # a real γ, not the even split
     t = lambda a: torch.as_tensor(np.asarray(a, dtype=np.float64))
-    ref = QPFilter(FilterConfig(mode="learned"))(
+    ref = QPFilter(f.config)(
         t(EGO)[None],
         t(CAR)[None],
         t(OTHERS)[None],
@@ -279,6 +280,30 @@ def test_load_gives_the_learned_gamma_of_an_export(export_folder):
     np.testing.assert_allclose(from_run.gamma, out.gamma, atol=1e-4)
     # overrides still apply; the mode stays learned
     assert racbf.SafetyFilter.load(export, alpha=1.0).config.alpha == 1.0
+
+
+def test_load_takes_the_filter_settings_the_model_was_exported_with(export_folder, tmp_path):
+    from racbf.config import config_from_mapping
+    from racbf.learn.config import load_train_config
+    from racbf.pipelines.export import ExportConfig, export_model
+
+    run, export = export_folder
+    train = load_train_config(run / "config.yaml")
+    manifest = json.loads((export / "model.json").read_text())
+    written = config_from_mapping(FilterConfig, manifest["filter"], "model.json")
+    f = racbf.SafetyFilter.load(export)
+    assert f.config == written
+    assert (f.config.alpha, f.config.barrier) == (train.loss.alpha, train.barrier)
+    assert f.config.cost == "acceleration"  # the export's default, not FilterConfig()'s
+    # a run folder gives the settings its default export writes
+    assert racbf.SafetyFilter.load(run).config == written
+    # an export made with other settings hands them on, overrides on top
+    other = ExportConfig(filter=FilterConfig(cost="input", slack_penalty=50.0, kink_margin=0.1))
+    export_model(run, tmp_path / "other", other)
+    g = racbf.SafetyFilter.load(tmp_path / "other", keep_braking=False)
+    assert (g.config.cost, g.config.slack_penalty, g.config.kink_margin) == ("input", 50.0, 0.1)
+    assert g.config.keep_braking is False and g.config.mode == "learned"
+    assert g.config.alpha == train.loss.alpha
 
 
 def test_load_refuses_a_folder_that_is_no_model(tmp_path):

@@ -141,7 +141,8 @@ def test_exported_filter_without_torch_matches_the_torch_model_of_the_run(traine
     assert np.ptp(torch_i) > 1e-2  # γ varies far beyond the tolerance
 
     # the filter: the torch model's γ through the same filter, the same steps
-    filt = racbf.SafetyFilter(gamma_model=torch_model, mode="learned")
+    filt = racbf.SafetyFilter.load(run)  # the run's torch network, the export's settings
+    assert isinstance(filt.gamma_model, TorchGammaModel)
     u, gamma, changed, road_rows = [], [], 0, 0
     for seed, t in STEPS:
         scene, ego, ext, others, sizes, u_des, rates = step_inputs(seed, t)

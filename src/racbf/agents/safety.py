@@ -125,12 +125,16 @@ class SafetyFilter:
 
     @classmethod
     def load(cls, path: str | Path, **overrides: object) -> SafetyFilter:
-        """The learned filter of a ``racbf train`` run or ``racbf export`` folder ``path``
-        (:func:`racbf.load_gamma_model`); ``overrides`` as for the constructor."""
-        from racbf.learn.deploy import load_gamma_model
+        """The learned filter of a ``racbf train`` run or ``racbf export`` folder ``path``: its
+        γ (:func:`racbf.load_gamma_model`) and the filter settings it is meant for
+        (:func:`racbf.learn.deploy.load_filter_config`: an export's ``model.json`` ``filter``,
+        a run's α and barrier); ``overrides`` replace :class:`FilterConfig` fields of those
+        (the mode stays ``learned``)."""
+        from racbf.learn.deploy import load_filter_config, load_gamma_model
 
         overrides["mode"] = "learned"
-        return cls(gamma_model=load_gamma_model(path), **overrides)  # type: ignore[arg-type]
+        model = load_gamma_model(path)
+        return cls(gamma_model=model, config=load_filter_config(path), **overrides)  # type: ignore[arg-type]
 
     def with_settings(self, *, dt: float | None = None, **overrides: object) -> SafetyFilter:
         """A copy with :class:`FilterConfig` fields ``overrides`` and the control step ``dt``

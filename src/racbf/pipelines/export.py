@@ -21,7 +21,7 @@ From a ``racbf train`` run folder (state-only model, ``encoder: none``), writes 
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -32,10 +32,8 @@ from racbf.config import config_to_mapping, config_to_yaml, validate_finite
 from racbf.control.filter import FilterConfig
 from racbf.errors import RacbfError
 from racbf.gamma import FORMAT, MANIFEST, ONNX_FILE, OnnxGammaModel, sha256_of
+from racbf.learn.deploy import FILTER_COST, run_filter_config
 from racbf.learn.torch_gamma import ONNX_OPSET, TorchGammaModel, load_run
-
-#: the filter cost of the closed-loop evaluation (racbf.pipelines.evaluate.EVAL_COST)
-FILTER_COST = "acceleration"
 
 
 @dataclass(frozen=True)
@@ -104,9 +102,7 @@ def export_model(
         graph = torch_model.onnx(config.opset)
         atomic.write_bytes(staging / ONNX_FILE, graph)
         digests = {"model.pt": sha256_of(model / "model.pt"), ONNX_FILE: _sha256(graph)}
-        filter_config = replace(
-            config.filter, mode="learned", alpha=train.loss.alpha, barrier=train.barrier
-        )
+        filter_config = run_filter_config(config.filter, train)
         manifest = {
             "format": FORMAT,
             "racbf_version": racbf.__version__,
