@@ -43,8 +43,7 @@ from racbf.agents.row_sources import (
     empty_rows,
 )
 from racbf.constraints import InputBounds
-from racbf.control.filter import FilterConfig, solve_rows, stack_rows
-from racbf.dynamics import brake_floor
+from racbf.control.filter import FilterConfig, solve_rows
 from racbf.gamma import GammaModel
 
 #: u counts as changed (``FilterStep.intervened``) where it differs from u_des by more, m/s² or
@@ -274,10 +273,48 @@ class SafetyFilter:
         gamma = np.zeros((batch, num))
         if self._features is not None and used.any():
             gamma = self._features.gamma(ego, others, used, road)
+        groups = self._groups(ego)
+        if len(groups) == 1:  # every ego in one input box: the arrays as they are
+            context = StepContext(
+                ego, extent, others, sizes, used, groups[0][1], gamma, rates, road, self.dt
+            )
+            u, slack, constraint = self._solve(context, desired)
+            h = np.full((batch, num), np.inf)  # the pairwise barrier (+inf at padding)
+            actual = context.pair_groups[0]  # h of the context's used pairs
+            h[actual.b, actual.n] = actual.packed[:, 0]
+        else:
+            u, slack, constraint, h = self._solve_groups(
+                groups, ego, extent, others, sizes, used, desired, gamma, rates, road
+            )
+        return FilterStep(
+            u=u,
+            slack=slack,
+            gamma=gamma,
+            h=h,
+            constraint=constraint,
+            intervened=np.abs(u - desired).max(-1) > INTERVENED,
+        )
+
+    def _solve_groups(
+        self,
+        groups: list[tuple[np.ndarray, FilterConfig]],
+        ego: np.ndarray,
+        extent: np.ndarray,
+        others: np.ndarray,
+        sizes: np.ndarray,
+        used: np.ndarray,
+        desired: np.ndarray,
+        gamma: np.ndarray,
+        rates: np.ndarray | None,
+        road: Road | None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """u ``[B, 2]``, slack ``[B]``, constraint and h ``[B, N]`` of egos in several input
+        boxes (:meth:`_groups`), one QP call per box."""
+        batch, num = used.shape
         u = np.zeros((batch, 2))
         slack, constraint = np.zeros(batch), np.full((batch, num), np.inf)
         h = np.full((batch, num), np.inf)  # the pairwise barrier (+inf at padding)
-        for rows, config in self._groups(ego):
+        for rows, config in groups:
             context = StepContext(
                 ego[rows],
                 extent[rows],
@@ -293,20 +330,14 @@ class SafetyFilter:
             u[rows], slack[rows], constraint[rows] = self._solve(context, desired[rows])
             actual = context.pair_groups[0]  # h of the context's used pairs
             h[rows[actual.b], actual.n] = actual.packed[:, 0]
-        return FilterStep(
-            u=u,
-            slack=slack,
-            gamma=gamma,
-            h=h,
-            constraint=constraint,
-            intervened=np.abs(u - desired).max(-1) > INTERVENED,
-        )
+        return u, slack, constraint, h
 
     def _groups(self, ego: np.ndarray) -> list[tuple[np.ndarray, FilterConfig]]:
         """The egos ``[B]`` split by their input box: 𝒰 with a ≥ brake_floor(v, dt)."""
         bounds = self.config.bounds
         lo, hi = bounds.accel
-        floors = np.array([max(lo, min(brake_floor(v, self.dt), hi)) for v in ego[:, 2]])
+        # brake_floor of every ego (−max(v, 0)/dt), clipped to the box's acceleration range
+        floors = np.clip(-np.maximum(ego[:, 2], 0.0) / self.dt, lo, hi)
         free = floors <= lo
         if free.all():
             return [(np.arange(ego.shape[0]), self.config)]
@@ -332,13 +363,15 @@ class SafetyFilter:
         owner = np.concatenate(
             [np.full(p.mask.shape, -1) if p.owner is None else p.owner for p in parts], 1
         )
-        # every row an affine row of its source's weight, each its own slack group
-        qp_lg, qp_offset, qp_used, weight = stack_rows(
-            (lg[:, :0], offset[:, :0], used[:, :0]), parts[1:]
-        )
-        slot = np.arange(qp_lg.shape[1])
+        # every row an affine row of its source's weight (each its own slack group): the QP
+        # gets weight · row (the rows themselves where every weight is 1)
+        weight = np.concatenate([np.full(p.mask.shape[1], p.weight) for p in parts])
+        qp_lg, qp_offset = lg, offset
+        if (weight != 1.0).any():
+            qp_lg, qp_offset = lg * weight[:, None], offset * weight
+        slot = np.arange(lg.shape[1])
         u, _ = solve_rows(
-            cfg, context.ego_state[:, 2], u_des, (qp_lg, qp_offset, qp_used), weight, 0, slot
+            cfg, context.ego_state[:, 2], u_des, (qp_lg, qp_offset, used), weight, 0, slot
         )
         value = np.where(used, np.einsum("bmk,bk->bm", lg, u) + offset, np.inf)
         constraint = np.full((batch, num), np.inf)
@@ -411,7 +444,7 @@ class _FeatureMaker:
     def _lane_matches(x_i: np.ndarray, x_j: np.ndarray, road: Road | None) -> tuple[tuple, tuple]:
         """(found, lane heading, lateral offset) ``[P]`` of the pairs' agents i and j: the road's
         lanes, or "in no lane" (module docstring) without them."""
-        if road is None:
+        if road is None or road.lanes.points.shape[0] == 0:
             nowhere = np.zeros(x_i.shape[0])
             return (nowhere, x_i[:, 3].copy(), nowhere), (nowhere, x_j[:, 3].copy(), nowhere)
         poses = np.concatenate((x_i, x_j))

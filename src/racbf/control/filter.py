@@ -393,6 +393,9 @@ def solve_rows(
     if cfg.mode == "none":
         return np.clip(u_des, *_box(cfg.bounds)), np.ones(u_des.shape[0], dtype=bool)
     all_lg, all_offset, all_used = rows
+    hold = cfg.mode in cfg.road_first and cfg.mode not in cfg.least_violation
+    if hold:  # the held rows are written into the QP's rows: the caller's stay as they are
+        all_lg, all_offset = all_lg.copy(), all_offset.copy()
     weights = _weights(cfg, speed)
     qp_lg, qp_offset = all_lg, all_offset
     if cfg.mode in cfg.neighbour_slack:  # group = neighbour slot; each other row its own
@@ -409,7 +412,6 @@ def solve_rows(
         solver=cfg.solver,
         input_weights=weights,
     )
-    hold = cfg.mode in cfg.road_first and cfg.mode not in cfg.least_violation
     if hold and pairs < all_lg.shape[1]:
         _hold_road(u, slack, u_des, (all_lg, all_offset, all_used), pairs, row_weight, weights, cfg)
     if cfg.keep_braking:
