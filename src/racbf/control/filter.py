@@ -102,6 +102,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
@@ -251,7 +252,7 @@ class FilterResult:
         constraint: ``[B, N]`` lg·u + offset at u (+inf where masked, so ``.min(-1)`` is the
             tightest constraint); for mode ``none`` the even-split values.
         converged: ``[B]`` bool solver status.
-        rows: the :class:`ConstraintRows` used.
+        rows: the :class:`ConstraintRows` at the actual heading (built when first read).
         road_slack: ``[B]`` total violation of the road-boundary rows at u (None without them).
         extra_slack: ``[B]`` total violation of the ``extra`` rows at u (None without them).
     """
@@ -261,9 +262,18 @@ class FilterResult:
     intervention: Any
     constraint: Any
     converged: Any
-    rows: ConstraintRows
     road_slack: Any = None
     extra_slack: Any = None
+    #: (row group, [B, N], reference array) of :attr:`rows`
+    actual: tuple[RowGroup, tuple[int, ...], Any] | None = field(
+        default=None, repr=False, compare=False
+    )
+
+    @cached_property
+    def rows(self) -> ConstraintRows:
+        if self.actual is None:
+            raise ValueError("this FilterResult holds no rows")
+        return as_rows(*self.actual)
 
 
 class SafetyFilter:
@@ -335,7 +345,7 @@ class SafetyFilter:
             intervention=like(np.linalg.norm(u - u_np, axis=-1), like_u),
             constraint=like(np.where(m, value, np.inf), states),
             converged=like(np.asarray(converged), like_u),
-            rows=as_rows(groups[0], m.shape, states),
+            actual=(groups[0], m.shape, states),
             road_slack=None if road_slack is None else like(road_slack, like_u),
             extra_slack=like(extra_slack, like_u) if extra else None,
         )
@@ -646,10 +656,12 @@ def _stack(
     lg = np.zeros((*shape, rows, 2))
     offset = np.zeros((*shape, rows))
     used = np.zeros((*shape, rows), dtype=bool)
-    for r, group in enumerate(groups):
-        lg[group.b, group.n, r] = group.packed[:, 3:5]
-        offset[group.b, group.n, r] = group.offset
-        used[group.b, group.n, r] = True
+    # every group's rows at once: flat index (b·N + n)·R + r
+    num = shape[1]
+    at = np.concatenate([(g.b * num + g.n) * rows + r for r, g in enumerate(groups)])
+    lg.reshape(-1, 2)[at] = np.concatenate([g.packed[:, 3:5] for g in groups])
+    offset.reshape(-1)[at] = np.concatenate([g.offset for g in groups])
+    used.reshape(-1)[at] = True
     return lg, offset, used
 
 
