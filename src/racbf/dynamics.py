@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 if TYPE_CHECKING:  # the torch functions import it when called: the filter runs without it
     import torch
 
@@ -32,6 +34,11 @@ def brake_floor(speed: float, dt: float) -> float:
     backwards; a car already rolling backwards (v < 0) may slow, not speed up backwards.
     """
     return -max(float(speed), 0.0) / dt
+
+
+def brake_floors(speeds: np.ndarray, dt: float) -> np.ndarray:
+    """:func:`brake_floor` of every speed ``[B]`` (m/s) -> ``[B]`` m/s², the same numbers."""
+    return -np.maximum(speeds, 0.0) / dt
 
 
 def step(state: torch.Tensor, control: torch.Tensor, dt: float) -> torch.Tensor:

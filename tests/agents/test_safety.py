@@ -92,6 +92,23 @@ def test_a_slow_ego_gets_the_brake_floor():
     assert half.u[0] == pytest.approx(-6.0)
 
 
+def test_brake_floors_of_many_egos_are_each_ones_brake_floor():
+    from racbf.dynamics import brake_floor, brake_floors
+
+    speeds = np.array([-2.0, 0.0, 0.3, 12.5, 1e-9])
+    floors = brake_floors(speeds, 0.1)
+    assert floors.tolist() == [brake_floor(v, 0.1) for v in speeds]
+    np.testing.assert_allclose(floors, [0.0, 0.0, -3.0, -125.0, -1e-8])
+    # a batch with slow and fast egos: each slow ego gets its own floor
+    egos = np.array([[0.0, 0.0, 0.3, 0.0], [0.0, 10.0, 12.0, 0.0]])
+    walls = np.array([[[5.2, 0.0, 0.0, 0.0]], [[5.2, 10.0, 0.0, 0.0]]])
+    out = racbf.SafetyFilter().step_many(
+        egos, np.stack([CAR, CAR]), walls, np.stack([CAR[None], CAR[None]]), [[-9.0, 0.0]] * 2
+    )
+    assert out.u[0, 0] == pytest.approx(-3.0)
+    assert out.u[1, 0] == pytest.approx(-9.0)
+
+
 def test_road_and_chord_rows_equal_the_filtered_ego():
     """The closed-loop ego of a scene with a map and a turning neighbour (its chord row) and
     the component on the same states give the same input."""

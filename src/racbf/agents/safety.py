@@ -44,6 +44,7 @@ from racbf.agents.row_sources import (
 )
 from racbf.constraints import InputBounds
 from racbf.control.filter import FilterConfig, solve_rows
+from racbf.dynamics import brake_floors
 from racbf.gamma import GammaModel
 
 #: u counts as changed (``FilterStep.intervened``) where it differs from u_des by more, m/s² or
@@ -336,8 +337,8 @@ class SafetyFilter:
         """The egos ``[B]`` split by their input box: 𝒰 with a ≥ brake_floor(v, dt)."""
         bounds = self.config.bounds
         lo, hi = bounds.accel
-        # brake_floor of every ego (−max(v, 0)/dt), clipped to the box's acceleration range
-        floors = np.clip(-np.maximum(ego[:, 2], 0.0) / self.dt, lo, hi)
+        # every ego's brake floor, clipped to the box's acceleration range
+        floors = np.maximum(np.minimum(brake_floors(ego[:, 2], self.dt), hi), lo)
         free = floors <= lo
         if free.all():
             return [(np.arange(ego.shape[0]), self.config)]
