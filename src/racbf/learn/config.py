@@ -63,6 +63,11 @@ class TrainConfig:
             scene only (steps ``t`` with ``t % step_stride == 0``): neighbouring steps of a
             10 Hz log are near duplicates, and rendering their rasters is most of the cost of
             training a raster model on CPU (1: every step; default 5, every 0.5 s).
+        balance_power: β of class-balanced pairs: each training pair's loss terms weigh
+            w_g ∝ n_g^−β, n_g the training pairs of its agent-type pair g (the groups of
+            ``metrics.json``'s ``validation_per_type_pair``), with mean weight 1
+            (:func:`racbf.learn.loss.balance_weights`). 0: every pair weighs the same (the
+            paper); 1: every type pair contributes equally; in between, a capped ratio.
     """
 
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -84,6 +89,7 @@ class TrainConfig:
     num_nodes: int = 1
     checkpoint_every_steps: int = 0
     step_stride: int = 5
+    balance_power: float = 0.0
 
     def __post_init__(self) -> None:
         validate_finite(self)
@@ -109,6 +115,8 @@ class TrainConfig:
             raise ValueError(f"val_fraction must lie in (0, 1), got {self.val_fraction}")
         if not self.learning_rate > 0:
             raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
+        if not 0.0 <= self.balance_power <= 1.0:
+            raise ValueError(f"balance_power must lie in [0, 1], got {self.balance_power}")
         if self.weight_decay < 0 or self.raster_cache_mb < 0:
             raise ValueError("weight_decay and raster_cache_mb must be ≥ 0")
         if not (self.accelerator and self.strategy):

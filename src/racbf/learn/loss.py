@@ -11,12 +11,20 @@ authors' released code, ℓ1 = 0.1 on the constraint term, ℓ2 = 0.01 on the Σ
 Reduction: every Σ over the batch is divided by B (a per-pair mean, so the weights do not depend
 on the batch size), and ‖γ‖ is the root mean square of the 2B values, the batch-size-free form of
 the Euclidean norm.
+
+Class-balanced pairs (:func:`balance_weights`, ``TrainConfig.balance_power`` β): each pair's
+terms are multiplied by the weight w_g of its agent-type pair g, w_g ∝ n_g^−β with n_g the
+training pairs of type pair g, scaled so that the mean weight over the training pairs is 1
+(Σ_g n_g w_g = N). The batch mean of the weighted terms is then an unbiased estimate of the
+loss in which type pair g carries the share n_g^{1−β} / Σ_g' n_g'^{1−β}: β = 0 is the paper's
+loss, β = 1 gives every type pair the same share.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from racbf.config import validate_finite
@@ -74,6 +82,22 @@ def hinge(z: torch.Tensor, slope: float) -> torch.Tensor:
     return torch.maximum(z, slope * z)
 
 
+def balance_weights(counts: np.ndarray, power: float) -> np.ndarray:
+    """Per-class weights w_g ∝ n_g^−β of classes with ``counts [G]`` samples n_g (β =
+    ``power`` ∈ [0, 1]), scaled so that Σ_g n_g w_g = Σ_g n_g (mean weight 1 per sample):
+    ``[G]`` float64; a class without samples gets weight 0."""
+    counts = np.asarray(counts, dtype=np.float64)
+    if counts.ndim != 1 or (counts < 0).any():
+        raise ValueError("counts must be a 1-D array of non-negative sample counts")
+    if not 0.0 <= power <= 1.0:
+        raise ValueError(f"the balance power must lie in [0, 1], got {power}")
+    present = counts > 0
+    weights = np.zeros_like(counts)
+    weights[present] = counts[present] ** -power
+    total = float((counts * weights).sum())
+    return weights * (counts.sum() / total) if total > 0 else weights
+
+
 def responsibility_loss(
     gamma_i: torch.Tensor,
     gamma_j: torch.Tensor,
@@ -81,23 +105,30 @@ def responsibility_loss(
     c_j: torch.Tensor,
     config: LossConfig = LossConfig(),
     penalised_sum: torch.Tensor | None = None,
+    weight: torch.Tensor | None = None,
 ) -> LossTerms:
     """ℒ of the module docstring for ``[B]`` pairs (γ and c of agents i and j).
 
     ``penalised_sum [B]`` is what the λ2 term penalises below 0 (default γ_i + γ_j); the
     projected pair output passes the raw scores' sum s_i + s_j here, since its γ_i + γ_j is
-    never negative and gives the scores no gradient where s_i + s_j < 0.
+    never negative and gives the scores no gradient where s_i + s_j < 0. ``weight [B]``
+    multiplies each pair's terms before the batch means (:func:`balance_weights`; default 1).
     """
     gamma = torch.cat((gamma_i, gamma_j))
     total_gamma = gamma_i + gamma_j
     penalised_sum = total_gamma if penalised_sum is None else penalised_sum
-    norm = gamma.square().mean().add(1e-12).sqrt()
-    constraint = (
+
+    def mean(per_pair: torch.Tensor) -> torch.Tensor:
+        return per_pair.mean() if weight is None else (weight * per_pair).mean()
+
+    squares = gamma.square() if weight is None else gamma.square() * torch.cat((weight, weight))
+    norm = squares.mean().add(1e-12).sqrt()
+    constraint = mean(
         hinge(gamma_i - c_i, config.constraint_slope)
         + hinge(gamma_j - c_j, config.constraint_slope)
-    ).mean()
-    sum_term = hinge(-penalised_sum, config.sum_slope).mean()
-    likelihood = -total_gamma.mean()
+    )
+    sum_term = mean(hinge(-penalised_sum, config.sum_slope))
+    likelihood = -mean(total_gamma)
     total = (
         config.lambda0 * norm
         + config.lambda1 * constraint

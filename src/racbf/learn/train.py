@@ -25,6 +25,7 @@ are reproducible and so are the metrics (CPU, ``deterministic=True``) and the by
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import tempfile
 import warnings
@@ -53,7 +54,7 @@ from racbf.learn.heldout import (
     group_counts,
     type_pair,
 )
-from racbf.learn.loss import responsibility_loss, violation_counts
+from racbf.learn.loss import balance_weights, responsibility_loss, violation_counts
 from racbf.learn.model import GammaNet
 from racbf.learn.resume import (
     CHECKPOINTS,
@@ -76,11 +77,23 @@ class TrainingDiverged(RacbfError):
 class GammaModule(L.LightningModule):
     """The γ network with the loss of :mod:`racbf.learn.loss` and validation violation rates."""
 
-    def __init__(self, config: TrainConfig):
+    def __init__(self, config: TrainConfig, pair_weights: torch.Tensor | None = None):
+        """``pair_weights [T·T]``: the loss weight of a pair whose agents have type codes
+        (a, b), at index a·T + b (:func:`pair_weight_table`); None: every pair weighs 1."""
         super().__init__()
         self.config = config
         self.net = GammaNet(config.model, len(config.raster.channels))
         self._val_counts: dict[str, torch.Tensor] = {}
+        self.pair_weights: torch.Tensor | None
+        # not a checkpointed tensor: rebuilt from the data's counts on every (resumed) run
+        self.register_buffer("pair_weights", pair_weights, persistent=False)
+        self._types = 0 if pair_weights is None else math.isqrt(pair_weights.numel())
+
+    def _weights(self, batch: dict) -> torch.Tensor | None:
+        """``[B]`` loss weights of a batch's pairs (None: unweighted)."""
+        if self.pair_weights is None:
+            return None
+        return self.pair_weights[batch["type_i"] * self._types + batch["type_j"]]
 
     def forward(self, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
         return self.net(
@@ -101,7 +114,13 @@ class GammaModule(L.LightningModule):
         )
         gamma_i, gamma_j = self.net.allocate(s_i, s_j)
         terms = responsibility_loss(
-            gamma_i, gamma_j, batch["c_i"], batch["c_j"], self.config.loss, penalised_sum=s_i + s_j
+            gamma_i,
+            gamma_j,
+            batch["c_i"],
+            batch["c_j"],
+            self.config.loss,
+            penalised_sum=s_i + s_j,
+            weight=self._weights(batch),
         )
         n = int(batch["c_i"].shape[0])
         for name in ("total", "constraint", "sum", "likelihood", "norm"):
@@ -214,6 +233,23 @@ def score(net: GammaNet, stream: PairStream, types: Sequence[str], sources: Sequ
         "per_type_pair": dict(sorted(per_type.items())),
         "gamma_sum": gamma_sum,
     }
+
+
+def pair_weight_table(stream: PairStream, types: Sequence[str], power: float) -> torch.Tensor:
+    """``[T·T]`` float32 loss weights by type codes (a, b) at a·T + b (T = ``len(types)``):
+    :func:`racbf.learn.loss.balance_weights` with power ``power`` of the samples of
+    ``stream`` counted per unordered type pair (:func:`racbf.learn.heldout.type_pair`), so
+    that (a, b) and (b, a) share one class."""
+    n = len(types)
+    codes = np.zeros(n * n, dtype=np.int64)
+    for group in stream.read_groups():
+        codes += np.bincount(
+            group["type_i"].astype(np.int64) * n + group["type_j"], minlength=n * n
+        )
+    names = sorted({type_pair(a, b) for a in types for b in types})
+    class_of = np.array([names.index(type_pair(types[k // n], types[k % n])) for k in range(n * n)])
+    counts = np.bincount(class_of, weights=codes, minlength=len(names))
+    return torch.from_numpy(balance_weights(counts, power)[class_of].astype(np.float32))
 
 
 def _names(keys: torch.Tensor, name_of: Callable[[int], str]) -> np.ndarray:
@@ -550,7 +586,10 @@ def train_data(
         raise RacbfError(
             f"too few interacting pairs ({pair_samples}) to hold out a validation split"
         )
-    module = GammaModule(config)
+    weights = None
+    if config.balance_power > 0:
+        weights = pair_weight_table(train_stream, data.types, config.balance_power)
+    module = GammaModule(config, weights)
     if latest is not None:
         check_fits(latest[0], latest[1], module)
     trainer = _trainer(out, config, progress, list(callbacks), hardware)
