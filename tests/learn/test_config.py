@@ -62,6 +62,7 @@ def test_yaml_round_trip_and_partial_file(tmp_path):
         ("model: {encoder: vit}\n", "encoder must be one of"),
         ("model: [1, 2]\n", "'model': expected a mapping"),
         ("epochs: 0\n", "epochs"),
+        ("balance_power: 1.5\n", "balance_power must lie in \\[0, 1\\]"),
         ("num_workers: 100000\n", "num_workers must be ≤ 64 \\(DataLoader worker processes\\)"),
         ("epochs: [\n", "not a readable YAML file"),
     ],
