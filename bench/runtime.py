@@ -13,9 +13,10 @@ solver) with P neighbours drawn like bench/filter.py's traffic. Prints p50 and p
 
 Then the filter as a component, one ego step of :class:`racbf.SafetyFilter` with P neighbours
 and road rows on (a straight road 6 m to the ego's right and 12 m to its left, so the right
-edge gives rows): its γ features, γ, pair, kink and road rows and the QP, numpy in and out.
-Through onnxruntime this is the path of ``racbf.SafetyFilter.load(export folder)``, which
-imports no torch (tests/agents/test_torch_free.py); through torch, the run's network.
+edge gives rows): its γ features, γ, pair, kink and road rows and the QP, numpy in and out,
+with the settings of the export's ``model.json`` (the evaluation's acceleration cost).
+Through onnxruntime this is ``racbf.SafetyFilter.load(export folder)``, which imports no
+torch (tests/agents/test_torch_free.py); through torch, the run's network.
 """
 
 from __future__ import annotations
@@ -58,7 +59,8 @@ def percentiles_us(fn, repeats: int) -> tuple[float, float]:
 
 
 def models(root: Path, threads: int) -> tuple[OnnxGammaModel, TorchGammaModel]:
-    """The onnxruntime and torch γ of one seeded run exported under ``root``."""
+    """The onnxruntime and torch γ of one seeded run exported under ``root`` (the run folder
+    ``root/run``, the export ``root/export``)."""
     config = TrainConfig()
     torch.manual_seed(0)
     run = root / "run"
@@ -96,13 +98,16 @@ def timings(models: dict[str, object], pairs: int, repeats: int) -> dict[str, tu
 ROAD = [np.array([[-100.0, -6.0], [200.0, -6.0], [200.0, 12.0], [-100.0, 12.0]])]
 
 
-def component(models: dict[str, object], pairs: int, repeats: int) -> dict[str, tuple]:
-    """(p50, p99) µs of one :class:`racbf.SafetyFilter` step with road rows, per γ model."""
+def component(models: dict[str, object], root: Path, pairs: int, repeats: int) -> dict[str, tuple]:
+    """(p50, p99) µs of one :class:`racbf.SafetyFilter` step with road rows, per γ model: the
+    filter a user loads (:meth:`racbf.SafetyFilter.load` of the export folder, whose settings
+    it takes; the torch model of the run with the same settings)."""
     states, ext, nbr, nbr_ext, _, u_des = (t.numpy() for t in traffic(1, pairs))
     road = racbf.Road.from_polygons(ROAD)
+    settings = racbf.SafetyFilter.load(root / "export").config
     out = {}
     for name, model in models.items():
-        filt = racbf.SafetyFilter(gamma_model=model, mode="learned")  # type: ignore[arg-type]
+        filt = racbf.SafetyFilter(gamma_model=model, config=settings)  # type: ignore[arg-type]
 
         def ego_step(f=filt) -> None:
             f.step(states[0], ext[0], nbr[0], nbr_ext[0], u_des[0], road=road)
@@ -129,7 +134,7 @@ def main() -> None:
         both = {"onnxruntime": onnx_model, "torch": torch_model}
         results = {p: timings(both, p, args.repeats) for p in args.pairs}
         for p in args.pairs:
-            results[p].update(component(both, p, args.repeats))
+            results[p].update(component(both, Path(tmp), p, args.repeats))
     header = "".join(f"{f'P = {p} p50':>14s}{'p99':>10s}" for p in args.pairs)
     print(f"\nµs per call\n{'':34s}{header}")
     for name in results[args.pairs[0]]:

@@ -88,8 +88,8 @@ class FilteredEgo:
             self._segments = (scene_map, segments, segment_joints(segments))
         return self._segments[1], self._segments[2]
 
-    def gamma(self, obs: EgoObservation) -> torch.Tensor:
-        """γ(ego, x) against each neighbour ``[1, N]`` from the learned model."""
+    def gamma(self, obs: EgoObservation) -> np.ndarray:
+        """γ(ego, x) against each neighbour ``[1, N]`` (float64) from the learned model."""
         assert self.predictor is not None
         fresh = obs.step % self.gamma_every == 0
         todo = [n for n in obs.neighbour_ids if fresh or n not in self._held]
@@ -100,7 +100,7 @@ class FilteredEgo:
             gamma_i, _ = self.predictor(obs.scene, np.full(len(j_idx), obs.step), i_idx, j_idx)
             self._held.update(zip(todo, gamma_i.tolist(), strict=True))
         values = [self._held[n] for n in obs.neighbour_ids]
-        return torch.tensor(values, dtype=torch.float64).unsqueeze(0)
+        return np.array(values, dtype=np.float64)[None]
 
     def ego_filter(self, obs: EgoObservation) -> SafetyFilter:
         """The filter with the ego's box this step: 𝒰 with a ≥ brake_floor (module docstring)."""
@@ -112,8 +112,8 @@ class FilteredEgo:
         return SafetyFilter(_with_bounds(self.filter.config, box))
 
     def _neighbours(
-        self, obs: EgoObservation, gamma: torch.Tensor | None
-    ) -> tuple[np.ndarray, np.ndarray, torch.Tensor | None]:
+        self, obs: EgoObservation, gamma: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """The neighbours' states ``[N', 4]``, extents ``[N', 2]`` and γ ``[1, N']``: the
         observed ones, then the chord neighbours of the turning ones (each with its car's γ)."""
         cfg = self.filter.config
@@ -131,32 +131,32 @@ class FilteredEgo:
         states = np.concatenate((states, chords))
         extents = np.concatenate((extents, extents[source]))
         if gamma is not None:
-            gamma = torch.cat((gamma, gamma[:, torch.from_numpy(source)]), 1)
+            gamma = np.concatenate((gamma, gamma[:, source]), 1)
         return states, extents, gamma
 
     def _road_only(
-        self, obs: EgoObservation, u_des: torch.Tensor, road: RoadRows, safety: SafetyFilter
+        self, obs: EgoObservation, u_des: np.ndarray, road: RoadRows, safety: SafetyFilter
     ) -> PolicyOutput:
         """No neighbour: the QP with the road rows only (one masked placeholder slot)."""
-        ego = torch.as_tensor(obs.ego_state, dtype=torch.float64).unsqueeze(0)
-        extent = torch.as_tensor(obs.ego_extent, dtype=torch.float64).unsqueeze(0)
+        ego = np.asarray(obs.ego_state, dtype=np.float64)[None]
+        extent = np.asarray(obs.ego_extent, dtype=np.float64)[None]
         learned = safety.config.mode == "learned"
         result = safety(
             ego,
             extent,
-            ego.unsqueeze(1),
-            extent.unsqueeze(1),
-            torch.zeros(1, 1, dtype=torch.bool),
+            ego[:, None],
+            extent[:, None],
+            np.zeros((1, 1), dtype=bool),
             u_des,
-            torch.zeros(1, 1, dtype=torch.float64) if learned else None,
+            np.zeros((1, 1)) if learned else None,
             road,
         )
         assert result.road_slack is not None
-        return PolicyOutput(u=result.u[0].numpy(), slack=float(result.road_slack.sum()))
+        return PolicyOutput(u=result.u[0], slack=_total(result.road_slack))
 
     def __call__(self, obs: EgoObservation) -> PolicyOutput:
         """The filtered input (a, ω) for one observation, with the slack it needed and γ."""
-        u_des = torch.as_tensor(obs.desired_input, dtype=torch.float64).unsqueeze(0)
+        u_des = np.asarray(obs.desired_input, dtype=np.float64)[None]
         n = len(obs.neighbour_ids)
         safety = self.ego_filter(obs)
         cfg = safety.config
@@ -179,8 +179,9 @@ class FilteredEgo:
             timer.lap("road rows")
         if n == 0 and road is None:
             bounds = cfg.bounds
-            u = torch.minimum(torch.maximum(u_des, bounds.lower(u_des)), bounds.upper(u_des))
-            return PolicyOutput(u=u[0].numpy())
+            lower = np.array((bounds.accel[0], bounds.yaw_rate[0]))
+            upper = np.array((bounds.accel[1], bounds.yaw_rate[1]))
+            return PolicyOutput(u=np.minimum(np.maximum(u_des[0], lower), upper))
         gamma = self.gamma(obs) if self.predictor is not None and n > 0 else None
         if timer is not None:
             timer.lap("γ")
@@ -194,11 +195,11 @@ class FilteredEgo:
                 timer.lap("filter")
             return out
         result = safety(
-            torch.as_tensor(obs.ego_state, dtype=torch.float64).unsqueeze(0),
-            torch.as_tensor(obs.ego_extent, dtype=torch.float64).unsqueeze(0),
-            torch.as_tensor(nbr_states, dtype=torch.float64).unsqueeze(0),
-            torch.as_tensor(nbr_extents, dtype=torch.float64).unsqueeze(0),
-            torch.ones(1, len(nbr_states), dtype=torch.bool),
+            np.asarray(obs.ego_state, dtype=np.float64)[None],
+            np.asarray(obs.ego_extent, dtype=np.float64)[None],
+            np.asarray(nbr_states, dtype=np.float64)[None],
+            np.asarray(nbr_extents, dtype=np.float64)[None],
+            np.ones((1, len(nbr_states)), dtype=bool),
             u_des,
             nbr_gamma,
             road,
@@ -206,12 +207,19 @@ class FilteredEgo:
         if timer is not None:
             timer.lap("filter")
         unconstrained = cfg.mode == "none"
-        road_slack = 0.0 if result.road_slack is None else float(result.road_slack.sum())
+        road_slack = 0.0 if result.road_slack is None else _total(result.road_slack)
         return PolicyOutput(
-            u=result.u[0].numpy(),
-            slack=0.0 if unconstrained else float(result.slack.sum()) + road_slack,
-            gamma=None if gamma is None else gamma[0].numpy(),
+            u=result.u[0],
+            slack=0.0 if unconstrained else _total(result.slack) + road_slack,
+            gamma=None if gamma is None else gamma[0],
         )
+
+
+def _total(values: np.ndarray) -> float:
+    """The sum of a filter result's slack values, summed as torch sums them (the order of
+    the additions the recorded figures were made with)."""
+
+    return float(torch.from_numpy(np.ascontiguousarray(values)).sum())
 
 
 def _with_bounds(config: FilterConfig, bounds: InputBounds) -> FilterConfig:
