@@ -179,16 +179,17 @@ def _turns(k, cl, nx, ny, geo):
 
 
 @numba.njit(cache=True, fastmath=_FAST)
-def _pair_terms(p, xi, xj, ei, ej, horizon_steps, dt, d_min, kappa, saturation, geo, kept, out):
-    """Row ``out[p]`` for pair p; ``geo [8, 11]`` and ``kept [K+1, 6]`` are scratch."""
+def _pair_terms(xi, hi, xj, ej, horizon_steps, dt, d_min, kappa, saturation, geo, kept, out):
+    """Row ``out`` [10] for the pair (x_i with heading ``hi``, x_j); ``xi``, ``xj``: [4] states,
+    ``ej``: [4] extents (l_i, w_i, l_j, w_j); ``geo [8, 11]`` and ``kept [K+1, 6]`` are scratch."""
     # samples farther than this above the minimum distance have negligible soft-min weight
     reach = _NEGLIGIBLE / kappa
-    ci, si = math.cos(xi[p, 3]), math.sin(xi[p, 3])
-    cj, sj = math.cos(xj[p, 3]), math.sin(xj[p, 3])
-    _octagon(ci, si, xi[p, 3], xj[p, 3], ei[p, 0], ei[p, 1], ej[p, 0], ej[p, 1], geo)
-    qx, qy = xi[p, 0] - xj[p, 0], xi[p, 1] - xj[p, 1]
-    rx = xi[p, 2] * ci - xj[p, 2] * cj
-    ry = xi[p, 2] * si - xj[p, 2] * sj
+    ci, si = math.cos(hi), math.sin(hi)
+    cj, sj = math.cos(xj[3]), math.sin(xj[3])
+    _octagon(ci, si, hi, xj[3], ej[0], ej[1], ej[2], ej[3], geo)
+    qx, qy = xi[0] - xj[0], xi[1] - xj[1]
+    rx = xi[2] * ci - xj[2] * cj
+    ry = xi[2] * si - xj[2] * sj
     off0, offr, al0, alr = geo[:, 7], geo[:, 8], geo[:, 9], geo[:, 10]
     for k in range(8):
         nx, ny = geo[k, 2], geo[k, 3]
@@ -251,30 +252,47 @@ def _pair_terms(p, xi, xj, ei, ej, horizon_steps, dt, d_min, kappa, saturation, 
         h, dh = h_raw, 1.0
     g = dh / total
     nsx, nsy, msx, msy = sn_x * g, sn_y * g, sm_x * g, sm_y * g
-    vi, vj = xi[p, 2], xj[p, 2]
-    out[p, 0] = h
-    out[p, 1] = nsx
-    out[p, 2] = nsy
-    out[p, 3] = ci * msx + si * msy
-    out[p, 4] = vi * (-si * msx + ci * msy) + s_ti * g
-    out[p, 5] = -nsx
-    out[p, 6] = -nsy
-    out[p, 7] = -(cj * msx + sj * msy)
-    out[p, 8] = -vj * (-sj * msx + cj * msy) + s_tj * g
-    out[p, 9] = (nsx * vi * ci + nsy * vi * si) - (nsx * vj * cj + nsy * vj * sj)
+    vi, vj = xi[2], xj[2]
+    out[0] = h
+    out[1] = nsx
+    out[2] = nsy
+    out[3] = ci * msx + si * msy
+    out[4] = vi * (-si * msx + ci * msy) + s_ti * g
+    out[5] = -nsx
+    out[6] = -nsy
+    out[7] = -(cj * msx + sj * msy)
+    out[8] = -vj * (-sj * msx + cj * msy) + s_tj * g
+    out[9] = (nsx * vi * ci + nsy * vi * si) - (nsx * vj * cj + nsy * vj * sj)
 
 
 _CHUNK = 64  # pairs per scratch allocation (and per unit of threaded work)
 
 
-def _terms_loop(xi, xj, ei, ej, horizon_steps, dt, d_min, kappa, saturation, out):
-    num_pairs = xi.shape[0]
-    for chunk in numba.prange((num_pairs + _CHUNK - 1) // _CHUNK):
+def _terms_loop(
+    xi, xj, ei, ej, pair_i, pair_j, turn, plain, horizon_steps, dt, d_min, kappa, saturation, out
+):
+    num_rows = pair_i.shape[0]
+    for chunk in numba.prange((num_rows + _CHUNK - 1) // _CHUNK):
         geo = np.empty((8, 11))
         kept = np.empty((horizon_steps + 1, 6))
-        for p in range(chunk * _CHUNK, min(num_pairs, (chunk + 1) * _CHUNK)):
+        extents = np.empty(4)
+        for r in range(chunk * _CHUNK, min(num_rows, (chunk + 1) * _CHUNK)):
+            i, j = pair_i[r], pair_j[r]
+            heading = xi[i, 3] if r < plain else xi[i, 3] + turn[r]
+            extents[0], extents[1], extents[2], extents[3] = ei[i, 0], ei[i, 1], ej[j, 0], ej[j, 1]
             _pair_terms(
-                p, xi, xj, ei, ej, horizon_steps, dt, d_min, kappa, saturation, geo, kept, out
+                xi[i],
+                heading,
+                xj[j],
+                extents,
+                horizon_steps,
+                dt,
+                d_min,
+                kappa,
+                saturation,
+                geo,
+                kept,
+                out[r],
             )
 
 
@@ -308,14 +326,63 @@ def barrier_terms_packed(
     saturation: float,
 ) -> np.ndarray:
     """``[P, 10]`` float64 rows (h, ∂h/∂x_i, ∂h/∂x_j, L_f h) from float64 ``[P, 4]``/``[P, 2]``."""
-    out = np.empty((xi.shape[0], _OUT))
-    kernel = _terms_parallel if xi.shape[0] >= PARALLEL_MIN_PAIRS else _terms_serial
-    xi64, xj64, ei64, ej64 = (np.ascontiguousarray(a, dtype=np.float64) for a in (xi, xj, ei, ej))
+    every = np.arange(xi.shape[0])
+    return barrier_terms_indexed(
+        xi,
+        xj,
+        ei,
+        ej,
+        every,
+        every,
+        np.zeros(0),
+        xi.shape[0],
+        horizon_steps,
+        dt,
+        d_min,
+        kappa,
+        saturation,
+    )
+
+
+def barrier_terms_indexed(
+    xi: np.ndarray,
+    xj: np.ndarray,
+    ei: np.ndarray,
+    ej: np.ndarray,
+    pair_i: np.ndarray,
+    pair_j: np.ndarray,
+    turn: np.ndarray,
+    plain: int,
+    horizon_steps: int,
+    dt: float,
+    d_min: float,
+    kappa: float,
+    saturation: float,
+) -> np.ndarray:
+    """:func:`barrier_terms_packed` of R pairs picked by index, without gathering them.
+
+    Row r is the pair (``xi[pair_i[r]]``, ``xj[pair_j[r]]``) with extents ``ei[pair_i[r]]``,
+    ``ej[pair_j[r]]``: ``xi``/``xj`` float64 ``[*, 4]``, ``ei``/``ej`` ``[*, 2]``, indices int
+    ``[R]``. The first ``plain`` rows keep θ_i; row r ≥ ``plain`` has θ_i + ``turn[r]`` (float64
+    ``[R]``, its first ``plain`` entries unread), the same numbers as a gathered copy whose
+    heading was turned. Returns ``[R, 10]``.
+    """
+    rows = pair_i.shape[0]
+    out = np.empty((rows, _OUT))
+    kernel = _terms_parallel if rows >= PARALLEL_MIN_PAIRS else _terms_serial
+    xi64, xj64, ei64, ej64, turn64 = (
+        np.ascontiguousarray(a, dtype=np.float64) for a in (xi, xj, ei, ej, turn)
+    )
+    index_i, index_j = (np.ascontiguousarray(a, dtype=np.int64) for a in (pair_i, pair_j))
     kernel(
         xi64,
         xj64,
         ei64,
         ej64,
+        index_i,
+        index_j,
+        turn64,
+        plain,
         horizon_steps,
         dt,
         d_min,

@@ -21,7 +21,7 @@ import numpy as np
 
 from racbf.arrays import like, numpy64, numpy_bool
 from racbf.barrier import BarrierConfig, BarrierTerms
-from racbf.barrier_kernel import barrier_terms_packed
+from racbf.barrier_kernel import barrier_terms_indexed, barrier_terms_packed
 
 if TYPE_CHECKING:  # the config lives with the filter, which imports this module
     import torch
@@ -105,56 +105,99 @@ def row_groups(
     """
     b, n = np.nonzero(mask)
     kinked = kinks and config.kink_margin >= 0 and config.mode != "none"
+    margined = margins and config.heading_margin > 0
     if b.shape[0] == 0:  # no pair: every group empty
-        count = 1 + 2 * kinked + 2 * (margins and config.heading_margin > 0)
+        count = 1 + 2 * kinked + 2 * margined
         return [RowGroup(b, n, np.zeros((0, 10)), np.zeros(0))] * count
-    xi, xj, ei, ej = states[b], nbr_states[b, n], extents[b], nbr_extents[b, n]
-    heads = [xi]  # agent i's state per group (the heading is what differs)
+    num = mask.shape[1]
+    j = b * num + n  # the pair's row in the flattened neighbour arrays
     picks = [np.arange(b.shape[0])]  # which of the P pairs each group holds
-    shifts: list[np.ndarray | None] = [None]
+    turns = [np.zeros(b.shape[0])]  # the heading offset of agent i per row (0 = unturned)
     if kinked:
-        psi = xj[:, 3] - xi[:, 3]
+        psi = nbr_states[b, n, 3] - states[b, 3]
         delta = psi - np.round(psi / _QUARTER) * _QUARTER  # θ_k − θ_i, in [−π/4, π/4]
         near = np.flatnonzero(np.abs(delta) <= config.kink_margin)
         for side in (1.0, -1.0):
-            shift = delta[near] + side * ONE_SIDED
-            heads.append(_turned(xi[near], shift))
             picks.append(near)
-            shifts.append(shift)
-    if margins and config.heading_margin > 0:
+            turns.append(delta[near] + side * ONE_SIDED)
+    if margined:
         for sign in (1.0, -1.0):
-            heads.append(_turned(xi, np.full(b.shape[0], sign * config.heading_margin)))
             picks.append(picks[0])
-            shifts.append(None)
+            turns.append(np.full(b.shape[0], sign * config.heading_margin))
     every = np.concatenate(picks)
-    packed = packed_terms(np.concatenate(heads), xj[every], ei[every], ej[every], config.barrier)
+    packed = _group_terms(
+        states,
+        extents,
+        nbr_states.reshape(-1, 4),
+        nbr_extents.reshape(-1, 2),
+        b[every],
+        j[every],
+        np.concatenate(turns),
+        b.shape[0],
+        config.barrier,
+    )
+    sizes = np.cumsum([0] + [pick.shape[0] for pick in picks])
+    if kinked:  # both branches at once: rows [P, P + 2Q)
+        near = picks[1]
+        branch = packed[sizes[1] : sizes[3]]
+        shift = np.concatenate(turns[1:3])
+        h = np.tile(packed[near, 0], 2)
+        v_i = np.tile(_velocity(states[b[near]]), (2, 1))
+        v_j = np.tile(_velocity(nbr_states[b[near], n[near]]), (2, 1))
+        _one_sided(branch, h, shift, v_i, v_j)
     share = np.zeros(b.shape[0]) if gamma is None else gamma[b, n]
-    groups, lo = [], 0
-    for pick, shift in zip(picks, shifts, strict=True):
-        part = packed[lo : lo + pick.shape[0]]
-        lo += pick.shape[0]
-        if shift is not None:
-            part = _one_sided(part, packed[pick, 0], shift, xi[pick], xj[pick])
-        groups.append(RowGroup(b[pick], n[pick], part, _offset(part, share[pick], config)))
-    return groups
+    offset = _offset(packed, share[every], config)
+    return [
+        RowGroup(b[pick], n[pick], packed[lo:hi], offset[lo:hi])
+        for pick, lo, hi in zip(picks, sizes[:-1], sizes[1:], strict=True)
+    ]
 
 
-def _turned(states: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
-    out = states.copy()
-    out[:, 3] += dtheta
-    return out
+def _group_terms(
+    states: np.ndarray,
+    extents: np.ndarray,
+    nbr_states: np.ndarray,
+    nbr_extents: np.ndarray,
+    pair_i: np.ndarray,
+    pair_j: np.ndarray,
+    turn: np.ndarray,
+    plain: int,
+    config: BarrierConfig,
+) -> np.ndarray:
+    """:func:`packed_terms` of the rows (``states[pair_i]`` with θ_i + ``turn`` after the first
+    ``plain`` rows, ``nbr_states[pair_j]``), ``nbr_*`` flattened to ``[B·N, ...]``: the kernel
+    reads the pairs in place; the torch path gets them gathered."""
+    if config.backend == "torch":
+        xi = states[pair_i]
+        xi[plain:, 3] += turn[plain:]
+        return packed_terms(xi, nbr_states[pair_j], extents[pair_i], nbr_extents[pair_j], config)
+    _check_pairs(states[pair_i[:plain]], nbr_states[pair_j[:plain]])
+    _check_extents(extents[pair_i[:plain]], nbr_extents[pair_j[:plain]])
+    return barrier_terms_indexed(
+        states,
+        nbr_states,
+        extents,
+        nbr_extents,
+        pair_i,
+        pair_j,
+        turn,
+        plain,
+        config.num_samples - 1,
+        config.dt,
+        config.d_min,
+        config.softmin_kappa,
+        config.saturation,
+    )
 
 
 def _one_sided(
-    branch: np.ndarray, h: np.ndarray, shift: np.ndarray, xi: np.ndarray, xj: np.ndarray
-) -> np.ndarray:
-    """A kink branch's terms seen from the actual heading: h is the smaller of h(x) and the
-    branch extrapolated back to θ_i (first order; a row never assumes more room than h has),
-    L_f h = ∇h_branch · f at the actual states."""
-    out = branch.copy()
-    out[:, 0] = np.minimum(h, branch[:, 0] - branch[:, 4] * shift)
-    out[:, 9] = (branch[:, 1:3] * _velocity(xi)).sum(-1) + (branch[:, 5:7] * _velocity(xj)).sum(-1)
-    return out
+    branch: np.ndarray, h: np.ndarray, shift: np.ndarray, v_i: np.ndarray, v_j: np.ndarray
+) -> None:
+    """A kink branch's terms seen from the actual heading, in place: h is the smaller of h(x)
+    and the branch extrapolated back to θ_i (first order; a row never assumes more room than h
+    has), L_f h = ∇h_branch · f at the actual states (velocities ``v_i``, ``v_j`` ``[Q, 2]``)."""
+    branch[:, 0] = np.minimum(h, branch[:, 0] - branch[:, 4] * shift)
+    branch[:, 9] = (branch[:, 1:3] * v_i).sum(-1) + (branch[:, 5:7] * v_j).sum(-1)
 
 
 def _velocity(states: np.ndarray) -> np.ndarray:
@@ -191,12 +234,8 @@ def packed_terms(
         as_t = torch.from_numpy
         t = barrier_terms(as_t(xi), as_t(xj), as_t(ei), as_t(ej), config)
         return torch.cat((t.h[:, None], t.grad_i, t.grad_j, t.lf_h[:, None]), -1).numpy()
-    if not (np.isfinite(xi).all() and np.isfinite(xj).all()):
-        raise ValueError("state_i or state_j contains NaN or inf")
-    if not (np.isfinite(ei).all() and np.isfinite(ej).all()):
-        raise ValueError("extent_i or extent_j contains NaN or inf")
-    if not ((ei > 0).all() and (ej > 0).all()):
-        raise ValueError("box extents (length, width) must be > 0")
+    _check_pairs(xi, xj)
+    _check_extents(ei, ej)
     return barrier_terms_packed(
         xi,
         xj,
@@ -208,6 +247,18 @@ def packed_terms(
         config.softmin_kappa,
         config.saturation,
     )
+
+
+def _check_pairs(xi: np.ndarray, xj: np.ndarray) -> None:
+    if not (np.isfinite(xi).all() and np.isfinite(xj).all()):
+        raise ValueError("state_i or state_j contains NaN or inf")
+
+
+def _check_extents(ei: np.ndarray, ej: np.ndarray) -> None:
+    if not (np.isfinite(ei).all() and np.isfinite(ej).all()):
+        raise ValueError("extent_i or extent_j contains NaN or inf")
+    if not ((ei > 0).all() and (ej > 0).all()):
+        raise ValueError("box extents (length, width) must be > 0")
 
 
 def as_rows(group: RowGroup, shape: tuple[int, ...], reference: object) -> ConstraintRows:
