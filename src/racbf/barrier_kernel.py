@@ -178,6 +178,25 @@ def _turns(k, cl, nx, ny, geo):
     return nx * wiy - ny * wix, nx * wjy - ny * wjx
 
 
+# in order, without reassociation: the sums come out the same whatever the compiler makes of
+# the loop (no call inside it: exp is taken in a loop of its own beforehand)
+@numba.njit(cache=True, fastmath={"contract"})
+def _weighted_sums(kept, count):
+    """Σ w, Σ w n (2), Σ w τ n (2), Σ w turn_i, Σ w turn_j over ``kept[:count]`` with the
+    weights w in column 0 (rows as in :func:`_pair_terms`)."""
+    total = sn_x = sn_y = sm_x = sm_y = s_ti = s_tj = 0.0
+    for row in range(count):
+        w = kept[row, 0]
+        total += w
+        sn_x += w * kept[row, 1]
+        sn_y += w * kept[row, 2]
+        sm_x += w * kept[row, 3] * kept[row, 1]
+        sm_y += w * kept[row, 3] * kept[row, 2]
+        s_ti += w * kept[row, 4]
+        s_tj += w * kept[row, 5]
+    return total, sn_x, sn_y, sm_x, sm_y, s_ti, s_tj
+
+
 @numba.njit(cache=True, fastmath=_FAST)
 def _pair_terms(xi, hi, xj, ej, horizon_steps, dt, d_min, kappa, saturation, geo, kept, out):
     """Row ``out`` [10] for the pair (x_i with heading ``hi``, x_j); ``xi``, ``xj``: [4] states,
@@ -234,16 +253,9 @@ def _pair_terms(xi, hi, xj, ej, horizon_steps, dt, d_min, kappa, saturation, geo
             kept[count, 4], kept[count, 5] = _turns(edge, cl, nx, ny, geo)
             count += 1
     # soft-min weights relative to the smallest distance: w = exp(-κ (sd - min sd)) ≤ 1
-    total = sn_x = sn_y = sm_x = sm_y = s_ti = s_tj = 0.0
     for row in range(count):
-        w = math.exp(-kappa * (kept[row, 0] - lowest))
-        total += w
-        sn_x += w * kept[row, 1]
-        sn_y += w * kept[row, 2]
-        sm_x += w * kept[row, 3] * kept[row, 1]
-        sm_y += w * kept[row, 3] * kept[row, 2]
-        s_ti += w * kept[row, 4]
-        s_tj += w * kept[row, 5]
+        kept[row, 0] = math.exp(-kappa * (kept[row, 0] - lowest))
+    total, sn_x, sn_y, sm_x, sm_y, s_ti, s_tj = _weighted_sums(kept, count)
     h_raw = lowest - d_min - math.log(total) / kappa
     if saturation > 0.0:
         squashed = math.tanh(h_raw / (2.0 * saturation))
