@@ -23,11 +23,31 @@ numba, float64 throughout (no fast-math: exactness matters here).
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba
 import numpy as np
 
 # relative tolerance below which a row counts as lying on a segment's line (parallel duplicates)
 _ON_LINE_RTOL = 1e-10
+
+
+class _Scratch(NamedTuple):
+    """Work arrays of one agent's solve, allocated once per batch for N rows: t [2], keep [N],
+    a [N, 2], b [N], lines [N + 4, 6], tol [N], points [C_max, 2], cross, rows, order [N],
+    values [C_max, N]."""
+
+    t: np.ndarray
+    keep: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    lines: np.ndarray
+    tol: np.ndarray
+    points: np.ndarray
+    cross: np.ndarray
+    rows: np.ndarray
+    order: np.ndarray
+    values: np.ndarray
 
 
 def solve_batch(
@@ -66,15 +86,33 @@ def solve_batch(
 
 @numba.njit(cache=True)
 def _solve_all(u_des, a, b, mask, lower, upper, rho, out):
+    rows = a.shape[1]
+    # scratch for one agent at a time, sized for all N rows crossing the box
+    lines = np.empty((rows + 4, 6))
+    points = np.empty((1 + lines.shape[0] * (1 + 2 * (rows + 1)), 2))
+    scratch = _Scratch(
+        np.empty(2),
+        np.empty(rows, np.int64),
+        np.empty((rows, 2)),
+        np.empty(rows),
+        lines,
+        np.empty(rows),
+        points,
+        np.empty(rows),
+        np.empty(rows, np.int64),
+        np.empty(rows, np.int64),
+        np.empty((points.shape[0], rows)),
+    )
     for p in range(u_des.shape[0]):
-        _solve_one(u_des[p], a[p], b[p], mask[p], lower[p], upper[p], rho, out[p])
+        _solve_one(u_des[p], a[p], b[p], mask[p], lower[p], upper[p], rho, out[p], scratch)
 
 
 @numba.njit(cache=True)
-def _solve_one(u_des, a, b, mask, lower, upper, rho, out):
+def _solve_one(u_des, a, b, mask, lower, upper, rho, out, scratch):
     """One agent: fold/drop the rows, enumerate the candidates, keep the least F."""
-    t = u_des.copy()
-    keep = np.empty(a.shape[0], np.int64)
+    t = scratch.t
+    t[0], t[1] = u_des[0], u_des[1]
+    keep = scratch.keep
     num = 0
     for k in range(a.shape[0]):
         if not mask[k]:
@@ -99,19 +137,21 @@ def _solve_one(u_des, a, b, mask, lower, upper, rho, out):
         out[0] = min(max(t[0], lower[0]), upper[0])
         out[1] = min(max(t[1], lower[1]), upper[1])
         return
-    ac = a[keep[:num]].copy()
-    bc = b[keep[:num]].copy()
-    points = _candidates(t, ac, bc, lower, upper, rho)
-    best = _least_objective(points, t, ac, bc, rho)
+    ac, bc = scratch.a[:num], scratch.b[:num]
+    for i in range(num):
+        ac[i, 0], ac[i, 1], bc[i] = a[keep[i], 0], a[keep[i], 1], b[keep[i]]
+    count = _candidates(t, ac, bc, lower, upper, rho, scratch)
+    best = _least_objective(scratch.points[:count], t, ac, bc, rho, scratch.values)
+    points = scratch.points
     out[0] = points[best, 0]
     out[1] = points[best, 1]
 
 
 @numba.njit(cache=True)
-def _lines(a, b, lower, upper):
-    """Crossing-row lines then the 4 box edges as p0 + τ d, τ ∈ [lo, hi]: ``[L, 6]``."""
+def _lines(a, b, lower, upper, lines):
+    """Crossing-row lines then the 4 box edges as p0 + τ d, τ ∈ [lo, hi], into ``lines[:L]``
+    (``[L, 6]``, L = rows + 4)."""
     num = a.shape[0]
-    lines = np.empty((num + 4, 6))
     for k in range(num):
         norm_sq = a[k, 0] ** 2 + a[k, 1] ** 2
         norm = np.sqrt(norm_sq)
@@ -128,7 +168,6 @@ def _lines(a, b, lower, upper):
     _put(lines[num + 1], ua, lw, 0.0, 1.0, 0.0, uw - lw)
     _put(lines[num + 2], la, lw, 1.0, 0.0, 0.0, ua - la)
     _put(lines[num + 3], la, uw, 1.0, 0.0, 0.0, ua - la)
-    return lines
 
 
 @numba.njit(cache=True, inline="always")
@@ -137,22 +176,22 @@ def _put(row, p0x, p0y, dx, dy, lo, hi):
 
 
 @numba.njit(cache=True)
-def _candidates(t, a, b, lower, upper, rho):
-    """Candidate points ``[C, 2]`` in the box: clip(t), each line's exact minimiser and the t_V of
-    the cells beside every segment that lie strictly inside the box (a clipped t_V is a boundary
-    point, never better than the box edges' own minimisers)."""
+def _candidates(t, a, b, lower, upper, rho, scratch):
+    """The number C of candidate points, put in ``scratch.points[:C]``: clip(t), each line's
+    exact minimiser and the t_V of the cells beside every segment that lie strictly inside the
+    box (a clipped t_V is a boundary point, never better than the box edges' own minimisers)."""
     num = a.shape[0]
-    lines = _lines(a, b, lower, upper)
+    lines = scratch.lines[: num + 4]
+    _lines(a, b, lower, upper, lines)
     scale = max(abs(lower[0]), abs(upper[0])) + max(abs(lower[1]), abs(upper[1]))
-    tol = np.empty(num)
+    tol = scratch.tol
     for k in range(num):
         tol[k] = _ON_LINE_RTOL * ((abs(a[k, 0]) + abs(a[k, 1])) * scale + abs(b[k]))
-    points = np.empty((1 + lines.shape[0] * (1 + 2 * (num + 1)), 2))
+    points = scratch.points
     points[0, 0] = min(max(t[0], lower[0]), upper[0])
     points[0, 1] = min(max(t[1], lower[1]), upper[1])
     count = np.int64(1)  # not the literal 1: _walk_line would be compiled for both types
-    cross = np.empty(num)
-    rows = np.empty(num, np.int64)
+    cross, rows, order = scratch.cross, scratch.rows, scratch.order
     for line in range(lines.shape[0]):
         count = _walk_line(
             lines[line],
@@ -168,12 +207,13 @@ def _candidates(t, a, b, lower, upper, rho):
             count,
             cross,
             rows,
+            order,
         )
-    return points[:count]
+    return count
 
 
 @numba.njit(cache=True)
-def _walk_line(line, own, t, a, b, tol, lower, upper, rho, points, count, cross, rows):
+def _walk_line(line, own, t, a, b, tol, lower, upper, rho, points, count, cross, rows, order):
     """Walk one line through its crossings with the rows, keeping F's violated set V.
 
     Along the line F = (τ − τ_t)² + ρ Σ_V (−c_k) + const and every crossing drops the slope sum
@@ -196,7 +236,10 @@ def _walk_line(line, own, t, a, b, tol, lower, upper, rho, points, count, cross,
         if lo < at < hi:
             cross[found], rows[found] = at, k
             found += 1
-    order = np.argsort(cross[:found])
+    if found > _SMALL_SORT:
+        order = np.argsort(cross[:found])
+    else:
+        _insertion_argsort(cross, found, order)
     tau_t = (t[0] - p0x) * dx + (t[1] - p0y) * dy
     start, done = lo, False
     for i in range(found + 1):
@@ -222,15 +265,34 @@ def _walk_line(line, own, t, a, b, tol, lower, upper, rho, points, count, cross,
     return count
 
 
+# numba's np.argsort (quicksort) runs an insertion sort on up to this many keys; below it the
+# same permutation is built in place, without the allocations
+_SMALL_SORT = 15
+
+
+@numba.njit(cache=True, inline="always")
+def _insertion_argsort(keys, count, order):
+    """``order[:count]`` = the argsort of ``keys[:count]`` (ties keep their index order)."""
+    for i in range(count):
+        order[i] = i
+    for i in range(1, count):
+        k = order[i]
+        v = keys[k]
+        j = i
+        while j > 0 and v < keys[order[j - 1]]:
+            order[j] = order[j - 1]
+            j -= 1
+        order[j] = k
+
+
 @numba.njit(cache=True)
-def _least_objective(points, t, a, b, rho):
+def _least_objective(points, t, a, b, rho, values):
     """Index of the least-F point; a second pass compares F differences to a first pick u0.
 
     F reaches ρ·violation ≫ 1 on infeasible problems, so plain F values lose the digits that
     separate near-tied candidates; differences are formed from a_k·(u − u0) instead.
     """
     num = a.shape[0]
-    values = np.empty((points.shape[0], num))
     first, first_f = 0, np.inf
     for c in range(points.shape[0]):
         f = (points[c, 0] - t[0]) ** 2 + (points[c, 1] - t[1]) ** 2
