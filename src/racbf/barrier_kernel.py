@@ -326,6 +326,37 @@ _terms_serial = numba.njit(cache=True, fastmath=_FAST)(_terms_loop)
 PARALLEL_MIN_PAIRS = 512
 
 
+@numba.njit(cache=True)
+def _pair_faults(xi, xj, ei, ej, pair_i, pair_j):
+    """(states non-finite, extents non-finite, extents not > 0) over the indexed pairs."""
+    states = extents = sizes = False
+    for r in range(pair_i.shape[0]):
+        i, j = pair_i[r], pair_j[r]
+        for c in range(4):
+            states |= not (math.isfinite(xi[i, c]) and math.isfinite(xj[j, c]))
+        for c in range(2):
+            extents |= not (math.isfinite(ei[i, c]) and math.isfinite(ej[j, c]))
+            sizes |= not (ei[i, c] > 0.0 and ej[j, c] > 0.0)
+    return states, extents, sizes
+
+
+def pair_faults(
+    xi: np.ndarray,
+    xj: np.ndarray,
+    ei: np.ndarray,
+    ej: np.ndarray,
+    pair_i: np.ndarray,
+    pair_j: np.ndarray,
+) -> tuple[bool, bool, bool]:
+    """Whether any pair (``xi[pair_i[r]]``, ``xj[pair_j[r]]``; arrays as in
+    :func:`barrier_terms_indexed`) has a non-finite state, a non-finite extent, or an extent
+    that is not > 0; nothing is gathered."""
+    arrays = (np.ascontiguousarray(a, dtype=np.float64) for a in (xi, xj, ei, ej))
+    index = (np.ascontiguousarray(a, dtype=np.int64) for a in (pair_i, pair_j))
+    states, extents, sizes = _pair_faults(*arrays, *index)
+    return bool(states), bool(extents), bool(sizes)
+
+
 def barrier_terms_packed(
     xi: np.ndarray,
     xj: np.ndarray,

@@ -21,7 +21,7 @@ import numpy as np
 
 from racbf.arrays import like, numpy64, numpy_bool
 from racbf.barrier import BarrierConfig, BarrierTerms
-from racbf.barrier_kernel import barrier_terms_indexed, barrier_terms_packed
+from racbf.barrier_kernel import barrier_terms_indexed, barrier_terms_packed, pair_faults
 
 if TYPE_CHECKING:  # the config lives with the filter, which imports this module
     import torch
@@ -171,8 +171,9 @@ def _group_terms(
         xi = states[pair_i]
         xi[plain:, 3] += turn[plain:]
         return packed_terms(xi, nbr_states[pair_j], extents[pair_i], nbr_extents[pair_j], config)
-    _check_pairs(states[pair_i[:plain]], nbr_states[pair_j[:plain]])
-    _check_extents(extents[pair_i[:plain]], nbr_extents[pair_j[:plain]])
+    # every pair is among the first `plain` rows
+    faults = pair_faults(states, nbr_states, extents, nbr_extents, pair_i[:plain], pair_j[:plain])
+    _raise_fault(*faults)
     return barrier_terms_indexed(
         states,
         nbr_states,
@@ -234,8 +235,11 @@ def packed_terms(
         as_t = torch.from_numpy
         t = barrier_terms(as_t(xi), as_t(xj), as_t(ei), as_t(ej), config)
         return torch.cat((t.h[:, None], t.grad_i, t.grad_j, t.lf_h[:, None]), -1).numpy()
-    _check_pairs(xi, xj)
-    _check_extents(ei, ej)
+    _raise_fault(
+        not (np.isfinite(xi).all() and np.isfinite(xj).all()),
+        not (np.isfinite(ei).all() and np.isfinite(ej).all()),
+        not ((ei > 0).all() and (ej > 0).all()),
+    )
     return barrier_terms_packed(
         xi,
         xj,
@@ -249,15 +253,13 @@ def packed_terms(
     )
 
 
-def _check_pairs(xi: np.ndarray, xj: np.ndarray) -> None:
-    if not (np.isfinite(xi).all() and np.isfinite(xj).all()):
+def _raise_fault(states: bool, extents: bool, sizes: bool) -> None:
+    """The error for the first fault found among the pairs, if any."""
+    if states:
         raise ValueError("state_i or state_j contains NaN or inf")
-
-
-def _check_extents(ei: np.ndarray, ej: np.ndarray) -> None:
-    if not (np.isfinite(ei).all() and np.isfinite(ej).all()):
+    if extents:
         raise ValueError("extent_i or extent_j contains NaN or inf")
-    if not ((ei > 0).all() and (ej > 0).all()):
+    if sizes:
         raise ValueError("box extents (length, width) must be > 0")
 
 

@@ -25,11 +25,12 @@ import numpy as np
 
 def warm_kernels() -> None:
     """Call each compiled kernel once with the argument types the library passes them (float64
-    arrays, Python ints and floats): the barrier kernel's serial and threaded loops, the QP and
-    the route kernels of the nominal driver and the log replay, and the road-boundary rows."""
+    arrays, Python ints and floats): the barrier kernel's serial and threaded loops and its input
+    check, the QP and the route kernels of the nominal driver and the log replay, and the
+    road-boundary rows."""
     from racbf.agents import route_kernel
     from racbf.barrier import BarrierConfig
-    from racbf.barrier_kernel import PARALLEL_MIN_PAIRS, barrier_terms_packed
+    from racbf.barrier_kernel import PARALLEL_MIN_PAIRS, barrier_terms_packed, pair_faults
     from racbf.control import fast_qp
     from racbf.control.road import RoadConfig, road_rows, segment_joints
 
@@ -49,6 +50,8 @@ def warm_kernels() -> None:
             config.softmin_kappa,
             config.saturation,
         )
+    every = np.arange(1)
+    pair_faults(xi[:1], xj[:1], extent[:1], extent[:1], every, every)  # the row groups' check
     a = np.array([[[1.0, 0.5], [-0.2, 1.0]]])
     fast_qp.solve_batch(
         np.zeros((1, 2)),
