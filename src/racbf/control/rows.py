@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING, Any, NamedTuple
 
+import numba
 import numpy as np
 
 from racbf.arrays import like, numpy64, numpy_bool
@@ -138,13 +139,7 @@ def row_groups(
     )
     sizes = np.cumsum([0] + [pick.shape[0] for pick in picks])
     if kinked:  # both branches at once: rows [P, P + 2Q)
-        near = picks[1]
-        branch = packed[sizes[1] : sizes[3]]
-        shift = np.concatenate(turns[1:3])
-        h = np.tile(packed[near, 0], 2)
-        v_i = np.tile(_velocity(states[b[near]]), (2, 1))
-        v_j = np.tile(_velocity(nbr_states[b[near], n[near]]), (2, 1))
-        _one_sided(branch, h, shift, v_i, v_j)
+        _one_sided(packed, picks[1], states, nbr_states.reshape(-1, 4), b, j, turns[1:3])
     share = np.zeros(b.shape[0]) if gamma is None else gamma[b, n]
     offset = _offset(packed, share[every], config)
     return [
@@ -192,18 +187,39 @@ def _group_terms(
 
 
 def _one_sided(
-    branch: np.ndarray, h: np.ndarray, shift: np.ndarray, v_i: np.ndarray, v_j: np.ndarray
+    packed: np.ndarray,
+    near: np.ndarray,
+    states: np.ndarray,
+    nbr_states: np.ndarray,
+    b: np.ndarray,
+    j: np.ndarray,
+    shifts: list[np.ndarray],
 ) -> None:
-    """A kink branch's terms seen from the actual heading, in place: h is the smaller of h(x)
-    and the branch extrapolated back to θ_i (first order; a row never assumes more room than h
-    has), L_f h = ∇h_branch · f at the actual states (velocities ``v_i``, ``v_j`` ``[Q, 2]``)."""
-    branch[:, 0] = np.minimum(h, branch[:, 0] - branch[:, 4] * shift)
-    branch[:, 9] = (branch[:, 1:3] * v_i).sum(-1) + (branch[:, 5:7] * v_j).sum(-1)
+    """The kink branches (rows P … P + 2Q of ``packed``, pairs ``near [Q]`` turned by
+    ``shifts``) seen from the actual heading, in place: h is the smaller of h(x) and the branch
+    extrapolated back to θ_i (first order; a row never assumes more room than h has),
+    L_f h = ∇h_branch · f at the actual states. ``nbr_states`` flattened to ``[B·N, 4]``, pair
+    p is (``states[b[p]]``, ``nbr_states[j[p]]``)."""
+    pairs_i, pairs_j = (np.ascontiguousarray(x, dtype=np.float64) for x in (states, nbr_states))
+    shift = np.concatenate(shifts)
+    _one_sided_rows(packed, b.shape[0], near, shift, pairs_i, pairs_j, b, j)
 
 
-def _velocity(states: np.ndarray) -> np.ndarray:
-    """The position part of the drift f(x) = (v cos θ, v sin θ, 0, 0): ``[P, 2]``."""
-    return states[:, 2:3] * np.stack((np.cos(states[:, 3]), np.sin(states[:, 3])), -1)
+# no fast-math: the same IEEE operations, in the same order, as the numpy formulas in the
+# docstring of _one_sided (np.minimum; products, then sums of two)
+@numba.njit(cache=True)
+def _one_sided_rows(packed, plain, near, shift, states, nbr_states, b, j):
+    num = near.shape[0]
+    for r in range(2 * num):
+        row, p = plain + r, near[r % num]
+        h, back = packed[p, 0], packed[row, 0] - packed[row, 4] * shift[r]
+        packed[row, 0] = h if (h < back or math.isnan(h)) else back
+        xi, xj = states[b[p]], nbr_states[j[p]]
+        vix, viy = xi[2] * math.cos(xi[3]), xi[2] * math.sin(xi[3])
+        vjx, vjy = xj[2] * math.cos(xj[3]), xj[2] * math.sin(xj[3])
+        packed[row, 9] = (packed[row, 1] * vix + packed[row, 2] * viy) + (
+            packed[row, 5] * vjx + packed[row, 6] * vjy
+        )
 
 
 def _offset(packed: np.ndarray, gamma: np.ndarray, config: FilterConfig) -> np.ndarray:

@@ -25,14 +25,16 @@ import numpy as np
 
 def warm_kernels() -> None:
     """Call each compiled kernel once with the argument types the library passes them (float64
-    arrays, Python ints and floats): the barrier kernel's serial and threaded loops and its input
-    check, the QP and the route kernels of the nominal driver and the log replay, and the
-    road-boundary rows."""
+    arrays, Python ints and floats): the barrier kernel's serial and threaded loops, the
+    filter's row groups, the QP and the route kernels of the nominal driver and the log replay,
+    and the road-boundary rows."""
     from racbf.agents import route_kernel
     from racbf.barrier import BarrierConfig
-    from racbf.barrier_kernel import PARALLEL_MIN_PAIRS, barrier_terms_packed, pair_faults
+    from racbf.barrier_kernel import PARALLEL_MIN_PAIRS, barrier_terms_packed
     from racbf.control import fast_qp
+    from racbf.control.filter import FilterConfig
     from racbf.control.road import RoadConfig, road_rows, segment_joints
+    from racbf.control.rows import row_groups
 
     config = BarrierConfig()
     for pairs in (1, PARALLEL_MIN_PAIRS):  # below the threshold serial, at it threaded
@@ -50,8 +52,13 @@ def warm_kernels() -> None:
             config.softmin_kappa,
             config.saturation,
         )
-    every = np.arange(1)
-    pair_faults(xi[:1], xj[:1], extent[:1], extent[:1], every, every)  # the row groups' check
+    # the filter's row groups (their input check and the kink rows' fix-up): one pair at a kink
+    ego, other, box = (
+        np.array([[0.0, 0.0, 10.0, 0.0]]),
+        np.array([[[20.0, 1.0, 5.0, 0.0]]]),
+        extent[:1],
+    )
+    row_groups(ego, box, other, box[:, None], np.ones((1, 1), bool), FilterConfig(), None)
     for agents in (1, fast_qp.THREADED_MIN_AGENTS):  # below the threshold serial, at it threaded
         fast_qp.solve_batch(
             np.zeros((agents, 2)),
