@@ -326,6 +326,14 @@ _terms_serial = numba.njit(cache=True, fastmath=_FAST)(_terms_loop)
 PARALLEL_MIN_PAIRS = 512
 
 
+def kernel_array(a: np.ndarray, dtype: type) -> np.ndarray:
+    """``a`` as the one array type the compiled functions are built for: C-contiguous,
+    writeable, of ``dtype`` (a copy where ``a`` is not; a read-only or strided view would be
+    another type to numba, and another compilation)."""
+    out = np.ascontiguousarray(a, dtype=dtype)
+    return out if out.flags.writeable else out.copy()
+
+
 @numba.njit(cache=True)
 def _pair_faults(xi, xj, ei, ej, pair_i, pair_j):
     """(states non-finite, extents non-finite, extents not > 0) over the indexed pairs."""
@@ -351,8 +359,8 @@ def pair_faults(
     """Whether any pair (``xi[pair_i[r]]``, ``xj[pair_j[r]]``; arrays as in
     :func:`barrier_terms_indexed`) has a non-finite state, a non-finite extent, or an extent
     that is not > 0; nothing is gathered."""
-    arrays = (np.ascontiguousarray(a, dtype=np.float64) for a in (xi, xj, ei, ej))
-    index = (np.ascontiguousarray(a, dtype=np.int64) for a in (pair_i, pair_j))
+    arrays = (kernel_array(a, np.float64) for a in (xi, xj, ei, ej))
+    index = (kernel_array(a, np.int64) for a in (pair_i, pair_j))
     states, extents, sizes = _pair_faults(*arrays, *index)
     return bool(states), bool(extents), bool(sizes)
 
@@ -413,10 +421,8 @@ def barrier_terms_indexed(
     rows = pair_i.shape[0]
     out = np.empty((rows, _OUT))
     kernel = _terms_parallel if rows >= PARALLEL_MIN_PAIRS else _terms_serial
-    xi64, xj64, ei64, ej64, turn64 = (
-        np.ascontiguousarray(a, dtype=np.float64) for a in (xi, xj, ei, ej, turn)
-    )
-    index_i, index_j = (np.ascontiguousarray(a, dtype=np.int64) for a in (pair_i, pair_j))
+    xi64, xj64, ei64, ej64, turn64 = (kernel_array(a, np.float64) for a in (xi, xj, ei, ej, turn))
+    index_i, index_j = (kernel_array(a, np.int64) for a in (pair_i, pair_j))
     kernel(
         xi64,
         xj64,

@@ -22,7 +22,12 @@ import numpy as np
 
 from racbf.arrays import like, numpy64, numpy_bool
 from racbf.barrier import BarrierConfig, BarrierTerms
-from racbf.barrier_kernel import barrier_terms_indexed, barrier_terms_packed, pair_faults
+from racbf.barrier_kernel import (
+    barrier_terms_indexed,
+    barrier_terms_packed,
+    kernel_array,
+    pair_faults,
+)
 
 if TYPE_CHECKING:  # the config lives with the filter, which imports this module
     import torch
@@ -200,9 +205,11 @@ def _one_sided(
     extrapolated back to θ_i (first order; a row never assumes more room than h has),
     L_f h = ∇h_branch · f at the actual states. ``nbr_states`` flattened to ``[B·N, 4]``, pair
     p is (``states[b[p]]``, ``nbr_states[j[p]]``)."""
-    pairs_i, pairs_j = (np.ascontiguousarray(x, dtype=np.float64) for x in (states, nbr_states))
+    pairs_i, pairs_j = (kernel_array(x, np.float64) for x in (states, nbr_states))
+    # (np.nonzero may answer strided views)
+    near_r, b_r, j_r = (kernel_array(x, np.int64) for x in (near, b, j))
     shift = np.concatenate(shifts)
-    _one_sided_rows(packed, b.shape[0], near, shift, pairs_i, pairs_j, b, j)
+    _one_sided_rows(packed, b.shape[0], near_r, shift, pairs_i, pairs_j, b_r, j_r)
 
 
 # no fast-math: the same IEEE operations, in the same order, as the numpy formulas in the
