@@ -14,7 +14,10 @@ Per pair, exact up to float64 rounding and faster than visiting every sample:
 - the soft-min weights are taken relative to the smallest distance found, in a second pass over
   the kept samples.
 
-Tests check it against the torch path and an explicit-rollout reference.
+The entry :func:`barrier_terms_indexed` reads the pairs of a batch in place by index (agent i's
+heading turned per row, as the filter's kink and margin rows need); :func:`barrier_terms_packed`
+is its case of gathered pairs. Tests check it against the torch path and an explicit-rollout
+reference.
 """
 
 from __future__ import annotations

@@ -4,8 +4,9 @@ A filter step has a handful of pairs, so torch's per-operation overhead (µs per
 calls per row kind) used to cost more than the arithmetic. Here every row kind of a step — the
 pair rows at the actual headings, the two one-sided kink rows and the ``heading_margin`` rows —
 comes from ONE call of the compiled barrier kernel (:func:`racbf.barrier_kernel.
-barrier_terms_packed`) on the stacked pairs, and the rows are formed from its packed output
-with a few numpy operations. :func:`constraint_rows` and :func:`kink_rows` are views of the same
+barrier_terms_indexed`), which reads the pairs in place by index and turns agent i's heading
+per row (the numbers of a gathered, turned copy); the kink rows are made one-sided in one
+compiled pass and the rows are formed from the packed output with a few numpy operations. :func:`constraint_rows` and :func:`kink_rows` are views of the same
 computation; they take numpy arrays or torch tensors and answer in the caller's kind.
 
 Packed terms ``[P, 10]``: h, ∂h/∂x_i (4), ∂h/∂x_j (4), L_f h (the kernel's layout); with
@@ -212,8 +213,9 @@ def _one_sided(
     _one_sided_rows(packed, b.shape[0], near_r, shift, pairs_i, pairs_j, b_r, j_r)
 
 
-# no fast-math: the same IEEE operations, in the same order, as the numpy formulas in the
-# docstring of _one_sided (np.minimum; products, then sums of two)
+# no fast-math: each operation rounded as numpy rounds it, in numpy's order (np.minimum(h,
+# h_b − ∂h_b/∂θ_i · shift); L_f h as products, then sums of two), so the rows are the same to
+# the bit as when formed with numpy arrays
 @numba.njit(cache=True)
 def _one_sided_rows(packed, plain, near, shift, states, nbr_states, b, j):
     num = near.shape[0]
