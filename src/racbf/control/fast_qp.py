@@ -30,15 +30,12 @@ import numpy as np
 
 # relative tolerance below which a row counts as lying on a segment's line (parallel duplicates)
 _ON_LINE_RTOL = 1e-10
-# batches of this many problems and more are solved on numba's threads, _CHUNK at a time
-THREADED_MIN_AGENTS = 64
-_CHUNK = 16
 
 
 class _Scratch(NamedTuple):
-    """Work arrays of one agent's solve, allocated once per batch (per chunk of agents on
-    threads) for N rows: t [2], keep [N], a [N, 2], b [N], lines [N + 4, 6], tol [N],
-    points [C_max, 2], cross, rows, order [N], values [C_max, N]."""
+    """Work arrays of one agent's solve, allocated once per batch for N rows: t [2], keep [N],
+    a [N, 2], b [N], lines [N + 4, 6], tol [N], points [C_max, 2], cross, rows, order [N],
+    values [C_max, N]."""
 
     t: np.ndarray
     keep: np.ndarray
@@ -72,8 +69,7 @@ def solve_batch(
         u* ``[B, 2]`` (float64).
     """
     out = np.empty((u_des.shape[0], 2))
-    solve = _solve_all_threaded if u_des.shape[0] >= THREADED_MIN_AGENTS else _solve_all
-    solve(
+    _solve_all(
         np.ascontiguousarray(u_des, np.float64),
         np.ascontiguousarray(a, np.float64),
         np.ascontiguousarray(b, np.float64),
@@ -89,11 +85,12 @@ def solve_batch(
 
 
 @numba.njit(cache=True)
-def _scratch(rows):
-    """:class:`_Scratch` for problems of ``rows`` rows."""
+def _solve_all(u_des, a, b, mask, lower, upper, rho, out):
+    rows = a.shape[1]
+    # scratch for one agent at a time, sized for all N rows crossing the box
     lines = np.empty((rows + 4, 6))
     points = np.empty((1 + lines.shape[0] * (1 + 2 * (rows + 1)), 2))
-    return _Scratch(
+    scratch = _Scratch(
         np.empty(2),
         np.empty(rows, np.int64),
         np.empty((rows, 2)),
@@ -106,22 +103,8 @@ def _scratch(rows):
         np.empty(rows, np.int64),
         np.empty((points.shape[0], rows)),
     )
-
-
-@numba.njit(cache=True)
-def _solve_all(u_des, a, b, mask, lower, upper, rho, out):
-    scratch = _scratch(a.shape[1])
     for p in range(u_des.shape[0]):
         _solve_one(u_des[p], a[p], b[p], mask[p], lower[p], upper[p], rho, out[p], scratch)
-
-
-@numba.njit(cache=True, parallel=True)
-def _solve_all_threaded(u_des, a, b, mask, lower, upper, rho, out):
-    batch = u_des.shape[0]
-    for chunk in numba.prange((batch + _CHUNK - 1) // _CHUNK):
-        scratch = _scratch(a.shape[1])
-        for p in range(chunk * _CHUNK, min(batch, (chunk + 1) * _CHUNK)):
-            _solve_one(u_des[p], a[p], b[p], mask[p], lower[p], upper[p], rho, out[p], scratch)
 
 
 @numba.njit(cache=True)

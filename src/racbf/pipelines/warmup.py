@@ -59,16 +59,16 @@ def warm_kernels() -> None:
         extent[:1],
     )
     row_groups(ego, box, other, box[:, None], np.ones((1, 1), bool), FilterConfig(), None)
-    for agents in (1, fast_qp.THREADED_MIN_AGENTS):  # below the threshold serial, at it threaded
-        fast_qp.solve_batch(
-            np.zeros((agents, 2)),
-            np.tile([[[1.0, 0.5], [-0.2, 1.0]]], (agents, 1, 1)),
-            np.tile([[-1.0, 0.5]], (agents, 1)),
-            np.ones((agents, 2), bool),
-            np.array([-9.0, -0.5]),
-            np.array([3.0, 0.5]),
-            1.0e3,
-        )
+    a = np.array([[[1.0, 0.5], [-0.2, 1.0]]])
+    fast_qp.solve_batch(
+        np.zeros((1, 2)),
+        a,
+        np.array([[-1.0, 0.5]]),
+        np.ones((1, 2), bool),
+        np.array([-9.0, -0.5]),
+        np.array([3.0, 0.5]),
+        1.0e3,
+    )
     # a square road (its corners convex) around one ego, along one arc and two candidates
     square = np.array([[-50.0, -6.0], [50.0, -6.0], [50.0, 6.0], [-50.0, 6.0]])
     segments = np.stack((square, np.roll(square, -1, 0)), 1)
