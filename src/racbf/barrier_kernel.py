@@ -333,7 +333,7 @@ def kernel_array(a: np.ndarray, dtype: type) -> np.ndarray:
     """``a`` as the one array type the compiled functions are built for: C-contiguous,
     writeable, of ``dtype`` (a copy where ``a`` is not; a read-only or strided view would be
     another type to numba, and another compilation)."""
-    out = np.ascontiguousarray(a, dtype=dtype)
+    out: np.ndarray = np.ascontiguousarray(a, dtype=dtype)
     return out if out.flags.writeable else out.copy()
 
 
