@@ -14,7 +14,10 @@ Per pair, exact up to float64 rounding and faster than visiting every sample:
 - the soft-min weights are taken relative to the smallest distance found, in a second pass over
   the kept samples.
 
-Tests check it against the torch path and an explicit-rollout reference.
+The entry :func:`barrier_terms_indexed` reads the pairs of a batch in place by index (agent i's
+heading turned per row, as the filter's kink and margin rows need); :func:`barrier_terms_packed`
+is its case of gathered pairs. Tests check it against the torch path and an explicit-rollout
+reference.
 """
 
 from __future__ import annotations
@@ -178,17 +181,37 @@ def _turns(k, cl, nx, ny, geo):
     return nx * wiy - ny * wix, nx * wjy - ny * wjx
 
 
+# in order, without reassociation: the sums come out the same whatever the compiler makes of
+# the loop (no call inside it: exp is taken in a loop of its own beforehand)
+@numba.njit(cache=True, fastmath={"contract"})
+def _weighted_sums(kept, count):
+    """Σ w, Σ w n (2), Σ w τ n (2), Σ w turn_i, Σ w turn_j over ``kept[:count]`` with the
+    weights w in column 0 (rows as in :func:`_pair_terms`)."""
+    total = sn_x = sn_y = sm_x = sm_y = s_ti = s_tj = 0.0
+    for row in range(count):
+        w = kept[row, 0]
+        total += w
+        sn_x += w * kept[row, 1]
+        sn_y += w * kept[row, 2]
+        sm_x += w * kept[row, 3] * kept[row, 1]
+        sm_y += w * kept[row, 3] * kept[row, 2]
+        s_ti += w * kept[row, 4]
+        s_tj += w * kept[row, 5]
+    return total, sn_x, sn_y, sm_x, sm_y, s_ti, s_tj
+
+
 @numba.njit(cache=True, fastmath=_FAST)
-def _pair_terms(p, xi, xj, ei, ej, horizon_steps, dt, d_min, kappa, saturation, geo, kept, out):
-    """Row ``out[p]`` for pair p; ``geo [8, 11]`` and ``kept [K+1, 6]`` are scratch."""
+def _pair_terms(xi, hi, xj, ej, horizon_steps, dt, d_min, kappa, saturation, geo, kept, out):
+    """Row ``out`` [10] for the pair (x_i with heading ``hi``, x_j); ``xi``, ``xj``: [4] states,
+    ``ej``: [4] extents (l_i, w_i, l_j, w_j); ``geo [8, 11]`` and ``kept [K+1, 6]`` are scratch."""
     # samples farther than this above the minimum distance have negligible soft-min weight
     reach = _NEGLIGIBLE / kappa
-    ci, si = math.cos(xi[p, 3]), math.sin(xi[p, 3])
-    cj, sj = math.cos(xj[p, 3]), math.sin(xj[p, 3])
-    _octagon(ci, si, xi[p, 3], xj[p, 3], ei[p, 0], ei[p, 1], ej[p, 0], ej[p, 1], geo)
-    qx, qy = xi[p, 0] - xj[p, 0], xi[p, 1] - xj[p, 1]
-    rx = xi[p, 2] * ci - xj[p, 2] * cj
-    ry = xi[p, 2] * si - xj[p, 2] * sj
+    ci, si = math.cos(hi), math.sin(hi)
+    cj, sj = math.cos(xj[3]), math.sin(xj[3])
+    _octagon(ci, si, hi, xj[3], ej[0], ej[1], ej[2], ej[3], geo)
+    qx, qy = xi[0] - xj[0], xi[1] - xj[1]
+    rx = xi[2] * ci - xj[2] * cj
+    ry = xi[2] * si - xj[2] * sj
     off0, offr, al0, alr = geo[:, 7], geo[:, 8], geo[:, 9], geo[:, 10]
     for k in range(8):
         nx, ny = geo[k, 2], geo[k, 3]
@@ -233,16 +256,9 @@ def _pair_terms(p, xi, xj, ei, ej, horizon_steps, dt, d_min, kappa, saturation, 
             kept[count, 4], kept[count, 5] = _turns(edge, cl, nx, ny, geo)
             count += 1
     # soft-min weights relative to the smallest distance: w = exp(-κ (sd - min sd)) ≤ 1
-    total = sn_x = sn_y = sm_x = sm_y = s_ti = s_tj = 0.0
     for row in range(count):
-        w = math.exp(-kappa * (kept[row, 0] - lowest))
-        total += w
-        sn_x += w * kept[row, 1]
-        sn_y += w * kept[row, 2]
-        sm_x += w * kept[row, 3] * kept[row, 1]
-        sm_y += w * kept[row, 3] * kept[row, 2]
-        s_ti += w * kept[row, 4]
-        s_tj += w * kept[row, 5]
+        kept[row, 0] = math.exp(-kappa * (kept[row, 0] - lowest))
+    total, sn_x, sn_y, sm_x, sm_y, s_ti, s_tj = _weighted_sums(kept, count)
     h_raw = lowest - d_min - math.log(total) / kappa
     if saturation > 0.0:
         squashed = math.tanh(h_raw / (2.0 * saturation))
@@ -251,30 +267,47 @@ def _pair_terms(p, xi, xj, ei, ej, horizon_steps, dt, d_min, kappa, saturation, 
         h, dh = h_raw, 1.0
     g = dh / total
     nsx, nsy, msx, msy = sn_x * g, sn_y * g, sm_x * g, sm_y * g
-    vi, vj = xi[p, 2], xj[p, 2]
-    out[p, 0] = h
-    out[p, 1] = nsx
-    out[p, 2] = nsy
-    out[p, 3] = ci * msx + si * msy
-    out[p, 4] = vi * (-si * msx + ci * msy) + s_ti * g
-    out[p, 5] = -nsx
-    out[p, 6] = -nsy
-    out[p, 7] = -(cj * msx + sj * msy)
-    out[p, 8] = -vj * (-sj * msx + cj * msy) + s_tj * g
-    out[p, 9] = (nsx * vi * ci + nsy * vi * si) - (nsx * vj * cj + nsy * vj * sj)
+    vi, vj = xi[2], xj[2]
+    out[0] = h
+    out[1] = nsx
+    out[2] = nsy
+    out[3] = ci * msx + si * msy
+    out[4] = vi * (-si * msx + ci * msy) + s_ti * g
+    out[5] = -nsx
+    out[6] = -nsy
+    out[7] = -(cj * msx + sj * msy)
+    out[8] = -vj * (-sj * msx + cj * msy) + s_tj * g
+    out[9] = (nsx * vi * ci + nsy * vi * si) - (nsx * vj * cj + nsy * vj * sj)
 
 
 _CHUNK = 64  # pairs per scratch allocation (and per unit of threaded work)
 
 
-def _terms_loop(xi, xj, ei, ej, horizon_steps, dt, d_min, kappa, saturation, out):
-    num_pairs = xi.shape[0]
-    for chunk in numba.prange((num_pairs + _CHUNK - 1) // _CHUNK):
+def _terms_loop(
+    xi, xj, ei, ej, pair_i, pair_j, turn, plain, horizon_steps, dt, d_min, kappa, saturation, out
+):
+    num_rows = pair_i.shape[0]
+    for chunk in numba.prange((num_rows + _CHUNK - 1) // _CHUNK):
         geo = np.empty((8, 11))
         kept = np.empty((horizon_steps + 1, 6))
-        for p in range(chunk * _CHUNK, min(num_pairs, (chunk + 1) * _CHUNK)):
+        extents = np.empty(4)
+        for r in range(chunk * _CHUNK, min(num_rows, (chunk + 1) * _CHUNK)):
+            i, j = pair_i[r], pair_j[r]
+            heading = xi[i, 3] if r < plain else xi[i, 3] + turn[r]
+            extents[0], extents[1], extents[2], extents[3] = ei[i, 0], ei[i, 1], ej[j, 0], ej[j, 1]
             _pair_terms(
-                p, xi, xj, ei, ej, horizon_steps, dt, d_min, kappa, saturation, geo, kept, out
+                xi[i],
+                heading,
+                xj[j],
+                extents,
+                horizon_steps,
+                dt,
+                d_min,
+                kappa,
+                saturation,
+                geo,
+                kept,
+                out[r],
             )
 
 
@@ -296,6 +329,45 @@ _terms_serial = numba.njit(cache=True, fastmath=_FAST)(_terms_loop)
 PARALLEL_MIN_PAIRS = 512
 
 
+def kernel_array(a: np.ndarray, dtype: type) -> np.ndarray:
+    """``a`` as the one array type the compiled functions are built for: C-contiguous,
+    writeable, of ``dtype`` (a copy where ``a`` is not; a read-only or strided view would be
+    another type to numba, and another compilation)."""
+    out: np.ndarray = np.ascontiguousarray(a, dtype=dtype)
+    return out if out.flags.writeable else out.copy()
+
+
+@numba.njit(cache=True)
+def _pair_faults(xi, xj, ei, ej, pair_i, pair_j):
+    """(states non-finite, extents non-finite, extents not > 0) over the indexed pairs."""
+    states = extents = sizes = False
+    for r in range(pair_i.shape[0]):
+        i, j = pair_i[r], pair_j[r]
+        for c in range(4):
+            states |= not (math.isfinite(xi[i, c]) and math.isfinite(xj[j, c]))
+        for c in range(2):
+            extents |= not (math.isfinite(ei[i, c]) and math.isfinite(ej[j, c]))
+            sizes |= not (ei[i, c] > 0.0 and ej[j, c] > 0.0)
+    return states, extents, sizes
+
+
+def pair_faults(
+    xi: np.ndarray,
+    xj: np.ndarray,
+    ei: np.ndarray,
+    ej: np.ndarray,
+    pair_i: np.ndarray,
+    pair_j: np.ndarray,
+) -> tuple[bool, bool, bool]:
+    """Whether any pair (``xi[pair_i[r]]``, ``xj[pair_j[r]]``; arrays as in
+    :func:`barrier_terms_indexed`) has a non-finite state, a non-finite extent, or an extent
+    that is not > 0; nothing is gathered."""
+    arrays = (kernel_array(a, np.float64) for a in (xi, xj, ei, ej))
+    index = (kernel_array(a, np.int64) for a in (pair_i, pair_j))
+    states, extents, sizes = _pair_faults(*arrays, *index)
+    return bool(states), bool(extents), bool(sizes)
+
+
 def barrier_terms_packed(
     xi: np.ndarray,
     xj: np.ndarray,
@@ -308,14 +380,61 @@ def barrier_terms_packed(
     saturation: float,
 ) -> np.ndarray:
     """``[P, 10]`` float64 rows (h, ∂h/∂x_i, ∂h/∂x_j, L_f h) from float64 ``[P, 4]``/``[P, 2]``."""
-    out = np.empty((xi.shape[0], _OUT))
-    kernel = _terms_parallel if xi.shape[0] >= PARALLEL_MIN_PAIRS else _terms_serial
-    xi64, xj64, ei64, ej64 = (np.ascontiguousarray(a, dtype=np.float64) for a in (xi, xj, ei, ej))
+    every = np.arange(xi.shape[0])
+    return barrier_terms_indexed(
+        xi,
+        xj,
+        ei,
+        ej,
+        every,
+        every,
+        np.zeros(0),
+        xi.shape[0],
+        horizon_steps,
+        dt,
+        d_min,
+        kappa,
+        saturation,
+    )
+
+
+def barrier_terms_indexed(
+    xi: np.ndarray,
+    xj: np.ndarray,
+    ei: np.ndarray,
+    ej: np.ndarray,
+    pair_i: np.ndarray,
+    pair_j: np.ndarray,
+    turn: np.ndarray,
+    plain: int,
+    horizon_steps: int,
+    dt: float,
+    d_min: float,
+    kappa: float,
+    saturation: float,
+) -> np.ndarray:
+    """:func:`barrier_terms_packed` of R pairs picked by index, without gathering them.
+
+    Row r is the pair (``xi[pair_i[r]]``, ``xj[pair_j[r]]``) with extents ``ei[pair_i[r]]``,
+    ``ej[pair_j[r]]``: ``xi``/``xj`` float64 ``[*, 4]``, ``ei``/``ej`` ``[*, 2]``, indices int
+    ``[R]``. The first ``plain`` rows keep θ_i; row r ≥ ``plain`` has θ_i + ``turn[r]`` (float64
+    ``[R]``, its first ``plain`` entries unread), the same numbers as a gathered copy whose
+    heading was turned. Returns ``[R, 10]``.
+    """
+    rows = pair_i.shape[0]
+    out = np.empty((rows, _OUT))
+    kernel = _terms_parallel if rows >= PARALLEL_MIN_PAIRS else _terms_serial
+    xi64, xj64, ei64, ej64, turn64 = (kernel_array(a, np.float64) for a in (xi, xj, ei, ej, turn))
+    index_i, index_j = (kernel_array(a, np.int64) for a in (pair_i, pair_j))
     kernel(
         xi64,
         xj64,
         ei64,
         ej64,
+        index_i,
+        index_j,
+        turn64,
+        plain,
         horizon_steps,
         dt,
         d_min,
