@@ -333,6 +333,10 @@ def kernel_array(a: np.ndarray, dtype: type) -> np.ndarray:
     """``a`` as the one array type the compiled functions are built for: C-contiguous,
     writeable, of ``dtype`` (a copy where ``a`` is not; a read-only or strided view would be
     another type to numba, and another compilation)."""
+    if type(a) is np.ndarray and a.dtype == dtype:
+        flags = a.flags
+        if flags.c_contiguous and flags.writeable:
+            return a
     out: np.ndarray = np.ascontiguousarray(a, dtype=dtype)
     return out if out.flags.writeable else out.copy()
 

@@ -35,7 +35,7 @@ _ON_LINE_RTOL = 1e-10
 class _Scratch(NamedTuple):
     """Work arrays of one agent's solve, allocated once per batch for N rows: t [2], keep [N],
     a [N, 2], b [N], lines [N + 4, 6], tol [N], points [C_max, 2], cross, rows, order [N],
-    values [C_max, N]."""
+    values [N] (the rows at the first pick of :func:`_least_objective`)."""
 
     t: np.ndarray
     keep: np.ndarray
@@ -101,7 +101,7 @@ def _solve_all(u_des, a, b, mask, lower, upper, rho, out):
         np.empty(rows),
         np.empty(rows, np.int64),
         np.empty(rows, np.int64),
-        np.empty((points.shape[0], rows)),
+        np.empty(rows),
     )
     for p in range(u_des.shape[0]):
         _solve_one(u_des[p], a[p], b[p], mask[p], lower[p], upper[p], rho, out[p], scratch)
@@ -286,28 +286,32 @@ def _insertion_argsort(keys, count, order):
 
 
 @numba.njit(cache=True)
-def _least_objective(points, t, a, b, rho, values):
+def _least_objective(points, t, a, b, rho, first_values):
     """Index of the least-F point; a second pass compares F differences to a first pick u0.
 
     F reaches ρ·violation ≫ 1 on infeasible problems, so plain F values lose the digits that
-    separate near-tied candidates; differences are formed from a_k·(u − u0) instead.
+    separate near-tied candidates; differences are formed from a_k·(u − u0) instead. The rows'
+    values at a candidate are recomputed where needed (the same rounding each time); only those
+    at u0 are kept (``first_values [N]``).
     """
     num = a.shape[0]
     first, first_f = 0, np.inf
     for c in range(points.shape[0]):
         f = (points[c, 0] - t[0]) ** 2 + (points[c, 1] - t[1]) ** 2
         for k in range(num):
-            values[c, k] = a[k, 0] * points[c, 0] + a[k, 1] * points[c, 1] + b[k]
-            f += rho * max(-values[c, k], 0.0)
+            f += rho * max(-(a[k, 0] * points[c, 0] + a[k, 1] * points[c, 1] + b[k]), 0.0)
         if f < first_f:
             first, first_f = c, f
     ux, uy = points[first, 0], points[first, 1]
+    for k in range(num):
+        first_values[k] = a[k, 0] * ux + a[k, 1] * uy + b[k]
     best, best_df = first, 0.0
     for c in range(points.shape[0]):
         sx, sy = points[c, 0] - ux, points[c, 1] - uy
         df = sx * (points[c, 0] + ux - 2.0 * t[0]) + sy * (points[c, 1] + uy - 2.0 * t[1])
         for k in range(num):
-            c_new, c_old = values[c, k], values[first, k]
+            c_new = a[k, 0] * points[c, 0] + a[k, 1] * points[c, 1] + b[k]
+            c_old = first_values[k]
             if c_new < 0.0 and c_old < 0.0:
                 df -= rho * (a[k, 0] * sx + a[k, 1] * sy)
             else:

@@ -110,48 +110,90 @@ def row_groups(
         lies within ``kink_margin`` (none when ``kinks`` is False, the margin negative or the
         mode ``none``).
     """
-    b, n = np.nonzero(mask)
     kinked = kinks and config.kink_margin >= 0 and config.mode != "none"
     margined = margins and config.heading_margin > 0
-    if b.shape[0] == 0:  # no pair: every group empty
+    flat_states, flat_extents = nbr_states.reshape(-1, 4), nbr_extents.reshape(-1, 2)
+    xi, xj = kernel_array(states, np.float64), kernel_array(flat_states, np.float64)
+    b, n, j, near, every, turn = _plan(
+        kernel_array(mask, np.bool_),
+        xi,
+        xj,
+        float(config.kink_margin) if kinked else -1.0,
+        float(config.heading_margin) if margined else 0.0,
+    )
+    pairs = b.shape[0]
+    if pairs == 0:  # no pair: every group empty
         count = 1 + 2 * kinked + 2 * margined
         return [RowGroup(b, n, np.zeros((0, 10)), np.zeros(0))] * count
-    num = mask.shape[1]
-    j = b * num + n  # the pair's row in the flattened neighbour arrays
-    picks = [np.arange(b.shape[0])]  # which of the P pairs each group holds
-    turns = [np.zeros(b.shape[0])]  # the heading offset of agent i per row (0 = unturned)
-    if kinked:
-        psi = nbr_states[b, n, 3] - states[b, 3]
-        delta = psi - np.round(psi / _QUARTER) * _QUARTER  # θ_k − θ_i, in [−π/4, π/4]
-        near = np.flatnonzero(np.abs(delta) <= config.kink_margin)
-        for side in (1.0, -1.0):
-            picks.append(near)
-            turns.append(delta[near] + side * ONE_SIDED)
-    if margined:
-        for sign in (1.0, -1.0):
-            picks.append(picks[0])
-            turns.append(np.full(b.shape[0], sign * config.heading_margin))
-    every = np.concatenate(picks)
     packed = _group_terms(
-        states,
-        extents,
-        nbr_states.reshape(-1, 4),
-        nbr_extents.reshape(-1, 2),
-        b[every],
-        j[every],
-        np.concatenate(turns),
-        b.shape[0],
-        config.barrier,
+        states, extents, flat_states, flat_extents, b[every], j[every], turn, pairs, config.barrier
     )
-    sizes = np.cumsum([0] + [pick.shape[0] for pick in picks])
     if kinked:  # both branches at once: rows [P, P + 2Q)
-        _one_sided(packed, picks[1], states, nbr_states.reshape(-1, 4), b, j, turns[1:3])
-    share = np.zeros(b.shape[0]) if gamma is None else gamma[b, n]
+        _one_sided_rows(packed, pairs, near, turn[pairs : pairs + 2 * near.shape[0]], xi, xj, b, j)
+    share = np.zeros(pairs) if gamma is None else gamma[b, n]
     offset = _offset(packed, share[every], config)
-    return [
-        RowGroup(b[pick], n[pick], packed[lo:hi], offset[lo:hi])
-        for pick, lo, hi in zip(picks, sizes[:-1], sizes[1:], strict=True)
-    ]
+    groups = [RowGroup(b, n, packed[:pairs], offset[:pairs])]
+    lo = pairs
+    sides = [(b[near], n[near], near.shape[0])] * (2 * kinked) + [(b, n, pairs)] * (2 * margined)
+    for rows_b, rows_n, size in sides:
+        groups.append(RowGroup(rows_b, rows_n, packed[lo : lo + size], offset[lo : lo + size]))
+        lo += size
+    return groups
+
+
+# no fast-math: θ_k − θ_i and its distance to the nearest kink heading rounded as numpy rounds
+# them (psi − rint(psi / (π/2))·(π/2)), so the rows are the same to the bit
+@numba.njit(cache=True)
+def _plan(mask, states, nbr_states, kink_margin, heading_margin):
+    """The rows of a step's groups: the used slots (b, n ``[P]``), their flattened neighbour
+    rows j ``[P]``, the kinked pairs ``near [Q]`` (|θ_j − θ_i − nearest kink| ≤ ``kink_margin``;
+    none when it is negative), and per row of [actual P, kink₊ Q, kink₋ Q, (θ + m P, θ − m P
+    when ``heading_margin`` > 0)] the pair it holds (``every``, an index into the P pairs) and
+    agent i's heading offset ``turn`` (0 on the actual rows)."""
+    num = mask.shape[1]
+    pairs = 0
+    for flag in mask.ravel():
+        pairs += flag
+    b = np.empty(pairs, np.int64)
+    n = np.empty(pairs, np.int64)
+    delta = np.empty(pairs)
+    p = 0
+    for row in range(mask.shape[0]):
+        for col in range(num):
+            if mask[row, col]:
+                b[p], n[p] = row, col
+                p += 1
+    j = b * num + n
+    kinks = 0
+    if kink_margin >= 0.0:
+        for p in range(pairs):
+            psi = nbr_states[j[p], 3] - states[b[p], 3]
+            delta[p] = psi - np.rint(psi / _QUARTER) * _QUARTER
+            kinks += abs(delta[p]) <= kink_margin
+    near = np.empty(kinks, np.int64)
+    q = 0
+    if kink_margin >= 0.0:
+        for p in range(pairs):
+            if abs(delta[p]) <= kink_margin:
+                near[q] = p
+                q += 1
+    margined = heading_margin > 0.0
+    size = pairs + 2 * kinks + 2 * pairs * margined
+    every = np.empty(size, np.int64)
+    turn = np.zeros(size)
+    for p in range(pairs):
+        every[p] = p
+    for q in range(kinks):
+        every[pairs + q] = every[pairs + kinks + q] = near[q]
+        turn[pairs + q] = delta[near[q]] + ONE_SIDED
+        turn[pairs + kinks + q] = delta[near[q]] + -ONE_SIDED
+    if margined:
+        start = pairs + 2 * kinks
+        for p in range(pairs):
+            every[start + p] = every[start + pairs + p] = p
+            turn[start + p] = heading_margin
+            turn[start + pairs + p] = -1.0 * heading_margin
+    return b, n, j, near, every, turn
 
 
 def _group_terms(
@@ -190,27 +232,6 @@ def _group_terms(
         config.softmin_kappa,
         config.saturation,
     )
-
-
-def _one_sided(
-    packed: np.ndarray,
-    near: np.ndarray,
-    states: np.ndarray,
-    nbr_states: np.ndarray,
-    b: np.ndarray,
-    j: np.ndarray,
-    shifts: list[np.ndarray],
-) -> None:
-    """The kink branches (rows P … P + 2Q of ``packed``, pairs ``near [Q]`` turned by
-    ``shifts``) seen from the actual heading, in place: h is the smaller of h(x) and the branch
-    extrapolated back to θ_i (first order; a row never assumes more room than h has),
-    L_f h = ∇h_branch · f at the actual states. ``nbr_states`` flattened to ``[B·N, 4]``, pair
-    p is (``states[b[p]]``, ``nbr_states[j[p]]``)."""
-    pairs_i, pairs_j = (kernel_array(x, np.float64) for x in (states, nbr_states))
-    # (np.nonzero may answer strided views)
-    near_r, b_r, j_r = (kernel_array(x, np.int64) for x in (near, b, j))
-    shift = np.concatenate(shifts)
-    _one_sided_rows(packed, b.shape[0], near_r, shift, pairs_i, pairs_j, b_r, j_r)
 
 
 # no fast-math: each operation rounded as numpy rounds it, in numpy's order (np.minimum(h,
