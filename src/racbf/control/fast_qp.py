@@ -68,24 +68,63 @@ def solve_batch(
     Returns:
         u* ``[B, 2]`` (float64).
     """
-    out = np.empty((u_des.shape[0], 2))
+    return solve_weighted(u_des, a, b, mask, lower, upper, np.ones(2), rho)[0]
+
+
+def solve_weighted(
+    u_des: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    mask: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    root_w: np.ndarray,
+    rho: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The QP min ‖W^½ (u − u_des)‖² + ρ Σ max(0, −(a·u + b)) over the box, W = diag(w):
+    :func:`solve_batch` of the problem scaled to W = I (u' = W^½ u), its answer scaled back and
+    clipped to the box (its rounding), and the rows' violations there.
+
+    Args: as :func:`solve_batch`; root_w: ``[2]`` or ``[B, 2]`` the √w (> 0).
+    Returns: u ``[B, 2]`` and slack ``[B, N]`` (max(0, −(a·u + b)) at used rows, else 0).
+    """
+    shape = u_des.shape
+    u, slack = np.empty(shape), np.empty(mask.shape)
     _solve_all(
-        np.ascontiguousarray(u_des, np.float64),
-        np.ascontiguousarray(a, np.float64),
-        np.ascontiguousarray(b, np.float64),
+        _c64(u_des),
+        _c64(a),
+        _c64(b),
         np.ascontiguousarray(mask, np.bool_),
         # copies: a broadcast view of one row is read-only, another type to numba (and a
         # second compilation of every function below)
-        np.array(np.broadcast_to(lower, u_des.shape), np.float64, order="C"),
-        np.array(np.broadcast_to(upper, u_des.shape), np.float64, order="C"),
+        _rows_of(lower, shape),
+        _rows_of(upper, shape),
+        _rows_of(root_w, shape),
         float(rho),
-        out,
+        u,
+        slack,
     )
+    return u, slack
+
+
+def _c64(x: np.ndarray) -> np.ndarray:
+    """``x`` as C-contiguous float64 (itself when it is)."""
+    if type(x) is np.ndarray and x.dtype == np.float64 and x.flags.c_contiguous:
+        return x
+    return np.ascontiguousarray(x, np.float64)
+
+
+def _rows_of(x: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """``x`` (``[2]`` or ``[B, 2]``) as a new C-contiguous float64 ``[B, 2]``."""
+    out = np.empty(shape)
+    out[...] = x
     return out
 
 
+# no fast-math: u_des·√w, a/√w, the box·√w, then u'/√w clipped, each rounded as numpy rounds
+# the same elementwise operations
 @numba.njit(cache=True)
-def _solve_all(u_des, a, b, mask, lower, upper, rho, out):
+def _solve_all(u_des, a, b, mask, lower, upper, root_w, rho, u, slack):
     rows = a.shape[1]
     # scratch for one agent at a time, sized for all N rows crossing the box
     lines = np.empty((rows + 4, 6))
@@ -103,8 +142,21 @@ def _solve_all(u_des, a, b, mask, lower, upper, rho, out):
         np.empty(rows, np.int64),
         np.empty(rows),
     )
+    scaled_a = np.empty((rows, 2))
+    target, low, high, out = np.empty(2), np.empty(2), np.empty(2), np.empty(2)
     for p in range(u_des.shape[0]):
-        _solve_one(u_des[p], a[p], b[p], mask[p], lower[p], upper[p], rho, out[p], scratch)
+        w = root_w[p]
+        for c in range(2):
+            target[c] = u_des[p, c] * w[c]
+            low[c], high[c] = lower[p, c] * w[c], upper[p, c] * w[c]
+        for k in range(rows):
+            scaled_a[k, 0], scaled_a[k, 1] = a[p, k, 0] / w[0], a[p, k, 1] / w[1]
+        _solve_one(target, scaled_a, b[p], mask[p], low, high, rho, out, scratch)
+        for c in range(2):
+            u[p, c] = min(max(out[c] / w[c], lower[p, c]), upper[p, c])
+        for k in range(rows):
+            value = a[p, k, 0] * u[p, 0] + a[p, k, 1] * u[p, 1] + b[p, k]
+            slack[p, k] = max(-value, 0.0) if mask[p, k] else 0.0
 
 
 @numba.njit(cache=True)

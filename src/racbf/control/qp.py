@@ -132,7 +132,6 @@ def solve_arrays(
     root_w = np.sqrt(np.asarray(input_weights, dtype=np.float64))
     if root_w.shape not in ((2,), (u_des.shape[0], 2)) or not (root_w > 0).all():
         raise ValueError(f"input_weights must be two numbers > 0 (or [B, 2]), got {input_weights}")
-    root_w = np.broadcast_to(root_w, u_des.shape)
     if box is None:
         lower = np.array((bounds.accel[0], bounds.yaw_rate[0]), dtype=np.float64)
         upper = np.array((bounds.accel[1], bounds.yaw_rate[1]), dtype=np.float64)
@@ -140,6 +139,10 @@ def solve_arrays(
         lower, upper = (np.broadcast_to(np.asarray(x, np.float64), u_des.shape) for x in box)
         if not (lower <= upper).all():
             raise ValueError("box: every lower corner must be <= its upper corner")
+    if solver == "fast":  # scaling, solve, clip and slack in one compiled pass
+        u, slack = fast_qp.solve_weighted(u_des, a, b, mask, lower, upper, root_w, slack_penalty)
+        return u, slack, np.ones(u.shape[0], dtype=bool)
+    root_w = np.broadcast_to(root_w, u_des.shape)
     u_scaled, ok = _solve_scaled(
         u_des * root_w,
         a / root_w[:, None, :],
@@ -202,10 +205,8 @@ def _solve_scaled(
     solver: str,
     tol: float,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The isotropic problem (W = I) with the chosen solver: u ``[B, 2]``, solved ``[B]``."""
-    if solver == "fast":
-        u = fast_qp.solve_batch(u_des, a, b, mask, lower, upper, rho)
-        return u, np.ones(u.shape[0], dtype=bool)
+    """The isotropic problem (W = I) with an interior-point solver (Clarabel or OSQP; the fast
+    solver runs in :func:`racbf.control.fast_qp.solve_weighted`): u ``[B, 2]``, solved ``[B]``."""
     solve_one = _solve_clarabel if solver == "clarabel" else _solve_osqp
     results = [
         solve_one(u_des[k], a[k][mask[k]], b[k][mask[k]], lower[k], upper[k], rho, tol)
