@@ -99,3 +99,27 @@ def test_filter_equals_the_qp_of_rows_built_pair_by_pair(mode):
         worst = torch.where(used, value, torch.inf).reshape(*mask.shape, 5).min(-1).values
         torch.testing.assert_close(out.constraint, torch.where(mask, worst, torch.inf))
     assert kinked >= 10  # the kink rows were exercised
+
+
+def test_owned_values_are_each_neighbours_worst_row_and_the_free_rows_violations() -> None:
+    """:func:`racbf.control.rows.owned_values` against the same quantities formed in numpy."""
+    from racbf.control.rows import owned_values
+
+    rng = np.random.default_rng(3)
+    batch, rows, num = 5, 23, 7
+    lg, offset = rng.standard_normal((batch, rows, 2)), rng.standard_normal((batch, rows))
+    used = rng.random((batch, rows)) < 0.8
+    owner = rng.integers(-1, num, (batch, rows))
+    u = rng.standard_normal((batch, 2))
+    constraint, free = owned_values(lg, offset, used, owner, u, num)
+    value = (lg * u[:, None, :]).sum(-1) + offset
+    for b in range(batch):
+        for n in range(num):
+            mine = used[b] & (owner[b] == n)
+            expected = value[b, mine].min() if mine.any() else np.inf
+            assert constraint[b, n] == pytest.approx(expected, rel=1e-12, abs=1e-12)
+        unowned = used[b] & (owner[b] < 0)
+        np.testing.assert_allclose(
+            free[b, unowned], np.maximum(-value[b, unowned], 0.0), 1e-12, 1e-12
+        )
+        assert (free[b, ~unowned] == 0.0).all()

@@ -44,6 +44,7 @@ from racbf.agents.row_sources import (
 )
 from racbf.constraints import InputBounds
 from racbf.control.filter import FilterConfig, solve_rows
+from racbf.control.rows import owned_values
 from racbf.dynamics import brake_floors
 from racbf.gamma import GammaModel
 
@@ -355,18 +356,12 @@ class SafetyFilter:
         every source's rows."""
         cfg = context.config
         batch, num = context.mask.shape
-        parts = [empty_rows(batch)] + [
+        parts = [
             _checked(source(context), batch, num, source) for source in self.sources(context)
-        ]
-        lg = np.concatenate([p.lg for p in parts], 1)  # [B, M, 2]
-        offset = np.concatenate([p.offset for p in parts], 1)  # [B, M]
-        used = np.concatenate([p.mask for p in parts], 1)
-        owner = np.concatenate(
-            [np.full(p.mask.shape, -1) if p.owner is None else p.owner for p in parts], 1
-        )
+        ] or [empty_rows(batch)]
+        lg, offset, used, owner, weight = _joined(parts)
         # every row an affine row of its source's weight (each its own slack group): the QP
         # gets weight · row (the rows themselves where every weight is 1)
-        weight = np.concatenate([np.full(p.mask.shape[1], p.weight) for p in parts])
         qp_lg, qp_offset = lg, offset
         if (weight != 1.0).any():
             qp_lg, qp_offset = lg * weight[:, None], offset * weight
@@ -374,17 +369,30 @@ class SafetyFilter:
         u, _ = solve_rows(
             cfg, context.ego_state[:, 2], u_des, (qp_lg, qp_offset, used), weight, 0, slot
         )
-        value = np.where(used, np.einsum("bmk,bk->bm", lg, u) + offset, np.inf)
-        constraint = np.full((batch, num), np.inf)
-        owned = used & (owner >= 0)
-        b_idx, m_idx = np.nonzero(owned)
-        np.minimum.at(constraint, (b_idx, owner[b_idx, m_idx]), value[b_idx, m_idx])
-        violation = np.maximum(-value, 0.0)
-        slack = np.where(used & (owner < 0), violation, 0.0).sum(-1)
+        constraint, free = owned_values(lg, offset, used, owner, u, num)
+        slack = free.sum(-1)
         slack += np.where(np.isfinite(constraint), np.maximum(-constraint, 0.0), 0.0).sum(-1)
         if cfg.mode == "none":
             slack = np.zeros(batch)
         return u, slack, constraint
+
+
+def _joined(
+    parts: list[AffineRows],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The sources' rows side by side: lg ``[B, M, 2]``, offset, used, owner ``[B, M]`` (−1 =
+    no neighbour's) and each row's weight ``[M]``."""
+    owners = [np.full(p.mask.shape, -1) if p.owner is None else p.owner for p in parts]
+    weight = np.concatenate([np.full(p.mask.shape[1], p.weight) for p in parts])
+    if len(parts) == 1:
+        return parts[0].lg, parts[0].offset, parts[0].mask, owners[0], weight
+    return (
+        np.concatenate([p.lg for p in parts], 1),
+        np.concatenate([p.offset for p in parts], 1),
+        np.concatenate([p.mask for p in parts], 1),
+        np.concatenate(owners, 1),
+        weight,
+    )
 
 
 class _FeatureMaker:

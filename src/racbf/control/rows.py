@@ -252,6 +252,49 @@ def _one_sided_rows(packed, plain, near, shift, states, nbr_states, b, j):
         )
 
 
+def owned_values(
+    lg: np.ndarray,
+    offset: np.ndarray,
+    used: np.ndarray,
+    owner: np.ndarray,
+    u: np.ndarray,
+    num: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The rows ``lg [B, M, 2]``, ``offset [B, M]`` (``used``, ``owner`` ``[B, M]``: the
+    neighbour slot of a row, −1 for none) at the inputs ``u [B, 2]``: each of the ``num``
+    neighbours' worst value ``[B, N]`` (min of lg·u + offset over its rows, +inf without one),
+    and the violation max(0, −(lg·u + offset)) of the used rows of no neighbour ``[B, M]``
+    (0 elsewhere)."""
+    batch = used.shape[0]
+    constraint, free = np.full((batch, num), np.inf), np.empty(used.shape)
+    _owned_values(
+        kernel_array(lg, np.float64),
+        kernel_array(offset, np.float64),
+        kernel_array(used, np.bool_),
+        kernel_array(owner, np.int64),
+        kernel_array(u, np.float64),
+        constraint,
+        free,
+    )
+    return constraint, free
+
+
+# no fast-math: lg·u + offset as products, their sum, then the offset (numpy's einsum order)
+@numba.njit(cache=True)
+def _owned_values(lg, offset, used, owner, u, constraint, free):
+    for b in range(used.shape[0]):
+        for m in range(used.shape[1]):
+            free[b, m] = 0.0
+            if not used[b, m]:
+                continue
+            value = lg[b, m, 0] * u[b, 0] + lg[b, m, 1] * u[b, 1] + offset[b, m]
+            slot = owner[b, m]
+            if slot >= 0:
+                constraint[b, slot] = min(constraint[b, slot], value)
+            else:
+                free[b, m] = max(-value, 0.0)
+
+
 def _offset(packed: np.ndarray, gamma: np.ndarray, config: FilterConfig) -> np.ndarray:
     """The mode's u_i-free part (:mod:`racbf.constraints`, eqs. 6 and 8) ``[P]``."""
     h, lf = packed[:, 0], packed[:, 9]
