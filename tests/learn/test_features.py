@@ -160,3 +160,51 @@ def test_interaction_features_are_the_same_from_numpy_and_torch():
     assert isinstance(numpy_i, np.ndarray) and numpy_i.shape == (4, len(feature_names(config)))
     np.testing.assert_allclose(numpy_i, torch_i.numpy(), rtol=0, atol=1e-12)
     np.testing.assert_allclose(numpy_j, torch_j.numpy(), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("lanes", [False, True])
+@pytest.mark.parametrize("types", [False, True])
+@pytest.mark.parametrize("interactions", [False, True])
+def test_the_compiled_numpy_features_are_the_torch_expressions(
+    lanes: bool, types: bool, interactions: bool
+) -> None:
+    """Numpy pairs run :mod:`racbf.learn.feature_kernel`; tensors the torch expressions."""
+    from racbf.learn.features import state_pair_features
+
+    rng = np.random.default_rng(7)
+    count = 37
+
+    def states() -> np.ndarray:
+        return np.column_stack(
+            (rng.uniform(-60, 60, (count, 2)), rng.uniform(0, 25, count), rng.uniform(-7, 7, count))
+        )
+
+    x_i, x_j = states(), states()
+    matches = tuple(
+        (
+            rng.integers(0, 2, count).astype(float),
+            rng.uniform(-4, 4, count),
+            rng.normal(0, 2, count),
+        )
+        for _ in range(2)
+    )
+    onehot = (np.eye(3)[rng.integers(0, 3, count)], np.eye(3)[rng.integers(0, 3, count)])
+    config = ModelConfig(
+        position_scale=17.0,
+        speed_scale=9.0,
+        lane_features=lanes,
+        type_features=types,
+        interaction_features=interactions,
+    )
+    as_t = torch.as_tensor
+    numpy_views = state_pair_features(x_i, x_j, config, matches, onehot)
+    torch_views = state_pair_features(
+        as_t(x_i),
+        as_t(x_j),
+        config,
+        tuple(tuple(as_t(c) for c in m) for m in matches),
+        tuple(as_t(t) for t in onehot),
+    )
+    for got, expected in zip(numpy_views, torch_views, strict=True):
+        assert isinstance(got, np.ndarray) and got.shape == (count, len(feature_names(config)))
+        np.testing.assert_allclose(got, expected.numpy(), rtol=0, atol=1e-12)

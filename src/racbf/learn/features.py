@@ -76,21 +76,35 @@ def state_pair_features(
     (required for ``type_features``) -> (seen from i, seen from j), each ``[P, F]`` float64.
     """
     xp = namespace(x_i)
+    if config.lane_features and matches is None:
+        raise ValueError("lane features need the pairs' lane matches")
+    if config.type_features and types is None:
+        raise ValueError("type features need the pairs' one-hot types")
+    if xp is np:  # the compiled pass (racbf.learn.feature_kernel), the same numbers
+        from racbf.learn.feature_kernel import pair_columns
+
+        both = pair_columns(
+            x_i,
+            x_j,
+            config,
+            matches if config.lane_features else None,
+            types if config.type_features else None,
+        )
+        if config.interaction_features:
+            both = np.concatenate((both, interaction_columns(both, config)), -1)
+        count = x_i.shape[0]
+        return both[:count], both[count:]
     # both views in one pass (elementwise, so each row is what a call per view would give):
     # rows [0, P) seen from i, rows [P, 2P) seen from j
     first = _cat0(xp, (x_i, x_j))
     second = _cat0(xp, (x_j, x_i))
     parts = [relative_features(first, second, config)]
-    if config.lane_features:
-        if matches is None:
-            raise ValueError("lane features need the pairs' lane matches")
+    if config.lane_features and matches is not None:
         m_i, m_j = matches
         m_first = tuple(_cat0(xp, pair) for pair in zip(m_i, m_j, strict=True))
         m_second = tuple(_cat0(xp, pair) for pair in zip(m_j, m_i, strict=True))
         parts.append(_lane_columns(xp, first, second, m_first, m_second, config))
-    if config.type_features:
-        if types is None:
-            raise ValueError("type features need the pairs' one-hot types")
+    if config.type_features and types is not None:
         parts.append(_cat(xp, (_cat0(xp, types), _cat0(xp, types[::-1]))))
     if config.interaction_features:
         parts.append(interaction_columns(parts[0], config))
