@@ -338,6 +338,12 @@ class SafetyFilter:
         """The egos ``[B]`` split by their input box: 𝒰 with a ≥ brake_floor(v, dt)."""
         bounds = self.config.bounds
         lo, hi = bounds.accel
+        if ego.shape[0] == 1:  # one ego: the same operations on its speed alone
+            floor = max(min(-max(float(ego[0, 2]), 0.0) / self.dt, hi), lo)
+            if floor <= lo:
+                return [(np.zeros(1, dtype=np.int64), self.config)]
+            box = InputBounds(accel=(floor, hi), yaw_rate=bounds.yaw_rate)
+            return [(np.zeros(1, dtype=np.int64), replace(self.config, bounds=box))]
         # every ego's brake floor, clipped to the box's acceleration range
         floors = np.maximum(np.minimum(brake_floors(ego[:, 2], self.dt), hi), lo)
         free = floors <= lo
