@@ -371,9 +371,14 @@ class SafetyFilter:
         qp_lg, qp_offset = lg, offset
         if (weight != 1.0).any():
             qp_lg, qp_offset = lg * weight[:, None], offset * weight
-        slot = np.arange(lg.shape[1])
         u, _ = solve_rows(
-            cfg, context.ego_state[:, 2], u_des, (qp_lg, qp_offset, used), weight, 0, slot
+            cfg,
+            context.ego_state[:, 2],
+            u_des,
+            (qp_lg, qp_offset, used),
+            weight,
+            0,
+            lambda: np.arange(lg.shape[1]),
         )
         constraint, free = owned_values(lg, offset, used, owner, u, num)
         slack = free.sum(-1)

@@ -100,7 +100,7 @@ the car overtaking behind, into the car ahead (keep_braking caps it at a_des).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import TYPE_CHECKING, Any, NamedTuple
@@ -325,13 +325,15 @@ class SafetyFilter:
         if cfg.mode != "none" and not (finite and np.isfinite(u_np).all()):
             raise ValueError("u_des, lg or offset contains NaN or inf in an unmasked row")
         pairs = pair_rows[0].shape[1]  # rows [0, pairs) are pair rows, the rest affine rows
-        # neighbour_slack's groups: a neighbour slot's rows, then each affine row its own
-        slot = np.concatenate(
-            (
-                np.repeat(np.arange(m.shape[1]), lg.shape[2]),
-                m.shape[1] + np.arange(all_lg.shape[1] - pairs),
+
+        def slot() -> np.ndarray:  # neighbour_slack's groups: a slot's rows, each affine row
+            return np.concatenate(
+                (
+                    np.repeat(np.arange(m.shape[1]), lg.shape[2]),
+                    m.shape[1] + np.arange(all_lg.shape[1] - pairs),
+                )
             )
-        )
+
         rows = (all_lg, all_offset, all_used)
         u, converged = solve_rows(cfg, x[:, 2], u_np, rows, row_weight, pairs, slot)
         value = np.where(used, (lg * u[:, None, None, :]).sum(-1) + offset, np.inf).min(-1)
@@ -342,7 +344,7 @@ class SafetyFilter:
         return FilterResult(
             u=like(u, like_u),
             slack=like(np.where(m, np.maximum(-value, 0.0), 0.0), like_u),
-            intervention=like(np.linalg.norm(u - u_np, axis=-1), like_u),
+            intervention=like(_norm(u - u_np), like_u),
             constraint=like(np.where(m, value, np.inf), states),
             converged=like(np.asarray(converged), like_u),
             actual=(groups[0], m.shape, states),
@@ -383,7 +385,7 @@ def solve_rows(
     rows: Rows,
     row_weight: np.ndarray,
     pairs: int,
-    slot: np.ndarray,
+    slot: Callable[[], np.ndarray],
 ) -> tuple[np.ndarray, np.ndarray]:
     """The filter's input over finite rows (:func:`stack_rows`): the slack QP, then
     ``road_first``, ``keep_braking`` and ``least_violation`` as the config asks (module
@@ -395,7 +397,7 @@ def solve_rows(
         rows: lg ``[B, M, 2]``, offset, used ``[B, M]``, each row multiplied by its weight.
         row_weight: ``[M]`` those weights; the first ``pairs`` rows are pair rows (weight 1),
             the others affine rows (road rows, a caller's own).
-        slot: ``[M]`` the group of each row for ``neighbour_slack``.
+        slot: gives ``[M]`` the group of each row (called for ``neighbour_slack`` only).
     Returns:
         u ``[B, 2]`` and the solver's converged flags ``[B]``.
     """
@@ -409,7 +411,7 @@ def solve_rows(
     weights = _weights(cfg, speed)
     qp_lg, qp_offset = all_lg, all_offset
     if cfg.mode in cfg.neighbour_slack:  # group = neighbour slot; each other row its own
-        qp_lg, qp_offset = neighbour_rows(all_lg, all_offset, all_used, slot, weights)
+        qp_lg, qp_offset = neighbour_rows(all_lg, all_offset, all_used, slot(), weights)
         qp_lg[:, pairs:] *= row_weight[pairs:, None]  # the normalisation undid it
         qp_offset[:, pairs:] *= row_weight[pairs:]
     u, slack, converged = solve_arrays(
@@ -485,7 +487,10 @@ def _keep_braking(
     """Where some row needs slack at ``u`` and ``u_des`` brakes harder, fix a to a_des and
     re-solve ω (in place; module docstring). Shapes: u, u_des ``[B, 2]``, slack, offset, used
     ``[B, M]``, lg ``[B, M, 2]``."""
-    redo = np.flatnonzero((slack > INFEASIBLE).any(-1) & (u_des[:, 0] < u[:, 0]))
+    brakes = u_des[:, 0] < u[:, 0]
+    if not brakes.any():
+        return
+    redo = np.flatnonzero((slack > INFEASIBLE).any(-1) & brakes)
     if redo.size == 0:
         return
     w = np.broadcast_to(np.asarray(weights, dtype=np.float64), u.shape)
@@ -663,6 +668,11 @@ def _stack(
     offset.reshape(-1)[at] = np.concatenate([g.offset for g in groups])
     used.reshape(-1)[at] = True
     return lg, offset, used
+
+
+def _norm(d: np.ndarray) -> np.ndarray:
+    """``[B]`` ‖d‖ of ``d [B, 2]``: √(d₀² + d₁²), the sum np.linalg.norm forms."""
+    return np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
 
 
 def _masked(values: Any, mask: np.ndarray) -> np.ndarray:
