@@ -40,11 +40,17 @@ def pair_columns(
     zero, none = np.zeros(count), np.zeros((count, _TYPES))
     m_i, m_j = matches if matches is not None else ((zero,) * 3, (zero,) * 3)
     t_i, t_j = types if types is not None else (none, none)
-    f64 = [kernel_array(a, np.float64) for a in (*m_i, *m_j)]
+    found_i, phi_i, off_i = (kernel_array(a, np.float64) for a in m_i)
+    found_j, phi_j, off_j = (kernel_array(a, np.float64) for a in m_j)
     _pair_columns(
         kernel_array(x_i, np.float64),
         kernel_array(x_j, np.float64),
-        *f64,
+        found_i,
+        phi_i,
+        off_i,
+        found_j,
+        phi_j,
+        off_j,
         kernel_array(t_i, np.float64),
         kernel_array(t_j, np.float64),
         float(config.position_scale),
