@@ -243,7 +243,8 @@ def road_rows(
     # every candidate arc as one more agent of a single call: index c·B + b
     every, every_extent = states, extents
     if candidates > 1:
-        every, every_extent = np.tile(states, (candidates, 1)), np.tile(extents, (candidates, 1))
+        every = np.concatenate([states] * candidates)
+        every_extent = np.concatenate([extents] * candidates)
     rows = _arc_rows(
         every,
         every_extent,
