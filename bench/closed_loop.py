@@ -66,7 +66,7 @@ STAGES = (
 @contextlib.contextmanager
 def filter_stages(timer: StageTimer) -> Iterator[None]:
     """Laps around the filter's pair rows and QP (its module's functions, wrapped for the run)."""
-    rows, solve = filter_module.row_groups, filter_module.solve_arrays
+    rows, solve = filter_module.row_table, filter_module.solve_arrays
 
     def timed_rows(*args, **kwargs):
         timer.lap("filter, other")
@@ -80,11 +80,11 @@ def filter_stages(timer: StageTimer) -> Iterator[None]:
         timer.lap("QP")
         return out
 
-    filter_module.row_groups, filter_module.solve_arrays = timed_rows, timed_solve
+    filter_module.row_table, filter_module.solve_arrays = timed_rows, timed_solve
     try:
         yield
     finally:
-        filter_module.row_groups, filter_module.solve_arrays = rows, solve
+        filter_module.row_table, filter_module.solve_arrays = rows, solve
 
 
 def reference_step_ms(clock, repeats: int = 300) -> tuple[float, float]:

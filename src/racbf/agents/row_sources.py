@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Protocol, runtime_checkable
 import numpy as np
 
 from racbf.control.filter import FilterConfig
-from racbf.control.rows import AffineRows, RowGroup, row_groups
+from racbf.control.rows import AffineRows, RowGroup, RowTable, row_table
 
 if TYPE_CHECKING:
     from racbf.agents.road import Road
@@ -68,11 +68,17 @@ class StepContext:
         return int(self.ego_state.shape[0])
 
     @cached_property
+    def pair_table(self) -> RowTable:
+        """Every pair and kink row of the neighbours (:func:`racbf.control.rows.row_table`),
+        computed once per step."""
+        return _table(self, self.others_state, self.mask)
+
+    @cached_property
     def pair_groups(self) -> list[RowGroup]:
-        """The row groups of the neighbours (:func:`racbf.control.rows.row_groups`: the
-        actual heading's, then the kink rows'), computed once per step: the first holds h of
-        every used pair (``packed[:, 0]``)."""
-        return _groups(self, self.others_state, self.mask)
+        """:attr:`pair_table` as its row groups (:func:`racbf.control.rows.row_groups`: the
+        actual heading's, then the kink rows'): the first holds h of every used pair
+        (``packed[:, 0]``)."""
+        return self.pair_table.groups()
 
 
 @runtime_checkable
@@ -87,12 +93,12 @@ def empty_rows(batch: int) -> AffineRows:
     return AffineRows(np.zeros((batch, 0, 2)), np.zeros((batch, 0)), np.zeros((batch, 0), bool))
 
 
-def _groups(context: StepContext, others_state: np.ndarray, mask: np.ndarray) -> list[RowGroup]:
-    """The row groups of the mode against ``others_state [B, N, 4]`` where ``mask`` (the
+def _table(context: StepContext, others_state: np.ndarray, mask: np.ndarray) -> RowTable:
+    """The rows of the mode against ``others_state [B, N, 4]`` where ``mask`` (the
     neighbours' extents and γ are the context's)."""
     cfg = context.config
     gamma = context.gamma if cfg.mode == "learned" else None
-    return row_groups(
+    return row_table(
         context.ego_state,
         context.ego_extent,
         others_state,
@@ -106,36 +112,35 @@ def _groups(context: StepContext, others_state: np.ndarray, mask: np.ndarray) ->
 def neighbour_rows(context: StepContext, others_state: np.ndarray, mask: np.ndarray) -> AffineRows:
     """The pair and kink rows of the mode against ``others_state [B, N, 4]`` where ``mask``,
     each owned by its slot n (the neighbours' extents and γ are the context's)."""
-    return packed_rows(_groups(context, others_state, mask), mask.shape[0])
+    return packed_rows(_table(context, others_state, mask), mask.shape[0])
 
 
-def packed_rows(groups: list[RowGroup], batch: int) -> AffineRows:
-    """Row groups as :class:`AffineRows` of ``batch`` egos, each owned by its slot n."""
-    if batch == 1:  # one ego: its rows are every group's, in order
-        lg = np.concatenate([g.packed[:, 3:5] for g in groups])[None]
-        offset = np.concatenate([g.offset for g in groups])[None]
-        owner = np.concatenate([g.n for g in groups]).astype(np.int64)[None]
-        return AffineRows(lg, offset, np.ones(owner.shape, bool), owner)
-    # every group's rows in order, each ego's rows packed to the front in that order
-    b = np.concatenate([g.b for g in groups])
-    order = np.argsort(b, kind="stable")
-    b = b[order]
+def packed_rows(table: RowTable, batch: int) -> AffineRows:
+    """A row table as :class:`AffineRows` of ``batch`` egos, each owned by its slot n."""
+    lg, owner = table.packed[:, 3:5], table.n.astype(np.int64)
+    if batch == 1:  # one ego: its rows are the table's, in order
+        return AffineRows(
+            lg[None], table.offset[None], np.ones((1, owner.shape[0]), bool), owner[None]
+        )
+    # the table's rows in order, each ego's rows packed to the front in that order
+    order = np.argsort(table.b, kind="stable")
+    b = table.b[order]
     slot = np.arange(b.shape[0]) - np.searchsorted(b, b)  # rank of each row within its ego
     width = int(slot.max(initial=-1)) + 1
-    lg, offset = np.zeros((batch, width, 2)), np.zeros((batch, width))
-    used, owner = np.zeros((batch, width), bool), np.full((batch, width), -1, dtype=np.int64)
-    lg[b, slot] = np.concatenate([g.packed[:, 3:5] for g in groups])[order]
-    offset[b, slot] = np.concatenate([g.offset for g in groups])[order]
+    rows_lg, offset = np.zeros((batch, width, 2)), np.zeros((batch, width))
+    used, owned = np.zeros((batch, width), bool), np.full((batch, width), -1, dtype=np.int64)
+    rows_lg[b, slot] = lg[order]
+    offset[b, slot] = table.offset[order]
     used[b, slot] = True
-    owner[b, slot] = np.concatenate([g.n for g in groups])[order]
-    return AffineRows(lg, offset, used, owner)
+    owned[b, slot] = owner[order]
+    return AffineRows(rows_lg, offset, used, owned)
 
 
 class PairRows:
     """The pairwise RA-CBF rows (and kink rows) of every neighbour for the filter's mode."""
 
     def __call__(self, context: StepContext) -> AffineRows:
-        return packed_rows(context.pair_groups, context.batch)
+        return packed_rows(context.pair_table, context.batch)
 
 
 class ChordRows:

@@ -117,11 +117,12 @@ from racbf.control.rows import (
     AffineRows,
     ConstraintRows,
     RowGroup,
+    RowTable,
     as_rows,
     check_inputs,
     constraint_rows,
     kink_rows,
-    row_groups,
+    row_table,
 )
 
 if TYPE_CHECKING:  # tensors are taken and given back, torch itself is not needed
@@ -313,8 +314,8 @@ class SafetyFilter:
         cfg = self.config
         arrays = check_inputs(states, extents, nbr_states, nbr_extents, mask, cfg, gamma)
         x, m = arrays[0], arrays[4]
-        groups = row_groups(*arrays[:5], cfg, arrays[5])
-        lg, offset, used = _stack(groups, m.shape)  # [B, N, R, 2], [B, N, R], [B, N, R]
+        table = row_table(*arrays[:5], cfg, arrays[5])
+        lg, offset, used = _stack(table, m.shape)  # [B, N, R, 2], [B, N, R], [B, N, R]
         u_np = numpy64(u_des)
         batch = lg.shape[0]
         affine = [] if road is None else [road_affine(road, cfg.road.priority)]
@@ -347,7 +348,7 @@ class SafetyFilter:
             intervention=like(_norm(u - u_np), like_u),
             constraint=like(np.where(m, value, np.inf), states),
             converged=like(np.asarray(converged), like_u),
-            actual=(groups[0], m.shape, states),
+            actual=(table.groups()[0], m.shape, states),
             road_slack=None if road_slack is None else like(road_slack, like_u),
             extra_slack=like(extra_slack, like_u) if extra else None,
         )
@@ -652,20 +653,18 @@ def _least_worst(
     return high
 
 
-def _stack(
-    groups: list[RowGroup], shape: tuple[int, ...]
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The groups as R rows per neighbour slot: lg ``[B, N, R, 2]``, offset and used
-    ``[B, N, R]`` (zeros / False where a group has no row for the slot)."""
-    rows = len(groups)
+def _stack(table: RowTable, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The table's rows as R rows per neighbour slot (R = its number of groups): lg
+    ``[B, N, R, 2]``, offset and used ``[B, N, R]`` (zeros / False where a group has no row for
+    the slot)."""
+    rows = len(table.sizes)
     lg = np.zeros((*shape, rows, 2))
     offset = np.zeros((*shape, rows))
     used = np.zeros((*shape, rows), dtype=bool)
-    # every group's rows at once: flat index (b·N + n)·R + r
-    num = shape[1]
-    at = np.concatenate([(g.b * num + g.n) * rows + r for r, g in enumerate(groups)])
-    lg.reshape(-1, 2)[at] = np.concatenate([g.packed[:, 3:5] for g in groups])
-    offset.reshape(-1)[at] = np.concatenate([g.offset for g in groups])
+    # every row at once: flat index (b·N + n)·R + group
+    at = (table.b * shape[1] + table.n) * rows + table.group
+    lg.reshape(-1, 2)[at] = table.packed[:, 3:5]
+    offset.reshape(-1)[at] = table.offset
     used.reshape(-1)[at] = True
     return lg, offset, used
 

@@ -15,6 +15,7 @@ g = [[0,0],[0,0],[1,0],[0,1]], L_{g_i}h = columns 3:5 and L_{g_j}h = columns 7:9
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -35,7 +36,7 @@ if TYPE_CHECKING:  # the config lives with the filter, which imports this module
 
     from racbf.control.filter import FilterConfig
 
-__all__ = ["AffineRows", "ConstraintRows", "RowGroup", "numpy64"]
+__all__ = ["AffineRows", "ConstraintRows", "RowGroup", "RowTable", "numpy64"]
 
 # the one-sided gradients are taken this far (rad) either side of a kink heading
 ONE_SIDED = 1e-6
@@ -91,6 +92,28 @@ class RowGroup(NamedTuple):
     offset: np.ndarray
 
 
+class RowTable(NamedTuple):
+    """Every row of a step's groups (:func:`row_groups`) in one table, group after group: R
+    rows with their slots (b, n ``[R]``), their group ``[R]`` (the index into the list that
+    :meth:`groups` gives), packed terms ``[R, 10]`` and offsets ``[R]``; ``sizes`` the rows
+    per group."""
+
+    b: np.ndarray
+    n: np.ndarray
+    group: np.ndarray
+    packed: np.ndarray
+    offset: np.ndarray
+    sizes: tuple[int, ...]
+
+    def groups(self) -> list[RowGroup]:
+        """The table as its groups, views of its rows in order."""
+        edges = np.cumsum((0, *self.sizes))
+        return [
+            RowGroup(self.b[lo:hi], self.n[lo:hi], self.packed[lo:hi], self.offset[lo:hi])
+            for lo, hi in itertools.pairwise(edges)
+        ]
+
+
 def row_groups(
     states: np.ndarray,
     extents: np.ndarray,
@@ -103,13 +126,29 @@ def row_groups(
     margins: bool = True,
 ) -> list[RowGroup]:
     """The row groups of a step: [actual, (kink₊, kink₋ if ``kinks``), (θ + m, θ − m if
-    ``margins`` and ``heading_margin`` > 0)], from one kernel call.
+    ``margins`` and ``heading_margin`` > 0)], from one kernel call (:func:`row_table`'s rows).
 
     Args: float64 arrays shaped as in :func:`racbf.control.filter.constraint_rows`; ``gamma``
         ``[B, N]`` or None (γ ≡ 0). Kink groups hold only the pairs whose nearest kink heading
         lies within ``kink_margin`` (none when ``kinks`` is False, the margin negative or the
         mode ``none``).
     """
+    table = row_table(states, extents, nbr_states, nbr_extents, mask, config, gamma, kinks, margins)
+    return table.groups()
+
+
+def row_table(
+    states: np.ndarray,
+    extents: np.ndarray,
+    nbr_states: np.ndarray,
+    nbr_extents: np.ndarray,
+    mask: np.ndarray,
+    config: FilterConfig,
+    gamma: np.ndarray | None,
+    kinks: bool = True,
+    margins: bool = True,
+) -> RowTable:
+    """:func:`row_groups` as one :class:`RowTable` (the same rows, not split)."""
     kinked = kinks and config.kink_margin >= 0 and config.mode != "none"
     margined = margins and config.heading_margin > 0
     flat_states, flat_extents = nbr_states.reshape(-1, 4), nbr_extents.reshape(-1, 2)
@@ -121,24 +160,20 @@ def row_groups(
         float(config.kink_margin) if kinked else -1.0,
         float(config.heading_margin) if margined else 0.0,
     )
-    pairs = b.shape[0]
+    pairs, kinked_pairs = b.shape[0], near.shape[0]
+    sizes = (pairs,) + (kinked_pairs,) * (2 * kinked) + (pairs,) * (2 * margined)
+    group = np.repeat(np.arange(len(sizes)), sizes)
     if pairs == 0:  # no pair: every group empty
-        count = 1 + 2 * kinked + 2 * margined
-        return [RowGroup(b, n, np.zeros((0, 10)), np.zeros(0))] * count
+        return RowTable(b, n, group, np.zeros((0, 10)), np.zeros(0), sizes)
+    b_rows, j_rows = b[every], j[every]
     packed = _group_terms(
-        states, extents, flat_states, flat_extents, b[every], j[every], turn, pairs, config.barrier
+        states, extents, flat_states, flat_extents, b_rows, j_rows, turn, pairs, config.barrier
     )
     if kinked:  # both branches at once: rows [P, P + 2Q)
-        _one_sided_rows(packed, pairs, near, turn[pairs : pairs + 2 * near.shape[0]], xi, xj, b, j)
+        _one_sided_rows(packed, pairs, near, turn[pairs : pairs + 2 * kinked_pairs], xi, xj, b, j)
     share = np.zeros(pairs) if gamma is None else gamma[b, n]
     offset = _offset(packed, share[every], config)
-    groups = [RowGroup(b, n, packed[:pairs], offset[:pairs])]
-    lo = pairs
-    sides = [(b[near], n[near], near.shape[0])] * (2 * kinked) + [(b, n, pairs)] * (2 * margined)
-    for rows_b, rows_n, size in sides:
-        groups.append(RowGroup(rows_b, rows_n, packed[lo : lo + size], offset[lo : lo + size]))
-        lo += size
-    return groups
+    return RowTable(b_rows, n[every], group, packed, offset, sizes)
 
 
 # no fast-math: θ_k − θ_i and its distance to the nearest kink heading rounded as numpy rounds
