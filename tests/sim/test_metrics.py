@@ -7,6 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import shapely
+import torch
 
 from racbf.agents.base import PolicyOutput
 from racbf.data.scene import Scene, SceneMap
@@ -20,7 +21,8 @@ from racbf.sim.metrics import (
     path_length,
     rollout_metrics,
 )
-from racbf.sim.rollout import RolloutResult, first_overlap
+from racbf.geometry import box_signed_distance
+from racbf.sim.rollout import RolloutResult, boxes_apart, first_overlap
 
 SQUARE = SceneMap(drivable_areas=[np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])])
 
@@ -92,6 +94,46 @@ def test_first_overlap_agrees_with_shapely():
         assert first_overlap(ego, ego_extent, others, extents) == expected
         agree += 1
     assert agree > 250
+
+
+def test_boxes_apart_only_where_shapely_finds_a_gap():
+    rng = np.random.default_rng(5)
+    ego_extent = np.array([4.8, 2.0])
+    told = 0
+    for _ in range(200):
+        ego = np.array([*rng.uniform(-300, 300, 2), 0.0, rng.uniform(-10, 10)])
+        others = np.column_stack(
+            [
+                ego[0] + rng.uniform(-7, 7, 8),
+                ego[1] + rng.uniform(-7, 7, 8),
+                np.zeros(8),
+                rng.uniform(-10, 10, 8),
+            ]
+        )
+        extents = rng.uniform(0.5, 6.0, (8, 2))
+        apart = boxes_apart(ego, ego_extent, others, extents)
+        ego_box = shapely.Polygon(box_corners(ego, ego_extent))
+        gaps = np.array(
+            [ego_box.distance(shapely.Polygon(c)) for c in box_corners(others, extents)]
+        )
+        # a gap on a separating axis is at most the distance, and the largest one at least
+        # the distance over √2 (two corners closest): apart means a gap, a clear gap is told
+        assert (gaps[apart] > 1e-6).all()
+        assert apart[gaps > 1e-3].all()
+        t = torch.as_tensor
+        sd = box_signed_distance(
+            t(ego[:2])[None],
+            t(ego[3:4]),
+            t(ego_extent)[None],
+            t(others[:, :2]),
+            t(others[:, 3]),
+            t(extents),
+        ).numpy()
+        assert (sd[apart] > 0).all()
+        told += int(apart.sum())
+    assert told > 400
+    nan = np.array([[np.nan, 0.0, 0.0, 0.0]])
+    assert not boxes_apart(ego, ego_extent, nan, ego_extent[None]).any()
 
 
 def _result(

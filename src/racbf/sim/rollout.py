@@ -24,7 +24,7 @@ from racbf.config import validate_finite
 from racbf.data.parallel import ray_map
 from racbf.data.recording import AgentStates, SceneRecorder
 from racbf.data.scene import Scene
-from racbf.dynamics import step as unicycle_step
+from racbf.dynamics import step_one as unicycle_step
 from racbf.geometry import box_signed_distance
 from racbf.sim.agents import EGO_ID
 from racbf.sim.metrics import drivable_area, off_road_flags
@@ -105,15 +105,46 @@ def _neighbours(ego: np.ndarray, agents: AgentStates, radius: float) -> np.ndarr
     return near[np.argsort(d[near], kind="stable")]
 
 
+APART_MARGIN_M = 1e-6  # boxes further apart than this are told apart without the exact test
+
+
+def boxes_apart(
+    ego: np.ndarray, extent: np.ndarray, states: np.ndarray, extents: np.ndarray
+) -> np.ndarray:
+    """``[N]`` True where a separating axis (an edge normal of either box) leaves more than
+    :data:`APART_MARGIN_M` between the ego's box and box ``states [N, 4]``, ``extents [N, 2]``.
+
+    The exact test's signed distance (:func:`racbf.geometry.box_signed_distance`) is positive
+    there: its largest edge offset is this gap (rounding is far below the margin). False
+    also for NaN states.
+    """
+    d = states[:, :2] - ego[:2]
+    ci, si = np.cos(ego[3]), np.sin(ego[3])
+    cj, sj = np.cos(states[:, 3]), np.sin(states[:, 3])
+    ai, bi = 0.5 * extent[0], 0.5 * extent[1]
+    aj, bj = 0.5 * extents[:, 0], 0.5 * extents[:, 1]
+    # |cos| and |sin| of the angle between the boxes' length axes
+    cos_ij, sin_ij = np.abs(ci * cj + si * sj), np.abs(ci * sj - si * cj)
+    gaps = (
+        np.abs(d[:, 0] * ci + d[:, 1] * si) - ai - aj * cos_ij - bj * sin_ij,
+        np.abs(d[:, 1] * ci - d[:, 0] * si) - bi - aj * sin_ij - bj * cos_ij,
+        np.abs(d[:, 0] * cj + d[:, 1] * sj) - aj - ai * cos_ij - bi * sin_ij,
+        np.abs(d[:, 1] * cj - d[:, 0] * sj) - bj - ai * sin_ij - bi * cos_ij,
+    )
+    return np.maximum.reduce(gaps) > APART_MARGIN_M
+
+
 def first_overlap(
     ego: np.ndarray, extent: np.ndarray, states: np.ndarray, extents: np.ndarray
 ) -> int | None:
-    """Index of the first box in ``states [N, 4]`` overlapping the ego's box, else None."""
+    """Index of the first box in ``states [N, 4]`` overlapping the ego's box, else None:
+    boxes told apart by :func:`boxes_apart` do not overlap, the others are judged by the exact
+    test (:func:`racbf.geometry.box_signed_distance` < 0) when any is left."""
     if len(states) == 0:
         return None
     reach = 0.5 * (np.hypot(*extent) + np.hypot(extents[:, 0], extents[:, 1]))
     close = np.flatnonzero(np.linalg.norm(states[:, :2] - ego[:2], axis=1) < reach)
-    if len(close) == 0:
+    if len(close) == 0 or boxes_apart(ego, extent, states[close], extents[close]).all():
         return None
     t = torch.as_tensor
     sd = box_signed_distance(
@@ -259,7 +290,7 @@ def _run(
         log.outputs.append(out)
         if timer is not None:
             timer.lap("recording")
-        ego = unicycle_step(torch.as_tensor(ego), torch.as_tensor(u), world.dt).numpy()
+        ego = unicycle_step(ego, u, world.dt)
         if timer is not None:
             timer.lap("ego step")
         world.traffic.step(ego)
