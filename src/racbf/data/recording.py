@@ -44,7 +44,12 @@ def finite_difference_inputs(states: np.ndarray, valid: np.ndarray, dt: float) -
 
 
 class SceneRecorder:
-    """Accumulates agents' states step by step into :class:`Scene` snapshots."""
+    """Accumulates agents' states step by step into :class:`Scene` snapshots.
+
+    The finite-difference inputs of the steps recorded so far are kept between snapshots (a
+    step's input depends only on its neighbouring steps), so a snapshot after each step costs
+    the new steps' differences, not the whole history's.
+    """
 
     def __init__(
         self,
@@ -60,30 +65,53 @@ class SceneRecorder:
         self.extents: list[np.ndarray] = []
         self.states = np.zeros((8, num_steps, 4))
         self.valid = np.zeros((8, num_steps), dtype=bool)
+        self.inputs = np.zeros((8, num_steps, 2))  # finite differences of steps < self.final
+        self.final = 0
 
     def record(self, step: int, agents: AgentStates) -> None:
-        for k, agent_id in enumerate(agents.ids):
-            row = self.index.get(agent_id)
-            if row is None:
-                row = self._add(agent_id, agents.types[k], agents.extents[k])
-            self.states[row, step] = agents.states[k]
-            self.valid[row, step] = True
+        index = self.index
+        rows = [index.get(agent_id, -1) for agent_id in agents.ids]
+        if -1 in rows:
+            for k, agent_id in enumerate(agents.ids):
+                if rows[k] == -1:
+                    rows[k] = index.get(agent_id, -1)
+                    if rows[k] == -1:
+                        rows[k] = self._add(agent_id, agents.types[k], agents.extents[k])
+        self.states[rows, step] = agents.states
+        self.valid[rows, step] = True
+        self.final = min(self.final, max(step - 1, 0))  # steps step - 1 .. step + 1 change
 
     def _add(self, agent_id: str, agent_type: str, extent: np.ndarray) -> int:
         row = len(self.index)
         if row == self.states.shape[0]:
             self.states = np.concatenate([self.states, np.zeros_like(self.states)])
             self.valid = np.concatenate([self.valid, np.zeros_like(self.valid)])
+            self.inputs = np.concatenate([self.inputs, np.zeros_like(self.inputs)])
         self.index[agent_id] = row
         self.types.append(agent_type)
         self.extents.append(np.asarray(extent, dtype=float))
         return row
 
+    def _difference_inputs(self, a: int, t: int) -> np.ndarray:
+        """:func:`finite_difference_inputs` of steps 0..t-1 of the first a agents ``[a, t, 2]``:
+        the kept steps, and those from ``final`` on by differences over their neighbours."""
+        lo = min(self.final, t - 1)
+        start = max(lo - 1, 0)
+        new = finite_difference_inputs(self.states[:a, start:t], self.valid[:a, start:t], self.dt)[
+            :, lo - start :
+        ]
+        self.inputs[:a, lo : t - 1] = new[:, :-1]  # the last step's differs once t grows
+        self.final = max(self.final, t - 1)
+        out = np.empty((a, t, 2))
+        out[:, :lo] = self.inputs[:a, :lo]
+        out[:, lo:] = new
+        return out
+
     def scene(self, upto: int, exact_inputs: dict[str, np.ndarray] | None = None) -> Scene:
         """Steps 0..upto; inputs by finite differences except ``exact_inputs[id] [≤upto+1, 2]``."""
         a, t = len(self.index), upto + 1
         states, valid = self.states[:a, :t].copy(), self.valid[:a, :t].copy()
-        inputs = finite_difference_inputs(states, valid, self.dt)
+        inputs = self._difference_inputs(a, t)
         for agent_id, u in (exact_inputs or {}).items():
             n = min(len(u), t)
             inputs[self.index[agent_id], :n] = u[:n]
