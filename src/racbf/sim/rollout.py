@@ -246,6 +246,7 @@ def _run(
 ) -> RolloutResult:
     recorder = SceneRecorder(world.scenario_id, world.dt, world.num_steps + 1, world.map, EGO_ID)
     log, ego = _Log(), world.ego_state.copy()
+    ego_inputs = np.zeros((world.num_steps, 2))  # log.inputs as an array
     if timer is not None:
         timer.start()
     for k in range(world.num_steps):
@@ -259,7 +260,7 @@ def _run(
         )
         if timer is not None:
             timer.lap("nominal")
-        history = recorder.scene(k, {EGO_ID: np.array(log.inputs).reshape(-1, 2)})
+        history = recorder.scene(k, {EGO_ID: ego_inputs[:k]})
         obs = EgoObservation(
             k * world.dt,
             k,
@@ -282,6 +283,7 @@ def _run(
             raise TypeError(f"policy returned {type(out).__name__}, expected PolicyOutput")
         u = np.asarray(out.u, dtype=float)
         log.inputs.append(u)
+        ego_inputs[k] = u
         log.desired.append(u_des)
         log.ids.append(obs.neighbour_ids)
         log.states.append(n_states)
