@@ -18,6 +18,7 @@ from racbf.data.recording import AgentStates
 from racbf.data.route import Route
 from racbf.data.scene import Scene
 from racbf.geometry import arctan2, wrap_angle
+from racbf.sim import path_kernel
 from racbf.sim.agents import EGO_ID
 
 OTHERS_MODES = ("replay", "idm")
@@ -152,10 +153,12 @@ class LogTraffic:
         if len(moving) == 0:
             return
         me = d.states()[moving]
-        row, agent, s, lateral, seg_x, seg_y = route_kernel.project_near(
+        row, agent, s, lateral, seg_x, seg_y = path_kernel.project_near(
             d.points,
             d.arc,
             d.offsets,
+            d.boxes,
+            d.box_offsets,
             moving,
             np.ascontiguousarray(me[:, :2]),
             others,
@@ -194,6 +197,8 @@ class _Drivers:
         rows: each driver's agent index in the scene.
         points ``[P, 2]``, arc ``[P]``, offsets ``[D + 1]``: the packed paths
             (:mod:`racbf.agents.route_kernel`); length: each path's length, m.
+        boxes ``[Q, 4]``, box_offsets ``[D + 1]``: the paths' bounding boxes
+            (:func:`racbf.sim.path_kernel.chunk_boxes`).
         limit: desired speed (the top logged speed), m/s; start_time: first valid time, s.
         extents ``[D, 2]``; s: arc length, m; v: speed, m/s; active, done: flags.
     """
@@ -202,6 +207,8 @@ class _Drivers:
     points: np.ndarray
     arc: np.ndarray
     offsets: np.ndarray
+    boxes: np.ndarray
+    box_offsets: np.ndarray
     length: np.ndarray
     limit: np.ndarray
     start_time: np.ndarray
@@ -228,11 +235,16 @@ class _Drivers:
     ) -> _Drivers:
         sizes = [len(r.points) for r in routes]
         start = np.array(starts, dtype=float)
+        points = np.concatenate([r.points for r in routes]) if routes else np.zeros((0, 2))
+        offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        boxes, box_offsets = path_kernel.chunk_boxes(points, offsets)
         return cls(
             rows=np.array(rows, dtype=np.int64),
-            points=np.concatenate([r.points for r in routes]) if routes else np.zeros((0, 2)),
+            points=points,
             arc=np.concatenate([r.arc_length for r in routes]) if routes else np.zeros(0),
-            offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+            offsets=offsets,
+            boxes=boxes,
+            box_offsets=box_offsets,
             length=np.array([r.length for r in routes], dtype=float),
             limit=np.array([float(r.speed_limits[0]) for r in routes], dtype=float),
             start_time=start,

@@ -1,0 +1,158 @@
+"""Compiled projection of the agents near each log-replay driver onto its path, pruned by boxes.
+
+:func:`project_near` returns the same pairs and the same float64 numbers as
+:func:`racbf.agents.route_kernel.project_near` (the closest segment by the same arithmetic, the
+first one on a tie), but looks at a run of :data:`CHUNK` segments of a path only where the
+run's bounding box (:func:`chunk_boxes`) is not further from the point than the closest
+segment found so far by more than :data:`MARGIN_M` (far above rounding): a driver's path is a
+few hundred 1 m segments, of which the few near the point decide.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+CHUNK = 8  # segments per bounding box
+MARGIN_M = 1e-6  # a box this much further than the closest segment so far is skipped, m
+
+
+@numba.njit(cache=True)
+def chunk_boxes(points: np.ndarray, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bounding boxes of each path's runs of :data:`CHUNK` segments.
+
+    Args: points ``[P, 2]`` and offsets ``[D + 1]`` of the packed paths (each of at least two
+        points).
+    Returns: boxes ``[Q, 4]`` (x min, y min, x max, y max) and box offsets ``[D + 1]``: path
+        ``d``'s box ``b`` covers segments ``b·CHUNK`` to ``(b + 1)·CHUNK − 1`` (the last run
+        shorter), their end points included.
+    """
+    count = len(offsets) - 1
+    box_offsets = np.zeros(count + 1, np.int64)
+    for d in range(count):
+        segments = offsets[d + 1] - offsets[d] - 1
+        box_offsets[d + 1] = box_offsets[d] + (segments + CHUNK - 1) // CHUNK
+    boxes = np.empty((box_offsets[count], 4))
+    for d in range(count):
+        lo, hi = offsets[d], offsets[d + 1]
+        for b in range(box_offsets[d], box_offsets[d + 1]):
+            first = lo + (b - box_offsets[d]) * CHUNK
+            last = min(first + CHUNK, hi - 1)
+            x0, y0 = points[first, 0], points[first, 1]
+            x1, y1 = x0, y0
+            for p in range(first + 1, last + 1):
+                x0, x1 = min(x0, points[p, 0]), max(x1, points[p, 0])
+                y0, y1 = min(y0, points[p, 1]), max(y1, points[p, 1])
+            boxes[b, 0], boxes[b, 1], boxes[b, 2], boxes[b, 3] = x0, y0, x1, y1
+    return boxes, box_offsets
+
+
+@numba.njit(cache=True)
+def _segment(points: np.ndarray, p: int, x: float, y: float) -> tuple[float, float]:
+    """Squared distance of (x, y) to segment p and its parameter t (route_kernel's arithmetic)."""
+    sx = points[p + 1, 0] - points[p, 0]
+    sy = points[p + 1, 1] - points[p, 1]
+    length_sq = max(sx * sx + sy * sy, 1e-12)
+    rx, ry = x - points[p, 0], y - points[p, 1]
+    t = min(max((rx * sx + ry * sy) / length_sq, 0.0), 1.0)
+    cx = x - (points[p, 0] + t * sx)
+    cy = y - (points[p, 1] + t * sy)
+    return cx * cx + cy * cy, t
+
+
+@numba.njit(cache=True)
+def _box_gap(boxes: np.ndarray, b: int, x: float, y: float) -> float:
+    """Distance of (x, y) to box b (0 inside)."""
+    dx = max(boxes[b, 0] - x, x - boxes[b, 2], 0.0)
+    dy = max(boxes[b, 1] - y, y - boxes[b, 3], 0.0)
+    return np.sqrt(dx * dx + dy * dy)
+
+
+@numba.njit(cache=True)
+def _project(
+    points: np.ndarray,
+    arc: np.ndarray,
+    lo: int,
+    hi: int,
+    boxes: np.ndarray,
+    box_lo: int,
+    box_hi: int,
+    x: float,
+    y: float,
+) -> tuple[float, float, float, float]:
+    """(x, y) projected onto the polyline ``points[lo:hi]``: arc length s, signed lateral
+    offset (left positive) and the closest segment's direction (dx, dy); its first closest
+    segment on a tie. The first segment, then the nearest box's, then the other boxes'."""
+    best_dist, best_t = _segment(points, lo, x, y)
+    best = lo
+    nearest, nearest_gap = box_lo, np.inf
+    for b in range(box_lo, box_hi):
+        gap = _box_gap(boxes, b, x, y)
+        if gap < nearest_gap:
+            nearest, nearest_gap = b, gap
+    for k in range(box_lo - 1, box_hi):
+        b = nearest if k < box_lo else k
+        if k >= box_lo and (
+            b == nearest or _box_gap(boxes, b, x, y) > np.sqrt(best_dist) + MARGIN_M
+        ):
+            continue
+        first = lo + (b - box_lo) * CHUNK
+        for p in range(first, min(first + CHUNK, hi - 1)):
+            dist, t = _segment(points, p, x, y)
+            if dist < best_dist or (dist == best_dist and p < best):
+                best, best_dist, best_t = p, dist, t
+    sx = points[best + 1, 0] - points[best, 0]
+    sy = points[best + 1, 1] - points[best, 1]
+    length_sq = max(sx * sx + sy * sy, 1e-12)
+    rx, ry = x - points[best, 0], y - points[best, 1]
+    cross = sx * ry - sy * rx
+    return arc[best] + best_t * np.sqrt(length_sq), np.sign(cross) * np.sqrt(best_dist), sx, sy
+
+
+@numba.njit(cache=True)
+def project_near(
+    points: np.ndarray,
+    arc: np.ndarray,
+    offsets: np.ndarray,
+    boxes: np.ndarray,
+    box_offsets: np.ndarray,
+    drivers: np.ndarray,
+    positions: np.ndarray,
+    others: np.ndarray,
+    reach: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Every agent within ``reach`` of each driver (but not at its place), projected onto that
+    driver's path: :func:`racbf.agents.route_kernel.project_near` with the paths' boxes
+    (:func:`chunk_boxes`).
+
+    Args:
+        drivers: ``[K]`` the drivers' path indices; positions: ``[K, 2]`` where they are.
+        others: ``[M, 4]`` everyone (x, y, v, θ).
+    Returns: per pair, in driver then agent order: the pair's row in ``drivers`` and in
+        ``others``, arc length s, signed lateral offset, and the closest segment's direction
+        (dx, dy).
+    """
+    total = len(drivers) * len(others)
+    row = np.empty(total, np.int64)
+    agent = np.empty(total, np.int64)
+    s_out = np.empty(total)
+    lat_out = np.empty(total)
+    seg_x = np.empty(total)
+    seg_y = np.empty(total)
+    n = 0
+    for k in range(len(drivers)):
+        d = drivers[k]
+        lo, hi = offsets[d], offsets[d + 1]
+        box_lo, box_hi = box_offsets[d], box_offsets[d + 1]
+        for j in range(len(others)):
+            x, y = others[j, 0], others[j, 1]
+            ex, ey = x - positions[k, 0], y - positions[k, 1]
+            near = np.sqrt(ex * ex + ey * ey)
+            if not (near > 1e-6 and near < reach):
+                continue
+            s_out[n], lat_out[n], seg_x[n], seg_y[n] = _project(
+                points, arc, lo, hi, boxes, box_lo, box_hi, x, y
+            )
+            row[n], agent[n] = k, j
+            n += 1
+    return row[:n], agent[:n], s_out[:n], lat_out[:n], seg_x[:n], seg_y[:n]

@@ -1,0 +1,71 @@
+"""The pruned path projection against the unpruned kernel (bit for bit) and shapely."""
+
+from __future__ import annotations
+
+import numpy as np
+import shapely
+
+from racbf.agents import route_kernel
+from racbf.sim import path_kernel
+
+
+def _paths(rng: np.random.Generator) -> list[np.ndarray]:
+    """Wiggly paths, one doubling back on itself (equal distances: ties), one with repeated
+    points, one of two points."""
+    paths = []
+    for _ in range(5):
+        turn = np.cumsum(rng.normal(0.0, 0.15, 240))
+        steps = np.column_stack((np.cos(turn), np.sin(turn)))
+        paths.append(rng.uniform(-50, 50, 2) + np.cumsum(steps, axis=0))
+    line = np.column_stack((np.arange(60.0), np.zeros(60)))
+    paths.append(np.concatenate((line, line[::-1][1:] + [0.0, 0.0])))
+    paths.append(np.repeat(paths[0][:40], 2, axis=0))
+    paths.append(np.array([[0.0, 0.0], [30.0, 10.0]]))
+    return paths
+
+
+def test_pruned_projection_is_the_full_scan_bit_for_bit():
+    rng = np.random.default_rng(4)
+    paths = _paths(rng)
+    points = np.concatenate(paths)
+    arc = np.concatenate(
+        [
+            np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+            for p in paths
+        ]
+    )
+    offsets = np.concatenate([[0], np.cumsum([len(p) for p in paths])]).astype(np.int64)
+    boxes, box_offsets = path_kernel.chunk_boxes(points, offsets)
+    others = np.column_stack((rng.uniform(-120, 120, (400, 2)), rng.normal(size=(400, 2))))
+    others[:40, :2] = points[rng.integers(0, len(points), 40)]  # on a path's points
+    others[40:60, :2] = np.column_stack((rng.uniform(0, 59, 20), rng.normal(0, 2, 20)))
+    drivers = np.arange(len(paths), dtype=np.int64)
+    positions = rng.uniform(-60, 60, (len(paths), 2))
+    args = (drivers, positions, others, 150.0)
+    expected = route_kernel.project_near(points, arc, offsets, *args)
+    got = path_kernel.project_near(points, arc, offsets, boxes, box_offsets, *args)
+    assert len(expected[0]) > 1500
+    for e, g in zip(expected, got, strict=True):
+        assert e.tobytes() == g.tobytes()
+    # and s, |lateral| as shapely projects (off the doubled-back and repeated paths)
+    row, agent, s, lateral = got[:4]
+    for d in (0, 1, 2, 3, 4, 7):
+        line = shapely.LineString(paths[d])
+        pick = np.flatnonzero(row == d)
+        xy = shapely.points(others[agent[pick], :2])
+        np.testing.assert_allclose(s[pick], shapely.line_locate_point(line, xy), atol=1e-6)
+        np.testing.assert_allclose(np.abs(lateral[pick]), shapely.distance(line, xy), atol=1e-9)
+
+
+def test_chunk_boxes_hold_their_segments():
+    rng = np.random.default_rng(1)
+    paths = _paths(rng)
+    points = np.concatenate(paths)
+    offsets = np.concatenate([[0], np.cumsum([len(p) for p in paths])]).astype(np.int64)
+    boxes, box_offsets = path_kernel.chunk_boxes(points, offsets)
+    for d, path in enumerate(paths):
+        own = boxes[box_offsets[d] : box_offsets[d + 1]]
+        assert len(own) == -(-(len(path) - 1) // path_kernel.CHUNK)
+        for b, box in enumerate(own):
+            run = path[b * path_kernel.CHUNK : (b + 1) * path_kernel.CHUNK + 1]
+            np.testing.assert_array_equal(box, [*run.min(axis=0), *run.max(axis=0)])
