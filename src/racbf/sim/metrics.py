@@ -141,15 +141,27 @@ JUDGED_KEYS = tuple(k for judge in FAULT_KEYS.values() for k in judge.values())
 AREA_TOLERANCE_M = 0.02  # a box touching the region's edge within rounding is on it, m
 
 
+_AREAS: dict[int, tuple[SceneMap, shapely.Geometry | None]] = {}  # id(map) -> (map, area)
+_AREAS_KEPT = 16
+
+
 def drivable_area(scene_map: SceneMap | None) -> shapely.Geometry | None:
     """The map's drivable region (:func:`racbf.data.drivable.drivable_region`, cracks between
     polygons closed) grown by :data:`AREA_TOLERANCE_M` and prepared for fast queries; None
-    without any drivable polygon."""
-    area = drivable_region(scene_map)
-    if area is None:
+    without any drivable polygon. Kept for the last few map objects (rollouts of one scene
+    under several methods share its map)."""
+    if scene_map is None:
         return None
-    area = area.buffer(AREA_TOLERANCE_M)
-    shapely.prepare(area)
+    kept = _AREAS.get(id(scene_map))
+    if kept is not None and kept[0] is scene_map:
+        return kept[1]
+    area = drivable_region(scene_map)
+    if area is not None:
+        area = area.buffer(AREA_TOLERANCE_M)
+        shapely.prepare(area)
+    if len(_AREAS) >= _AREAS_KEPT:
+        del _AREAS[next(iter(_AREAS))]
+    _AREAS[id(scene_map)] = (scene_map, area)
     return area
 
 
