@@ -34,12 +34,11 @@ def finite_difference_inputs(states: np.ndarray, valid: np.ndarray, dt: float) -
     if states.shape[1] < 2:
         return out
     both = valid[:, :-1] & valid[:, 1:]
-    dv = np.diff(states[..., 2], axis=1) / dt
-    dth = wrap_angle(np.diff(states[..., 3], axis=1)) / dt
-    out[:, :-1] = np.where(both[..., None], np.stack([dv, dth], -1), 0.0)
-    last = valid[:, 1:] & ~np.concatenate([both[:, 1:], np.zeros_like(both[:, :1])], 1)
-    hold = last & valid[:, :-1]
-    out[:, 1:][hold] = out[:, :-1][hold]
+    out[:, :-1, 0] = np.where(both, (states[:, 1:, 2] - states[:, :-1, 2]) / dt, 0.0)
+    out[:, :-1, 1] = np.where(both, wrap_angle(states[:, 1:, 3] - states[:, :-1, 3]) / dt, 0.0)
+    hold = both.copy()  # step k + 1 is a track's last: it keeps step k's difference
+    hold[:, :-1] &= ~both[:, 1:]
+    out[:, 1:] = np.where(hold[..., None], out[:, :-1], out[:, 1:])
     return out
 
 
@@ -67,19 +66,32 @@ class SceneRecorder:
         self.valid = np.zeros((8, num_steps), dtype=bool)
         self.inputs = np.zeros((8, num_steps, 2))  # finite differences of steps < self.final
         self.final = 0
+        self._extents: np.ndarray | None = None  # self.extents as an array
+        self._rows: dict[int, tuple[tuple[str, ...], np.ndarray]] = {}  # id(ids) -> (ids, rows)
 
     def record(self, step: int, agents: AgentStates) -> None:
-        index = self.index
-        rows = [index.get(agent_id, -1) for agent_id in agents.ids]
-        if -1 in rows:
-            for k, agent_id in enumerate(agents.ids):
-                if rows[k] == -1:
-                    rows[k] = index.get(agent_id, -1)
-                    if rows[k] == -1:
-                        rows[k] = self._add(agent_id, agents.types[k], agents.extents[k])
+        rows = self._rows_of(agents)
         self.states[rows, step] = agents.states
         self.valid[rows, step] = True
         self.final = min(self.final, max(step - 1, 0))  # steps step - 1 .. step + 1 change
+
+    def _rows_of(self, agents: AgentStates) -> np.ndarray:
+        """The agents' rows ``[N]`` (new agents added), kept for the last few ids tuples."""
+        kept = self._rows.get(id(agents.ids))
+        if kept is not None and kept[0] is agents.ids:
+            return kept[1]
+        index = self.index
+        rows = [index.get(agent_id, -1) for agent_id in agents.ids]
+        for k, agent_id in enumerate(agents.ids):
+            if rows[k] == -1:
+                rows[k] = index.get(agent_id, -1)  # an id given twice is added once
+                if rows[k] == -1:
+                    rows[k] = self._add(agent_id, agents.types[k], agents.extents[k])
+        out = np.array(rows, dtype=np.int64)
+        if len(self._rows) >= 4:
+            self._rows.clear()
+        self._rows[id(agents.ids)] = (agents.ids, out)
+        return out
 
     def _add(self, agent_id: str, agent_type: str, extent: np.ndarray) -> int:
         row = len(self.index)
@@ -89,7 +101,7 @@ class SceneRecorder:
             self.inputs = np.concatenate([self.inputs, np.zeros_like(self.inputs)])
         self.index[agent_id] = row
         self.types.append(agent_type)
-        self.extents.append(np.asarray(extent, dtype=float))
+        self.extents.append(np.array(extent, dtype=float))
         return row
 
     def _difference_inputs(self, a: int, t: int) -> np.ndarray:
@@ -107,6 +119,12 @@ class SceneRecorder:
         out[:, lo:] = new
         return out
 
+    def _extents_array(self, a: int) -> np.ndarray:
+        """The first a agents' extents ``[a, 2]`` (a copy)."""
+        if self._extents is None or len(self._extents) != len(self.extents):
+            self._extents = np.array(self.extents).reshape(-1, 2)
+        return self._extents[:a].copy()
+
     def scene(self, upto: int, exact_inputs: dict[str, np.ndarray] | None = None) -> Scene:
         """Steps 0..upto; inputs by finite differences except ``exact_inputs[id] [≤upto+1, 2]``."""
         a, t = len(self.index), upto + 1
@@ -121,7 +139,7 @@ class SceneRecorder:
             timestamps=np.arange(t) * self.dt,
             agent_ids=list(self.index),
             agent_types=list(self.types),
-            extents=np.array(self.extents).reshape(a, 2),
+            extents=self._extents_array(a),
             states=states,
             inputs=inputs,
             valid=valid,
