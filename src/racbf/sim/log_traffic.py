@@ -80,6 +80,8 @@ class LogTraffic:
             else _Drivers.pack([], [], [], [], scene.extents, 0.0)
         )
         self._now: AgentStates | None = None  # the agents at ``time`` (computed once)
+        # the rows, ids, types and extents of the agents present, while the same agents are
+        self._present: tuple[np.ndarray, tuple[str, ...], tuple[str, ...], np.ndarray] | None = None
         # a logged agent called "ego" that is not the rollout's ego keeps its track as "log-ego"
         self.names = [
             f"log-{a}" if a == EGO_ID and i != ego_index else a
@@ -120,13 +122,18 @@ class LogTraffic:
             states[d.rows[live]] = d.states()[live]
         valid[self.ego_index] = False
         idx = np.flatnonzero(valid)
-        sc = self.scene
-        return AgentStates(
-            tuple(self.names[i] for i in idx),
-            tuple(sc.agent_types[i] for i in idx),
-            sc.extents[idx].astype(float),
-            states[idx].astype(float),
-        )
+        if self._present is None or not np.array_equal(self._present[0], idx):
+            sc = self.scene
+            extents = sc.extents[idx].astype(float)
+            extents.flags.writeable = False  # shared by the steps with the same agents
+            self._present = (
+                idx,
+                tuple(self.names[i] for i in idx),
+                tuple(sc.agent_types[i] for i in idx),
+                extents,
+            )
+        _, ids, types, extents = self._present
+        return AgentStates(ids, types, extents, states[idx].astype(float))
 
     def step(self, ego_next: np.ndarray | None = None) -> None:
         """Drivers decide on the current state (ego included), then everyone moves by dt."""

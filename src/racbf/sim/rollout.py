@@ -159,6 +159,9 @@ def first_overlap(
     return int(close[hit[0]]) if len(hit) else None
 
 
+_EGO_IDS, _EGO_TYPES = (EGO_ID,), ("vehicle",)  # the ego's ids and types in the recording
+
+
 @dataclass
 class _Log:
     """Per-step records of a rollout in progress."""
@@ -187,7 +190,7 @@ def _observe(
     agents = world.traffic.agents()
     if timer is not None:
         timer.lap("simulator")
-    recorder.record(k, AgentStates((EGO_ID,), ("vehicle",), world.ego_extent[None], ego[None]))
+    recorder.record(k, AgentStates(_EGO_IDS, _EGO_TYPES, world.ego_extent[None], ego[None]))
     recorder.record(k, agents)
     if timer is not None:
         timer.lap("recording")
