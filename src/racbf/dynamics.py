@@ -68,25 +68,43 @@ def step(state: torch.Tensor, control: torch.Tensor, dt: float) -> torch.Tensor:
 
 
 def step_one(state: np.ndarray, control: np.ndarray, dt: float) -> np.ndarray:
-    """:func:`step` of one state ``[4]`` under one input ``[2]`` -> ``[4]``, numpy in and out:
-    the same float64 numbers (the same operations in the same order on Python floats; sin and
-    cos from torch, whose values do not depend on the tensor's size, unlike numpy's or libm's),
-    without a dozen torch calls on 0-d tensors."""
-    import torch
+    """:func:`step` of one state ``[4]`` under one input ``[2]`` -> ``[4]``, numpy in and out
+    (:class:`StepOne`; a loop keeps one of those)."""
+    return StepOne()(state, control, dt)
 
-    x, y, v, th = (float(c) for c in state)
-    a, w = float(control[0]), float(control[1])
-    v1 = v + a * dt
-    th1 = th + w * dt
-    th_mid = th + 0.5 * w * dt
-    angles = torch.tensor((th, th1, th_mid), dtype=torch.float64)
-    sin0, sin1, sin_mid = torch.sin(angles).tolist()
-    cos0, cos1, cos_mid = torch.cos(angles).tolist()
-    if abs(w) < 1e-6:
-        dist = v * dt + 0.5 * a * dt * dt
-        dx, dy = dist * cos_mid, dist * sin_mid
-    else:
-        w_sq = w * w  # torch's w ** 2 is w * w
-        dx = (v1 * sin1 - v * sin0) / w + a * (cos1 - cos0) / w_sq
-        dy = (-v1 * cos1 + v * cos0) / w + a * (sin1 - sin0) / w_sq
-    return np.array((x + dx, y + dy, v1, th1))
+
+class StepOne:
+    """:func:`step` of one state at a time, numpy in and out: the same float64 numbers (the
+    same operations in the same order on Python floats; sin and cos from torch, whose values
+    do not depend on the tensor's size, unlike numpy's or libm's), with two torch calls instead
+    of a dozen on 0-d tensors. Keeps its angle buffers: one per thread."""
+
+    def __init__(self) -> None:
+        import torch
+
+        self._angles, self._sin, self._cos = np.zeros(3), np.zeros(3), np.zeros(3)
+        self._tensors = tuple(torch.from_numpy(a) for a in (self._angles, self._sin, self._cos))
+
+    def __call__(self, state: np.ndarray, control: np.ndarray, dt: float) -> np.ndarray:
+        """``[4], [2] -> [4]``."""
+        import torch
+
+        x, y, v, th = (float(c) for c in state)
+        a, w = float(control[0]), float(control[1])
+        v1 = v + a * dt
+        th1 = th + w * dt
+        th_mid = th + 0.5 * w * dt
+        self._angles[:] = (th, th1, th_mid)
+        angles, sin, cos = self._tensors
+        torch.sin(angles, out=sin)
+        torch.cos(angles, out=cos)
+        sin0, sin1, sin_mid = self._sin.tolist()
+        cos0, cos1, cos_mid = self._cos.tolist()
+        if abs(w) < 1e-6:
+            dist = v * dt + 0.5 * a * dt * dt
+            dx, dy = dist * cos_mid, dist * sin_mid
+        else:
+            w_sq = w * w  # torch's w ** 2 is w * w
+            dx = (v1 * sin1 - v * sin0) / w + a * (cos1 - cos0) / w_sq
+            dy = (-v1 * cos1 + v * cos0) / w + a * (sin1 - sin0) / w_sq
+        return np.array((x + dx, y + dy, v1, th1))

@@ -7,11 +7,12 @@ import math
 import numpy as np
 import torch
 
-from racbf.dynamics import step, step_one
+from racbf.dynamics import StepOne, step, step_one
 
 
 def test_step_one_is_the_torch_step_bit_for_bit():
     rng = np.random.default_rng(0)
+    stepper = StepOne()  # its buffers reused
     for k in range(3000):
         state = np.array(
             [*rng.uniform(-500.0, 500.0, 2), rng.uniform(-5.0, 40.0), rng.uniform(-20.0, 20.0)]
@@ -21,6 +22,7 @@ def test_step_one_is_the_torch_step_bit_for_bit():
         dt = 0.1 if k % 2 else float(rng.uniform(0.01, 0.5))
         expected = step(torch.as_tensor(state), torch.as_tensor(control), dt).numpy()
         assert step_one(state, control, dt).tobytes() == expected.tobytes()
+        assert stepper(state, control, dt).tobytes() == expected.tobytes()
 
 
 def test_step_one_by_hand():
