@@ -12,6 +12,7 @@ import torch
 from racbf.agents.base import PolicyOutput
 from racbf.data.scene import Scene, SceneMap
 from racbf.geometry import box_corners_np as box_corners
+from racbf.geometry import box_signed_distance
 from racbf.sim.metrics import (
     METRIC_KEYS,
     aggregate_metrics,
@@ -21,8 +22,7 @@ from racbf.sim.metrics import (
     path_length,
     rollout_metrics,
 )
-from racbf.geometry import box_signed_distance
-from racbf.sim.rollout import RolloutResult, boxes_apart, first_overlap
+from racbf.sim.rollout import RolloutResult, box_separation, first_overlap
 
 SQUARE = SceneMap(drivable_areas=[np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])])
 
@@ -96,10 +96,10 @@ def test_first_overlap_agrees_with_shapely():
     assert agree > 250
 
 
-def test_boxes_apart_only_where_shapely_finds_a_gap():
+def test_box_separation_against_shapely_and_the_exact_test():
     rng = np.random.default_rng(5)
     ego_extent = np.array([4.8, 2.0])
-    told = 0
+    apart = overlapping = 0
     for _ in range(200):
         ego = np.array([*rng.uniform(-300, 300, 2), 0.0, rng.uniform(-10, 10)])
         others = np.column_stack(
@@ -111,15 +111,16 @@ def test_boxes_apart_only_where_shapely_finds_a_gap():
             ]
         )
         extents = rng.uniform(0.5, 6.0, (8, 2))
-        apart = boxes_apart(ego, ego_extent, others, extents)
+        gap = box_separation(ego, ego_extent, others, extents)
         ego_box = shapely.Polygon(box_corners(ego, ego_extent))
-        gaps = np.array(
-            [ego_box.distance(shapely.Polygon(c)) for c in box_corners(others, extents)]
-        )
-        # a gap on a separating axis is at most the distance, and the largest one at least
-        # the distance over √2 (two corners closest): apart means a gap, a clear gap is told
-        assert (gaps[apart] > 1e-6).all()
-        assert apart[gaps > 1e-3].all()
+        boxes = [shapely.Polygon(c) for c in box_corners(others, extents)]
+        distance = np.array([ego_box.distance(b) for b in boxes])
+        area = np.array([ego_box.intersection(b).area for b in boxes])
+        # a gap on a separating axis is at most the distance, and the largest one at least the
+        # distance over √2 (two corners closest)
+        assert (distance[gap > 0] >= gap[gap > 0] - 1e-9).all()
+        assert (gap[distance > 0] >= distance[distance > 0] / np.sqrt(2) - 1e-9).all()
+        assert (area[gap < -1e-6] > 0).all() and (gap[area > 1e-6] < 0).all()
         t = torch.as_tensor
         sd = box_signed_distance(
             t(ego[:2])[None],
@@ -129,11 +130,12 @@ def test_boxes_apart_only_where_shapely_finds_a_gap():
             t(others[:, 3]),
             t(extents),
         ).numpy()
-        assert (sd[apart] > 0).all()
-        told += int(apart.sum())
-    assert told > 400
+        np.testing.assert_allclose(sd[gap < 0], gap[gap < 0], atol=1e-9)  # the depth
+        assert (sd[gap > 0] > 0).all()
+        apart, overlapping = apart + int((gap > 0).sum()), overlapping + int((gap < 0).sum())
+    assert apart > 400 and overlapping > 200
     nan = np.array([[np.nan, 0.0, 0.0, 0.0]])
-    assert not boxes_apart(ego, ego_extent, nan, ego_extent[None]).any()
+    assert np.isnan(box_separation(ego, ego_extent, nan, ego_extent[None])).all()
 
 
 def _result(

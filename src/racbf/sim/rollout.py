@@ -24,7 +24,7 @@ from racbf.config import validate_finite
 from racbf.data.parallel import ray_map
 from racbf.data.recording import AgentStates, SceneRecorder
 from racbf.data.scene import Scene
-from racbf.dynamics import step_one as unicycle_step
+from racbf.dynamics import StepOne
 from racbf.geometry import box_signed_distance
 from racbf.sim.agents import EGO_ID
 from racbf.sim.metrics import drivable_area, off_road_flags
@@ -105,18 +105,18 @@ def _neighbours(ego: np.ndarray, agents: AgentStates, radius: float) -> np.ndarr
     return near[np.argsort(d[near], kind="stable")]
 
 
-APART_MARGIN_M = 1e-6  # boxes further apart than this are told apart without the exact test
+SEPARATION_MARGIN_M = 1e-6  # boxes separated (or overlapping) by more: no exact test needed
 
 
-def boxes_apart(
+def box_separation(
     ego: np.ndarray, extent: np.ndarray, states: np.ndarray, extents: np.ndarray
 ) -> np.ndarray:
-    """``[N]`` True where a separating axis (an edge normal of either box) leaves more than
-    :data:`APART_MARGIN_M` between the ego's box and box ``states [N, 4]``, ``extents [N, 2]``.
+    """The largest gap ``[N]`` (m) along the edge normals of the ego's box and of box
+    ``states [N, 4]``, ``extents [N, 2]`` (separating axes): positive where the boxes are apart
+    (by at least that), negative where they overlap; NaN for NaN states.
 
-    The exact test's signed distance (:func:`racbf.geometry.box_signed_distance`) is positive
-    there: its largest edge offset is this gap (rounding is far below the margin). False
-    also for NaN states.
+    It is the largest edge offset of the exact test (:func:`racbf.geometry.box_signed_distance`
+    is negative where it is), whose rounding is far below :data:`SEPARATION_MARGIN_M`.
     """
     d = states[:, :2] - ego[:2]
     ci, si = np.cos(ego[3]), np.sin(ego[3])
@@ -131,21 +131,26 @@ def boxes_apart(
         np.abs(d[:, 0] * cj + d[:, 1] * sj) - aj - ai * cos_ij - bi * sin_ij,
         np.abs(d[:, 1] * cj - d[:, 0] * sj) - bj - ai * sin_ij - bi * cos_ij,
     )
-    return np.maximum.reduce(gaps) > APART_MARGIN_M
+    return np.maximum.reduce(gaps)
 
 
 def first_overlap(
     ego: np.ndarray, extent: np.ndarray, states: np.ndarray, extents: np.ndarray
 ) -> int | None:
-    """Index of the first box in ``states [N, 4]`` overlapping the ego's box, else None:
-    boxes told apart by :func:`boxes_apart` do not overlap, the others are judged by the exact
-    test (:func:`racbf.geometry.box_signed_distance` < 0) when any is left."""
+    """Index of the first box in ``states [N, 4]`` overlapping the ego's box, else None: by
+    :func:`box_separation` where every box is apart or overlapping by more than
+    :data:`SEPARATION_MARGIN_M`, else by the exact test
+    (:func:`racbf.geometry.box_signed_distance` < 0)."""
     if len(states) == 0:
         return None
     reach = 0.5 * (np.hypot(*extent) + np.hypot(extents[:, 0], extents[:, 1]))
     close = np.flatnonzero(np.linalg.norm(states[:, :2] - ego[:2], axis=1) < reach)
-    if len(close) == 0 or boxes_apart(ego, extent, states[close], extents[close]).all():
+    if len(close) == 0:
         return None
+    gap = box_separation(ego, extent, states[close], extents[close])
+    if (np.abs(gap) > SEPARATION_MARGIN_M).all():
+        hit = np.flatnonzero(gap < 0.0)
+        return int(close[hit[0]]) if len(hit) else None
     t = torch.as_tensor
     sd = box_signed_distance(
         t(ego[:2])[None],
@@ -197,9 +202,10 @@ def _observe(
     near = _neighbours(ego, agents, config.neighbour_radius)
     if timer is not None:
         timer.lap("neighbours")
-    hit = first_overlap(ego, world.ego_extent, agents.states[near], agents.extents[near])
-    if hit is not None and log.collision is None:
-        log.collision = (k * world.dt, agents.ids[near[hit]])
+    if log.collision is None:  # only the first collision is kept
+        hit = first_overlap(ego, world.ego_extent, agents.states[near], agents.extents[near])
+        if hit is not None:
+            log.collision = (k * world.dt, agents.ids[near[hit]])
     if timer is not None:
         timer.lap("metrics")
     return agents, near
@@ -250,6 +256,7 @@ def _run(
     recorder = SceneRecorder(world.scenario_id, world.dt, world.num_steps + 1, world.map, EGO_ID)
     log, ego = _Log(), world.ego_state.copy()
     ego_inputs = np.zeros((world.num_steps, 2))  # log.inputs as an array
+    unicycle_step = StepOne()
     if timer is not None:
         timer.start()
     for k in range(world.num_steps):
