@@ -39,7 +39,7 @@ def resample_path(points: np.ndarray, spacing: float = 1.0) -> np.ndarray:
 def interpolate_states(scene: Scene, t: float) -> tuple[np.ndarray, np.ndarray]:
     """Scene states at time ``t`` by linear interpolation -> (``[A, 4]``, valid ``[A]``)."""
     stamps = scene.timestamps
-    i = int(np.clip(np.searchsorted(stamps, t, side="right") - 1, 0, len(stamps) - 1))
+    i = min(max(int(np.searchsorted(stamps, t, side="right")) - 1, 0), len(stamps) - 1)
     if i == len(stamps) - 1 or abs(t - stamps[i]) < 1e-9:
         return scene.states[:, i].copy(), scene.valid[:, i].copy()
     w = (t - stamps[i]) / (stamps[i + 1] - stamps[i])

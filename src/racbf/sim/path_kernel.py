@@ -79,22 +79,22 @@ def _project(
     box_hi: int,
     x: float,
     y: float,
+    gaps: np.ndarray,
 ) -> tuple[float, float, float, float]:
     """(x, y) projected onto the polyline ``points[lo:hi]``: arc length s, signed lateral
     offset (left positive) and the closest segment's direction (dx, dy); its first closest
-    segment on a tie. The first segment, then the nearest box's, then the other boxes'."""
+    segment on a tie. The first segment, then the nearest box's, then the other boxes' (``gaps``:
+    room for the distances to the boxes)."""
     best_dist, best_t = _segment(points, lo, x, y)
     best = lo
     nearest, nearest_gap = box_lo, np.inf
     for b in range(box_lo, box_hi):
-        gap = _box_gap(boxes, b, x, y)
-        if gap < nearest_gap:
-            nearest, nearest_gap = b, gap
+        gaps[b - box_lo] = _box_gap(boxes, b, x, y)
+        if gaps[b - box_lo] < nearest_gap:
+            nearest, nearest_gap = b, gaps[b - box_lo]
     for k in range(box_lo - 1, box_hi):
         b = nearest if k < box_lo else k
-        if k >= box_lo and (
-            b == nearest or _box_gap(boxes, b, x, y) > np.sqrt(best_dist) + MARGIN_M
-        ):
+        if k >= box_lo and (b == nearest or gaps[b - box_lo] > np.sqrt(best_dist) + MARGIN_M):
             continue
         first = lo + (b - box_lo) * CHUNK
         for p in range(first, min(first + CHUNK, hi - 1)):
@@ -140,6 +140,7 @@ def project_near(
     seg_x = np.empty(total)
     seg_y = np.empty(total)
     n = 0
+    gaps = np.empty(max(np.max(np.diff(box_offsets)), 1) if len(box_offsets) > 1 else 1)
     for k in range(len(drivers)):
         d = drivers[k]
         lo, hi = offsets[d], offsets[d + 1]
@@ -151,7 +152,7 @@ def project_near(
             if not (near > 1e-6 and near < reach):
                 continue
             s_out[n], lat_out[n], seg_x[n], seg_y[n] = _project(
-                points, arc, lo, hi, boxes, box_lo, box_hi, x, y
+                points, arc, lo, hi, boxes, box_lo, box_hi, x, y, gaps
             )
             row[n], agent[n] = k, j
             n += 1
