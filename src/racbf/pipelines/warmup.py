@@ -35,6 +35,7 @@ def warm_kernels() -> None:
     from racbf.control.filter import FilterConfig
     from racbf.control.road import RoadConfig, road_rows, segment_joints
     from racbf.control.rows import row_groups
+    from racbf.sim import path_kernel
 
     config = BarrierConfig()
     for pairs in (1, PARALLEL_MIN_PAIRS):  # below the threshold serial, at it threaded
@@ -83,6 +84,18 @@ def warm_kernels() -> None:
     others = np.array([[12.0, 0.5, 5.0, 0.0], [3.0, 0.0, 5.0, 0.0]])
     row, agent, s, lateral, _, _ = route_kernel.project_near(
         points, arc, offsets, np.zeros(1, dtype=np.int64), np.zeros((1, 2)), others, 90.0
+    )
+    boxes, box_offsets = path_kernel.chunk_boxes(points, offsets)
+    path_kernel.project_near(
+        points,
+        arc,
+        offsets,
+        boxes,
+        box_offsets,
+        np.zeros(1, dtype=np.int64),
+        np.zeros((1, 2)),
+        others,
+        90.0,
     )
     ones = np.ones(len(row))
     route_kernel.nearest_leaders(
