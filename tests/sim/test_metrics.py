@@ -22,7 +22,8 @@ from racbf.sim.metrics import (
     path_length,
     rollout_metrics,
 )
-from racbf.sim.rollout import RolloutResult, box_separation, first_overlap
+from racbf.sim.overlap_kernel import separation
+from racbf.sim.rollout import RolloutResult, first_overlap
 
 SQUARE = SceneMap(drivable_areas=[np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])])
 
@@ -96,7 +97,7 @@ def test_first_overlap_agrees_with_shapely():
     assert agree > 250
 
 
-def test_box_separation_against_shapely_and_the_exact_test():
+def test_separation_against_shapely_and_the_exact_test():
     rng = np.random.default_rng(5)
     ego_extent = np.array([4.8, 2.0])
     apart = overlapping = 0
@@ -111,7 +112,7 @@ def test_box_separation_against_shapely_and_the_exact_test():
             ]
         )
         extents = rng.uniform(0.5, 6.0, (8, 2))
-        gap = box_separation(ego, ego_extent, others, extents)
+        gap = separation(ego, ego_extent, others, extents)
         ego_box = shapely.Polygon(box_corners(ego, ego_extent))
         boxes = [shapely.Polygon(c) for c in box_corners(others, extents)]
         distance = np.array([ego_box.distance(b) for b in boxes])
@@ -134,8 +135,8 @@ def test_box_separation_against_shapely_and_the_exact_test():
         assert (sd[gap > 0] > 0).all()
         apart, overlapping = apart + int((gap > 0).sum()), overlapping + int((gap < 0).sum())
     assert apart > 400 and overlapping > 200
-    nan = np.array([[np.nan, 0.0, 0.0, 0.0]])
-    assert np.isnan(box_separation(ego, ego_extent, nan, ego_extent[None])).all()
+    odd = np.array([[np.nan, 0.0, 0.0, 0.0], [np.inf, 0.0, 0.0, 0.0]])
+    assert np.isnan(separation(ego, ego_extent, odd, np.tile(ego_extent, (2, 1)))).all()
 
 
 def _result(

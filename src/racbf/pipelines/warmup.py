@@ -35,7 +35,7 @@ def warm_kernels() -> None:
     from racbf.control.filter import FilterConfig
     from racbf.control.road import RoadConfig, road_rows, segment_joints
     from racbf.control.rows import row_groups
-    from racbf.sim import path_kernel
+    from racbf.sim import overlap_kernel, path_kernel
 
     config = BarrierConfig()
     for pairs in (1, PARALLEL_MIN_PAIRS):  # below the threshold serial, at it threaded
@@ -97,6 +97,8 @@ def warm_kernels() -> None:
         others,
         90.0,
     )
+    extent = np.array([4.5, 1.9])
+    overlap_kernel.first_overlap(np.zeros(4), extent, others, np.tile(extent, (2, 1)))
     ones = np.ones(len(row))
     route_kernel.nearest_leaders(
         1,

@@ -26,6 +26,7 @@ from racbf.data.recording import AgentStates, SceneRecorder
 from racbf.data.scene import Scene
 from racbf.dynamics import StepOne
 from racbf.geometry import box_signed_distance
+from racbf.sim import overlap_kernel
 from racbf.sim.agents import EGO_ID
 from racbf.sim.metrics import drivable_area, off_road_flags
 from racbf.sim.scenarios import ScenarioSpec, World, build_world
@@ -105,52 +106,22 @@ def _neighbours(ego: np.ndarray, agents: AgentStates, radius: float) -> np.ndarr
     return near[np.argsort(d[near], kind="stable")]
 
 
-SEPARATION_MARGIN_M = 1e-6  # boxes separated (or overlapping) by more: no exact test needed
-
-
-def box_separation(
-    ego: np.ndarray, extent: np.ndarray, states: np.ndarray, extents: np.ndarray
-) -> np.ndarray:
-    """The largest gap ``[N]`` (m) along the edge normals of the ego's box and of box
-    ``states [N, 4]``, ``extents [N, 2]`` (separating axes): positive where the boxes are apart
-    (by at least that), negative where they overlap; NaN for NaN states.
-
-    It is the largest edge offset of the exact test (:func:`racbf.geometry.box_signed_distance`
-    is negative where it is), whose rounding is far below :data:`SEPARATION_MARGIN_M`.
-    """
-    d = states[:, :2] - ego[:2]
-    ci, si = np.cos(ego[3]), np.sin(ego[3])
-    cj, sj = np.cos(states[:, 3]), np.sin(states[:, 3])
-    ai, bi = 0.5 * extent[0], 0.5 * extent[1]
-    aj, bj = 0.5 * extents[:, 0], 0.5 * extents[:, 1]
-    # |cos| and |sin| of the angle between the boxes' length axes
-    cos_ij, sin_ij = np.abs(ci * cj + si * sj), np.abs(ci * sj - si * cj)
-    gaps = (
-        np.abs(d[:, 0] * ci + d[:, 1] * si) - ai - aj * cos_ij - bj * sin_ij,
-        np.abs(d[:, 1] * ci - d[:, 0] * si) - bi - aj * sin_ij - bj * cos_ij,
-        np.abs(d[:, 0] * cj + d[:, 1] * sj) - aj - ai * cos_ij - bi * sin_ij,
-        np.abs(d[:, 1] * cj - d[:, 0] * sj) - bj - ai * sin_ij - bi * cos_ij,
-    )
-    return np.maximum.reduce(gaps)
-
-
 def first_overlap(
     ego: np.ndarray, extent: np.ndarray, states: np.ndarray, extents: np.ndarray
 ) -> int | None:
-    """Index of the first box in ``states [N, 4]`` overlapping the ego's box, else None: by
-    :func:`box_separation` where every box is apart or overlapping by more than
-    :data:`SEPARATION_MARGIN_M`, else by the exact test
+    """Index of the first box in ``states [N, 4]`` overlapping the ego's box, else None: by the
+    separating-axis test (:func:`racbf.sim.overlap_kernel.first_overlap`) where every box is
+    apart or overlapping by more than its margin, else by the exact test
     (:func:`racbf.geometry.box_signed_distance` < 0)."""
     if len(states) == 0:
         return None
+    decided = overlap_kernel.first_overlap(ego, extent, states, extents)
+    if decided != overlap_kernel.UNDECIDED:
+        return None if decided < 0 else decided
     reach = 0.5 * (np.hypot(*extent) + np.hypot(extents[:, 0], extents[:, 1]))
     close = np.flatnonzero(np.linalg.norm(states[:, :2] - ego[:2], axis=1) < reach)
     if len(close) == 0:
         return None
-    gap = box_separation(ego, extent, states[close], extents[close])
-    if (np.abs(gap) > SEPARATION_MARGIN_M).all():
-        hit = np.flatnonzero(gap < 0.0)
-        return int(close[hit[0]]) if len(hit) else None
     t = torch.as_tensor
     sd = box_signed_distance(
         t(ego[:2])[None],
