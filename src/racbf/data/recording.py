@@ -64,8 +64,8 @@ class SceneRecorder:
         self.extents: list[np.ndarray] = []
         self.states = np.zeros((8, num_steps, 4))
         self.valid = np.zeros((8, num_steps), dtype=bool)
-        self.inputs = np.zeros((8, num_steps, 2))  # finite differences of steps < self.final
-        self.final = 0
+        self._inputs = np.zeros((8, num_steps, 2))  # finite differences of steps < self._final
+        self._final = 0
         self._extents: np.ndarray | None = None  # self.extents as an array
         self._rows: dict[int, tuple[tuple[str, ...], np.ndarray]] = {}  # id(ids) -> (ids, rows)
 
@@ -73,7 +73,7 @@ class SceneRecorder:
         rows = self._rows_of(agents)
         self.states[rows, step] = agents.states
         self.valid[rows, step] = True
-        self.final = min(self.final, max(step - 1, 0))  # steps step - 1 .. step + 1 change
+        self._final = min(self._final, max(step - 1, 0))  # steps step - 1 .. step + 1 change
 
     def _rows_of(self, agents: AgentStates) -> np.ndarray:
         """The agents' rows ``[N]`` (new agents added), kept for the last few ids tuples."""
@@ -98,7 +98,7 @@ class SceneRecorder:
         if row == self.states.shape[0]:
             self.states = np.concatenate([self.states, np.zeros_like(self.states)])
             self.valid = np.concatenate([self.valid, np.zeros_like(self.valid)])
-            self.inputs = np.concatenate([self.inputs, np.zeros_like(self.inputs)])
+            self._inputs = np.concatenate([self._inputs, np.zeros_like(self._inputs)])
         self.index[agent_id] = row
         self.types.append(agent_type)
         self.extents.append(np.array(extent, dtype=float))
@@ -106,16 +106,16 @@ class SceneRecorder:
 
     def _difference_inputs(self, a: int, t: int) -> np.ndarray:
         """:func:`finite_difference_inputs` of steps 0..t-1 of the first a agents ``[a, t, 2]``:
-        the kept steps, and those from ``final`` on by differences over their neighbours."""
-        lo = min(self.final, t - 1)
+        the kept steps, and those from ``_final`` on by differences over their neighbours."""
+        lo = min(self._final, t - 1)
         start = max(lo - 1, 0)
         new = finite_difference_inputs(self.states[:a, start:t], self.valid[:a, start:t], self.dt)[
             :, lo - start :
         ]
-        self.inputs[:a, lo : t - 1] = new[:, :-1]  # the last step's differs once t grows
-        self.final = max(self.final, t - 1)
+        self._inputs[:a, lo : t - 1] = new[:, :-1]  # the last step's differs once t grows
+        self._final = max(self._final, t - 1)
         out = np.empty((a, t, 2))
-        out[:, :lo] = self.inputs[:a, :lo]
+        out[:, :lo] = self._inputs[:a, :lo]
         out[:, lo:] = new
         return out
 
