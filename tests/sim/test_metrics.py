@@ -7,10 +7,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import shapely
+import torch
 
 from racbf.agents.base import PolicyOutput
 from racbf.data.scene import Scene, SceneMap
 from racbf.geometry import box_corners_np as box_corners
+from racbf.geometry import box_signed_distance
 from racbf.sim.metrics import (
     METRIC_KEYS,
     aggregate_metrics,
@@ -20,6 +22,7 @@ from racbf.sim.metrics import (
     path_length,
     rollout_metrics,
 )
+from racbf.sim.overlap_kernel import separation
 from racbf.sim.rollout import RolloutResult, first_overlap
 
 SQUARE = SceneMap(drivable_areas=[np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])])
@@ -92,6 +95,48 @@ def test_first_overlap_agrees_with_shapely():
         assert first_overlap(ego, ego_extent, others, extents) == expected
         agree += 1
     assert agree > 250
+
+
+def test_separation_against_shapely_and_the_exact_test():
+    rng = np.random.default_rng(5)
+    ego_extent = np.array([4.8, 2.0])
+    apart = overlapping = 0
+    for _ in range(200):
+        ego = np.array([*rng.uniform(-300, 300, 2), 0.0, rng.uniform(-10, 10)])
+        others = np.column_stack(
+            [
+                ego[0] + rng.uniform(-7, 7, 8),
+                ego[1] + rng.uniform(-7, 7, 8),
+                np.zeros(8),
+                rng.uniform(-10, 10, 8),
+            ]
+        )
+        extents = rng.uniform(0.5, 6.0, (8, 2))
+        gap = separation(ego, ego_extent, others, extents)
+        ego_box = shapely.Polygon(box_corners(ego, ego_extent))
+        boxes = [shapely.Polygon(c) for c in box_corners(others, extents)]
+        distance = np.array([ego_box.distance(b) for b in boxes])
+        area = np.array([ego_box.intersection(b).area for b in boxes])
+        # a gap on a separating axis is at most the distance, and the largest one at least the
+        # distance over √2 (two corners closest)
+        assert (distance[gap > 0] >= gap[gap > 0] - 1e-9).all()
+        assert (gap[distance > 0] >= distance[distance > 0] / np.sqrt(2) - 1e-9).all()
+        assert (area[gap < -1e-6] > 0).all() and (gap[area > 1e-6] < 0).all()
+        t = torch.as_tensor
+        sd = box_signed_distance(
+            t(ego[:2])[None],
+            t(ego[3:4]),
+            t(ego_extent)[None],
+            t(others[:, :2]),
+            t(others[:, 3]),
+            t(extents),
+        ).numpy()
+        np.testing.assert_allclose(sd[gap < 0], gap[gap < 0], atol=1e-9)  # the depth
+        assert (sd[gap > 0] > 0).all()
+        apart, overlapping = apart + int((gap > 0).sum()), overlapping + int((gap < 0).sum())
+    assert apart > 400 and overlapping > 200
+    odd = np.array([[np.nan, 0.0, 0.0, 0.0], [np.inf, 0.0, 0.0, 0.0]])
+    assert np.isnan(separation(ego, ego_extent, odd, np.tile(ego_extent, (2, 1)))).all()
 
 
 def _result(

@@ -35,6 +35,7 @@ def warm_kernels() -> None:
     from racbf.control.filter import FilterConfig
     from racbf.control.road import RoadConfig, road_rows, segment_joints
     from racbf.control.rows import row_groups
+    from racbf.sim import overlap_kernel, path_kernel
 
     config = BarrierConfig()
     for pairs in (1, PARALLEL_MIN_PAIRS):  # below the threshold serial, at it threaded
@@ -84,6 +85,20 @@ def warm_kernels() -> None:
     row, agent, s, lateral, _, _ = route_kernel.project_near(
         points, arc, offsets, np.zeros(1, dtype=np.int64), np.zeros((1, 2)), others, 90.0
     )
+    boxes, box_offsets = path_kernel.chunk_boxes(points, offsets)
+    path_kernel.project_near(
+        points,
+        arc,
+        offsets,
+        boxes,
+        box_offsets,
+        np.zeros(1, dtype=np.int64),
+        np.zeros((1, 2)),
+        others,
+        90.0,
+    )
+    extent = np.array([4.5, 1.9])
+    overlap_kernel.first_overlap(np.zeros(4), extent, others, np.tile(extent, (2, 1)))
     ones = np.ones(len(row))
     route_kernel.nearest_leaders(
         1,

@@ -18,6 +18,7 @@ from racbf.data.recording import AgentStates
 from racbf.data.route import Route
 from racbf.data.scene import Scene
 from racbf.geometry import arctan2, wrap_angle
+from racbf.sim import path_kernel
 from racbf.sim.agents import EGO_ID
 
 OTHERS_MODES = ("replay", "idm")
@@ -38,7 +39,7 @@ def resample_path(points: np.ndarray, spacing: float = 1.0) -> np.ndarray:
 def interpolate_states(scene: Scene, t: float) -> tuple[np.ndarray, np.ndarray]:
     """Scene states at time ``t`` by linear interpolation -> (``[A, 4]``, valid ``[A]``)."""
     stamps = scene.timestamps
-    i = int(np.clip(np.searchsorted(stamps, t, side="right") - 1, 0, len(stamps) - 1))
+    i = min(max(int(np.searchsorted(stamps, t, side="right")) - 1, 0), len(stamps) - 1)
     if i == len(stamps) - 1 or abs(t - stamps[i]) < 1e-9:
         return scene.states[:, i].copy(), scene.valid[:, i].copy()
     w = (t - stamps[i]) / (stamps[i + 1] - stamps[i])
@@ -79,6 +80,8 @@ class LogTraffic:
             else _Drivers.pack([], [], [], [], scene.extents, 0.0)
         )
         self._now: AgentStates | None = None  # the agents at ``time`` (computed once)
+        # the rows, ids, types and extents of the agents present, while the same agents are
+        self._present: tuple[np.ndarray, tuple[str, ...], tuple[str, ...], np.ndarray] | None = None
         # a logged agent called "ego" that is not the rollout's ego keeps its track as "log-ego"
         self.names = [
             f"log-{a}" if a == EGO_ID and i != ego_index else a
@@ -119,13 +122,18 @@ class LogTraffic:
             states[d.rows[live]] = d.states()[live]
         valid[self.ego_index] = False
         idx = np.flatnonzero(valid)
-        sc = self.scene
-        return AgentStates(
-            tuple(self.names[i] for i in idx),
-            tuple(sc.agent_types[i] for i in idx),
-            sc.extents[idx].astype(float),
-            states[idx].astype(float),
-        )
+        if self._present is None or not np.array_equal(self._present[0], idx):
+            sc = self.scene
+            extents = sc.extents[idx].astype(float)
+            extents.flags.writeable = False  # shared by the steps with the same agents
+            self._present = (
+                idx,
+                tuple(self.names[i] for i in idx),
+                tuple(sc.agent_types[i] for i in idx),
+                extents,
+            )
+        _, ids, types, extents = self._present
+        return AgentStates(ids, types, extents, states[idx].astype(float))
 
     def step(self, ego_next: np.ndarray | None = None) -> None:
         """Drivers decide on the current state (ego included), then everyone moves by dt."""
@@ -152,10 +160,12 @@ class LogTraffic:
         if len(moving) == 0:
             return
         me = d.states()[moving]
-        row, agent, s, lateral, seg_x, seg_y = route_kernel.project_near(
+        row, agent, s, lateral, seg_x, seg_y = path_kernel.project_near(
             d.points,
             d.arc,
             d.offsets,
+            d.boxes,
+            d.box_offsets,
             moving,
             np.ascontiguousarray(me[:, :2]),
             others,
@@ -194,6 +204,8 @@ class _Drivers:
         rows: each driver's agent index in the scene.
         points ``[P, 2]``, arc ``[P]``, offsets ``[D + 1]``: the packed paths
             (:mod:`racbf.agents.route_kernel`); length: each path's length, m.
+        boxes ``[Q, 4]``, box_offsets ``[D + 1]``: the paths' bounding boxes
+            (:func:`racbf.sim.path_kernel.chunk_boxes`).
         limit: desired speed (the top logged speed), m/s; start_time: first valid time, s.
         extents ``[D, 2]``; s: arc length, m; v: speed, m/s; active, done: flags.
     """
@@ -202,6 +214,8 @@ class _Drivers:
     points: np.ndarray
     arc: np.ndarray
     offsets: np.ndarray
+    boxes: np.ndarray
+    box_offsets: np.ndarray
     length: np.ndarray
     limit: np.ndarray
     start_time: np.ndarray
@@ -228,11 +242,16 @@ class _Drivers:
     ) -> _Drivers:
         sizes = [len(r.points) for r in routes]
         start = np.array(starts, dtype=float)
+        points = np.concatenate([r.points for r in routes]) if routes else np.zeros((0, 2))
+        offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        boxes, box_offsets = path_kernel.chunk_boxes(points, offsets)
         return cls(
             rows=np.array(rows, dtype=np.int64),
-            points=np.concatenate([r.points for r in routes]) if routes else np.zeros((0, 2)),
+            points=points,
             arc=np.concatenate([r.arc_length for r in routes]) if routes else np.zeros(0),
-            offsets=np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+            offsets=offsets,
+            boxes=boxes,
+            box_offsets=box_offsets,
             length=np.array([r.length for r in routes], dtype=float),
             limit=np.array([float(r.speed_limits[0]) for r in routes], dtype=float),
             start_time=start,

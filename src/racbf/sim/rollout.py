@@ -24,8 +24,9 @@ from racbf.config import validate_finite
 from racbf.data.parallel import ray_map
 from racbf.data.recording import AgentStates, SceneRecorder
 from racbf.data.scene import Scene
-from racbf.dynamics import step as unicycle_step
+from racbf.dynamics import StepOne
 from racbf.geometry import box_signed_distance
+from racbf.sim import overlap_kernel
 from racbf.sim.agents import EGO_ID
 from racbf.sim.metrics import drivable_area, off_road_flags
 from racbf.sim.scenarios import ScenarioSpec, World, build_world
@@ -108,9 +109,15 @@ def _neighbours(ego: np.ndarray, agents: AgentStates, radius: float) -> np.ndarr
 def first_overlap(
     ego: np.ndarray, extent: np.ndarray, states: np.ndarray, extents: np.ndarray
 ) -> int | None:
-    """Index of the first box in ``states [N, 4]`` overlapping the ego's box, else None."""
+    """Index of the first box in ``states [N, 4]`` overlapping the ego's box, else None: by the
+    separating-axis test (:func:`racbf.sim.overlap_kernel.first_overlap`) where every box is
+    apart or overlapping by more than its margin, else by the exact test
+    (:func:`racbf.geometry.box_signed_distance` < 0)."""
     if len(states) == 0:
         return None
+    decided = overlap_kernel.first_overlap(ego, extent, states, extents)
+    if decided != overlap_kernel.UNDECIDED:
+        return None if decided < 0 else decided
     reach = 0.5 * (np.hypot(*extent) + np.hypot(extents[:, 0], extents[:, 1]))
     close = np.flatnonzero(np.linalg.norm(states[:, :2] - ego[:2], axis=1) < reach)
     if len(close) == 0:
@@ -126,6 +133,9 @@ def first_overlap(
     )
     hit = np.flatnonzero(sd.numpy() < 0.0)
     return int(close[hit[0]]) if len(hit) else None
+
+
+_EGO_IDS, _EGO_TYPES = (EGO_ID,), ("vehicle",)  # the ego's ids and types in the recording
 
 
 @dataclass
@@ -156,16 +166,17 @@ def _observe(
     agents = world.traffic.agents()
     if timer is not None:
         timer.lap("simulator")
-    recorder.record(k, AgentStates((EGO_ID,), ("vehicle",), world.ego_extent[None], ego[None]))
+    recorder.record(k, AgentStates(_EGO_IDS, _EGO_TYPES, world.ego_extent[None], ego[None]))
     recorder.record(k, agents)
     if timer is not None:
         timer.lap("recording")
     near = _neighbours(ego, agents, config.neighbour_radius)
     if timer is not None:
         timer.lap("neighbours")
-    hit = first_overlap(ego, world.ego_extent, agents.states[near], agents.extents[near])
-    if hit is not None and log.collision is None:
-        log.collision = (k * world.dt, agents.ids[near[hit]])
+    if log.collision is None:  # only the first collision is kept
+        hit = first_overlap(ego, world.ego_extent, agents.states[near], agents.extents[near])
+        if hit is not None:
+            log.collision = (k * world.dt, agents.ids[near[hit]])
     if timer is not None:
         timer.lap("metrics")
     return agents, near
@@ -215,6 +226,8 @@ def _run(
 ) -> RolloutResult:
     recorder = SceneRecorder(world.scenario_id, world.dt, world.num_steps + 1, world.map, EGO_ID)
     log, ego = _Log(), world.ego_state.copy()
+    ego_inputs = np.zeros((world.num_steps, 2))  # log.inputs as an array
+    unicycle_step = StepOne()
     if timer is not None:
         timer.start()
     for k in range(world.num_steps):
@@ -228,7 +241,7 @@ def _run(
         )
         if timer is not None:
             timer.lap("nominal")
-        history = recorder.scene(k, {EGO_ID: np.array(log.inputs).reshape(-1, 2)})
+        history = recorder.scene(k, {EGO_ID: ego_inputs[:k]})
         obs = EgoObservation(
             k * world.dt,
             k,
@@ -251,6 +264,7 @@ def _run(
             raise TypeError(f"policy returned {type(out).__name__}, expected PolicyOutput")
         u = np.asarray(out.u, dtype=float)
         log.inputs.append(u)
+        ego_inputs[k] = u
         log.desired.append(u_des)
         log.ids.append(obs.neighbour_ids)
         log.states.append(n_states)
@@ -259,7 +273,7 @@ def _run(
         log.outputs.append(out)
         if timer is not None:
             timer.lap("recording")
-        ego = unicycle_step(torch.as_tensor(ego), torch.as_tensor(u), world.dt).numpy()
+        ego = unicycle_step(ego, u, world.dt)
         if timer is not None:
             timer.lap("ego step")
         world.traffic.step(ego)
