@@ -116,7 +116,6 @@ from racbf.control.road import RoadConfig, RoadRows
 from racbf.control.rows import (
     AffineRows,
     ConstraintRows,
-    RowGroup,
     RowTable,
     as_rows,
     check_inputs,
@@ -265,8 +264,8 @@ class FilterResult:
     converged: Any
     road_slack: Any = None
     extra_slack: Any = None
-    #: (row group, [B, N], reference array) of :attr:`rows`
-    actual: tuple[RowGroup, tuple[int, ...], Any] | None = field(
+    #: (the step's row table, [B, N], reference array) of :attr:`rows` (its first group)
+    actual: tuple[RowTable, tuple[int, ...], Any] | None = field(
         default=None, repr=False, compare=False
     )
 
@@ -274,7 +273,8 @@ class FilterResult:
     def rows(self) -> ConstraintRows:
         if self.actual is None:
             raise ValueError("this FilterResult holds no rows")
-        return as_rows(*self.actual)
+        table, shape, reference = self.actual
+        return as_rows(table.groups()[0], shape, reference)
 
 
 class SafetyFilter:
@@ -348,7 +348,7 @@ class SafetyFilter:
             intervention=like(_norm(u - u_np), like_u),
             constraint=like(np.where(m, value, np.inf), states),
             converged=like(np.asarray(converged), like_u),
-            actual=(table.groups()[0], m.shape, states),
+            actual=(table, m.shape, states),
             road_slack=None if road_slack is None else like(road_slack, like_u),
             extra_slack=like(extra_slack, like_u) if extra else None,
         )
