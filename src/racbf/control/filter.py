@@ -691,6 +691,9 @@ def _weights(config: FilterConfig, speed: np.ndarray) -> tuple[float, float] | n
     """:meth:`FilterConfig.weights` from the speeds ``[B]``."""
     if config.cost == "input":
         return config.input_weights
+    if speed.shape == (1,):  # one agent: the same operations on its speed alone
+        one = max(abs(float(speed[0])), config.speed_floor)
+        return np.array([[1.0, config.lateral_weight * (one * one)]])
     floor = np.maximum(np.abs(speed), config.speed_floor)
     return np.stack((np.ones_like(floor), config.lateral_weight * floor**2), -1)
 
