@@ -21,6 +21,7 @@ neighbour it must assume will come at it, backed across a simulated intersection
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -76,6 +77,7 @@ class FilteredEgo:
         self.gamma_every = max(1, gamma_every)
         self._held: dict[str, float] = {}
         self._segments: tuple[SceneMap | None, np.ndarray, np.ndarray] | None = None
+        self._raised: tuple[str, SafetyFilter] | None = None
 
     def segments(self, scene_map: SceneMap | None) -> np.ndarray:
         """The drivable area's boundary segments ``[S, 2, 2]`` (computed once per map)."""
@@ -108,8 +110,11 @@ class FilteredEgo:
         floor = max(bounds.accel[0], min(brake_floor(obs.ego_state[2], obs.dt), bounds.accel[1]))
         if floor <= bounds.accel[0]:
             return self.filter
-        box = InputBounds(accel=(floor, bounds.accel[1]), yaw_rate=bounds.yaw_rate)
-        return SafetyFilter(_with_bounds(self.filter.config, box))
+        key = float(floor).hex()
+        if self._raised is None or self._raised[0] != key:  # the same floor: a car at rest
+            box = InputBounds(accel=(floor, bounds.accel[1]), yaw_rate=bounds.yaw_rate)
+            self._raised = (key, SafetyFilter(_with_bounds(self.filter.config, box)))
+        return self._raised[1]
 
     def _neighbours(
         self, obs: EgoObservation, gamma: np.ndarray | None
@@ -122,9 +127,7 @@ class FilteredEgo:
             return states, extents, gamma
         # clipped to the box 𝒰_j the unicycle model allows (logged headings jitter: a pedestrian's
         # read up to 15 rad/s on an AV2 log)
-        rates = np.clip(
-            yaw_rates(obs.scene, obs.step, obs.neighbour_ids), *cfg.other_bounds.yaw_rate
-        )
+        rates = _clip(yaw_rates(obs.scene, obs.step, obs.neighbour_ids), *cfg.other_bounds.yaw_rate)
         chords, source = chord_neighbours(states, rates, cfg.barrier.horizon, cfg.chord_min_rate)
         if source.size == 0:
             return states, extents, gamma
@@ -217,9 +220,27 @@ class FilteredEgo:
 
 def _total(values: np.ndarray) -> float:
     """The sum of a filter result's slack values, summed as torch sums them (the order of
-    the additions the recorded figures were made with)."""
+    the additions the recorded figures were made with).
 
+    torch's sum starts from +0.0, so zeros alone sum to +0.0 and one finite non-zero value
+    among zeros to that value, in any order of the additions: those (most steps) skip torch.
+    """
+    nonzero = np.flatnonzero(values)
+    if len(nonzero) == 0:
+        return 0.0
+    if len(nonzero) == 1:
+        value = float(values.flat[nonzero[0]])
+        if math.isfinite(value):
+            return value
     return float(torch.from_numpy(np.ascontiguousarray(values)).sum())
+
+
+def _clip(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """``np.clip(values, lo, hi)`` (the same bytes) in two ufunc calls where the bounds are
+    finite and non-zero (np.maximum and np.minimum treat ±0 and NaN bounds otherwise)."""
+    if lo and hi and math.isfinite(lo) and math.isfinite(hi):
+        return np.minimum(np.maximum(values, lo), hi)
+    return np.clip(values, lo, hi)
 
 
 def _with_bounds(config: FilterConfig, bounds: InputBounds) -> FilterConfig:

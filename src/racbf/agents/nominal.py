@@ -90,7 +90,10 @@ def pure_pursuit_yaw_rate(
     """ω = v·2 sin α / ℓ toward the route point one look-ahead ahead of the ego's projection."""
     x, y, v, theta = state
     lookahead = max(config.lookahead_min, config.lookahead_time * abs(v))
-    target = route.point_at(s_ego + lookahead)
+    if route.points.dtype == np.float64:
+        target = route_kernel.point_at(route.points, route.arc_length, s_ego + lookahead)
+    else:
+        target = route.point_at(s_ego + lookahead)
     dx, dy = target[0] - x, target[1] - y
     dist = max(float(np.hypot(dx, dy)), 1e-3)
     alpha = np.arctan2(dy, dx) - theta
@@ -99,20 +102,35 @@ def pure_pursuit_yaw_rate(
 
 def desired_speed(route: Route, s_ego: float, config: NominalConfig) -> float:
     """v₀: the speed that lets the driver meet every limit within the preview at braking b."""
-    arc = route.arc_length
-    ahead = (arc >= s_ego) & (arc <= s_ego + config.preview_distance)
-    if not ahead.any():
+    arc, cap_sq = _speed_caps(route, config)
+    # arc is increasing: the points within the preview [s_ego, s_ego + preview] are one run
+    lo = int(np.searchsorted(arc, s_ego, side="left"))
+    hi = int(np.searchsorted(arc, s_ego + config.preview_distance, side="right"))
+    if hi <= lo:
         return float(np.interp(s_ego, arc, route.speed_limits))
-    kappa = np.maximum(route.curvature[ahead], 1e-6)
+    # sqrt is monotone and correctly rounded: the root of the least square is the least root
+    return float(np.sqrt((cap_sq[lo:hi] + 2.0 * config.decel_comfort * (arc[lo:hi] - s_ego)).min()))
+
+
+_caps: list[tuple[Route, NominalConfig, np.ndarray, np.ndarray]] = []
+
+
+def _speed_caps(route: Route, config: NominalConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The route's arc lengths ``[P]`` and the square of the speed cap at each point ``[P]``,
+    m²/s²: the least of the speed limit and the curve's lateral-acceleration and yaw-rate
+    limits. Kept for the last (route, config) asked for (a rollout asks for one)."""
+    if _caps and _caps[0][0] is route and _caps[0][1] is config:
+        return _caps[0][2], _caps[0][3]
+    kappa = np.maximum(route.curvature, 1e-6)
     cap = np.minimum.reduce(
         [
-            route.speed_limits[ahead],
+            route.speed_limits,
             np.sqrt(config.lateral_accel_max / kappa),
             0.9 * config.bounds.yaw_rate[1] / kappa,
         ]
     )
-    reach = np.sqrt(cap**2 + 2.0 * config.decel_comfort * (arc[ahead] - s_ego))
-    return float(reach.min())
+    _caps[:] = [(route, config, route.arc_length, cap**2)]
+    return route.arc_length, cap**2
 
 
 def leader_gap(
@@ -207,15 +225,63 @@ def nominal_input(
         neighbour_states: ``[N, 4]``; neighbour_extents: ``[N, 2]``.
         route: the ego's planned path; dt: control period, s (no reversing within one step).
     """
-    s_ego = float(project(route, state[None, :2])[0][0])
+    if not _float64(route.points, state, extent, neighbour_states, neighbour_extents):
+        s_ego = float(project(route, state[None, :2])[0][0])
+        leader = leader_gap(
+            state, extent, s_ego, neighbour_states, neighbour_extents, route, config
+        )
+    else:
+        s_ego, leader = _ego_and_leader(
+            state, extent, neighbour_states, neighbour_extents, route, config
+        )
     omega = pure_pursuit_yaw_rate(state, route, s_ego, config)
     v0 = desired_speed(route, s_ego, config)
-    leader = leader_gap(state, extent, s_ego, neighbour_states, neighbour_extents, route, config)
     accel = idm_acceleration(float(state[2]), v0, leader, config)
     accel = max(accel, brake_floor(state[2], dt))  # a human brakes to a stop, not beyond
     lo = (config.bounds.accel[0], config.bounds.yaw_rate[0])
     hi = (config.bounds.accel[1], config.bounds.yaw_rate[1])
     return np.clip(np.array([accel + config.extra_accel, omega]), lo, hi)
+
+
+def _float64(*arrays: np.ndarray) -> bool:
+    return all(a.dtype == np.float64 for a in arrays)
+
+
+def _ego_and_leader(
+    state: np.ndarray,
+    extent: np.ndarray,
+    neighbour_states: np.ndarray,
+    neighbour_extents: np.ndarray,
+    route: Route,
+    config: NominalConfig,
+) -> tuple[float, tuple[float, float] | None]:
+    """The ego's arc length s and :func:`leader_gap` (the same numbers), the ego and its
+    neighbours projected in one call of the compiled kernels (float64 arrays only)."""
+    xy = np.concatenate((state[None, :2], neighbour_states[:, :2]))
+    s, lateral, dx, dy = route_kernel.project_points(
+        np.ascontiguousarray(route.points), route.arc_length, xy
+    )
+    s_ego = float(s[0])
+    count = len(neighbour_states)
+    if count == 0:
+        return s_ego, None
+    rel = neighbour_states[:, 3] - arctan2(dy[1:], dx[1:])
+    has, gap, speed = route_kernel.nearest_leaders(
+        1,
+        np.zeros(count, np.int64),
+        np.arange(count),
+        s[1:],
+        lateral[1:],
+        np.sin(rel),
+        np.cos(rel),
+        s[:1],
+        np.ascontiguousarray(extent)[None],
+        neighbour_states,
+        neighbour_extents,
+        config.leader_range,
+        config.corridor_margin,
+    )
+    return s_ego, (float(gap[0]), float(speed[0])) if has[0] else None
 
 
 def follow_nominal(obs: EgoObservation) -> PolicyOutput:

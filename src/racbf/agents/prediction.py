@@ -33,14 +33,32 @@ def yaw_rates(scene: Scene, step: int, ids: tuple[str, ...], window: int = 3) ->
     start = step - window
     if start < 0 or len(ids) == 0:
         return rates
-    index = {agent: a for a, agent in enumerate(scene.agent_ids)}
-    rows = np.array([index.get(agent, -1) for agent in ids])
+    reversed_ids = scene.agent_ids[::-1]
+    rows = np.array([_row(reversed_ids, agent) for agent in ids])
     seen = np.flatnonzero(rows >= 0)
     seen = seen[scene.valid[rows[seen], start : step + 1].all(axis=1)]
     if len(seen):
-        turns = np.diff(scene.states[rows[seen], start : step + 1, 3], axis=1)
-        rates[seen] = np.median((turns + 0.5 * math.pi) % math.pi - 0.5 * math.pi, axis=1)
+        headings = scene.states[rows[seen], start : step + 1, 3]
+        turns = headings[:, 1:] - headings[:, :-1]
+        rates[seen] = _median((turns + 0.5 * math.pi) % math.pi - 0.5 * math.pi)
     return rates / scene.dt
+
+
+def _row(reversed_ids: list[str], agent: str) -> int:
+    """The agent's row in the scene (its last, as a dict of the ids keeps it), −1 when absent."""
+    try:
+        return len(reversed_ids) - 1 - reversed_ids.index(agent)
+    except ValueError:
+        return -1
+
+
+def _median(values: np.ndarray) -> np.ndarray:
+    """``np.median(values, axis=1)`` of ``[M, K]`` (the same numbers): for odd K without NaN,
+    the middle of the sorted row (numpy's median of one middle element is that element)."""
+    width = values.shape[1]
+    if width % 2 == 0 or np.isnan(values).any():
+        return np.median(values, axis=1)
+    return np.sort(values, axis=1)[:, width // 2]
 
 
 def chord_neighbours(

@@ -187,3 +187,10 @@ def nearest_leaders(
             gap[k] = ahead - 0.5 * extents[k, 0] - along
             speed[k] = others[j, 2] * cos_rel[n]
     return has, gap, speed
+
+
+@numba.njit(cache=True)
+def point_at(points: np.ndarray, arc: np.ndarray, s: float) -> tuple[float, float]:
+    """:meth:`racbf.data.route.Route.point_at`: the point ``(x, y)`` at arc length ``s`` of
+    the polyline ``points [P, 2]`` (arc lengths ``arc [P]``), clamped to its ends."""
+    return _interp(s, arc, points[:, 0]), _interp(s, arc, points[:, 1])
