@@ -114,3 +114,44 @@ def test_the_chord_rows_keep_the_ego_clear_of_a_car_circulating_in_a_roundabout(
         results[chords] = rollout(spec, policy, config=rc, nominal=cfg.nominal)
     assert results[False].collision_with is not None
     assert results[True].collision_with is None
+
+
+def test_yaw_rates_are_numpys_median_for_any_window():
+    # many agents with repeated and unchanged headings (exact ties), gaps in the tracks, ids
+    # not in the scene, odd and even windows, and a NaN heading (the median is NaN there)
+    rng = np.random.default_rng(4)
+    agents, steps, dt = 30, 12, 0.1
+    for trial in range(40):
+        states = rng.normal(size=(agents, steps, 4))
+        states[:, :, 3] = rng.choice([0.0, 0.3, -2.9, 3.1, 1.0], (agents, steps))
+        states[:, :, 3] += rng.normal(0.0, 0.05, (agents, steps)) * (
+            rng.random((agents, steps)) < 0.5
+        )
+        if trial % 4 == 0:
+            states[rng.integers(agents), rng.integers(steps), 3] = np.nan
+        valid = rng.random((agents, steps)) < 0.9
+        ids = [f"a{k}" for k in range(agents)]
+        scene = Scene(
+            scene_id="ties",
+            dt=dt,
+            timestamps=np.arange(steps) * dt,
+            agent_ids=ids,
+            agent_types=["vehicle"] * agents,
+            extents=np.tile([4.5, 1.9], (agents, 1)),
+            states=states,
+            inputs=np.zeros((agents, steps, 2)),
+            valid=valid,
+        )
+        asked = tuple(rng.choice([*ids, "gone"], 12))
+        for window in (1, 2, 3, 4, 5):
+            step = int(rng.integers(window, steps))
+            want = np.zeros(len(asked))
+            for n, agent in enumerate(asked):
+                if agent in ids:
+                    a = ids.index(agent)
+                    if valid[a, step - window : step + 1].all():
+                        turns = np.diff(states[a, step - window : step + 1, 3])
+                        turns = (turns + 0.5 * math.pi) % math.pi - 0.5 * math.pi
+                        want[n] = np.median(turns)
+            got = yaw_rates(scene, step, asked, window)
+            assert got.tobytes() == (want / dt).tobytes()

@@ -5,10 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from racbf.agents import route_kernel
 from racbf.agents.nominal import (
     NominalConfig,
     Route,
     desired_speed,
+    idm_acceleration,
     nominal_input,
     pure_pursuit_yaw_rate,
 )
@@ -112,3 +114,98 @@ def test_curve_speed_limit():
     assert desired_speed(joined, 0.0, cfg) == pytest.approx(
         np.sqrt(30.0 + 2 * 3.0 * 40.0), rel=0.05
     )
+
+
+def _reference_u_des(state, extent, others, other_extents, route, dt, cfg):
+    """u_des from the numpy route functions (Route.project, Route.point_at, the masked
+    preview): the definitions the compiled paths of nominal_input must reproduce."""
+    s_ego = float(route.project(state[None, :2])[0][0])
+    x, y, v, theta = state
+    target = route.point_at(s_ego + max(cfg.lookahead_min, cfg.lookahead_time * abs(v)))
+    dx, dy = target[0] - x, target[1] - y
+    omega = float(v * 2.0 * np.sin(np.arctan2(dy, dx) - theta) / max(float(np.hypot(dx, dy)), 1e-3))
+    arc = route.arc_length
+    ahead = (arc >= s_ego) & (arc <= s_ego + cfg.preview_distance)
+    if ahead.any():
+        kappa = np.maximum(route.curvature[ahead], 1e-6)
+        cap = np.minimum.reduce(
+            [
+                route.speed_limits[ahead],
+                np.sqrt(cfg.lateral_accel_max / kappa),
+                0.9 * cfg.bounds.yaw_rate[1] / kappa,
+            ]
+        )
+        v0 = float(np.sqrt(cap**2 + 2.0 * cfg.decel_comfort * (arc[ahead] - s_ego)).min())
+    else:
+        v0 = float(np.interp(s_ego, arc, route.speed_limits))
+    leader = None
+    if len(others):
+        s, lateral, heading = route.project(others[:, :2])
+        rel = others[:, 3] - heading
+        half_l, half_w = 0.5 * other_extents[:, 0], 0.5 * other_extents[:, 1]
+        across = np.abs(half_l * np.sin(rel)) + np.abs(half_w * np.cos(rel))
+        along = np.abs(half_l * np.cos(rel)) + np.abs(half_w * np.sin(rel))
+        gap = s - s_ego
+        inside = (
+            (gap > 0.0)
+            & (gap < cfg.leader_range)
+            & (np.abs(lateral) < 0.5 * extent[1] + across + cfg.corridor_margin)
+        )
+        if inside.any():
+            k = np.flatnonzero(inside)[np.argmin(gap[inside])]
+            leader = (
+                float(gap[k] - 0.5 * extent[0] - along[k]),
+                float(others[k, 2] * np.cos(rel[k])),
+            )
+    accel = max(idm_acceleration(float(v), v0, leader, cfg), -max(float(v), 0.0) / dt)
+    lo = (cfg.bounds.accel[0], cfg.bounds.yaw_rate[0])
+    hi = (cfg.bounds.accel[1], cfg.bounds.yaw_rate[1])
+    return np.clip(np.array([accel + cfg.extra_accel, omega]), lo, hi)
+
+
+def test_nominal_input_is_the_numpy_route_definition_bit_for_bit():
+    # winding routes with curves and uneven speed limits, traffic around and on the route,
+    # the ego before, on and past the route's ends; preview windows that hold no point
+    rng = np.random.default_rng(11)
+    cfg = NominalConfig()
+    checked = 0
+    for _ in range(150):
+        count = int(rng.integers(2, 60))
+        step = rng.uniform(0.3, 8.0, count)[:, None]
+        heading = np.cumsum(rng.normal(0.0, 0.15, count))
+        pts = np.cumsum(step * np.column_stack((np.cos(heading), np.sin(heading))), axis=0)
+        route = Route(pts, rng.uniform(5.0, 30.0, count))
+        for _ in range(5):
+            s = rng.uniform(-20.0, route.length + 20.0)
+            base = route.point_at(s) + rng.normal(0.0, 1.5, 2)
+            state = np.array([*base, rng.uniform(-1.0, 25.0), rng.uniform(-np.pi, np.pi)])
+            n = int(rng.integers(0, 10))
+            others = np.column_stack(
+                (
+                    np.array([route.point_at(t) for t in rng.uniform(s - 30, s + 90, n)]).reshape(
+                        n, 2
+                    )
+                    + rng.normal(0.0, 2.0, (n, 2)),
+                    rng.uniform(0.0, 20.0, n),
+                    rng.uniform(-np.pi, np.pi, n),
+                )
+            )
+            extents = np.column_stack((rng.uniform(0.5, 12.0, n), rng.uniform(0.5, 3.0, n)))
+            got = nominal_input(state, CAR, others, extents, route, 0.1, cfg)
+            want = _reference_u_des(state, CAR, others, extents, route, 0.1, cfg)
+            assert got.tobytes() == want.tobytes()
+            checked += 1
+    assert checked == 750
+
+
+def test_compiled_point_at_is_numpy_interpolation():
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        pts = np.cumsum(rng.normal(size=(int(rng.integers(2, 30)), 2)) + [1.0, 0.0], axis=0)
+        route = Route(pts, np.ones(len(pts)))
+        arc = route.arc_length
+        # inside, before, past the end and exactly at the knots
+        for s in [*rng.uniform(-5.0, route.length + 5.0, 20), *arc, arc[-1] + 1e-9, -0.0]:
+            got = route_kernel.point_at(route.points, arc, float(s))
+            want = (np.interp(s, arc, pts[:, 0]), np.interp(s, arc, pts[:, 1]))
+            assert np.array(got).tobytes() == np.array(want).tobytes()
