@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 from racbf.data.scene import Scene
@@ -34,14 +35,49 @@ def yaw_rates(scene: Scene, step: int, ids: tuple[str, ...], window: int = 3) ->
     if start < 0 or len(ids) == 0:
         return rates
     reversed_ids = scene.agent_ids[::-1]
-    rows = np.array([_row(reversed_ids, agent) for agent in ids])
+    rows = np.array([_row(reversed_ids, agent) for agent in ids], dtype=np.int64)
+    if window % 2 == 1 and step < scene.states.shape[1] and scene.states.dtype == np.float64:
+        if _median_turns(scene.states, scene.valid, rows, start, step, rates):
+            return rates / scene.dt
+        rates[:] = 0.0  # a NaN heading: numpy's median below
     seen = np.flatnonzero(rows >= 0)
     seen = seen[scene.valid[rows[seen], start : step + 1].all(axis=1)]
     if len(seen):
-        headings = scene.states[rows[seen], start : step + 1, 3]
-        turns = headings[:, 1:] - headings[:, :-1]
-        rates[seen] = _median((turns + 0.5 * math.pi) % math.pi - 0.5 * math.pi)
+        turns = np.diff(scene.states[rows[seen], start : step + 1, 3], axis=1)
+        rates[seen] = np.median((turns + 0.5 * math.pi) % math.pi - 0.5 * math.pi, axis=1)
     return rates / scene.dt
+
+
+@numba.njit(cache=True)
+def _median_turns(
+    states: np.ndarray, valid: np.ndarray, rows: np.ndarray, start: int, stop: int, out: np.ndarray
+) -> bool:
+    """The rule of :func:`yaw_rates` for an odd window, before the division by dt: ``out[n]``
+    the median of agent ``rows[n]``'s heading changes over steps ``start..stop`` (modulo π),
+    left as is where ``rows[n] < 0`` or the agent was not observed at all of them.
+
+    The median is the middle of the sorted turns, as numpy's median of an odd count (no turn
+    is −0.0, so equal turns have equal bits and the sort's order among them does not
+    matter). Returns False, at the first NaN turn, where numpy's median gives NaN.
+    """
+    width = stop - start
+    turns = np.empty(width)
+    for n in range(len(rows)):
+        row = rows[n]
+        if row < 0 or not valid[row, start : stop + 1].all():
+            continue
+        for t in range(width):
+            turn = states[row, start + t + 1, 3] - states[row, start + t, 3]
+            value = (turn + 0.5 * math.pi) % math.pi - 0.5 * math.pi
+            if np.isnan(value):
+                return False
+            k = t  # insertion sort
+            while k > 0 and turns[k - 1] > value:
+                turns[k] = turns[k - 1]
+                k -= 1
+            turns[k] = value
+        out[n] = turns[width // 2]
+    return True
 
 
 def _row(reversed_ids: list[str], agent: str) -> int:
@@ -50,15 +86,6 @@ def _row(reversed_ids: list[str], agent: str) -> int:
         return len(reversed_ids) - 1 - reversed_ids.index(agent)
     except ValueError:
         return -1
-
-
-def _median(values: np.ndarray) -> np.ndarray:
-    """``np.median(values, axis=1)`` of ``[M, K]`` (the same numbers): for odd K without NaN,
-    the middle of the sorted row (numpy's median of one middle element is that element)."""
-    width = values.shape[1]
-    if width % 2 == 0 or np.isnan(values).any():
-        return np.median(values, axis=1)
-    return np.sort(values, axis=1)[:, width // 2]
 
 
 def chord_neighbours(
