@@ -209,3 +209,13 @@ def test_compiled_point_at_is_numpy_interpolation():
             got = route_kernel.point_at(route.points, arc, float(s))
             want = (np.interp(s, arc, pts[:, 0]), np.interp(s, arc, pts[:, 1]))
             assert np.array(got).tobytes() == np.array(want).tobytes()
+
+
+def test_scalar_clip_is_numpys_clip_for_finite_non_zero_bounds():
+    from racbf.agents.nominal import _clip
+
+    values = (-0.0, 0.0, 5e-324, -9.0, 9.0, np.pi / 4, -np.pi / 4, 12.0, np.inf, -np.inf, np.nan)
+    for lo, hi in ((-9.0, 9.0), (-np.pi / 4, np.pi / 4), (5e-324, 1.0), (-3.0, -1.0)):
+        for value in values + tuple(np.random.default_rng(0).normal(0.0, 10.0, 200)):
+            want = np.clip(np.array([value]), lo, hi)
+            assert np.array([_clip(float(value), lo, hi)]).tobytes() == want.tobytes()

@@ -21,6 +21,7 @@ collide.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -103,13 +104,19 @@ def pure_pursuit_yaw_rate(
 def desired_speed(route: Route, s_ego: float, config: NominalConfig) -> float:
     """v₀: the speed that lets the driver meet every limit within the preview at braking b."""
     arc, cap_sq = _speed_caps(route, config)
-    # arc is increasing: the points within the preview [s_ego, s_ego + preview] are one run
-    lo = int(np.searchsorted(arc, s_ego, side="left"))
-    hi = int(np.searchsorted(arc, s_ego + config.preview_distance, side="right"))
-    if hi <= lo:
-        return float(np.interp(s_ego, arc, route.speed_limits))
     # sqrt is monotone and correctly rounded: the root of the least square is the least root
-    return float(np.sqrt((cap_sq[lo:hi] + 2.0 * config.decel_comfort * (arc[lo:hi] - s_ego)).min()))
+    if np.isnan(s_ego) or arc.dtype != np.float64 or cap_sq.dtype != np.float64:
+        ahead = (arc >= s_ego) & (arc <= s_ego + config.preview_distance)
+        if not ahead.any():
+            return float(np.interp(s_ego, arc, route.speed_limits))
+        reach_sq = (cap_sq[ahead] + 2.0 * config.decel_comfort * (arc[ahead] - s_ego)).min()
+        return float(np.sqrt(reach_sq))
+    ahead, reach_sq = route_kernel.preview_minimum(
+        arc, cap_sq, s_ego, s_ego + config.preview_distance, 2.0 * config.decel_comfort
+    )
+    if not ahead:
+        return float(np.interp(s_ego, arc, route.speed_limits))
+    return float(np.sqrt(reach_sq))
 
 
 _caps: list[tuple[Route, NominalConfig, np.ndarray, np.ndarray]] = []
@@ -238,9 +245,17 @@ def nominal_input(
     v0 = desired_speed(route, s_ego, config)
     accel = idm_acceleration(float(state[2]), v0, leader, config)
     accel = max(accel, brake_floor(state[2], dt))  # a human brakes to a stop, not beyond
-    lo = (config.bounds.accel[0], config.bounds.yaw_rate[0])
-    hi = (config.bounds.accel[1], config.bounds.yaw_rate[1])
-    return np.clip(np.array([accel + config.extra_accel, omega]), lo, hi)
+    accel += config.extra_accel
+    (a_lo, a_hi), (w_lo, w_hi) = config.bounds.accel, config.bounds.yaw_rate
+    if not all(b and math.isfinite(b) for b in (a_lo, a_hi, w_lo, w_hi)):
+        return np.clip(np.array([accel, omega]), (a_lo, w_lo), (a_hi, w_hi))
+    return np.array([_clip(accel, a_lo, a_hi), _clip(omega, w_lo, w_hi)])
+
+
+def _clip(value: float, lo: float, hi: float) -> float:
+    """``np.clip(value, lo, hi)`` of one float for finite non-zero bounds (the same bits: a
+    value equal to a bound has its bits; NaN stays NaN)."""
+    return lo if value < lo else min(value, hi)
 
 
 def _float64(*arrays: np.ndarray) -> bool:

@@ -265,3 +265,22 @@ def point_at(points: np.ndarray, arc: np.ndarray, s: float) -> tuple[float, floa
     """:meth:`racbf.data.route.Route.point_at`: the point ``(x, y)`` at arc length ``s`` of
     the polyline ``points [P, 2]`` (arc lengths ``arc [P]``), clamped to its ends."""
     return _interp(s, arc, points[:, 0]), _interp(s, arc, points[:, 1])
+
+
+@numba.njit(cache=True)
+def preview_minimum(
+    arc: np.ndarray, cap_sq: np.ndarray, start: float, stop: float, decel2: float
+) -> tuple[bool, float]:
+    """Whether a point lies in ``start ≤ arc[i] ≤ stop`` (``arc [P]`` increasing, start not
+    NaN) and the least ``cap_sq[i] + decel2 · (arc[i] − start)`` over those points (NaN where
+    a term is NaN): the preview of :func:`racbf.agents.nominal.desired_speed`."""
+    lo = np.searchsorted(arc, start, side="left")
+    hi = np.searchsorted(arc, stop, side="right")
+    best = np.inf
+    for i in range(lo, hi):
+        value = cap_sq[i] + decel2 * (arc[i] - start)
+        if np.isnan(value):
+            return True, value
+        if i == lo or value < best:
+            best = value
+    return hi > lo, best
