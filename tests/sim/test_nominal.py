@@ -9,6 +9,7 @@ from racbf.agents import route_kernel
 from racbf.agents.nominal import (
     NominalConfig,
     Route,
+    _clip,
     desired_speed,
     idm_acceleration,
     nominal_input,
@@ -212,8 +213,6 @@ def test_compiled_point_at_is_numpy_interpolation():
 
 
 def test_scalar_clip_is_numpys_clip_for_finite_non_zero_bounds():
-    from racbf.agents.nominal import _clip
-
     values = (-0.0, 0.0, 5e-324, -9.0, 9.0, np.pi / 4, -np.pi / 4, 12.0, np.inf, -np.inf, np.nan)
     for lo, hi in ((-9.0, 9.0), (-np.pi / 4, np.pi / 4), (5e-324, 1.0), (-3.0, -1.0)):
         for value in values + tuple(np.random.default_rng(0).normal(0.0, 10.0, 200)):
