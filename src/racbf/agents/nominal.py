@@ -92,10 +92,10 @@ def pure_pursuit_yaw_rate(
     x, y, v, theta = state
     lookahead = max(config.lookahead_min, config.lookahead_time * abs(v))
     if route.points.dtype == np.float64:
-        target = route_kernel.point_at(route.points, route.arc_length, s_ego + lookahead)
+        tx, ty = route_kernel.point_at(route.points, route.arc_length, s_ego + lookahead)
     else:
-        target = route.point_at(s_ego + lookahead)
-    dx, dy = target[0] - x, target[1] - y
+        tx, ty = route.point_at(s_ego + lookahead)
+    dx, dy = tx - x, ty - y
     dist = max(float(np.hypot(dx, dy)), 1e-3)
     alpha = np.arctan2(dy, dx) - theta
     return float(v * 2.0 * np.sin(alpha) / dist)
@@ -111,10 +111,10 @@ def desired_speed(route: Route, s_ego: float, config: NominalConfig) -> float:
             return float(np.interp(s_ego, arc, route.speed_limits))
         reach_sq = (cap_sq[ahead] + 2.0 * config.decel_comfort * (arc[ahead] - s_ego)).min()
         return float(np.sqrt(reach_sq))
-    ahead, reach_sq = route_kernel.preview_minimum(
+    found, reach_sq = route_kernel.preview_minimum(
         arc, cap_sq, s_ego, s_ego + config.preview_distance, 2.0 * config.decel_comfort
     )
-    if not ahead:
+    if not found:
         return float(np.interp(s_ego, arc, route.speed_limits))
     return float(np.sqrt(reach_sq))
 

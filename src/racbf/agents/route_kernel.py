@@ -283,4 +283,4 @@ def preview_minimum(
             return True, value
         if i == lo or value < best:
             best = value
-    return hi > lo, best
+    return bool(hi > lo), best
