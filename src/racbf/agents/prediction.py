@@ -37,7 +37,7 @@ def yaw_rates(scene: Scene, step: int, ids: tuple[str, ...], window: int = 3) ->
     reversed_ids = scene.agent_ids[::-1]
     rows = np.array([_row(reversed_ids, agent) for agent in ids], dtype=np.int64)
     if window % 2 == 1 and step < scene.states.shape[1] and scene.states.dtype == np.float64:
-        if _median_turns(scene.states, scene.valid, rows, start, step, rates):
+        if median_turns(scene.states, scene.valid, rows, start, step, rates):
             return rates / scene.dt
         rates[:] = 0.0  # a NaN heading: numpy's median below
     seen = np.flatnonzero(rows >= 0)
@@ -49,7 +49,7 @@ def yaw_rates(scene: Scene, step: int, ids: tuple[str, ...], window: int = 3) ->
 
 
 @numba.njit(cache=True)
-def _median_turns(
+def median_turns(
     states: np.ndarray, valid: np.ndarray, rows: np.ndarray, start: int, stop: int, out: np.ndarray
 ) -> bool:
     """The rule of :func:`yaw_rates` for an odd window, before the division by dt: ``out[n]``

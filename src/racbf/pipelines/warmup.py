@@ -26,9 +26,10 @@ import numpy as np
 def warm_kernels() -> None:
     """Call each compiled kernel once with the argument types the library passes them (float64
     arrays, Python ints and floats): the barrier kernel's serial and threaded loops, the
-    filter's row groups, the QP and the route kernels of the nominal driver and the log replay,
-    and the road-boundary rows."""
+    filter's row groups, the QP, the route kernels of the nominal driver and the log replay,
+    the road-boundary rows and the yaw rates of the chord neighbours."""
     from racbf.agents import route_kernel
+    from racbf.agents.prediction import median_turns
     from racbf.barrier import BarrierConfig
     from racbf.barrier_kernel import PARALLEL_MIN_PAIRS, barrier_terms_packed
     from racbf.control import fast_qp
@@ -100,6 +101,11 @@ def warm_kernels() -> None:
         80.0,
         0.3,
     )
+    route_kernel.point_at(points, arc, 5.0)
+    route_kernel.preview_minimum(arc, arc.copy(), 0.0, 10.0, 6.0)
+    # the yaw rates of the chord neighbours: one agent over four steps
+    headings = np.zeros((1, 4, 4))
+    median_turns(headings, np.ones((1, 4), bool), np.zeros(1, np.int64), 0, 3, np.zeros(1))
 
 
 @contextlib.contextmanager
