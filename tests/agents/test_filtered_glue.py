@@ -1,11 +1,14 @@
-"""The filtered ego's slack sums and yaw-rate clip against torch's sum and numpy's clip."""
+"""The filtered ego's slack sums, yaw-rate clip and kept road boundaries against torch's sum,
+numpy's clip and the boundary computed afresh."""
 
 from __future__ import annotations
 
 import numpy as np
 import torch
 
-from racbf.agents.filtered import _clip, _total
+from racbf.agents.filtered import _clip, _total, road_boundary
+from racbf.control.road import boundary_segments, segment_joints
+from racbf.data.scene import SceneMap
 
 SPECIAL = (-0.0, 0.0, 5e-324, -5e-324, 1e-300, 3.5, -2.0, np.inf, -np.inf, np.nan)
 
@@ -33,3 +36,17 @@ def test_clip_is_numpys_clip_bit_for_bit():
         values += rng.normal(0.0, 1.0, len(values)) * (rng.random(len(values)) < 0.3)
         lo, hi = float(rng.choice(bounds)), float(rng.choice(bounds))
         assert _clip(values, lo, hi).tobytes() == np.clip(values, lo, hi).tobytes()
+
+
+def test_road_boundary_is_the_maps_boundary_kept_by_content():
+    square = np.array([[0.0, 0.0], [50.0, 0.0], [50.0, 8.0], [0.0, 8.0]])
+    first = SceneMap(drivable_areas=[square, square + [49.5, 0.0]])
+    same = SceneMap(drivable_areas=[square.copy(), square + [49.5, 0.0]])  # another window's
+    other = SceneMap(drivable_areas=[square, square + [0.0, 7.5]])
+    for scene_map in (first, other, None, SceneMap()):
+        segments, joints = road_boundary(scene_map)
+        want = boundary_segments(scene_map)
+        assert segments.tobytes() == want.tobytes() and segments.shape == want.shape
+        assert joints.tobytes() == segment_joints(want).tobytes()
+    assert road_boundary(same)[0] is road_boundary(first)[0]
+    assert road_boundary(other)[0] is not road_boundary(first)[0]

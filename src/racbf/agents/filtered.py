@@ -21,7 +21,9 @@ neighbour it must assume will come at it, backed across a simulated intersection
 from __future__ import annotations
 
 import copy
+import hashlib
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -50,6 +52,33 @@ from racbf.learn.deploy import load_gamma_model
 def shared_scene_gamma(model_dir: str) -> SceneGamma:
     """``SceneGamma(load_gamma_model(model_dir))``, cached: rollouts of one worker share it."""
     return SceneGamma(load_gamma_model(model_dir))
+
+
+#: drivable areas whose boundary :func:`road_boundary` keeps
+BOUNDARIES_KEPT = 16
+_boundaries: OrderedDict[bytes, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+
+
+def road_boundary(scene_map: SceneMap | None) -> tuple[np.ndarray, np.ndarray]:
+    """The boundary segments ``[S, 2, 2]`` of a map's drivable area and their joints
+    ``[S, 2]`` (:func:`~racbf.control.road.boundary_segments`,
+    :func:`~racbf.control.road.segment_joints`), kept for the last :data:`BOUNDARIES_KEPT`
+    drivable areas by their polygons' float64 bytes (the windows of one recording share
+    their map's, a union of milliseconds). The arrays are shared: read them only."""
+    digest = hashlib.blake2b(digest_size=16)
+    for polygon in scene_map.drivable_areas if scene_map is not None else ():
+        array = np.ascontiguousarray(polygon, dtype=np.float64)
+        digest.update(np.array(array.shape, dtype=np.int64).tobytes())
+        digest.update(array.tobytes())
+    key = digest.digest()
+    if key in _boundaries:
+        _boundaries.move_to_end(key)
+        return _boundaries[key]
+    segments = boundary_segments(scene_map)
+    _boundaries[key] = (segments, segment_joints(segments))
+    while len(_boundaries) > BOUNDARIES_KEPT:
+        _boundaries.popitem(last=False)
+    return _boundaries[key]
 
 
 class FilteredEgo:
@@ -86,8 +115,7 @@ class FilteredEgo:
     def _boundary(self, scene_map: SceneMap | None) -> tuple[np.ndarray, np.ndarray]:
         """The boundary segments ``[S, 2, 2]`` and their joints ``[S, 2]``, once per map."""
         if self._segments is None or self._segments[0] is not scene_map:
-            segments = boundary_segments(scene_map)
-            self._segments = (scene_map, segments, segment_joints(segments))
+            self._segments = (scene_map, *road_boundary(scene_map))
         return self._segments[1], self._segments[2]
 
     def gamma(self, obs: EgoObservation) -> np.ndarray:
