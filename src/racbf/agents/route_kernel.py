@@ -1,11 +1,14 @@
-"""Compiled kernels on routes: projection onto one polyline (:mod:`racbf.agents.nominal`), and
-the log replay's path drivers all at once (:mod:`racbf.sim.log_traffic`).
+"""Compiled kernels on routes: projection onto one polyline, a point at an arc length and the
+speed preview (:mod:`racbf.agents.nominal`), and the log replay's path drivers all at once
+(:mod:`racbf.sim.log_traffic`).
 
 Several paths are packed into one polyline array (``points [P, 2]``, ``arc [P]``, path ``d``'s
 points ``offsets[d] : offsets[d + 1]``). The kernels do only the arithmetic of
-:meth:`racbf.data.route.Route.point_at`, :meth:`~racbf.data.route.Route.project` and
-:func:`racbf.agents.nominal.leader_gap` (the same operations in the same order, so the same
-float64 results); the angles (arctan2, sin, cos) are left to numpy between the kernels.
+:meth:`racbf.data.route.Route.point_at`, :meth:`~racbf.data.route.Route.project`,
+:func:`racbf.agents.nominal.leader_gap` and :func:`racbf.agents.nominal.desired_speed` (the
+same operations in the same order, so the same float64 results); the angles (arctan2, sin,
+cos) are left to numpy between the kernels. A projection skips the runs of :data:`BLOCK`
+segments that cannot hold the closest one (their bounding box is further away).
 """
 
 from __future__ import annotations
