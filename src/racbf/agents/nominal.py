@@ -137,7 +137,7 @@ def _speed_caps(route: Route, config: NominalConfig) -> tuple[np.ndarray, np.nda
         ]
     )
     _caps[:] = [(route, config, route.arc_length, cap**2)]
-    return route.arc_length, cap**2
+    return _caps[0][2], _caps[0][3]
 
 
 def leader_gap(
