@@ -201,13 +201,16 @@ def project_near(
     for k in range(len(drivers)):
         d = drivers[k]
         lo, hi = offsets[d], offsets[d + 1]
-        boxes, scale = _boxes(points, lo, hi)
+        boxes, scale, boxed = np.empty((0, 4)), 0.0, False
         for j in range(len(others)):
             x, y = others[j, 0], others[j, 1]
             ex, ey = x - positions[k, 0], y - positions[k, 1]
             near = np.sqrt(ex * ex + ey * ey)
             if not (near > 1e-6 and near < reach):
                 continue
+            if not boxed:  # the driver's path boxes, once it has someone to project
+                boxes, scale = _boxes(points, lo, hi)
+                boxed = True
             s_out[n], lat_out[n], seg_x[n], seg_y[n] = _project(
                 points, arc, lo, hi, boxes, scale, x, y
             )
