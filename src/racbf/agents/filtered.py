@@ -21,6 +21,9 @@ neighbour it must assume will come at it, backed across a simulated intersection
 from __future__ import annotations
 
 import copy
+import hashlib
+import math
+from collections import OrderedDict
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -51,6 +54,33 @@ def shared_scene_gamma(model_dir: str) -> SceneGamma:
     return SceneGamma(load_gamma_model(model_dir))
 
 
+#: drivable areas whose boundary :func:`road_boundary` keeps
+BOUNDARIES_KEPT = 16
+_boundaries: OrderedDict[bytes, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+
+
+def road_boundary(scene_map: SceneMap | None) -> tuple[np.ndarray, np.ndarray]:
+    """The boundary segments ``[S, 2, 2]`` of a map's drivable area and their joints
+    ``[S, 2]`` (:func:`~racbf.control.road.boundary_segments`,
+    :func:`~racbf.control.road.segment_joints`), kept for the last :data:`BOUNDARIES_KEPT`
+    drivable areas by their polygons' float64 bytes (the windows of one recording share
+    their map's, a union of milliseconds). The arrays are shared: read them only."""
+    digest = hashlib.blake2b(digest_size=16)
+    for polygon in scene_map.drivable_areas if scene_map is not None else ():
+        array = np.ascontiguousarray(polygon, dtype=np.float64)
+        digest.update(np.array(array.shape, dtype=np.int64).tobytes())
+        digest.update(array.tobytes())
+    key = digest.digest()
+    if key in _boundaries:
+        _boundaries.move_to_end(key)
+        return _boundaries[key]
+    segments = boundary_segments(scene_map)
+    _boundaries[key] = (segments, segment_joints(segments))
+    while len(_boundaries) > BOUNDARIES_KEPT:
+        _boundaries.popitem(last=False)
+    return _boundaries[key]
+
+
 class FilteredEgo:
     """The safety filter of one mode around the desired input.
 
@@ -76,6 +106,7 @@ class FilteredEgo:
         self.gamma_every = max(1, gamma_every)
         self._held: dict[str, float] = {}
         self._segments: tuple[SceneMap | None, np.ndarray, np.ndarray] | None = None
+        self._raised: tuple[str, SafetyFilter] | None = None
 
     def segments(self, scene_map: SceneMap | None) -> np.ndarray:
         """The drivable area's boundary segments ``[S, 2, 2]`` (computed once per map)."""
@@ -84,8 +115,7 @@ class FilteredEgo:
     def _boundary(self, scene_map: SceneMap | None) -> tuple[np.ndarray, np.ndarray]:
         """The boundary segments ``[S, 2, 2]`` and their joints ``[S, 2]``, once per map."""
         if self._segments is None or self._segments[0] is not scene_map:
-            segments = boundary_segments(scene_map)
-            self._segments = (scene_map, segments, segment_joints(segments))
+            self._segments = (scene_map, *road_boundary(scene_map))
         return self._segments[1], self._segments[2]
 
     def gamma(self, obs: EgoObservation) -> np.ndarray:
@@ -108,8 +138,11 @@ class FilteredEgo:
         floor = max(bounds.accel[0], min(brake_floor(obs.ego_state[2], obs.dt), bounds.accel[1]))
         if floor <= bounds.accel[0]:
             return self.filter
-        box = InputBounds(accel=(floor, bounds.accel[1]), yaw_rate=bounds.yaw_rate)
-        return SafetyFilter(_with_bounds(self.filter.config, box))
+        key = float(floor).hex()
+        if self._raised is None or self._raised[0] != key:  # the same floor: a car at rest
+            box = InputBounds(accel=(floor, bounds.accel[1]), yaw_rate=bounds.yaw_rate)
+            self._raised = (key, SafetyFilter(_with_bounds(self.filter.config, box)))
+        return self._raised[1]
 
     def _neighbours(
         self, obs: EgoObservation, gamma: np.ndarray | None
@@ -122,9 +155,7 @@ class FilteredEgo:
             return states, extents, gamma
         # clipped to the box 𝒰_j the unicycle model allows (logged headings jitter: a pedestrian's
         # read up to 15 rad/s on an AV2 log)
-        rates = np.clip(
-            yaw_rates(obs.scene, obs.step, obs.neighbour_ids), *cfg.other_bounds.yaw_rate
-        )
+        rates = _clip(yaw_rates(obs.scene, obs.step, obs.neighbour_ids), *cfg.other_bounds.yaw_rate)
         chords, source = chord_neighbours(states, rates, cfg.barrier.horizon, cfg.chord_min_rate)
         if source.size == 0:
             return states, extents, gamma
@@ -217,9 +248,27 @@ class FilteredEgo:
 
 def _total(values: np.ndarray) -> float:
     """The sum of a filter result's slack values, summed as torch sums them (the order of
-    the additions the recorded figures were made with)."""
+    the additions the recorded figures were made with).
 
+    torch's sum starts from +0.0, so zeros alone sum to +0.0 and one finite non-zero value
+    among zeros to that value, in any order of the additions: those (most steps) skip torch.
+    """
+    nonzero = np.flatnonzero(values)
+    if len(nonzero) == 0:
+        return 0.0
+    if len(nonzero) == 1:
+        value = float(values.flat[nonzero[0]])
+        if math.isfinite(value):
+            return value
     return float(torch.from_numpy(np.ascontiguousarray(values)).sum())
+
+
+def _clip(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """``np.clip(values, lo, hi)`` (the same bytes) in two ufunc calls where the bounds are
+    finite and non-zero (np.maximum and np.minimum treat ±0 and NaN bounds otherwise)."""
+    if lo and hi and math.isfinite(lo) and math.isfinite(hi):
+        return np.minimum(np.maximum(values, lo), hi)
+    return np.clip(values, lo, hi)
 
 
 def _with_bounds(config: FilterConfig, bounds: InputBounds) -> FilterConfig:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 from racbf.data.scene import Scene
@@ -33,14 +34,58 @@ def yaw_rates(scene: Scene, step: int, ids: tuple[str, ...], window: int = 3) ->
     start = step - window
     if start < 0 or len(ids) == 0:
         return rates
-    index = {agent: a for a, agent in enumerate(scene.agent_ids)}
-    rows = np.array([index.get(agent, -1) for agent in ids])
+    reversed_ids = scene.agent_ids[::-1]
+    rows = np.array([_row(reversed_ids, agent) for agent in ids], dtype=np.int64)
+    if window % 2 == 1 and step < scene.states.shape[1] and scene.states.dtype == np.float64:
+        if median_turns(scene.states, scene.valid, rows, start, step, rates):
+            return rates / scene.dt
+        rates[:] = 0.0  # a NaN heading: numpy's median below
     seen = np.flatnonzero(rows >= 0)
     seen = seen[scene.valid[rows[seen], start : step + 1].all(axis=1)]
     if len(seen):
         turns = np.diff(scene.states[rows[seen], start : step + 1, 3], axis=1)
         rates[seen] = np.median((turns + 0.5 * math.pi) % math.pi - 0.5 * math.pi, axis=1)
     return rates / scene.dt
+
+
+@numba.njit(cache=True)
+def median_turns(
+    states: np.ndarray, valid: np.ndarray, rows: np.ndarray, start: int, stop: int, out: np.ndarray
+) -> bool:
+    """The rule of :func:`yaw_rates` for an odd window, before the division by dt: ``out[n]``
+    the median of agent ``rows[n]``'s heading changes over steps ``start..stop`` (modulo π),
+    left as is where ``rows[n] < 0`` or the agent was not observed at all of them.
+
+    The median is the middle of the sorted turns, as numpy's median of an odd count (no turn
+    is −0.0, so equal turns have equal bits and the sort's order among them does not
+    matter). Returns False, at the first NaN turn, where numpy's median gives NaN.
+    """
+    width = stop - start
+    turns = np.empty(width)
+    for n in range(len(rows)):
+        row = rows[n]
+        if row < 0 or not valid[row, start : stop + 1].all():
+            continue
+        for t in range(width):
+            turn = states[row, start + t + 1, 3] - states[row, start + t, 3]
+            value = (turn + 0.5 * math.pi) % math.pi - 0.5 * math.pi
+            if np.isnan(value):
+                return False
+            k = t  # insertion sort
+            while k > 0 and turns[k - 1] > value:
+                turns[k] = turns[k - 1]
+                k -= 1
+            turns[k] = value
+        out[n] = turns[width // 2]
+    return True
+
+
+def _row(reversed_ids: list[str], agent: str) -> int:
+    """The agent's row in the scene (its last, as a dict of the ids keeps it), −1 when absent."""
+    try:
+        return len(reversed_ids) - 1 - reversed_ids.index(agent)
+    except ValueError:
+        return -1
 
 
 def chord_neighbours(

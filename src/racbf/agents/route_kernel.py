@@ -1,11 +1,14 @@
-"""Compiled kernels on routes: projection onto one polyline (:mod:`racbf.agents.nominal`), and
-the log replay's path drivers all at once (:mod:`racbf.sim.log_traffic`).
+"""Compiled kernels on routes: projection onto one polyline, a point at an arc length and the
+speed preview (:mod:`racbf.agents.nominal`), and the log replay's path drivers all at once
+(:mod:`racbf.sim.log_traffic`).
 
 Several paths are packed into one polyline array (``points [P, 2]``, ``arc [P]``, path ``d``'s
 points ``offsets[d] : offsets[d + 1]``). The kernels do only the arithmetic of
-:meth:`racbf.data.route.Route.point_at`, :meth:`~racbf.data.route.Route.project` and
-:func:`racbf.agents.nominal.leader_gap` (the same operations in the same order, so the same
-float64 results); the angles (arctan2, sin, cos) are left to numpy between the kernels.
+:meth:`racbf.data.route.Route.point_at`, :meth:`~racbf.data.route.Route.project`,
+:func:`racbf.agents.nominal.leader_gap` and :func:`racbf.agents.nominal.desired_speed` (the
+same operations in the same order, so the same float64 results); the angles (arctan2, sin,
+cos) are left to numpy between the kernels. A projection skips the runs of :data:`BLOCK`
+segments that cannot hold the closest one (their bounding box is further away).
 """
 
 from __future__ import annotations
@@ -34,25 +37,92 @@ def _interp(x: float, xp: np.ndarray, fp: np.ndarray) -> float:
     return value
 
 
+#: segments per bounding box of :func:`_boxes`
+BLOCK = 16
+
+
+@numba.njit(cache=True)
+def _boxes(points: np.ndarray, lo: int, hi: int) -> tuple[np.ndarray, float]:
+    """The bounding boxes ``[K, 4]`` (x_min, y_min, x_max, y_max) of the polyline
+    ``points[lo:hi]`` cut into runs of :data:`BLOCK` segments (run k: segments
+    ``lo + k·BLOCK`` on, up to the polyline's end), and the largest |coordinate| in it."""
+    count = max(hi - 1 - lo, 0)
+    boxes = np.empty(((count + BLOCK - 1) // BLOCK, 4))
+    scale = 0.0
+    for k in range(len(boxes)):
+        first = lo + k * BLOCK
+        last = min(first + BLOCK, hi - 1)
+        x_min = x_max = points[first, 0]
+        y_min = y_max = points[first, 1]
+        for p in range(first + 1, last + 1):
+            x_min, x_max = min(x_min, points[p, 0]), max(x_max, points[p, 0])
+            y_min, y_max = min(y_min, points[p, 1]), max(y_max, points[p, 1])
+        boxes[k, 0], boxes[k, 1], boxes[k, 2], boxes[k, 3] = x_min, y_min, x_max, y_max
+        scale = max(scale, abs(x_min), abs(x_max), abs(y_min), abs(y_max))
+    return boxes, scale
+
+
+@numba.njit(cache=True)
+def _segment_distance(points: np.ndarray, p: int, x: float, y: float) -> tuple[float, float]:
+    """Squared distance from (x, y) to segment ``p`` (points p, p + 1) and the closest
+    point's fraction t along it."""
+    sx = points[p + 1, 0] - points[p, 0]
+    sy = points[p + 1, 1] - points[p, 1]
+    length_sq = max(sx * sx + sy * sy, 1e-12)
+    rx, ry = x - points[p, 0], y - points[p, 1]
+    t = min(max((rx * sx + ry * sy) / length_sq, 0.0), 1.0)
+    cx = x - (points[p, 0] + t * sx)
+    cy = y - (points[p, 1] + t * sy)
+    return cx * cx + cy * cy, t
+
+
+@numba.njit(cache=True)
+def _box_distance(boxes: np.ndarray, k: int, x: float, y: float) -> float:
+    """Squared distance from (x, y) to box k (0 inside): no point of its segments is nearer."""
+    dx = max(boxes[k, 0] - x, x - boxes[k, 2], 0.0)
+    dy = max(boxes[k, 1] - y, y - boxes[k, 3], 0.0)
+    return dx * dx + dy * dy
+
+
 @numba.njit(cache=True)
 def _project(
-    points: np.ndarray, arc: np.ndarray, lo: int, hi: int, x: float, y: float
+    points: np.ndarray,
+    arc: np.ndarray,
+    lo: int,
+    hi: int,
+    boxes: np.ndarray,
+    scale: float,
+    x: float,
+    y: float,
 ) -> tuple[float, float, float, float]:
-    """(x, y) projected onto the polyline ``points[lo:hi]``: arc length s, signed lateral
-    offset (left positive) and the closest segment's direction (dx, dy); its first closest
-    segment on a tie."""
+    """(x, y) projected onto the polyline ``points[lo:hi]`` (its :func:`_boxes`): arc length
+    s, signed lateral offset (left positive) and the closest segment's direction (dx, dy);
+    its first closest segment on a tie.
+
+    The segments are scanned in order, as one by one, but a run whose box is further than
+    the nearest segment of the nearest box (by a margin far above the rounding of either
+    distance) is skipped: none of its segments can be the first closest one.
+    """
+    near, near_box = np.inf, -1
+    for k in range(len(boxes)):
+        bound = _box_distance(boxes, k, x, y)
+        if bound < near:
+            near, near_box = bound, k
+    reach = np.inf
+    if near_box >= 0:
+        upper = np.inf
+        for p in range(lo + near_box * BLOCK, min(lo + (near_box + 1) * BLOCK, hi - 1)):
+            upper = min(upper, _segment_distance(points, p, x, y)[0])
+        margin = 1e-9 * (1.0 + scale + abs(x) + abs(y))
+        reach = (np.sqrt(upper) + margin) ** 2
     best, best_dist, best_t = -1, 0.0, 0.0
-    for p in range(lo, hi - 1):
-        sx = points[p + 1, 0] - points[p, 0]
-        sy = points[p + 1, 1] - points[p, 1]
-        length_sq = max(sx * sx + sy * sy, 1e-12)
-        rx, ry = x - points[p, 0], y - points[p, 1]
-        t = min(max((rx * sx + ry * sy) / length_sq, 0.0), 1.0)
-        cx = x - (points[p, 0] + t * sx)
-        cy = y - (points[p, 1] + t * sy)
-        dist = cx * cx + cy * cy
-        if best < 0 or dist < best_dist:
-            best, best_dist, best_t = p, dist, t
+    for k in range(len(boxes)):
+        if _box_distance(boxes, k, x, y) > reach:
+            continue
+        for p in range(lo + k * BLOCK, min(lo + (k + 1) * BLOCK, hi - 1)):
+            dist, t = _segment_distance(points, p, x, y)
+            if best < 0 or dist < best_dist:
+                best, best_dist, best_t = p, dist, t
     sx = points[best + 1, 0] - points[best, 0]
     sy = points[best + 1, 1] - points[best, 1]
     length_sq = max(sx * sx + sy * sy, 1e-12)
@@ -70,9 +140,10 @@ def project_points(
     count = len(xy)
     s, lateral = np.empty(count), np.empty(count)
     seg_x, seg_y = np.empty(count), np.empty(count)
+    boxes, scale = _boxes(points, 0, len(points))
     for n in range(count):
         s[n], lateral[n], seg_x[n], seg_y[n] = _project(
-            points, arc, 0, len(points), xy[n, 0], xy[n, 1]
+            points, arc, 0, len(points), boxes, scale, xy[n, 0], xy[n, 1]
         )
     return s, lateral, seg_x, seg_y
 
@@ -130,13 +201,19 @@ def project_near(
     for k in range(len(drivers)):
         d = drivers[k]
         lo, hi = offsets[d], offsets[d + 1]
+        boxes, scale, boxed = np.empty((0, 4)), 0.0, False
         for j in range(len(others)):
             x, y = others[j, 0], others[j, 1]
             ex, ey = x - positions[k, 0], y - positions[k, 1]
             near = np.sqrt(ex * ex + ey * ey)
             if not (near > 1e-6 and near < reach):
                 continue
-            s_out[n], lat_out[n], seg_x[n], seg_y[n] = _project(points, arc, lo, hi, x, y)
+            if not boxed:  # the driver's path boxes, once it has someone to project
+                boxes, scale = _boxes(points, lo, hi)
+                boxed = True
+            s_out[n], lat_out[n], seg_x[n], seg_y[n] = _project(
+                points, arc, lo, hi, boxes, scale, x, y
+            )
             row[n], agent[n] = k, j
             n += 1
     return row[:n], agent[:n], s_out[:n], lat_out[:n], seg_x[:n], seg_y[:n]
@@ -187,3 +264,29 @@ def nearest_leaders(
             gap[k] = ahead - 0.5 * extents[k, 0] - along
             speed[k] = others[j, 2] * cos_rel[n]
     return has, gap, speed
+
+
+@numba.njit(cache=True)
+def point_at(points: np.ndarray, arc: np.ndarray, s: float) -> tuple[float, float]:
+    """:meth:`racbf.data.route.Route.point_at`: the point ``(x, y)`` at arc length ``s`` of
+    the polyline ``points [P, 2]`` (arc lengths ``arc [P]``), clamped to its ends."""
+    return _interp(s, arc, points[:, 0]), _interp(s, arc, points[:, 1])
+
+
+@numba.njit(cache=True)
+def preview_minimum(
+    arc: np.ndarray, cap_sq: np.ndarray, start: float, stop: float, decel2: float
+) -> tuple[bool, float]:
+    """Whether a point lies in ``start ≤ arc[i] ≤ stop`` (``arc [P]`` increasing, start not
+    NaN) and the least ``cap_sq[i] + decel2 · (arc[i] − start)`` over those points (NaN where
+    a term is NaN): the preview of :func:`racbf.agents.nominal.desired_speed`."""
+    lo = np.searchsorted(arc, start, side="left")
+    hi = np.searchsorted(arc, stop, side="right")
+    best = np.inf
+    for i in range(lo, hi):
+        value = cap_sq[i] + decel2 * (arc[i] - start)
+        if np.isnan(value):
+            return True, value
+        if i == lo or value < best:
+            best = value
+    return bool(hi > lo), best
