@@ -1,12 +1,14 @@
-"""The pruned path projection against the unpruned kernel (bit for bit) and shapely."""
+"""The pruned path projection against the dense numpy projection (bit for bit) and shapely."""
 
 from __future__ import annotations
 
 import numpy as np
 import shapely
 
-from racbf.agents import route_kernel
+from racbf.data.route import Route, project_dense
+from racbf.geometry import arctan2
 from racbf.sim import path_kernel
+from tests.data.test_polyline_kernel import _routes
 
 
 def _paths(rng: np.random.Generator) -> list[np.ndarray]:
@@ -42,11 +44,19 @@ def test_pruned_projection_is_the_full_scan_bit_for_bit():
     drivers = np.arange(len(paths), dtype=np.int64)
     positions = rng.uniform(-60, 60, (len(paths), 2))
     args = (drivers, positions, others, 150.0)
-    expected = route_kernel.project_near(points, arc, offsets, *args)
     got = path_kernel.project_near(points, arc, offsets, boxes, box_offsets, *args)
-    assert len(expected[0]) > 1500
-    for e, g in zip(expected, got, strict=True):
-        assert e.tobytes() == g.tobytes()
+    assert len(got[0]) > 1500
+    for k in range(len(paths)):  # each driver's pairs: every agent near it, densely projected
+        mine = got[0] == k
+        offset = others[:, :2] - positions[k]
+        near = np.sqrt(offset[:, 0] * offset[:, 0] + offset[:, 1] * offset[:, 1])
+        want = np.flatnonzero((near > 1e-6) & (near < 150.0))
+        assert got[1][mine].tobytes() == want.tobytes()
+        lo, hi = offsets[k], offsets[k + 1]
+        s, lateral, heading = project_dense(points[lo:hi], arc[lo:hi], others[want, :2])
+        assert got[2][mine].tobytes() == s.tobytes()
+        assert got[3][mine].tobytes() == lateral.tobytes()
+        assert arctan2(got[5][mine], got[4][mine]).tobytes() == heading.tobytes()
     # and s, |lateral| as shapely projects (off the doubled-back and repeated paths)
     row, agent, s, lateral = got[:4]
     for d in (0, 1, 2, 3, 4, 7):
@@ -69,3 +79,38 @@ def test_chunk_boxes_hold_their_segments():
         for b, box in enumerate(own):
             run = path[b * path_kernel.CHUNK : (b + 1) * path_kernel.CHUNK + 1]
             np.testing.assert_array_equal(box, [*run.min(axis=0), *run.max(axis=0)])
+
+
+def test_projection_near_each_driver_is_route_projection_bit_for_bit():
+    rng = np.random.default_rng(9)
+    paths = [pts for pts in _routes(rng) if len(pts) < 1000]
+    points = np.concatenate(paths)
+    offsets = np.cumsum([0] + [len(p) for p in paths]).astype(np.int64)
+    arc = np.concatenate([Route(p, np.ones(len(p))).arc_length for p in paths])
+    drivers = rng.integers(0, len(paths), 12).astype(np.int64)
+    positions = np.array([paths[d][rng.integers(0, len(paths[d]))] for d in drivers])
+    others = np.column_stack(
+        (
+            np.concatenate(paths)[rng.integers(0, len(points), 300)]
+            + rng.normal(0.0, 30.0, (300, 2)),
+            np.zeros((300, 2)),
+        )
+    )
+    boxes, box_offsets = path_kernel.chunk_boxes(points, offsets)
+    row, agent, s, lateral, dx, dy = path_kernel.project_near(
+        points, arc, offsets, boxes, box_offsets, drivers, positions, others, 60.0
+    )
+    assert len(row) > 50
+    for k in range(len(drivers)):
+        route = Route(paths[drivers[k]], np.ones(len(paths[drivers[k]])))
+        offset = others[:, :2] - positions[k]
+        near = np.sqrt(offset[:, 0] * offset[:, 0] + offset[:, 1] * offset[:, 1])
+        want = np.flatnonzero((near > 1e-6) & (near < 60.0))
+        mine = row == k
+        np.testing.assert_array_equal(agent[mine], want)
+        want_s, want_lateral, want_heading = project_dense(
+            route.points, route.arc_length, others[want, :2]
+        )
+        np.testing.assert_array_equal(s[mine], want_s)
+        np.testing.assert_array_equal(lateral[mine], want_lateral)
+        np.testing.assert_array_equal(np.arctan2(dy[mine], dx[mine]), want_heading)

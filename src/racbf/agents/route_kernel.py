@@ -1,20 +1,24 @@
-"""Compiled kernels on routes: projection onto one polyline, a point at an arc length and the
-speed preview (:mod:`racbf.agents.nominal`), and the log replay's path drivers all at once
-(:mod:`racbf.sim.log_traffic`).
+"""Compiled kernels on routes: a point at an arc length, the speed preview and the leaders
+(:mod:`racbf.agents.nominal`), and the log replay's path drivers all at once
+(:mod:`racbf.sim.log_traffic`); the projection onto one polyline is
+:func:`racbf.data.polyline_kernel.project_points`.
 
 Several paths are packed into one polyline array (``points [P, 2]``, ``arc [P]``, path ``d``'s
 points ``offsets[d] : offsets[d + 1]``). The kernels do only the arithmetic of
 :meth:`racbf.data.route.Route.point_at`, :meth:`~racbf.data.route.Route.project`,
 :func:`racbf.agents.nominal.leader_gap` and :func:`racbf.agents.nominal.desired_speed` (the
 same operations in the same order, so the same float64 results); the angles (arctan2, sin,
-cos) are left to numpy between the kernels. A projection skips the runs of :data:`BLOCK`
-segments that cannot hold the closest one (their bounding box is further away).
+cos) are left to numpy between the kernels.
 """
 
 from __future__ import annotations
 
 import numba
 import numpy as np
+
+from racbf.data.polyline_kernel import project_points
+
+__all__ = ["nearest_leaders", "path_poses", "point_at", "preview_minimum", "project_points"]
 
 
 @numba.njit(cache=True)
@@ -35,117 +39,6 @@ def _interp(x: float, xp: np.ndarray, fp: np.ndarray) -> float:
         if np.isnan(value) and fp[j] == fp[j + 1]:
             value = fp[j]
     return value
-
-
-#: segments per bounding box of :func:`_boxes`
-BLOCK = 16
-
-
-@numba.njit(cache=True)
-def _boxes(points: np.ndarray, lo: int, hi: int) -> tuple[np.ndarray, float]:
-    """The bounding boxes ``[K, 4]`` (x_min, y_min, x_max, y_max) of the polyline
-    ``points[lo:hi]`` cut into runs of :data:`BLOCK` segments (run k: segments
-    ``lo + k·BLOCK`` on, up to the polyline's end), and the largest |coordinate| in it."""
-    count = max(hi - 1 - lo, 0)
-    boxes = np.empty(((count + BLOCK - 1) // BLOCK, 4))
-    scale = 0.0
-    for k in range(len(boxes)):
-        first = lo + k * BLOCK
-        last = min(first + BLOCK, hi - 1)
-        x_min = x_max = points[first, 0]
-        y_min = y_max = points[first, 1]
-        for p in range(first + 1, last + 1):
-            x_min, x_max = min(x_min, points[p, 0]), max(x_max, points[p, 0])
-            y_min, y_max = min(y_min, points[p, 1]), max(y_max, points[p, 1])
-        boxes[k, 0], boxes[k, 1], boxes[k, 2], boxes[k, 3] = x_min, y_min, x_max, y_max
-        scale = max(scale, abs(x_min), abs(x_max), abs(y_min), abs(y_max))
-    return boxes, scale
-
-
-@numba.njit(cache=True)
-def _segment_distance(points: np.ndarray, p: int, x: float, y: float) -> tuple[float, float]:
-    """Squared distance from (x, y) to segment ``p`` (points p, p + 1) and the closest
-    point's fraction t along it."""
-    sx = points[p + 1, 0] - points[p, 0]
-    sy = points[p + 1, 1] - points[p, 1]
-    length_sq = max(sx * sx + sy * sy, 1e-12)
-    rx, ry = x - points[p, 0], y - points[p, 1]
-    t = min(max((rx * sx + ry * sy) / length_sq, 0.0), 1.0)
-    cx = x - (points[p, 0] + t * sx)
-    cy = y - (points[p, 1] + t * sy)
-    return cx * cx + cy * cy, t
-
-
-@numba.njit(cache=True)
-def _box_distance(boxes: np.ndarray, k: int, x: float, y: float) -> float:
-    """Squared distance from (x, y) to box k (0 inside): no point of its segments is nearer."""
-    dx = max(boxes[k, 0] - x, x - boxes[k, 2], 0.0)
-    dy = max(boxes[k, 1] - y, y - boxes[k, 3], 0.0)
-    return dx * dx + dy * dy
-
-
-@numba.njit(cache=True)
-def _project(
-    points: np.ndarray,
-    arc: np.ndarray,
-    lo: int,
-    hi: int,
-    boxes: np.ndarray,
-    scale: float,
-    x: float,
-    y: float,
-) -> tuple[float, float, float, float]:
-    """(x, y) projected onto the polyline ``points[lo:hi]`` (its :func:`_boxes`): arc length
-    s, signed lateral offset (left positive) and the closest segment's direction (dx, dy);
-    its first closest segment on a tie.
-
-    The segments are scanned in order, as one by one, but a run whose box is further than
-    the nearest segment of the nearest box (by a margin far above the rounding of either
-    distance) is skipped: none of its segments can be the first closest one.
-    """
-    near, near_box = np.inf, -1
-    for k in range(len(boxes)):
-        bound = _box_distance(boxes, k, x, y)
-        if bound < near:
-            near, near_box = bound, k
-    reach = np.inf
-    if near_box >= 0:
-        upper = np.inf
-        for p in range(lo + near_box * BLOCK, min(lo + (near_box + 1) * BLOCK, hi - 1)):
-            upper = min(upper, _segment_distance(points, p, x, y)[0])
-        margin = 1e-9 * (1.0 + scale + abs(x) + abs(y))
-        reach = (np.sqrt(upper) + margin) ** 2
-    best, best_dist, best_t = -1, 0.0, 0.0
-    for k in range(len(boxes)):
-        if _box_distance(boxes, k, x, y) > reach:
-            continue
-        for p in range(lo + k * BLOCK, min(lo + (k + 1) * BLOCK, hi - 1)):
-            dist, t = _segment_distance(points, p, x, y)
-            if best < 0 or dist < best_dist:
-                best, best_dist, best_t = p, dist, t
-    sx = points[best + 1, 0] - points[best, 0]
-    sy = points[best + 1, 1] - points[best, 1]
-    length_sq = max(sx * sx + sy * sy, 1e-12)
-    rx, ry = x - points[best, 0], y - points[best, 1]
-    cross = sx * ry - sy * rx
-    return arc[best] + best_t * np.sqrt(length_sq), np.sign(cross) * np.sqrt(best_dist), sx, sy
-
-
-@numba.njit(cache=True)
-def project_points(
-    points: np.ndarray, arc: np.ndarray, xy: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """``xy [N, 2]`` projected onto the polyline ``points [P, 2]`` (arc lengths ``arc [P]``):
-    s ``[N]``, lateral ``[N]`` and the closest segments' directions dx, dy ``[N]``."""
-    count = len(xy)
-    s, lateral = np.empty(count), np.empty(count)
-    seg_x, seg_y = np.empty(count), np.empty(count)
-    boxes, scale = _boxes(points, 0, len(points))
-    for n in range(count):
-        s[n], lateral[n], seg_x[n], seg_y[n] = _project(
-            points, arc, 0, len(points), boxes, scale, xy[n, 0], xy[n, 1]
-        )
-    return s, lateral, seg_x, seg_y
 
 
 @numba.njit(cache=True)
@@ -171,55 +64,6 @@ def path_poses(
 
 
 @numba.njit(cache=True)
-def project_near(
-    points: np.ndarray,
-    arc: np.ndarray,
-    offsets: np.ndarray,
-    drivers: np.ndarray,
-    positions: np.ndarray,
-    others: np.ndarray,
-    reach: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Every agent within ``reach`` of each driver (but not at its place), projected onto that
-    driver's path.
-
-    Args:
-        drivers: ``[K]`` the drivers' path indices; positions: ``[K, 2]`` where they are.
-        others: ``[M, 4]`` everyone (x, y, v, θ).
-    Returns: per pair, in driver then agent order: the pair's row in ``drivers`` and in
-        ``others``, arc length s, signed lateral offset, and the closest segment's direction
-        (dx, dy).
-    """
-    total = len(drivers) * len(others)
-    row = np.empty(total, np.int64)
-    agent = np.empty(total, np.int64)
-    s_out = np.empty(total)
-    lat_out = np.empty(total)
-    seg_x = np.empty(total)
-    seg_y = np.empty(total)
-    n = 0
-    for k in range(len(drivers)):
-        d = drivers[k]
-        lo, hi = offsets[d], offsets[d + 1]
-        boxes, scale, boxed = np.empty((0, 4)), 0.0, False
-        for j in range(len(others)):
-            x, y = others[j, 0], others[j, 1]
-            ex, ey = x - positions[k, 0], y - positions[k, 1]
-            near = np.sqrt(ex * ex + ey * ey)
-            if not (near > 1e-6 and near < reach):
-                continue
-            if not boxed:  # the driver's path boxes, once it has someone to project
-                boxes, scale = _boxes(points, lo, hi)
-                boxed = True
-            s_out[n], lat_out[n], seg_x[n], seg_y[n] = _project(
-                points, arc, lo, hi, boxes, scale, x, y
-            )
-            row[n], agent[n] = k, j
-            n += 1
-    return row[:n], agent[:n], s_out[:n], lat_out[:n], seg_x[:n], seg_y[:n]
-
-
-@numba.njit(cache=True)
 def nearest_leaders(
     count: int,
     row: np.ndarray,
@@ -236,7 +80,7 @@ def nearest_leaders(
     corridor_margin: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each driver's nearest agent ahead in its corridor (``leader_gap``'s rule) from the pairs
-    of :func:`project_near` (``sin_rel``/``cos_rel``: of the agent's heading relative to the
+    of :func:`racbf.sim.path_kernel.project_near` (``sin_rel``/``cos_rel``: of the agent's heading relative to the
     path there).
 
     Args:

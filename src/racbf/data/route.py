@@ -7,6 +7,7 @@ from functools import cached_property
 
 import numpy as np
 
+from racbf.data.polyline_kernel import project_points
 from racbf.geometry import arctan2
 
 
@@ -71,21 +72,14 @@ class Route:
             s ``[N]`` arc length, lateral ``[N]`` signed offset (left positive), heading ``[N]``
             of the closest segment.
         """
-        a, b = self.points[:-1], self.points[1:]
-        seg = b - a
-        seg_len_sq = np.maximum((seg**2).sum(-1), 1e-12)
-        rel = xy[:, None, :] - a[None]  # [N, P-1, 2]
-        t = np.clip((rel * seg).sum(-1) / seg_len_sq, 0.0, 1.0)
-        closest = a[None] + t[..., None] * seg[None]
-        dist_sq = ((xy[:, None, :] - closest) ** 2).sum(-1)
-        k = dist_sq.argmin(axis=1)
-        rows = np.arange(len(xy))
-        seg_k = seg[k]
-        rel_k = rel[rows, k]
-        cross = seg_k[:, 0] * rel_k[:, 1] - seg_k[:, 1] * rel_k[:, 0]
-        lateral = np.sign(cross) * np.sqrt(dist_sq[rows, k])
-        s = self.arc_length[k] + t[rows, k] * np.sqrt(seg_len_sq[k])
-        return s, lateral, arctan2(seg_k[:, 1], seg_k[:, 0])
+        points, xy = np.asarray(self.points), np.asarray(xy)
+        if points.dtype == np.float64 and xy.dtype == np.float64 and xy.ndim == 2:
+            # the compiled scan: the same operations point by point, the same numbers
+            s, lateral, seg_x, seg_y = project_points(
+                np.ascontiguousarray(points), self.arc_length, np.ascontiguousarray(xy)
+            )
+            return s, lateral, arctan2(seg_y, seg_x)
+        return project_dense(self.points, self.arc_length, xy)
 
     def point_at(self, s: float) -> np.ndarray:
         """``[2]`` point at arc length ``s`` (clamped to the route)."""
@@ -93,3 +87,26 @@ class Route:
         return np.array(
             [np.interp(s, arc, self.points[:, 0]), np.interp(s, arc, self.points[:, 1])]
         )
+
+
+def project_dense(
+    points: np.ndarray, arc_length: np.ndarray, xy: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:meth:`Route.project` of ``xy [N, 2]`` onto the polyline ``points [P, 2]`` (cumulative
+    lengths ``arc_length [P]``) with numpy arrays: every point against every segment at once
+    (``[N, P − 1, 2]`` temporaries); its first closest segment on a tie."""
+    a, b = points[:-1], points[1:]
+    seg = b - a
+    seg_len_sq = np.maximum((seg**2).sum(-1), 1e-12)
+    rel = xy[:, None, :] - a[None]  # [N, P-1, 2]
+    t = np.clip((rel * seg).sum(-1) / seg_len_sq, 0.0, 1.0)
+    closest = a[None] + t[..., None] * seg[None]
+    dist_sq = ((xy[:, None, :] - closest) ** 2).sum(-1)
+    k = dist_sq.argmin(axis=1)
+    rows = np.arange(len(xy))
+    seg_k = seg[k]
+    rel_k = rel[rows, k]
+    cross = seg_k[:, 0] * rel_k[:, 1] - seg_k[:, 1] * rel_k[:, 0]
+    lateral = np.sign(cross) * np.sqrt(dist_sq[rows, k])
+    s = arc_length[k] + t[rows, k] * np.sqrt(seg_len_sq[k])
+    return s, lateral, arctan2(seg_k[:, 1], seg_k[:, 0])

@@ -83,11 +83,8 @@ def warm_kernels() -> None:
     route_kernel.project_points(points, arc, np.zeros((1, 2)))
     route_kernel.path_poses(points, arc, offsets, np.zeros(1))
     others = np.array([[12.0, 0.5, 5.0, 0.0], [3.0, 0.0, 5.0, 0.0]])
-    row, agent, s, lateral, _, _ = route_kernel.project_near(
-        points, arc, offsets, np.zeros(1, dtype=np.int64), np.zeros((1, 2)), others, 90.0
-    )
     boxes, box_offsets = path_kernel.chunk_boxes(points, offsets)
-    path_kernel.project_near(
+    row, agent, s, lateral, _, _ = path_kernel.project_near(
         points,
         arc,
         offsets,

@@ -1,8 +1,8 @@
 """Compiled projection of the agents near each log-replay driver onto its path, pruned by boxes.
 
-:func:`project_near` returns the same pairs and the same float64 numbers as
-:func:`racbf.agents.route_kernel.project_near` (the closest segment by the same arithmetic, the
-first one on a tie), but looks at a run of :data:`CHUNK` segments of a path only where the
+:func:`project_near` returns, for every agent near a driver, the same float64 numbers as
+:meth:`racbf.data.route.Route.project` onto the driver's path (the closest segment by the same
+arithmetic, :func:`racbf.data.polyline_kernel.segment_distance`; the first one on a tie), but looks at a run of :data:`CHUNK` segments of a path only where the
 run's bounding box (:func:`chunk_boxes`) is not further from the point than the closest
 segment found so far by more than :data:`MARGIN_M` (far above rounding): a driver's path is a
 few hundred 1 m segments, of which the few near the point decide.
@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+
+from racbf.data.polyline_kernel import segment_distance
 
 CHUNK = 8  # segments per bounding box
 MARGIN_M = 1e-6  # a box this much further than the closest segment so far is skipped, m
@@ -48,19 +50,6 @@ def chunk_boxes(points: np.ndarray, offsets: np.ndarray) -> tuple[np.ndarray, np
 
 
 @numba.njit(cache=True)
-def _segment(points: np.ndarray, p: int, x: float, y: float) -> tuple[float, float]:
-    """Squared distance of (x, y) to segment p and its parameter t (route_kernel's arithmetic)."""
-    sx = points[p + 1, 0] - points[p, 0]
-    sy = points[p + 1, 1] - points[p, 1]
-    length_sq = max(sx * sx + sy * sy, 1e-12)
-    rx, ry = x - points[p, 0], y - points[p, 1]
-    t = min(max((rx * sx + ry * sy) / length_sq, 0.0), 1.0)
-    cx = x - (points[p, 0] + t * sx)
-    cy = y - (points[p, 1] + t * sy)
-    return cx * cx + cy * cy, t
-
-
-@numba.njit(cache=True)
 def _box_gap(boxes: np.ndarray, b: int, x: float, y: float) -> float:
     """Distance of (x, y) to box b (0 inside)."""
     dx = max(boxes[b, 0] - x, x - boxes[b, 2], 0.0)
@@ -85,7 +74,7 @@ def _project(
     offset (left positive) and the closest segment's direction (dx, dy); its first closest
     segment on a tie. The first segment, then the nearest box's, then the other boxes' (``gaps``:
     room for the distances to the boxes)."""
-    best_dist, best_t = _segment(points, lo, x, y)
+    best_dist, best_t = segment_distance(points, lo, x, y)
     best = lo
     nearest, nearest_gap = box_lo, np.inf
     for b in range(box_lo, box_hi):
@@ -98,7 +87,7 @@ def _project(
             continue
         first = lo + (b - box_lo) * CHUNK
         for p in range(first, min(first + CHUNK, hi - 1)):
-            dist, t = _segment(points, p, x, y)
+            dist, t = segment_distance(points, p, x, y)
             if dist < best_dist or (dist == best_dist and p < best):
                 best, best_dist, best_t = p, dist, t
     sx = points[best + 1, 0] - points[best, 0]
@@ -122,7 +111,7 @@ def project_near(
     reach: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Every agent within ``reach`` of each driver (but not at its place), projected onto that
-    driver's path: :func:`racbf.agents.route_kernel.project_near` with the paths' boxes
+    driver's path, with the paths' boxes
     (:func:`chunk_boxes`).
 
     Args:

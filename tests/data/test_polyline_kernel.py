@@ -1,11 +1,12 @@
-"""The compiled route projection (:mod:`racbf.agents.route_kernel`) against Route.project."""
+"""The compiled polyline projection (:mod:`racbf.data.polyline_kernel`, what
+:meth:`racbf.data.route.Route.project` runs) against the dense numpy projection."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from racbf.agents import route_kernel
-from racbf.data.route import Route
+from racbf.data import polyline_kernel
+from racbf.data.route import Route, project_dense
 
 
 def _routes(rng: np.random.Generator):
@@ -35,8 +36,12 @@ def test_projection_is_route_projection_bit_for_bit():
                 pts[rng.integers(0, len(pts), 50)] + rng.normal(0.0, 0.5, (50, 2)),
             )
         )
-        s, lateral, dx, dy = route_kernel.project_points(pts, route.arc_length, xy)
-        want_s, want_lateral, want_heading = route.project(xy)
+        s, lateral, dx, dy = polyline_kernel.project_points(pts, route.arc_length, xy)
+        want_s, want_lateral, want_heading = project_dense(pts, route.arc_length, xy)
+        assert all(
+            np.array_equal(a, b)
+            for a, b in zip(route.project(xy), (want_s, want_lateral, want_heading), strict=True)
+        )
         np.testing.assert_array_equal(s, want_s)
         np.testing.assert_array_equal(lateral, want_lateral)
         np.testing.assert_array_equal(np.arctan2(dy, dx), want_heading)
@@ -44,40 +49,8 @@ def test_projection_is_route_projection_bit_for_bit():
 
 def test_projection_of_a_non_finite_point_is_the_first_segment_as_one_by_one():
     pts = np.column_stack((np.arange(100.0), np.zeros(100)))
-    s, lateral, dx, dy = route_kernel.project_points(
+    s, lateral, dx, dy = polyline_kernel.project_points(
         pts, Route(pts, np.ones(100)).arc_length, np.array([[np.nan, 0.0], [np.inf, 1.0]])
     )
     assert (dx[0], dy[0]) == (1.0, 0.0) and np.isnan(s[0])
     assert np.isnan(lateral[0])
-
-
-def test_projection_near_each_driver_is_route_projection_bit_for_bit():
-    rng = np.random.default_rng(9)
-    paths = [pts for pts in _routes(rng) if len(pts) < 1000]
-    points = np.concatenate(paths)
-    offsets = np.cumsum([0] + [len(p) for p in paths]).astype(np.int64)
-    arc = np.concatenate([Route(p, np.ones(len(p))).arc_length for p in paths])
-    drivers = rng.integers(0, len(paths), 12).astype(np.int64)
-    positions = np.array([paths[d][rng.integers(0, len(paths[d]))] for d in drivers])
-    others = np.column_stack(
-        (
-            np.concatenate(paths)[rng.integers(0, len(points), 300)]
-            + rng.normal(0.0, 30.0, (300, 2)),
-            np.zeros((300, 2)),
-        )
-    )
-    row, agent, s, lateral, dx, dy = route_kernel.project_near(
-        points, arc, offsets, drivers, positions, others, 60.0
-    )
-    assert len(row) > 50
-    for k in range(len(drivers)):
-        route = Route(paths[drivers[k]], np.ones(len(paths[drivers[k]])))
-        offset = others[:, :2] - positions[k]
-        near = np.sqrt(offset[:, 0] * offset[:, 0] + offset[:, 1] * offset[:, 1])
-        want = np.flatnonzero((near > 1e-6) & (near < 60.0))
-        mine = row == k
-        np.testing.assert_array_equal(agent[mine], want)
-        want_s, want_lateral, want_heading = route.project(others[want, :2])
-        np.testing.assert_array_equal(s[mine], want_s)
-        np.testing.assert_array_equal(lateral[mine], want_lateral)
-        np.testing.assert_array_equal(np.arctan2(dy[mine], dx[mine]), want_heading)
