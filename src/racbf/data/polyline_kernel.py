@@ -98,6 +98,22 @@ def project_one(
             dist, t = segment_distance(points, p, x, y)
             if best < 0 or dist < best_dist:
                 best, best_dist, best_t = p, dist, t
+    return on_segment(points, arc, best, best_dist, best_t, x, y)
+
+
+@numba.njit(cache=True)
+def on_segment(
+    points: np.ndarray,
+    arc: np.ndarray,
+    best: int,
+    best_dist: float,
+    best_t: float,
+    x: float,
+    y: float,
+) -> tuple[float, float, float, float]:
+    """The projection of (x, y) on its closest segment ``best`` (squared distance
+    ``best_dist``, fraction ``best_t`` along it): arc length s, signed lateral offset (left
+    positive) and the segment's direction (dx, dy)."""
     sx = points[best + 1, 0] - points[best, 0]
     sy = points[best + 1, 1] - points[best, 1]
     length_sq = max(sx * sx + sy * sy, 1e-12)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from racbf.data.polyline_kernel import segment_distance
+from racbf.data.polyline_kernel import on_segment, segment_distance
 
 CHUNK = 8  # segments per bounding box
 MARGIN_M = 1e-6  # a box this much further than the closest segment so far is skipped, m
@@ -90,12 +90,7 @@ def _project(
             dist, t = segment_distance(points, p, x, y)
             if dist < best_dist or (dist == best_dist and p < best):
                 best, best_dist, best_t = p, dist, t
-    sx = points[best + 1, 0] - points[best, 0]
-    sy = points[best + 1, 1] - points[best, 1]
-    length_sq = max(sx * sx + sy * sy, 1e-12)
-    rx, ry = x - points[best, 0], y - points[best, 1]
-    cross = sx * ry - sy * rx
-    return arc[best] + best_t * np.sqrt(length_sq), np.sign(cross) * np.sqrt(best_dist), sx, sy
+    return on_segment(points, arc, best, best_dist, best_t, x, y)
 
 
 @numba.njit(cache=True)
