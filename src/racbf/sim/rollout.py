@@ -2,7 +2,7 @@
 
 Every step (10 Hz) the rollout observes the traffic, computes the human-like desired input
 u_des (:mod:`racbf.agents.nominal`), calls ``policy(obs) -> PolicyOutput`` with an
-:class:`~racbf.agents.base.EgoObservation`, moves the ego with our unicycle model
+:class:`~racbf.agents.base.EgoObservation`, moves the ego with the unicycle model
 (:func:`racbf.dynamics.step`, eq. 10) and then lets the traffic react and move.
 :func:`run_scenarios` runs many rollouts, serially or on Ray, with identical results for a
 fixed seed; :func:`run_grid` runs them for several policies in one queue.
