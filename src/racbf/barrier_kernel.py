@@ -14,6 +14,15 @@ Per pair, exact up to float64 rounding and faster than visiting every sample:
 - the soft-min weights are taken relative to the smallest distance found, in a second pass over
   the kept samples.
 
+Nothing is compiled with fast-math flags. With them, the rounding of the compiled code depended
+on what else the process had compiled before the kernel (FMA contraction, decided after
+inlining), so two processes on one machine could give different last bits for one pair, and the
+on-disk cache kept whichever build came first; the closed loop carries such bits into visibly
+different rollouts. Every operation is rounded as written, and the edge coordinates at a sample,
+off₀ + τ·off_rate, are fused multiply-adds (:func:`_fma`), as the torch path forms them with
+``torch.addcmul``: ties between edges (aligned boxes, headings on multiples of π/2) are broken
+the same way in both.
+
 The entry :func:`barrier_terms_indexed` reads the pairs of a batch in place by index (agent i's
 heading turned per row, as the filter's kink and margin rows need); :func:`barrier_terms_packed`
 is its case of gathered pairs. Tests check it against the torch path and an explicit-rollout
@@ -27,8 +36,27 @@ import types
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba.core import cgutils
+from numba.core import types as nbtypes
+from numba.extending import intrinsic
 
 _OUT = 10  # h, grad_i (4), grad_j (4), L_f h
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """a·b + c rounded once (LLVM's fma), as ``torch.addcmul`` forms the torch path's edge
+    coordinates at each sample; float64 arguments."""
+    sig = nbtypes.float64(nbtypes.float64, nbtypes.float64, nbtypes.float64)
+
+    def codegen(context, builder, signature, args):
+        double = ir.DoubleType()
+        fnty = ir.FunctionType(double, [double, double, double])
+        fma = cgutils.get_or_insert_function(builder.module, fnty, "llvm.fma.f64")
+        return builder.call(fma, args)
+
+    return sig, codegen
 
 
 @numba.njit(cache=True, inline="always")
@@ -76,8 +104,6 @@ def _octagon(ci, si, hi, hj, li, wi, lj, wj, geo):
         geo[k, 6] = si * ax + ci * ay
 
 
-# IEEE-safe subset of fast-math: infinities are used as sentinels, so no 'ninf'/'nnan'
-_FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
 # samples whose soft-min weight is below exp(-_NEGLIGIBLE) of the largest (sd more than
 # _NEGLIGIBLE/κ above its minimum) change the float64 sums by less than one ulp, even all 101
 # together; they are skipped
@@ -93,7 +119,7 @@ def _closest(tau, off0, offr, al0, alr, geo):
     """
     best_in, k_in = -math.inf, 0
     for k in range(8):
-        off = off0[k] + tau * offr[k]
+        off = _fma(tau, offr[k], off0[k])
         if off > best_in:
             best_in, k_in = off, k
     if best_in > 0.0:
@@ -102,16 +128,16 @@ def _closest(tau, off0, offr, al0, alr, geo):
         best_out, k_out = math.inf, 0
         for shift in range(7, 10):
             k = (k_in + shift) % 8
-            off = off0[k] + tau * offr[k]
-            al = al0[k] + tau * alr[k]
+            off = _fma(tau, offr[k], off0[k])
+            al = _fma(tau, alr[k], al0[k])
             be = al - min(max(al, 0.0), geo[k, 4])
             dsq = off * off + be * be
             if dsq < best_out:
                 best_out, k_out = dsq, k
         k = k_out
         sd = math.sqrt(best_out)
-        off = off0[k] + tau * offr[k]
-        al = al0[k] + tau * alr[k]
+        off = _fma(tau, offr[k], off0[k])
+        al = _fma(tau, alr[k], al0[k])
         cl = min(max(al, 0.0), geo[k, 4])
         be = al - cl
         nx = (off * geo[k, 2] - be * geo[k, 3]) / sd
@@ -119,7 +145,7 @@ def _closest(tau, off0, offr, al0, alr, geo):
         rate = (off * offr[k] + be * alr[k]) / sd
         return sd, k, cl, nx, ny, rate
     k = k_in
-    al = al0[k] + tau * alr[k]
+    al = _fma(tau, alr[k], al0[k])
     return best_in, k, min(max(al, 0.0), geo[k, 4]), geo[k, 2], geo[k, 3], offr[k]
 
 
@@ -135,14 +161,14 @@ def _closest_from(tau, edge, kind, off0, offr, al0, alr, geo):
     Returns (sd, edge, clamp, nx, ny, kind) with kind one of _INSIDE/_FACE/_END/_START.
     """
     if kind == _FACE:
-        off = off0[edge] + tau * offr[edge]
-        al = al0[edge] + tau * alr[edge]
+        off = _fma(tau, offr[edge], off0[edge])
+        al = _fma(tau, alr[edge], al0[edge])
         if off > 0.0 and 0.0 <= al <= geo[edge, 4]:
             return off, edge, al, geo[edge, 2], geo[edge, 3], _FACE
     elif kind == _END or kind == _START:
         other = (edge + 1) % 8 if kind == _END else (edge + 7) % 8
-        al = al0[edge] + tau * alr[edge]
-        al_other = al0[other] + tau * alr[other]
+        al = _fma(tau, alr[edge], al0[edge])
+        al_other = _fma(tau, alr[other], al0[other])
         cl = geo[edge, 4] if kind == _END else 0.0
         inside_cone = (
             (al >= cl and al_other <= 0.0)
@@ -150,7 +176,7 @@ def _closest_from(tau, edge, kind, off0, offr, al0, alr, geo):
             else (al <= 0.0 and al_other >= geo[other, 4])
         )
         if inside_cone:
-            off = off0[edge] + tau * offr[edge]
+            off = _fma(tau, offr[edge], off0[edge])
             be = al - cl
             sd = math.sqrt(off * off + be * be)
             if sd > 0.0:
@@ -161,7 +187,7 @@ def _closest_from(tau, edge, kind, off0, offr, al0, alr, geo):
     if sd <= 0.0:
         kind = _INSIDE
     else:
-        al = al0[k] + tau * alr[k]
+        al = _fma(tau, alr[k], al0[k])
         kind = _FACE if al == cl else (_END if al > cl else _START)
     return sd, k, cl, nx, ny, kind
 
@@ -181,9 +207,8 @@ def _turns(k, cl, nx, ny, geo):
     return nx * wiy - ny * wix, nx * wjy - ny * wjx
 
 
-# in order, without reassociation: the sums come out the same whatever the compiler makes of
-# the loop (no call inside it: exp is taken in a loop of its own beforehand)
-@numba.njit(cache=True, fastmath={"contract"})
+# in order (exp is taken in a loop of its own beforehand)
+@numba.njit(cache=True)
 def _weighted_sums(kept, count):
     """Σ w, Σ w n (2), Σ w τ n (2), Σ w turn_i, Σ w turn_j over ``kept[:count]`` with the
     weights w in column 0 (rows as in :func:`_pair_terms`)."""
@@ -200,7 +225,7 @@ def _weighted_sums(kept, count):
     return total, sn_x, sn_y, sm_x, sm_y, s_ti, s_tj
 
 
-@numba.njit(cache=True, fastmath=_FAST)
+@numba.njit(cache=True)
 def _pair_terms(xi, hi, xj, ej, horizon_steps, dt, d_min, kappa, saturation, geo, kept, out):
     """Row ``out`` [10] for the pair (x_i with heading ``hi``, x_j); ``xi``, ``xj``: [4] states,
     ``ej``: [4] extents (l_i, w_i, l_j, w_j); ``geo [8, 11]`` and ``kept [K+1, 6]`` are scratch."""
@@ -322,10 +347,10 @@ def _renamed(func, name: str):
     return copy
 
 
-_terms_parallel = numba.njit(cache=True, parallel=True, fastmath=_FAST)(
+_terms_parallel = numba.njit(cache=True, parallel=True)(
     _renamed(_terms_loop, "_terms_loop_parallel")
 )
-_terms_serial = numba.njit(cache=True, fastmath=_FAST)(_terms_loop)
+_terms_serial = numba.njit(cache=True)(_terms_loop)
 PARALLEL_MIN_PAIRS = 512
 
 

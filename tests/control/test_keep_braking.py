@@ -123,11 +123,13 @@ def test_feasible_rows_and_harder_braking_filters_are_left_alone():
         b = SafetyFilter(plain)(*one, u)
         assert float(a.slack.sum()) == 0.0
         torch.testing.assert_close(a.u, b.u)
-    # infeasible, but the driver accelerates: the slack QP's braking is kept
+    # infeasible (the edge forbids the swerve that meets both cars' rows), but the driver
+    # accelerates: the slack QP's braking is kept
+    road = right_edge(ego, ext, plain)
     u = torch.tensor([[2.0, 0.0]], dtype=F64)
-    a = SafetyFilter(cfg)(ego, ext, others, others_ext, mask, u)
-    b = SafetyFilter(plain)(ego, ext, others, others_ext, mask, u)
-    assert float(b.slack.sum()) > 0
+    a = SafetyFilter(cfg)(ego, ext, others, others_ext, mask, u, None, road)
+    b = SafetyFilter(plain)(ego, ext, others, others_ext, mask, u, None, road)
+    assert float(b.slack.sum() + b.road_slack.sum()) > 0.1
     torch.testing.assert_close(a.u, b.u)
 
 
