@@ -77,14 +77,15 @@ def state_only_run(root: Path) -> Path:
 
 
 def test_the_commands_write_the_good_outputs_then_exit_1_with_the_count(tmp_path):
-    """``racbf data prepare``, ``racbf responsibility`` and ``racbf evaluate`` as a user runs
-    them on a ScenarioNet folder (three at once: each starts torch)."""
+    """``racbf data prepare``, ``racbf data show``, ``racbf responsibility`` and ``racbf
+    evaluate`` as a user runs them on a ScenarioNet folder (all at once: each starts torch)."""
     folder = tmp_path / "data"
     _, bad = good_and_bad("scenarionet", folder)
     run = state_only_run(tmp_path)
     source = ["--source", "scenarionet", "--path", str(folder)]
     commands = {
         "prepare": ["data", "prepare", *source, "--out", str(tmp_path / "prepared")],
+        "show": ["data", "show", *source, "--out", str(tmp_path / "scene.png")],
         "responsibility": [
             "responsibility",
             "--model",
@@ -121,6 +122,7 @@ def test_the_commands_write_the_good_outputs_then_exit_1_with_the_count(tmp_path
         assert lines[-1].startswith("racbf: error: 1 recording(s) could not be read"), stderr
     summary = json.loads((tmp_path / "prepared" / "summary.json").read_text())
     assert summary["scenes"] >= 1
+    assert (tmp_path / "scene.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     rows = (tmp_path / "r.csv").read_text().splitlines()
     assert rows[0].startswith("scene_id,") and len(rows) > 1
     closed = json.loads((tmp_path / "E" / "closed_loop.json").read_text())

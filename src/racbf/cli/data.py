@@ -106,8 +106,11 @@ def register(app: typer.Typer) -> None:
         """Draw one scene: map, boxes and fitted trajectories.
 
         The map shows lanes with their direction of travel; the panels beside it
-        the fitted v, a and ω of each agent.
+        the fitted v, a and ω of each agent. A recording of a folder that cannot
+        be read is skipped with one line (--scene counts the others); the run then
+        exits 1 saying how many.
         """
+        from racbf.data.skipped import counting
         from racbf.pipelines.prepare import load
         from racbf.viz.scene_figure import write_figure
 
@@ -115,11 +118,14 @@ def register(app: typer.Typer) -> None:
             raise RacbfError(f"--out {out}: expected a .png file")
         if out.is_dir():
             raise RacbfError(f"--out {out}: is a folder, expected a .png file")
-        scenes = load(source, path, parse_options(option or []), fit_config(fit_degree, fit_window))
+        fit = fit_config(fit_degree, fit_window)
+        with counting() as skipped:  # a bad recording of a folder is skipped with one line
+            scenes = load(source, path, parse_options(option or []), fit)
         if not 0 <= scene < len(scenes):
             raise RacbfError(f"--scene {scene}: the source has {len(scenes)} scene(s)")
         write_figure(scenes[scene], out)
         typer.echo(f"wrote {out} (scene {scenes[scene].scene_id})")
+        skipped.check()  # exit 1 after the figure, saying how many recordings were skipped
 
 
 def parse_options(items: list[str]) -> dict:
