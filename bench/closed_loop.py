@@ -164,6 +164,11 @@ def main() -> None:
         path = Path(args.data) / name
         if args.real and path.is_dir():
             sources[name] = log_scenarios([("commonroad", str(path))], args.real)
+    if not sources:
+        raise SystemExit(
+            f"bench/closed_loop.py: no scenes (--sim {args.sim}, and no USA_US101 or USA_Peach "
+            f"folder under --data {args.data} with --real {args.real})"
+        )
     for scenes in sources.values():  # warm-up: numba kernels, caches
         run(scenes[:1], "even_split", None, clock)
     reference, inner = reference_step_ms(clock)
@@ -178,7 +183,7 @@ def main() -> None:
             timer, cpu = run(scenes, method, args.model, clock)
             columns[f"{source} {method}"] = (timer, cpu / len(scenes))
     names = list(columns)
-    width = max(14, *(len(n) + 2 for n in names))
+    width = max([14, *(len(n) + 2 for n in names)])
     print(f"\nms per closed-loop step ({', '.join(f'{k}: {len(v)}' for k, v in sources.items())})")
     print(f"{'stage':24s}" + "".join(f"{n:>{width}s}" for n in names))
     for stage in STAGES:
