@@ -153,18 +153,20 @@ def constraint_series(
 ) -> dict[str, np.ndarray]:
     """h ``[W]``, the RA-CBF constraints ``[W, 2]`` with γ and with γ ≡ 0 (eq. 8)."""
     a, b = crash.agent_a, crash.agent_b
-    states = torch.as_tensor(scene.states, dtype=torch.float64)
-    inputs = torch.as_tensor(scene.inputs, dtype=torch.float64)
-    extents = torch.as_tensor(scene.extents, dtype=torch.float64)
-    t = torch.as_tensor(steps, dtype=torch.long)
+    t = np.asarray(steps, dtype=np.int64)
+
+    def rows(values: np.ndarray, agent: int) -> torch.Tensor:
+        """``values[agent, t]`` as a float64 tensor (a copy: a loaded scene is read-only)."""
+        return torch.from_numpy(np.array(values[agent, t], dtype=np.float64))
+
+    def extent(agent: int) -> torch.Tensor:
+        box = np.array(scene.extents[agent], dtype=np.float64)
+        return torch.from_numpy(box).expand(len(t), 2)
+
     terms = barrier_terms(
-        states[a, t],
-        states[b, t],
-        extents[a].expand(len(t), 2),
-        extents[b].expand(len(t), 2),
-        config.barrier,
+        rows(scene.states, a), rows(scene.states, b), extent(a), extent(b), config.barrier
     )
-    u_a, u_b = inputs[a, t], inputs[b, t]
+    u_a, u_b = rows(scene.inputs, a), rows(scene.inputs, b)
     g_a, g_b = (torch.as_tensor(g, dtype=torch.float64) for g in (gamma_a, gamma_b))
     with_gamma = torch.stack(
         (
