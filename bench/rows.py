@@ -155,8 +155,8 @@ def main() -> None:
         print(f"{'round':>5} {'side':24s} {'row_groups':>12s} {'filter':>12s}")
         dumps = {}
         for r in range(args.rounds):
-            for name, src in sides.items():
-                dumps[name] = Path(tmp) / f"{len(dumps)}.npz"
+            for k, (name, src) in enumerate(sides.items()):
+                dumps[name] = Path(tmp) / f"side{k}_round{r}.npz"
                 rows, whole = run_side(src, args.batch, args.repeats, dumps[name])
                 print(f"{r:>5} {name:24s} {rows:12.0f} {whole:12.0f}")
         differ = compare(*dumps.values())
