@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 from dataclasses import replace
 
@@ -15,7 +16,7 @@ from racbf.errors import RacbfError
 from racbf.learn.config import TrainConfig
 from racbf.learn.dataset import Split, quantize_raster, scene_samples, strided
 from racbf.learn.shards import MANIFEST, open_samples, read_shard, write_samples
-from racbf.learn.stream import PairStream, Part
+from racbf.learn.stream import PairStream, Part, stream_loader
 from tests.learn.scenes import traffic_scene
 
 EVERY_STEP = TrainConfig(step_stride=1)
@@ -177,6 +178,32 @@ def test_shares_of_a_stream_split_each_batch_of_one(tmp_path):
     assert sum(len(set(zip(b["scene"].tolist(), b["t"].tolist()))) for b in one) == total
     for step, (a, b) in enumerate(zip(*parts, strict=True)):
         assert sorted(keys_of([a, b])) == sorted(keys_of([one[step]])), step
+
+
+def test_a_loaders_workers_live_across_epochs_and_follow_the_epoch(tmp_path):
+    """Two DataLoader workers serve every epoch (the same processes), and each epoch they
+    stream, batch for batch, what the two shares of that epoch's stream hold."""
+    _, _, samples = written(tmp_path, count=5, shard_rows=40)
+    split = Split("recording", frozenset({4}))
+
+    def share(k, epoch):
+        data = stream(samples, split, num_workers=2)
+        data._shares = lambda: (k, 2)  # type: ignore[method-assign]
+        data.set_epoch(epoch)
+        return list(data)
+
+    loader = stream_loader(stream(samples, split, num_workers=2), 2)
+    seen, workers = [], []
+    for epoch in (0, 1):
+        loader.sampler.set_epoch(epoch)
+        got = keys_of(list(loader))
+        parts = [share(0, epoch), share(1, epoch)]
+        interleaved = [b for pair in itertools.zip_longest(*parts) for b in pair if b is not None]
+        assert got == keys_of(interleaved), epoch
+        seen.append(got)
+        workers.append([w.pid for w in loader._iterator._workers])
+    assert seen[0] != seen[1] and sorted(seen[0]) == sorted(seen[1])
+    assert workers[0] == workers[1]
 
 
 def test_batches_render_each_agent_step_once_and_index_it(tmp_path):

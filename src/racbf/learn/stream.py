@@ -17,6 +17,7 @@ with ``steps_per_batch`` groups each sees the groups that step ``b`` of one proc
 
 from __future__ import annotations
 
+import multiprocessing
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
@@ -75,14 +76,20 @@ class PairStream(torch.utils.data.IterableDataset):
         self.buffer_groups, self.deal, self.num_workers = buffer_groups, deal, num_workers
         self.raster, self.scene_of = raster, scene_of
         self.cache_bytes = int(cache_mb * 2**20)
-        self.epoch = 0
+        # shared memory: a loader's persistent workers read the epoch the main process sets
+        self._epoch = multiprocessing.RawValue("q", 0)
         self.groups = self._count_groups()
         self._rasterizers: dict[int, object] = {}
         self._cache: dict[tuple[int, int, int], torch.Tensor] = {}
         self._cached_bytes = 0
 
+    @property
+    def epoch(self) -> int:
+        """The epoch whose order the next pass draws (``seed + epoch``)."""
+        return int(self._epoch.value)
+
     def set_epoch(self, epoch: int) -> None:
-        self.epoch = epoch
+        self._epoch.value = epoch
 
     def _count_groups(self) -> int:
         """Groups on this side: from the manifests for a recording split, else by one pass."""
@@ -274,8 +281,12 @@ class EpochOfStream(torch.utils.data.dataloader._InfiniteConstantSampler):
 
 
 def stream_loader(stream: PairStream, num_workers: int) -> torch.utils.data.DataLoader:
-    """DataLoader of the batches of ``stream`` (``num_workers`` processes render them)."""
-    loader = torch.utils.data.DataLoader(stream, batch_size=None, num_workers=num_workers)
+    """DataLoader of the batches of ``stream``: ``num_workers`` processes render them, the same
+    processes every epoch (their raster caches kept), each reading the epoch that
+    :meth:`PairStream.set_epoch` set."""
+    loader = torch.utils.data.DataLoader(
+        stream, batch_size=None, num_workers=num_workers, persistent_workers=num_workers > 0
+    )
     # the loader of an IterableDataset refuses a sampler argument; only its set_epoch is added
     object.__setattr__(loader, "sampler", EpochOfStream(stream))
     return loader
