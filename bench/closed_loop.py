@@ -18,10 +18,11 @@ functions, wrapped here only), filter other (input checks, stacking, keep-brakin
 The learned method runs only with ``--model``.
 
 The reference, measured in the same run: one ``racbf.SafetyFilter().step`` (the even split)
-with 8 neighbours (traffic like ``bench/filter.py``'s), median of 300 calls, and the filter
-inside it (``racbf.control.SafetyFilter`` on torch tensors, the "whole filter" of
-``bench/filter.py``). The table gives ms per step and, per column, the ratio of the whole
-closed-loop step to each reference, and the CPU s (process time) per scene.
+with 8 neighbours (traffic like ``bench/filter.py``'s) and the filter inside it
+(``racbf.control.SafetyFilter`` on torch tensors, the "whole filter" of ``bench/filter.py``),
+timed 40 times each before every rollout. The table gives ms per step; per column, the
+reference's median over the samples taken during that column's rollouts and the ratio of the
+whole closed-loop step to each reference; and the CPU s (process time) per scene.
 """
 
 from __future__ import annotations
@@ -87,60 +88,83 @@ def filter_stages(timer: StageTimer) -> Iterator[None]:
         filter_module.row_table, filter_module.solve_arrays = rows, solve
 
 
-def reference_step_ms(clock, repeats: int = 300) -> tuple[float, float]:
-    """Median ms of one ``racbf.SafetyFilter().step`` with 8 neighbours, and of the filter
-    inside it (``racbf.control.SafetyFilter``, torch tensors in, as ``bench/filter.py``)."""
-    rng = np.random.default_rng(0)
-    others = np.column_stack(
-        (
-            rng.uniform(-40, 40, 8),
-            rng.uniform(-10, 10, 8),
-            rng.uniform(0, 15, 8),
-            0.2 * rng.standard_normal(8) + np.pi * (rng.random(8) < 0.3),
+class Reference:
+    """The reference steps: one ``racbf.SafetyFilter().step`` with 8 neighbours, and the filter
+    inside it (``racbf.control.SafetyFilter``, torch tensors in, as ``bench/filter.py``), timed
+    in samples taken between the rollouts, so that they run under the load the closed loop
+    runs under (this machine's speed moves by more than the ratios' margins within minutes)."""
+
+    def __init__(self, clock) -> None:
+        rng = np.random.default_rng(0)
+        others = np.column_stack(
+            (
+                rng.uniform(-40, 40, 8),
+                rng.uniform(-10, 10, 8),
+                rng.uniform(0, 15, 8),
+                0.2 * rng.standard_normal(8) + np.pi * (rng.random(8) < 0.3),
+            )
         )
-    )
-    ego, extent = np.array([0.0, 0.0, 10.0, 0.0]), np.array([4.5, 1.9])
-    extents = np.tile(extent, (8, 1))
-    f = racbf.SafetyFilter()
-    u_des = np.array([2.0, 0.05])
-    inner = ControlFilter(FilterConfig())
-    t = torch.as_tensor
-    args = (
-        t(ego)[None],
-        t(extent)[None],
-        t(others)[None],
-        t(extents)[None],
-        torch.ones(1, 8, dtype=torch.bool),
-        t(u_des)[None],
-    )
+        ego, extent = np.array([0.0, 0.0, 10.0, 0.0]), np.array([4.5, 1.9])
+        extents = np.tile(extent, (8, 1))
+        f = racbf.SafetyFilter()
+        u_des = np.array([2.0, 0.05])
+        inner = ControlFilter(FilterConfig())
+        t = torch.as_tensor
+        args = (
+            t(ego)[None],
+            t(extent)[None],
+            t(others)[None],
+            t(extents)[None],
+            torch.ones(1, 8, dtype=torch.bool),
+            t(u_des)[None],
+        )
+        self.clock = clock
+        self.steps = (
+            lambda: f.step(ego, extent, others, extents, u_des),
+            lambda: inner(*args),
+        )
+        for step in self.steps:  # warm-up
+            step()
 
-    def median_ms(fn) -> float:
-        fn()
-        times = []
+    def sample(self, repeats: int) -> tuple[list[float], list[float]]:
+        """``repeats`` timings (s) of each reference step, the two alternating."""
+        times: tuple[list[float], list[float]] = ([], [])
         for _ in range(repeats):
-            t0 = clock()
-            fn()
-            times.append(clock() - t0)
-        return 1e3 * statistics.median(times)
-
-    return (
-        median_ms(lambda: f.step(ego, extent, others, extents, u_des)),
-        median_ms(lambda: inner(*args)),
-    )
+            for step, out in zip(self.steps, times, strict=True):
+                t0 = self.clock()
+                step()
+                out.append(self.clock() - t0)
+        return times
 
 
-def run(scenes: list, method: str, model: str | None, clock) -> tuple[StageTimer, float]:
-    """The rollouts of one method with the stages timed; returns the timer and CPU s."""
+def median_ms(times: list[float]) -> float:
+    return 1e3 * statistics.median(times)
+
+
+def run(
+    scenes: list, method: str, model: str | None, clock, reference: Reference | None = None
+) -> tuple[StageTimer, float, tuple[list[float], list[float]]]:
+    """The rollouts of one method with the stages timed; returns the timer, the CPU s and the
+    reference timings sampled before each rollout (:data:`REFERENCE_SAMPLES` of each step)."""
     cfg = EvaluationConfig()
     rollout_cfg = RolloutConfig(neighbour_radius=cfg.neighbour_radius, dt=DT, duration_s=HORIZON_S)
     timer = StageTimer(clock)
-    cpu = time.process_time()
-    with filter_stages(timer):
-        for scene in scenes:
+    cpu = 0.0
+    samples: tuple[list[float], list[float]] = ([], [])
+    for scene in scenes:
+        if reference is not None:  # outside the wrapped filter functions: no laps of its own
+            for out, taken in zip(samples, reference.sample(REFERENCE_SAMPLES), strict=True):
+                out.extend(taken)
+        start = time.process_time()
+        with filter_stages(timer):
             ego = FilteredEgo(replace(cfg.filter, mode=method), model)
             ego.timer = timer
             rollout(scene, ego, seed=cfg.seed, config=rollout_cfg, nominal=cfg.nominal, timer=timer)
-    return timer, time.process_time() - cpu
+        cpu += time.process_time() - start
+    return timer, cpu, samples
+
+
+REFERENCE_SAMPLES = 40  # timings of each reference step before each rollout
 
 
 def main() -> None:
@@ -171,17 +195,19 @@ def main() -> None:
         )
     for scenes in sources.values():  # warm-up: numba kernels, caches
         run(scenes[:1], "even_split", None, clock)
-    reference, inner = reference_step_ms(clock)
-    print(
-        f"torch {torch.__version__}, 1 thread, {args.clock} clock; reference: racbf.SafetyFilter().step with 8 "
-        f"neighbours {reference:.3f} ms, racbf.control.SafetyFilter {inner:.3f} ms "
-        "(medians of 300)"
-    )
+    reference = Reference(clock)
     columns = {}
     for source, scenes in sources.items():
         for method in methods:
-            timer, cpu = run(scenes, method, args.model, clock)
-            columns[f"{source} {method}"] = (timer, cpu / len(scenes))
+            timer, cpu, samples = run(scenes, method, args.model, clock, reference)
+            columns[f"{source} {method}"] = (timer, cpu / len(scenes), samples)
+    every = [[t for c in columns.values() for t in c[2][k]] for k in range(2)]
+    print(
+        f"torch {torch.__version__}, 1 thread, {args.clock} clock; reference: racbf.SafetyFilter().step with 8 "
+        f"neighbours {median_ms(every[0]):.3f} ms, racbf.control.SafetyFilter "
+        f"{median_ms(every[1]):.3f} ms (medians of {len(every[0])}, {REFERENCE_SAMPLES} before "
+        "each rollout; each column's ratios use the samples taken during its own rollouts)"
+    )
     names = list(columns)
     width = max([14, *(len(n) + 2 for n in names)])
     print(f"\nms per closed-loop step ({', '.join(f'{k}: {len(v)}' for k, v in sources.items())})")
@@ -198,9 +224,18 @@ def main() -> None:
             cells.append(f"{1e3 * seconds / max(timer.steps, 1):{width}.3f}")
         print(f"{stage:24s}" + "".join(cells))
     totals = [1e3 * sum(c[0].seconds.values()) / max(c[0].steps, 1) for c in columns.values()]
+    steps = [median_ms(c[2][0]) for c in columns.values()]
+    inners = [median_ms(c[2][1]) for c in columns.values()]
     print(f"{'whole step':24s}" + "".join(f"{t:{width}.3f}" for t in totals))
-    print(f"{'÷ SafetyFilter().step':24s}" + "".join(f"{t / reference:{width}.1f}" for t in totals))
-    print(f"{'÷ control filter':24s}" + "".join(f"{t / inner:{width}.1f}" for t in totals))
+    print(f"{'SafetyFilter().step':24s}" + "".join(f"{r:{width}.3f}" for r in steps))
+    print(
+        f"{'÷ SafetyFilter().step':24s}"
+        + "".join(f"{t / r:{width}.1f}" for t, r in zip(totals, steps, strict=True))
+    )
+    print(
+        f"{'÷ control filter':24s}"
+        + "".join(f"{t / r:{width}.1f}" for t, r in zip(totals, inners, strict=True))
+    )
     print(f"{'CPU s per scene':24s}" + "".join(f"{c[1]:{width}.3f}" for c in columns.values()))
     print(f"{'steps':24s}" + "".join(f"{c[0].steps:{width}d}" for c in columns.values()))
 
