@@ -87,7 +87,7 @@ def register(app: typer.Typer) -> None:
             )
         typer.echo(
             f"prepared {out}: {summary['scenes']} scenes, {summary['agents']} agents, "
-            f"{summary['pairs']} pairs, {summary['seconds']:.1f} s"
+            f"{summary['pairs']} pairs, {summary['seconds']:.1f} s of driving"
         )
         skipped.check()  # exit 1 after the output, saying how many recordings were skipped
 
