@@ -17,6 +17,9 @@ edge gives rows): its γ features, γ, pair, kink and road rows and the QP, nump
 with the settings of the export's ``model.json`` (the evaluation's acceleration cost).
 Through onnxruntime this is ``racbf.SafetyFilter.load(export folder)``, which imports no
 torch (tests/agents/test_torch_free.py); through torch, the run's network.
+
+Last, the machine's own spread in the same run: p50 and p99 of :func:`fixed_work`, the same
+numpy work every call, whose p99 / p50 is what the machine adds to any call's tail.
 """
 
 from __future__ import annotations
@@ -56,6 +59,19 @@ def percentiles_us(fn, repeats: int) -> tuple[float, float]:
         times[k] = time.perf_counter() - start
     p50, p99 = np.percentile(times, [50, 99]) * 1e6
     return float(p50), float(p99)
+
+
+def fixed_work() -> np.ndarray:
+    """The machine's own spread: the same single-threaded numpy work every call (5 passes of
+    tanh over a ``[64, 128]`` array, about as long as an ego step), whose calls differ only by
+    what the machine does."""
+    x = FIXED_X
+    for _ in range(5):
+        x = np.tanh(x * 1.5 + 0.1)
+    return x
+
+
+FIXED_X = np.random.default_rng(0).normal(size=(64, 128))
 
 
 def models(root: Path, threads: int) -> tuple[OnnxGammaModel, TorchGammaModel]:
@@ -135,6 +151,7 @@ def main() -> None:
         results = {p: timings(both, p, args.repeats) for p in args.pairs}
         for p in args.pairs:
             results[p].update(component(both, Path(tmp), p, args.repeats))
+    fixed = percentiles_us(fixed_work, args.repeats)
     header = "".join(f"{f'P = {p} p50':>14s}{'p99':>10s}" for p in args.pairs)
     print(f"\nµs per call\n{'':34s}{header}")
     for name in results[args.pairs[0]]:
@@ -142,6 +159,10 @@ def main() -> None:
             f"{results[p][name][0]:14.1f}{results[p][name][1]:10.1f}" for p in args.pairs
         )
         print(f"{name:34s}{cells}")
+    print(
+        f"\nthe machine's own spread, fixed numpy work (bench/runtime.py fixed_work): p50 "
+        f"{fixed[0]:.0f} µs, p99 {fixed[1]:.0f} µs, p99 / p50 {fixed[1] / fixed[0]:.2f}"
+    )
 
 
 if __name__ == "__main__":

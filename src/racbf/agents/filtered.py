@@ -20,7 +20,6 @@ neighbour it must assume will come at it, backed across a simulated intersection
 
 from __future__ import annotations
 
-import copy
 import hashlib
 import math
 from collections import OrderedDict
@@ -141,7 +140,7 @@ class FilteredEgo:
         key = float(floor).hex()
         if self._raised is None or self._raised[0] != key:  # the same floor: a car at rest
             box = InputBounds(accel=(floor, bounds.accel[1]), yaw_rate=bounds.yaw_rate)
-            self._raised = (key, SafetyFilter(_with_bounds(self.filter.config, box)))
+            self._raised = (key, SafetyFilter(self.filter.config.with_bounds(box)))
         return self._raised[1]
 
     def _neighbours(
@@ -269,14 +268,6 @@ def _clip(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
     if lo and hi and math.isfinite(lo) and math.isfinite(hi):
         return np.minimum(np.maximum(values, lo), hi)
     return np.clip(values, lo, hi)
-
-
-def _with_bounds(config: FilterConfig, bounds: InputBounds) -> FilterConfig:
-    """``replace(config, bounds=bounds)`` without validating every field again (a third of a
-    millisecond per step): ``config`` is valid and ``bounds`` lies inside its box."""
-    out = copy.copy(config)
-    object.__setattr__(out, "bounds", bounds)
-    return out
 
 
 @dataclass(frozen=True)

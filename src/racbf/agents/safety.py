@@ -193,7 +193,7 @@ class SafetyFilter:
             raise ValueError("others_extent (length, width) must be > 0")
         _check_road(road)
         # checked as one ego with every slot used: step_many's checks would find the same
-        out = self._filter(
+        u, slack, gamma, h, constraint = self._filter(
             ego[None],
             extent[None],
             others[None],
@@ -204,12 +204,12 @@ class SafetyFilter:
             road,
         )
         return FilterStep(
-            u=out.u[0],
-            slack=float(np.asarray(out.slack)[0]),
-            gamma=out.gamma[0],
-            h=out.h[0],
-            constraint=out.constraint[0],
-            intervened=bool(np.asarray(out.intervened)[0]),
+            u=u[0],
+            slack=float(slack[0]),
+            gamma=gamma[0],
+            h=h[0],
+            constraint=constraint[0],
+            intervened=bool(np.abs(u[0] - desired).max() > INTERVENED),
         )
 
     def step_many(
@@ -257,7 +257,17 @@ class SafetyFilter:
         if others_yaw_rate is not None:
             rates = _array("others_yaw_rate", others_yaw_rate, (batch, num), used)
         _check_road(road)
-        return self._filter(ego, extent, others, sizes, used, desired, rates, road)
+        u, slack, gamma, h, constraint = self._filter(
+            ego, extent, others, sizes, used, desired, rates, road
+        )
+        return FilterStep(
+            u=u,
+            slack=slack,
+            gamma=gamma,
+            h=h,
+            constraint=constraint,
+            intervened=np.abs(u - desired).max(-1) > INTERVENED,
+        )
 
     def _filter(
         self,
@@ -269,8 +279,9 @@ class SafetyFilter:
         desired: np.ndarray,
         rates: np.ndarray | None,
         road: Road | None,
-    ) -> FilterStep:
-        """:meth:`step_many` on checked float64 inputs (padding zeroed, its extents 1)."""
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`step_many` on checked float64 inputs (padding zeroed, its extents 1): u
+        ``[B, 2]``, slack ``[B]``, γ, h and constraint ``[B, N]``."""
         batch, num = used.shape
         gamma = np.zeros((batch, num))
         if self._features is not None and used.any():
@@ -281,21 +292,12 @@ class SafetyFilter:
                 ego, extent, others, sizes, used, groups[0][1], gamma, rates, road, self.dt
             )
             u, slack, constraint = self._solve(context, desired)
-            h = np.full((batch, num), np.inf)  # the pairwise barrier (+inf at padding)
-            actual = context.pair_groups[0]  # h of the context's used pairs
-            h[actual.b, actual.n] = actual.packed[:, 0]
+            h = _barrier(context, batch, num)
         else:
             u, slack, constraint, h = self._solve_groups(
                 groups, ego, extent, others, sizes, used, desired, gamma, rates, road
             )
-        return FilterStep(
-            u=u,
-            slack=slack,
-            gamma=gamma,
-            h=h,
-            constraint=constraint,
-            intervened=np.abs(u - desired).max(-1) > INTERVENED,
-        )
+        return u, slack, gamma, h, constraint
 
     def _solve_groups(
         self,
@@ -330,8 +332,7 @@ class SafetyFilter:
                 self.dt,
             )
             u[rows], slack[rows], constraint[rows] = self._solve(context, desired[rows])
-            actual = context.pair_groups[0]  # h of the context's used pairs
-            h[rows[actual.b], actual.n] = actual.packed[:, 0]
+            h[rows] = _barrier(context, len(rows), num)
         return u, slack, constraint, h
 
     def _groups(self, ego: np.ndarray) -> list[tuple[np.ndarray, FilterConfig]]:
@@ -343,7 +344,7 @@ class SafetyFilter:
             if floor <= lo:
                 return [(np.zeros(1, dtype=np.int64), self.config)]
             box = InputBounds(accel=(floor, hi), yaw_rate=bounds.yaw_rate)
-            return [(np.zeros(1, dtype=np.int64), replace(self.config, bounds=box))]
+            return [(np.zeros(1, dtype=np.int64), self.config.with_bounds(box))]
         # every ego's brake floor, clipped to the box's acceleration range
         floors = np.maximum(np.minimum(brake_floors(ego[:, 2], self.dt), hi), lo)
         free = floors <= lo
@@ -352,7 +353,7 @@ class SafetyFilter:
         groups = [(np.flatnonzero(free), self.config)] if free.any() else []
         for floor in np.unique(floors[~free]):
             box = InputBounds(accel=(float(floor), hi), yaw_rate=bounds.yaw_rate)
-            groups.append((np.flatnonzero(floors == floor), replace(self.config, bounds=box)))
+            groups.append((np.flatnonzero(floors == floor), self.config.with_bounds(box)))
         return groups
 
     def _solve(
@@ -386,6 +387,16 @@ class SafetyFilter:
         if cfg.mode == "none":
             slack = np.zeros(batch)
         return u, slack, constraint
+
+
+def _barrier(context: StepContext, batch: int, num: int) -> np.ndarray:
+    """h ``[B, N]`` of the context's pairs, +inf at padding: the rows of the actual headings,
+    the first group of :attr:`StepContext.pair_table`."""
+    table = context.pair_table
+    pairs = table.sizes[0]
+    h = np.full((batch, num), np.inf)
+    h[table.b[:pairs], table.n[:pairs]] = table.packed[:pairs, 0]
+    return h
 
 
 def _joined(

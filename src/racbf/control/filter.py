@@ -99,6 +99,7 @@ the car overtaking behind, into the car ahead (keep_braking caps it at a_des).
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -237,6 +238,14 @@ class FilterConfig:
     def weights(self, states: np.ndarray | torch.Tensor) -> tuple[float, float] | np.ndarray:
         """Diagonal W of the QP cost for ``states [B, 4]``: a pair, or ``[B, 2]`` per agent."""
         return _weights(self, numpy64(states[:, 2]))
+
+    def with_bounds(self, bounds: InputBounds) -> FilterConfig:
+        """``replace(self, bounds=bounds)`` without validating every field again, for a box
+        ``bounds`` inside this config's own (the brake floor of a step raising its acceleration
+        bound): a copy, this config untouched."""
+        out = copy.copy(self)
+        object.__setattr__(out, "bounds", bounds)
+        return out
 
 
 @dataclass(frozen=True)
