@@ -30,8 +30,7 @@ from filter import traffic
 from runtime import ROAD, models
 
 import racbf
-import racbf.agents.row_sources as row_sources
-import racbf.agents.safety as safety
+from racbf.agents import row_sources, safety
 
 
 class _Clock:
