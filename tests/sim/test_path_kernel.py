@@ -114,3 +114,84 @@ def test_projection_near_each_driver_is_route_projection_bit_for_bit():
         np.testing.assert_array_equal(s[mine], want_s)
         np.testing.assert_array_equal(lateral[mine], want_lateral)
         np.testing.assert_array_equal(np.arctan2(dy[mine], dx[mine]), want_heading)
+
+
+def test_leader_pairs_give_the_leaders_of_every_pair_bit_for_bit():
+    """project_leaders keeps project_near's numbers for the pairs it keeps, and nearest_leaders
+    finds the same leader, gap and speed from them as from every pair; it drops most pairs."""
+    from racbf.agents import route_kernel
+
+    rng = np.random.default_rng(11)
+    paths = _paths(rng)
+    points = np.concatenate(paths)
+    arc = np.concatenate(
+        [
+            np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+            for p in paths
+        ]
+    )
+    offsets = np.concatenate([[0], np.cumsum([len(p) for p in paths])]).astype(np.int64)
+    boxes, box_offsets = path_kernel.chunk_boxes(points, offsets)
+    count = 600
+    others = np.column_stack(
+        (rng.uniform(-120, 120, (count, 2)), rng.uniform(0, 20, count), rng.normal(0, 2, count))
+    )
+    on_path = rng.integers(0, len(points), 300)  # many agents near the paths
+    others[:300, :2] = points[on_path] + rng.normal(0.0, 2.5, (300, 2))
+    extents = np.column_stack((rng.uniform(0.5, 12.0, count), rng.uniform(0.5, 3.0, count)))
+    leaders = 0
+    for trial in range(6):
+        drivers = rng.integers(0, len(paths), 40).astype(np.int64)
+        s_driver = np.array([rng.uniform(0.0, arc[offsets[d + 1] - 1] + 5.0) for d in drivers])
+        positions = np.array(
+            [
+                [
+                    np.interp(
+                        s, arc[offsets[d] : offsets[d + 1]], points[offsets[d] : offsets[d + 1], c]
+                    )
+                    for c in (0, 1)
+                ]
+                for d, s in zip(drivers, s_driver, strict=True)
+            ]
+        )
+        driver_extents = np.column_stack((rng.uniform(3, 12, 40), rng.uniform(1.5, 3.0, 40)))
+        margin, leader_range = 0.3 + 0.2 * trial, 40.0 + 10.0 * trial
+        common = (points, arc, offsets, boxes, box_offsets, drivers, positions, others, 90.0)
+        full = path_kernel.project_near(*common)
+        kept = path_kernel.project_leaders(
+            *common,
+            s_driver,
+            0.5 * driver_extents[:, 1] + margin,
+            0.5 * np.hypot(extents[:, 0], extents[:, 1]),
+            leader_range,
+        )
+        assert 0 < len(kept[0]) < len(full[0]) / 2
+        where = {(int(k), int(j)): p for p, (k, j) in enumerate(zip(full[0], full[1], strict=True))}
+        at = np.array([where[(int(k), int(j))] for k, j in zip(kept[0], kept[1], strict=True)])
+        assert np.all(np.diff(at) > 0)  # the same order
+        for a, b in zip(kept, full, strict=True):
+            assert a.tobytes() == b[at].tobytes()
+        found = []
+        for row, agent, s, lateral, sx, sy in (full, kept):
+            rel = others[agent, 3] - arctan2(sy, sx)
+            found.append(
+                route_kernel.nearest_leaders(
+                    len(drivers),
+                    row,
+                    agent,
+                    s,
+                    lateral,
+                    np.sin(rel),
+                    np.cos(rel),
+                    s_driver,
+                    driver_extents,
+                    others,
+                    extents,
+                    leader_range,
+                    margin,
+                )
+            )
+        for a, b in zip(*found, strict=True):
+            assert a.tobytes() == b.tobytes()
+        leaders += int(found[0][0].sum())
+    assert leaders > 50

@@ -187,12 +187,6 @@ def idm_acceleration(
     return float(acc)
 
 
-def _pow(base: np.ndarray, exponent: float) -> np.ndarray:
-    """``base ** exponent`` by libm's pow, as Python's float power (numpy turns a scalar
-    exponent 2 into a square, which differs from pow in the last bit now and then)."""
-    return np.power(base, np.full_like(base, exponent))
-
-
 def idm_accelerations(
     v: np.ndarray,
     v0: np.ndarray,
@@ -203,17 +197,20 @@ def idm_accelerations(
 ) -> np.ndarray:
     """:func:`idm_acceleration` of many drivers at once (the same numbers): speeds ``v [K]``,
     desired speeds ``v0 [K]``, and where ``has_leader [K]`` the leader's gap and speed ``[K]``."""
-    a_max, b = config.accel_max, config.decel_comfort
-    free = a_max * (1.0 - _pow(np.maximum(v, 0.0) / np.maximum(v0, 0.1), config.delta))
-    s_star = config.min_gap + np.maximum(
-        0.0, v * config.time_headway + v * (v - v_lead) / (2.0 * np.sqrt(a_max * b))
+    return route_kernel.idm_many(
+        np.asarray(v, dtype=np.float64),
+        np.asarray(v0, dtype=np.float64),
+        np.asarray(has_leader, dtype=np.bool_),
+        np.asarray(gap, dtype=np.float64),
+        np.asarray(v_lead, dtype=np.float64),
+        float(config.accel_max),
+        float(config.decel_comfort),
+        float(config.delta),
+        float(config.min_gap),
+        float(config.time_headway),
+        float(config.bounds.accel[0]),
+        2.0,
     )
-    near = has_leader & (gap <= 0.05)
-    follow = has_leader & ~near
-    acc = free.copy()
-    acc[follow] -= a_max * _pow(s_star[follow] / gap[follow], 2.0)
-    acc[near] = config.bounds.accel[0]
-    return acc
 
 
 def nominal_input(

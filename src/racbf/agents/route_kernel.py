@@ -8,7 +8,9 @@ points ``offsets[d] : offsets[d + 1]``). The kernels do only the arithmetic of
 :meth:`racbf.data.route.Route.point_at`, :meth:`~racbf.data.route.Route.project`,
 :func:`racbf.agents.nominal.leader_gap` and :func:`racbf.agents.nominal.desired_speed` (the
 same operations in the same order, so the same float64 results); the angles (arctan2, sin,
-cos) are left to numpy between the kernels.
+cos) are left to numpy between the kernels. :func:`idm_many` is
+:func:`racbf.agents.nominal.idm_acceleration` of many drivers, its powers libm's ``pow`` as
+Python's float power takes them.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import numpy as np
 
 from racbf.data.polyline_kernel import project_points
 
-__all__ = ["nearest_leaders", "path_poses", "point_at", "preview_minimum", "project_points"]
+__all__ = ["idm_many", "nearest_leaders", "path_poses", "point_at", "preview_minimum", "project_points"]
 
 
 @numba.njit(cache=True)
@@ -80,7 +82,7 @@ def nearest_leaders(
     corridor_margin: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each driver's nearest agent ahead in its corridor (``leader_gap``'s rule) from the pairs
-    of :func:`racbf.sim.path_kernel.project_near` (``sin_rel``/``cos_rel``: of the agent's heading relative to the
+    of :func:`racbf.sim.path_kernel.project_leaders` (``sin_rel``/``cos_rel``: of the agent's heading relative to the
     path there).
 
     Args:
@@ -134,3 +136,40 @@ def preview_minimum(
         if i == lo or value < best:
             best = value
     return bool(hi > lo), best
+
+
+@numba.njit(cache=True)
+def idm_many(
+    v: np.ndarray,
+    v0: np.ndarray,
+    has_leader: np.ndarray,
+    gap: np.ndarray,
+    v_lead: np.ndarray,
+    a_max: float,
+    decel: float,
+    delta: float,
+    min_gap: float,
+    headway: float,
+    floor: float,
+    square: float,
+) -> np.ndarray:
+    """IDM accelerations ``[K]`` of speeds ``v [K]``, desired speeds ``v0 [K]`` and, where
+    ``has_leader [K]``, the leaders' gaps and speeds ``[K]``: ``floor`` at a gap ≤ 0.05 m.
+    ``square`` is 2.0, an argument so that the compiler keeps it a power (libm's ``pow(x, 2)``
+    is not always x·x); the other parameters as in
+    :class:`racbf.agents.nominal.NominalConfig`."""
+    out = np.empty(len(v))
+    scale = 2.0 * np.sqrt(a_max * decel)
+    for k in range(len(v)):
+        speed = v[k] if v[k] >= 0.0 else 0.0
+        wanted = v0[k] if v0[k] >= 0.1 else 0.1
+        acc = a_max * (1.0 - (speed / wanted) ** delta)
+        if has_leader[k]:
+            if gap[k] <= 0.05:
+                acc = floor
+            else:
+                dynamic = v[k] * headway + v[k] * (v[k] - v_lead[k]) / scale
+                s_star = min_gap + (dynamic if dynamic >= 0.0 else 0.0)
+                acc -= a_max * (s_star / gap[k]) ** square
+        out[k] = acc
+    return out

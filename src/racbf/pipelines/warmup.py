@@ -95,6 +95,21 @@ def warm_kernels() -> None:
         others,
         90.0,
     )
+    path_kernel.project_leaders(
+        points,
+        arc,
+        offsets,
+        boxes,
+        box_offsets,
+        np.zeros(1, dtype=np.int64),
+        np.zeros((1, 2)),
+        others,
+        90.0,
+        np.zeros(1),
+        np.ones(1),
+        np.ones(2),
+        80.0,
+    )
     extent = np.array([4.5, 1.9])
     overlap_kernel.first_overlap(np.zeros(4), extent, others, np.tile(extent, (2, 1)))
     ones = np.ones(len(row))

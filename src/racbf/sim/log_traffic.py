@@ -160,7 +160,8 @@ class LogTraffic:
         if len(moving) == 0:
             return
         me = d.states()[moving]
-        row, agent, s, lateral, seg_x, seg_y = path_kernel.project_near(
+        # the pairs that can be leaders (the others are never inside the corridor ahead)
+        row, agent, s, lateral, seg_x, seg_y = path_kernel.project_leaders(
             d.points,
             d.arc,
             d.offsets,
@@ -170,6 +171,10 @@ class LogTraffic:
             np.ascontiguousarray(me[:, :2]),
             others,
             cfg.leader_range + 10.0,
+            d.s[moving],
+            0.5 * d.extents[moving, 1] + cfg.corridor_margin,
+            0.5 * np.hypot(extents[:, 0], extents[:, 1]),
+            cfg.leader_range,
         )
         rel = others[agent, 3] - arctan2(seg_y, seg_x)
         has, gap, speed = route_kernel.nearest_leaders(

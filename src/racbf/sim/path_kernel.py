@@ -6,6 +6,13 @@ arithmetic, :func:`racbf.data.polyline_kernel.segment_distance`; the first one o
 run's bounding box (:func:`chunk_boxes`) is not further from the point than the closest
 segment found so far by more than :data:`MARGIN_M` (far above rounding): a driver's path is a
 few hundred 1 m segments, of which the few near the point decide.
+
+:func:`project_leaders` returns the subset of those pairs in which the agent can be the
+driver's leader (:func:`racbf.agents.route_kernel.nearest_leaders`: ahead along the path,
+within the leader range, inside the corridor), the same numbers for each pair kept: a pair is
+dropped, unprojected, when every box that could hold the agent's closest segment is further
+than the corridor reaches (with any heading of the agent) or spans arc lengths that are not
+ahead within range.
 """
 
 from __future__ import annotations
@@ -93,6 +100,85 @@ def _project(
     return on_segment(points, arc, best, best_dist, best_t, x, y)
 
 
+#: slack of the leader tests of :func:`project_leaders`, m (far above rounding, far below a car)
+LEADER_SLACK_M = 1e-3
+
+
+@numba.njit(cache=True)
+def project_leaders(
+    points: np.ndarray,
+    arc: np.ndarray,
+    offsets: np.ndarray,
+    boxes: np.ndarray,
+    box_offsets: np.ndarray,
+    drivers: np.ndarray,
+    positions: np.ndarray,
+    others: np.ndarray,
+    reach: float,
+    s_driver: np.ndarray,
+    corridor: np.ndarray,
+    across: np.ndarray,
+    leader_range: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The pairs of :func:`project_near` in which the agent can be the driver's leader, in the
+    same order and with the same numbers (:func:`project_near` is this function with every
+    pair a possible leader).
+
+    Args (besides :func:`project_near`'s):
+        s_driver: ``[K]`` the drivers' arc lengths, m.
+        corridor: ``[K]`` half the corridor's width without the agent: half the driver's
+            width plus the corridor margin, m.
+        across: ``[M]`` the most an agent reaches across a corridor at any heading (half its
+            diagonal), m.
+        leader_range: an agent further ahead along the path is not a leader, m.
+    A pair is dropped when every box of the path within ``corridor[k] + across[j]`` of the
+    agent (the only boxes that can hold a closest segment at |lateral| inside the corridor)
+    ends at an arc length ≤ ``s_driver[k]`` or starts ≥ ``s_driver[k] + leader_range``, or
+    when there is no such box (each test with :data:`LEADER_SLACK_M` to spare).
+    """
+    total = len(drivers) * len(others)
+    row = np.empty(total, np.int64)
+    agent = np.empty(total, np.int64)
+    s_out = np.empty(total)
+    lat_out = np.empty(total)
+    seg_x = np.empty(total)
+    seg_y = np.empty(total)
+    n = 0
+    gaps = np.empty(max(np.max(np.diff(box_offsets)), 1) if len(box_offsets) > 1 else 1)
+    for k in range(len(drivers)):
+        d = drivers[k]
+        lo, hi = offsets[d], offsets[d + 1]
+        box_lo, box_hi = box_offsets[d], box_offsets[d + 1]
+        behind = s_driver[k] - LEADER_SLACK_M
+        beyond = s_driver[k] + leader_range + LEADER_SLACK_M
+        # the boxes whose arc lengths reach into (behind, beyond): a run, the boxes in arc order
+        ahead_lo, ahead_hi = box_hi, box_lo
+        for b in range(box_lo, box_hi):
+            first = lo + (b - box_lo) * CHUNK
+            if arc[min(first + CHUNK, hi - 1)] > behind and arc[first] < beyond:
+                ahead_lo, ahead_hi = min(ahead_lo, b), b + 1
+        for j in range(len(others)):
+            x, y = others[j, 0], others[j, 1]
+            ex, ey = x - positions[k, 0], y - positions[k, 1]
+            near = np.sqrt(ex * ex + ey * ey)
+            if not (near > 1e-6 and near < reach):
+                continue
+            bound = corridor[k] + across[j] + LEADER_SLACK_M
+            candidate = False
+            for b in range(ahead_lo, ahead_hi):
+                if _box_gap(boxes, b, x, y) < bound:
+                    candidate = True
+                    break
+            if not candidate:
+                continue
+            s_out[n], lat_out[n], seg_x[n], seg_y[n] = _project(
+                points, arc, lo, hi, boxes, box_lo, box_hi, x, y, gaps
+            )
+            row[n], agent[n] = k, j
+            n += 1
+    return row[:n], agent[:n], s_out[:n], lat_out[:n], seg_x[:n], seg_y[:n]
+
+
 @numba.njit(cache=True)
 def project_near(
     points: np.ndarray,
@@ -116,28 +202,19 @@ def project_near(
         ``others``, arc length s, signed lateral offset, and the closest segment's direction
         (dx, dy).
     """
-    total = len(drivers) * len(others)
-    row = np.empty(total, np.int64)
-    agent = np.empty(total, np.int64)
-    s_out = np.empty(total)
-    lat_out = np.empty(total)
-    seg_x = np.empty(total)
-    seg_y = np.empty(total)
-    n = 0
-    gaps = np.empty(max(np.max(np.diff(box_offsets)), 1) if len(box_offsets) > 1 else 1)
-    for k in range(len(drivers)):
-        d = drivers[k]
-        lo, hi = offsets[d], offsets[d + 1]
-        box_lo, box_hi = box_offsets[d], box_offsets[d + 1]
-        for j in range(len(others)):
-            x, y = others[j, 0], others[j, 1]
-            ex, ey = x - positions[k, 0], y - positions[k, 1]
-            near = np.sqrt(ex * ex + ey * ey)
-            if not (near > 1e-6 and near < reach):
-                continue
-            s_out[n], lat_out[n], seg_x[n], seg_y[n] = _project(
-                points, arc, lo, hi, boxes, box_lo, box_hi, x, y, gaps
-            )
-            row[n], agent[n] = k, j
-            n += 1
-    return row[:n], agent[:n], s_out[:n], lat_out[:n], seg_x[:n], seg_y[:n]
+    count, inf = len(drivers), np.inf
+    return project_leaders(
+        points,
+        arc,
+        offsets,
+        boxes,
+        box_offsets,
+        drivers,
+        positions,
+        others,
+        reach,
+        np.zeros(count),  # arc lengths are ≥ 0: every box is ahead within an infinite range
+        np.full(count, inf),
+        np.full(len(others), inf),
+        inf,
+    )
