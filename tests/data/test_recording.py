@@ -63,3 +63,30 @@ def test_snapshots_after_every_step_match_differences_from_scratch():
     full = recorder.scene(steps - 1)
     assert full.inputs.tobytes() == finite_difference_inputs(full.states, full.valid, dt).tobytes()
     assert full.states[full.agent_ids.index(names[1]), 20].tolist() == [1.0] * 4
+
+
+def _as_arrays(states: np.ndarray, valid: np.ndarray, dt: float) -> np.ndarray:
+    """The same differences as whole-array numpy expressions (wrap (Δθ + π) mod 2π − π)."""
+    out = np.zeros(states.shape[:2] + (2,))
+    if states.shape[1] < 2:
+        return out
+    both = valid[:, :-1] & valid[:, 1:]
+    turn = (states[:, 1:, 3] - states[:, :-1, 3] + np.pi) % (2.0 * np.pi) - np.pi
+    out[:, :-1, 0] = np.where(both, (states[:, 1:, 2] - states[:, :-1, 2]) / dt, 0.0)
+    out[:, :-1, 1] = np.where(both, turn / dt, 0.0)
+    hold = both.copy()
+    hold[:, :-1] &= ~both[:, 1:]
+    out[:, 1:] = np.where(hold[..., None], out[:, :-1], out[:, 1:])
+    return out
+
+
+def test_compiled_differences_are_the_array_expressions_bit_for_bit():
+    rng = np.random.default_rng(8)
+    for trial in range(400):
+        agents, steps = int(rng.integers(1, 20)), int(rng.integers(1, 30))
+        states = rng.normal(0.0, 4.0, (agents, steps, 4))
+        states[..., 3] = rng.uniform(-3 * math.pi, 3 * math.pi, (agents, steps))
+        valid = rng.random((agents, steps)) < rng.uniform(0.3, 1.0)
+        dt = (0.1, 0.04, 0.5)[trial % 3]
+        got = finite_difference_inputs(states, valid, dt)
+        assert got.tobytes() == _as_arrays(states, valid, dt).tobytes()

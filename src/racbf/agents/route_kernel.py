@@ -20,7 +20,14 @@ import numpy as np
 
 from racbf.data.polyline_kernel import project_points
 
-__all__ = ["idm_many", "nearest_leaders", "path_poses", "point_at", "preview_minimum", "project_points"]
+__all__ = [
+    "idm_many",
+    "nearest_leaders",
+    "path_poses",
+    "point_at",
+    "preview_minimum",
+    "project_points",
+]
 
 
 @numba.njit(cache=True)
@@ -161,15 +168,15 @@ def idm_many(
     out = np.empty(len(v))
     scale = 2.0 * np.sqrt(a_max * decel)
     for k in range(len(v)):
-        speed = v[k] if v[k] >= 0.0 else 0.0
-        wanted = v0[k] if v0[k] >= 0.1 else 0.1
+        speed = v[k] if v[k] >= 0.0 else 0.0  # noqa: FURB136  np.maximum's choice at ±0
+        wanted = v0[k] if v0[k] >= 0.1 else 0.1  # noqa: FURB136
         acc = a_max * (1.0 - (speed / wanted) ** delta)
         if has_leader[k]:
             if gap[k] <= 0.05:
                 acc = floor
             else:
                 dynamic = v[k] * headway + v[k] * (v[k] - v_lead[k]) / scale
-                s_star = min_gap + (dynamic if dynamic >= 0.0 else 0.0)
+                s_star = min_gap + (dynamic if dynamic >= 0.0 else 0.0)  # noqa: FURB136
                 acc -= a_max * (s_star / gap[k]) ** square
         out[k] = acc
     return out

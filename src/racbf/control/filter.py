@@ -123,6 +123,7 @@ from racbf.control.rows import (
     constraint_rows,
     kink_rows,
     row_table,
+    slot_values,
 )
 
 if TYPE_CHECKING:  # tensors are taken and given back, torch itself is not needed
@@ -346,16 +347,16 @@ class SafetyFilter:
 
         rows = (all_lg, all_offset, all_used)
         u, converged = solve_rows(cfg, x[:, 2], u_np, rows, row_weight, pairs, slot)
-        value = np.where(used, (lg * u[:, None, None, :]).sum(-1) + offset, np.inf).min(-1)
+        slack, constraint, intervention = slot_values(lg, offset, used, m, u, u_np)
         violation = [_total_violation(r, u) for r in affine]
         road_slack = None if road is None else violation[0]
         extra_slack = sum(violation[len(affine) - len(extra) :], np.zeros(batch))
         like_u = u_des
         return FilterResult(
             u=like(u, like_u),
-            slack=like(np.where(m, np.maximum(-value, 0.0), 0.0), like_u),
-            intervention=like(_norm(u - u_np), like_u),
-            constraint=like(np.where(m, value, np.inf), states),
+            slack=like(slack, like_u),
+            intervention=like(intervention, like_u),
+            constraint=like(constraint, states),
             converged=like(np.asarray(converged), like_u),
             actual=(table, m.shape, states),
             road_slack=None if road_slack is None else like(road_slack, like_u),
@@ -676,11 +677,6 @@ def _stack(table: RowTable, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndar
     offset.reshape(-1)[at] = table.offset
     used.reshape(-1)[at] = True
     return lg, offset, used
-
-
-def _norm(d: np.ndarray) -> np.ndarray:
-    """``[B]`` ‖d‖ of ``d [B, 2]``: √(d₀² + d₁²), the sum np.linalg.norm forms."""
-    return np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1])
 
 
 def _masked(values: Any, mask: np.ndarray) -> np.ndarray:

@@ -287,6 +287,58 @@ def _one_sided_rows(packed, plain, near, shift, states, nbr_states, b, j):
         )
 
 
+def slot_values(
+    lg: np.ndarray,
+    offset: np.ndarray,
+    used: np.ndarray,
+    mask: np.ndarray,
+    u: np.ndarray,
+    u_des: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rows of each neighbour slot at ``u [B, 2]``: lg ``[B, N, R, 2]``, offset and used
+    ``[B, N, R]``, ``mask [B, N]``. Returns each slot's slack max(0, −c) and constraint value
+    c (the least lg·u + offset of its used rows; +inf without one), both ``[B, N]`` (0 and
+    +inf where ``mask`` is False), and ‖u − u_des‖ ``[B]``."""
+    batch, num = mask.shape
+    slack, constraint, norm = np.empty((batch, num)), np.empty((batch, num)), np.empty(batch)
+    _slot_values(
+        kernel_array(lg, np.float64),
+        kernel_array(offset, np.float64),
+        kernel_array(used, np.bool_),
+        kernel_array(mask, np.bool_),
+        kernel_array(u, np.float64),
+        kernel_array(u_des, np.float64),
+        slack,
+        constraint,
+        norm,
+    )
+    return slack, constraint, norm
+
+
+# no fast-math: lg·u + offset summed as numpy's sum over the last axis sums (from +0.0), the
+# least as np.minimum keeps it, max(−c, 0) as np.maximum, ‖d‖ as √(d₀² + d₁²)
+@numba.njit(cache=True)
+def _slot_values(lg, offset, used, mask, u, u_des, slack, constraint, norm):
+    for b in range(mask.shape[0]):
+        for n in range(mask.shape[1]):
+            least = np.inf
+            for r in range(used.shape[2]):
+                value = np.inf
+                if used[b, n, r]:
+                    value = (0.0 + lg[b, n, r, 0] * u[b, 0]) + lg[b, n, r, 1] * u[b, 1]
+                    value = value + offset[b, n, r]
+                if not (least <= value or math.isnan(least)):  # np.minimum's choice
+                    least = value
+            if mask[b, n]:
+                constraint[b, n] = least
+                neg = -least
+                slack[b, n] = neg if (neg >= 0.0 or math.isnan(neg)) else 0.0
+            else:
+                constraint[b, n], slack[b, n] = np.inf, 0.0
+        d0, d1 = u[b, 0] - u_des[b, 0], u[b, 1] - u_des[b, 1]
+        norm[b] = math.sqrt(d0 * d0 + d1 * d1)
+
+
 def owned_values(
     lg: np.ndarray,
     offset: np.ndarray,

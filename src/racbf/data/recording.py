@@ -8,10 +8,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from racbf.data.scene import Scene, SceneMap
-from racbf.geometry import wrap_angle
 
 
 @dataclass(frozen=True)
@@ -29,17 +29,33 @@ def finite_difference_inputs(states: np.ndarray, valid: np.ndarray, dt: float) -
     """(a, ω) ``[A, T, 2]`` as forward differences of v and θ (held at a track's last step).
 
     For highway-env (Euler steps at the recording rate) these are its drivers' exact inputs.
+    Args: ``states [A, T, ≥4]`` (x, y m, v m/s, θ rad), ``valid [A, T]`` bool, ``dt`` s.
     """
     out = np.zeros(states.shape[:2] + (2,))
-    if states.shape[1] < 2:
-        return out
-    both = valid[:, :-1] & valid[:, 1:]
-    out[:, :-1, 0] = np.where(both, (states[:, 1:, 2] - states[:, :-1, 2]) / dt, 0.0)
-    out[:, :-1, 1] = np.where(both, wrap_angle(states[:, 1:, 3] - states[:, :-1, 3]) / dt, 0.0)
-    hold = both.copy()  # step k + 1 is a track's last: it keeps step k's difference
-    hold[:, :-1] &= ~both[:, 1:]
-    out[:, 1:] = np.where(hold[..., None], out[:, :-1], out[:, 1:])
+    _differences(
+        np.asarray(states, dtype=np.float64), np.asarray(valid, dtype=np.bool_), float(dt), out
+    )
     return out
+
+
+# no fast-math: each difference, its wrap ((Δθ + π) mod 2π − π, Python's and numpy's float
+# modulo) and the division rounded as the numpy expressions round them
+@numba.njit(cache=True)
+def _differences(states, valid, dt, out):
+    """Fill ``out [A, T, 2]`` (zeros) with :func:`finite_difference_inputs`."""
+    steps = states.shape[1]
+    for a in range(states.shape[0]):
+        for k in range(steps - 1):
+            if valid[a, k] and valid[a, k + 1]:
+                out[a, k, 0] = (states[a, k + 1, 2] - states[a, k, 2]) / dt
+                turn = states[a, k + 1, 3] - states[a, k, 3]
+                out[a, k, 1] = ((turn + np.pi) % (2.0 * np.pi) - np.pi) / dt
+        # step k + 1 is a track's last: it keeps step k's difference
+        for k in range(steps - 2, -1, -1):
+            last = k + 1 == steps - 1 or not (valid[a, k + 1] and valid[a, k + 2])
+            if valid[a, k] and valid[a, k + 1] and last:
+                out[a, k + 1, 0] = out[a, k, 0]
+                out[a, k + 1, 1] = out[a, k, 1]
 
 
 class SceneRecorder:
