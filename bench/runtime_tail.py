@@ -8,15 +8,17 @@ the same inputs every call) and, inside each call, γ (the whole γ of the step:
 model), the onnxruntime model call alone, the pair rows (:func:`racbf.control.rows.row_table`)
 and the QP (:func:`racbf.control.filter.solve_rows`), wrapped here only. Prints, for the calls
 around the median (40th to 60th percentile) and for the slowest 1 %, the mean wall time of
-each stage and of the rest, the slowdown of each, and how many of the slowest calls follow
-another slow call within 10 calls. A tail that comes from one stage points at that stage; a
-tail in which every stage is slower by about the same factor, in runs of consecutive calls, is
-the machine running slower for a while (the inputs and the work are the same in every call).
+each stage and of the rest, the slowdown of each, how many of the slowest calls follow another
+slow call within 10 calls, and during how many calls the garbage collector ran. A tail that
+comes from one stage points at that stage; a tail in which every stage is slower by about the
+same factor, in runs of consecutive calls, is the machine running slower for a while (the
+inputs and the work are the same in every call).
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import sys
 import tempfile
 import time
@@ -86,6 +88,8 @@ def main() -> None:
         step()
     wall = np.empty(args.repeats)
     spent = []
+    collected: list[int] = []  # the calls during which the garbage collector ran
+    gc.callbacks.append(lambda phase, _: collected.append(k) if phase == "start" else None)
     for k in range(args.repeats):
         clock.spent = {}
         start = time.perf_counter()
@@ -111,6 +115,10 @@ def main() -> None:
     where = np.flatnonzero(slow)
     clustered = int(np.sum(np.diff(where) <= 10))
     print(f"\n{clustered} of the {len(where)} slowest calls come within 10 calls of another one")
+    print(
+        f"the garbage collector ran during {len(set(collected))} calls, "
+        f"{len(set(collected) & set(where.tolist()))} of them among the slowest"
+    )
 
 
 if __name__ == "__main__":
