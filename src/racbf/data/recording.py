@@ -33,7 +33,10 @@ def finite_difference_inputs(states: np.ndarray, valid: np.ndarray, dt: float) -
     """
     out = np.zeros(states.shape[:2] + (2,))
     _differences(
-        np.asarray(states, dtype=np.float64), np.asarray(valid, dtype=np.bool_), float(dt), out
+        np.ascontiguousarray(states, dtype=np.float64),
+        np.ascontiguousarray(valid, dtype=np.bool_),
+        float(dt),
+        out,
     )
     return out
 

@@ -27,18 +27,21 @@ def warm_kernels() -> None:
     """Call each compiled kernel once with the argument types the library passes them (float64
     arrays, Python ints and floats): the barrier kernel's serial and threaded loops, the
     filter's row groups, the QP, the route kernels of the nominal driver and the log replay,
-    the road-boundary rows and the yaw rates of the chord neighbours."""
+    the road-boundary rows, the yaw rates of the chord neighbours, the recorder's inputs and the
+    control filter's values per neighbour slot."""
     from racbf.agents import route_kernel
+    from racbf.agents.nominal import NominalConfig, idm_accelerations
     from racbf.agents.prediction import median_turns
     from racbf.barrier import BarrierConfig
     from racbf.barrier_kernel import PARALLEL_MIN_PAIRS, barrier_terms_packed
     from racbf.control import fast_qp
     from racbf.control.filter import FilterConfig
     from racbf.control.road import RoadConfig, road_rows, segment_joints
-    from racbf.control.rows import row_groups
+    from racbf.control.rows import row_groups, slot_values
+    from racbf.data.recording import finite_difference_inputs
     from racbf.sim import overlap_kernel, path_kernel
 
-    config = BarrierConfig()
+    config, nominal = BarrierConfig(), NominalConfig(extra_accel=0.0)
     for pairs in (1, PARALLEL_MIN_PAIRS):  # below the threshold serial, at it threaded
         xi = np.tile([0.0, 0.0, 0.0, 10.0], (pairs, 1))
         xj = np.tile([20.0, 0.0, 0.0, 5.0], (pairs, 1))
@@ -130,9 +133,20 @@ def warm_kernels() -> None:
     )
     route_kernel.point_at(points, arc, 5.0)
     route_kernel.preview_minimum(arc, arc.copy(), 0.0, 10.0, 6.0)
+    idm_accelerations(np.ones(1), np.ones(1), np.ones(1, bool), np.ones(1), np.ones(1), nominal)
     # the yaw rates of the chord neighbours: one agent over four steps
     headings = np.zeros((1, 4, 4))
     median_turns(headings, np.ones((1, 4), bool), np.zeros(1, np.int64), 0, 3, np.zeros(1))
+    # the recorder's inputs and the control filter's values per neighbour slot
+    finite_difference_inputs(headings, np.ones((1, 4), bool), 0.1)
+    slot_values(
+        np.zeros((1, 1, 1, 2)),
+        np.zeros((1, 1, 1)),
+        np.ones((1, 1, 1), bool),
+        np.ones((1, 1), bool),
+        np.zeros((1, 2)),
+        np.zeros((1, 2)),
+    )
 
 
 @contextlib.contextmanager
