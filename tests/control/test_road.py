@@ -458,3 +458,29 @@ def test_segment_reach_matches_shapely_distances_and_the_side_of_each_line():
             if abs(gap - 15.0 - ahead[b]) > 1e-9 and abs(beyond - extents[b, 1] / 2) > 1e-9:
                 assert got[b, s] == (gap <= 15.0 + ahead[b] and beyond <= extents[b, 1] / 2)
     assert 0 < got.sum() < got.size
+
+
+def test_each_agent_gets_the_rows_of_its_arc_with_the_most_room():
+    """pick_arcs against numpy: the least room over the used rows (+inf without any), the first
+    arc of the most on a tie, and whether every arc's least room is below zero."""
+    from racbf.control.road_kernel import pick_arcs
+
+    rng = np.random.default_rng(3)
+    for trial in range(200):
+        candidates, num = int(rng.integers(1, 4)), int(rng.integers(1, 6))
+        width = int(rng.integers(0, 7))
+        total = candidates * num
+        lg = rng.normal(size=(total, width, 2))
+        offset = rng.normal(size=(total, width))
+        mask = rng.random((total, width)) < 0.7
+        room = np.round(rng.normal(0.2, 1.0, (total, width)), 1)  # ties between arcs
+        if trial % 5 == 0:  # every arc the first one's rooms: ties everywhere
+            room[num:] = np.tile(room[:num], (candidates - 1, 1))
+            mask[num:] = np.tile(mask[:num], (candidates - 1, 1))
+        *picked, off = pick_arcs(lg, offset, mask, room, candidates)
+        least = np.where(mask, room, np.inf).min(-1) if width else np.full(total, np.inf)
+        least = least.reshape(candidates, num)
+        pick = least.argmax(0) * num + np.arange(num)
+        for got, want in zip(picked, (lg, offset, mask, room), strict=True):
+            assert got.tobytes() == want[pick].tobytes()
+        np.testing.assert_array_equal(off, (least < 0).all(0))

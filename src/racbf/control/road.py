@@ -72,7 +72,7 @@ from typing import NamedTuple
 import numpy as np
 
 from racbf.config import validate_finite
-from racbf.control.road_kernel import arc_rows, near_segments
+from racbf.control.road_kernel import arc_rows, near_segments, pick_arcs
 from racbf.data.drivable import drivable_region
 from racbf.data.route import Route
 from racbf.data.scene import SceneMap
@@ -258,17 +258,18 @@ def road_rows(
     if candidates == 1:
         return rows
     # h of each candidate: its least room over its used rows (+inf without rows, nothing
-    # near; the first candidate where the box itself is over an edge: see below)
+    # near); each agent gets the rows of the candidate with the most
+    *picked, off = pick_arcs(*rows, candidates)  # off [B]: no candidate has room
+    if not off.any():
+        return RoadRows(*picked)
+    # outside the safe set: where the box itself is already over an edge (its room at σ = 0,
+    # the same for every candidate, < 0), the first candidate recovers
     least = _least_room(rows).reshape(candidates, num)
-    off = (least < 0).all(0)  # [B]: no candidate has room
-    if bool(off.any()):
-        # outside the safe set: where the box itself is already over an edge (its room at
-        # σ = 0, the same for every candidate, < 0), the first candidate recovers
-        now = states.copy()
-        now[:, 2] = 0.0  # a standing flow: every sample at σ = 0
-        rows_now = _arc_rows(now, extents, segments, joints, alpha, horizon, config, kappa[:, 0])
-        over = off & (_least_room(rows_now) < 0)
-        least[1:, over] = -np.inf
+    now = states.copy()
+    now[:, 2] = 0.0  # a standing flow: every sample at σ = 0
+    rows_now = _arc_rows(now, extents, segments, joints, alpha, horizon, config, kappa[:, 0])
+    over = off & (_least_room(rows_now) < 0)
+    least[1:, over] = -np.inf
     pick = least.argmax(0) * num + np.arange(num)  # [B]; ties: the first
     return RoadRows(*(t[pick] for t in rows))
 

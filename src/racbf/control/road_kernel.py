@@ -355,3 +355,39 @@ def _compact(used, lg, offset, room):
                 out_room[b, m] = room[b, r]
                 m += 1
     return out_lg, out_offset, out_mask, out_room
+
+
+# no fast-math: the least room as np.minimum keeps it, the most as np.argmax picks it
+@numba.njit(cache=True)
+def pick_arcs(lg, offset, mask, room, candidates):
+    """Of ``candidates`` backup arcs per agent (rows of agent b, arc c at index c·B + b:
+    lg ``[C·B, M, 2]``, offset, mask, room ``[C·B, M]``), each agent's rows of the arc with the
+    most room (its least room over its used rows, +inf without any; the first arc on a tie),
+    and ``[B]`` whether every arc of the agent has a room < 0 there (the caller decides
+    those)."""
+    num = lg.shape[0] // candidates
+    width = mask.shape[1]
+    out_lg = np.empty((num, width, 2))
+    out_offset = np.empty((num, width))
+    out_mask = np.empty((num, width), np.bool_)
+    out_room = np.empty((num, width))
+    off = np.empty(num, np.bool_)
+    for b in range(num):
+        best, best_c, below = np.inf, 0, True
+        for c in range(candidates):
+            row = c * num + b
+            least = np.inf
+            for m in range(width):
+                value = room[row, m] if mask[row, m] else np.inf
+                if not (least <= value or math.isnan(least)):
+                    least = value
+            below = below and least < 0.0
+            if c == 0 or (not math.isnan(best) and (least > best or math.isnan(least))):
+                best, best_c = least, c
+        off[b] = below
+        row = best_c * num + b
+        out_lg[b] = lg[row]
+        out_offset[b] = offset[row]
+        out_mask[b] = mask[row]
+        out_room[b] = room[row]
+    return out_lg, out_offset, out_mask, out_room, off
