@@ -68,6 +68,18 @@ def _on_sigterm(signum: int, frame: FrameType | None) -> None:
     raise Terminated()
 
 
+def _caused_by(err: BaseException, kind: type[BaseException]) -> bool:
+    """Whether ``err`` was raised from (or while handling) an exception of type ``kind``."""
+    seen: set[int] = set()
+    cause: BaseException | None = err
+    while cause is not None and id(cause) not in seen:
+        if isinstance(cause, kind):
+            return True
+        seen.add(id(cause))
+        cause = cause.__cause__ or cause.__context__
+    return False
+
+
 def _in_llvmlite(frame: FrameType | None) -> bool:
     while frame is not None:
         if "llvmlite" in frame.f_code.co_filename:
@@ -140,6 +152,20 @@ def _fail(message: str, code: int) -> None:
     sys.exit(code)
 
 
+def _stopped(message: str, code: int) -> None:
+    """:func:`_fail` for a run ended by a signal. Where this process drives Ray, it ends
+    without the interpreter's teardown: after an interrupted ``ray.wait`` Ray's core worker can
+    crash there (exit −11 or −6 instead of ``code``). Every ``finally`` and context manager has
+    run by now, and the reaper ends the local cluster (:mod:`racbf.data.parallel`)."""
+    ray = sys.modules.get("ray")
+    if ray is None or not getattr(ray, "is_initialized", lambda: False)():
+        _fail(message, code)
+    print(f"racbf: {_one_line(message)}", file=sys.stderr)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 def _command(argv: Sequence[str]) -> str:
     """``racbf <command> [<subcommand>]`` as typed (the words before the first option)."""
     words: list[str] = []
@@ -164,9 +190,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     except RacbfError as err:
         _fail(f"error: {err}", 1)
     except Terminated:
-        _fail(f"{_command(args)} terminated (SIGTERM); {_kept(_command(args))}", 143)
+        _stopped(f"{_command(args)} terminated (SIGTERM); {_kept(_command(args))}", 143)
     except (KeyboardInterrupt,) + _abort_classes():
-        _fail(f"{_command(args)} interrupted (Ctrl-C); {_kept(_command(args))}", 130)
+        _stopped(f"{_command(args)} interrupted (Ctrl-C); {_kept(_command(args))}", 130)
     except typer.Exit as err:
         sys.exit(err.exit_code)
     except _usage_classes() as err:
@@ -184,6 +210,12 @@ def main(argv: Sequence[str] | None = None) -> None:
             _fail(f"error: {_command(args)} {NEEDS_TORCH}", 1)
         raise
     except Exception as err:
+        # a signal that lands inside a C extension's call (Ray's ray.wait checks signals
+        # there) comes back as that extension's error, caused by the handler's exception
+        if _caused_by(err, Terminated):
+            _stopped(f"{_command(args)} terminated (SIGTERM); {_kept(_command(args))}", 143)
+        if _caused_by(err, KeyboardInterrupt):
+            _stopped(f"{_command(args)} interrupted (Ctrl-C); {_kept(_command(args))}", 130)
         if isinstance(err, _config_errors()):
             _fail(f"error: {' '.join(str(err).split())}", 1)
         raise

@@ -124,6 +124,7 @@ from racbf.control.rows import (
     kink_rows,
     row_table,
     slot_values,
+    stacked_rows,
 )
 
 if TYPE_CHECKING:  # tensors are taken and given back, torch itself is not needed
@@ -325,17 +326,18 @@ class SafetyFilter:
         arrays = check_inputs(states, extents, nbr_states, nbr_extents, mask, cfg, gamma)
         x, m = arrays[0], arrays[4]
         table = row_table(*arrays[:5], cfg, arrays[5])
-        lg, offset, used = _stack(table, m.shape)  # [B, N, R, 2], [B, N, R], [B, N, R]
         u_np = numpy64(u_des)
-        batch = lg.shape[0]
+        batch = m.shape[0]
         affine = [] if road is None else [road_affine(road, cfg.road.priority)]
         affine += [checked_rows(rows, batch) for rows in extra]
-        pair_rows = (lg.reshape(batch, -1, 2), offset.reshape(batch, -1), used.reshape(batch, -1))
-        all_lg, all_offset, all_used, row_weight = stack_rows(pair_rows, affine)
-        finite = np.isfinite(all_lg).all() and np.isfinite(all_offset).all()
+        # the slot layout lg [B, N, R, 2], offset and used [B, N, R]; the QP's rows after it
+        slot_rows, (all_lg, all_offset, all_used), row_weight, finite = stacked_rows(
+            table, m.shape, affine
+        )
+        lg, offset, used = slot_rows
         if cfg.mode != "none" and not (finite and np.isfinite(u_np).all()):
             raise ValueError("u_des, lg or offset contains NaN or inf in an unmasked row")
-        pairs = pair_rows[0].shape[1]  # rows [0, pairs) are pair rows, the rest affine rows
+        pairs = m.shape[1] * lg.shape[2]  # rows [0, pairs) are pair rows, the rest affine rows
 
         def slot() -> np.ndarray:  # neighbour_slack's groups: a slot's rows, each affine row
             return np.concatenate(
@@ -364,31 +366,6 @@ class SafetyFilter:
         )
 
 
-def stack_rows(
-    pair_rows: Rows, affine: Sequence[AffineRows]
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The QP's rows: ``pair_rows`` (lg ``[B, P, 2]``, offset, used ``[B, P]``), then every
-    affine row multiplied by its weight -> lg ``[B, M, 2]``, offset, used ``[B, M]`` and each
-    row's weight ``[M]`` (1 for the pair rows)."""
-    all_lg, all_offset, all_used = pair_rows
-    row_weight = np.ones(all_lg.shape[1])
-    if affine:  # weighted rows: the same set, a slack penalty ρ·weight
-        all_lg = np.concatenate([all_lg] + [_weighted(r.weight, r.lg) for r in affine], 1)
-        all_offset = np.concatenate(
-            [all_offset] + [_weighted(r.weight, r.offset) for r in affine], 1
-        )
-        all_used = np.concatenate([all_used] + [r.mask for r in affine], 1)
-        row_weight = np.concatenate(
-            [row_weight] + [np.full(r.mask.shape[1], r.weight) for r in affine]
-        )
-    return all_lg, all_offset, all_used, row_weight
-
-
-def _weighted(weight: float, values: np.ndarray) -> np.ndarray:
-    """``weight · values`` (``values`` itself for weight 1, which is the same numbers)."""
-    return values if weight == 1.0 else weight * values
-
-
 def solve_rows(
     config: FilterConfig,
     speed: np.ndarray,
@@ -398,7 +375,7 @@ def solve_rows(
     pairs: int,
     slot: Callable[[], np.ndarray],
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The filter's input over finite rows (:func:`stack_rows`): the slack QP, then
+    """The filter's input over finite rows (:func:`racbf.control.rows.stacked_rows`): the slack QP, then
     ``road_first``, ``keep_braking`` and ``least_violation`` as the config asks (module
     docstring); u_des clipped to the box for mode ``none``.
 
@@ -661,22 +638,6 @@ def _least_worst(
         feasible = (needed <= INFEASIBLE).all(-1)
         high, low = np.where(feasible, mid, high), np.where(feasible, low, mid)
     return high
-
-
-def _stack(table: RowTable, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The table's rows as R rows per neighbour slot (R = its number of groups): lg
-    ``[B, N, R, 2]``, offset and used ``[B, N, R]`` (zeros / False where a group has no row for
-    the slot)."""
-    rows = len(table.sizes)
-    lg = np.zeros((*shape, rows, 2))
-    offset = np.zeros((*shape, rows))
-    used = np.zeros((*shape, rows), dtype=bool)
-    # every row at once: flat index (b·N + n)·R + group
-    at = (table.b * shape[1] + table.n) * rows + table.group
-    lg.reshape(-1, 2)[at] = table.packed[:, 3:5]
-    offset.reshape(-1)[at] = table.offset
-    used.reshape(-1)[at] = True
-    return lg, offset, used
 
 
 def _masked(values: Any, mask: np.ndarray) -> np.ndarray:

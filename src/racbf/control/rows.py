@@ -287,6 +287,110 @@ def _one_sided_rows(packed, plain, near, shift, states, nbr_states, b, j):
         )
 
 
+def stacked_rows(
+    table: RowTable, shape: tuple[int, int], affine: list[AffineRows]
+) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...], np.ndarray, bool]:
+    """A step's rows for the QP: the table's rows as R rows per neighbour slot (R = its number
+    of groups; ``shape`` = (B, N)) and every row of the ``affine`` parts (float64 numpy, each
+    at its weight).
+
+    Returns:
+        the slot layout lg ``[B, N, R, 2]``, offset and used ``[B, N, R]`` (zeros / False
+        where a group has no row for the slot); the QP's rows lg ``[B, M, 2]``, offset and used
+        ``[B, M]``: the slot layout's rows flattened (``N·R``), then each affine row masked and
+        multiplied by its part's weight; each row's weight ``[M]`` (1 for the pair rows); and
+        whether every value of the QP's rows is finite.
+    """
+    batch, num = shape
+    groups = len(table.sizes)
+    if len(affine) == 1:
+        lg, offset, mask = affine[0].lg, affine[0].offset, affine[0].mask
+        weight = np.full(mask.shape[1], float(affine[0].weight))
+    elif affine:
+        lg, offset, mask = (np.concatenate([p[k] for p in affine], 1) for k in range(3))
+        weight = np.concatenate([np.full(p.mask.shape[1], float(p.weight)) for p in affine])
+    else:
+        lg, offset, mask, weight = (
+            np.zeros((batch, 0, 2)),
+            np.zeros((batch, 0)),
+            np.zeros((batch, 0), bool),
+            np.zeros(0),
+        )
+    pairs, extra = num * groups, mask.shape[1]
+    slot_lg, slot_offset = np.zeros((batch, num, groups, 2)), np.zeros((batch, num, groups))
+    slot_used = np.zeros((batch, num, groups), dtype=bool)
+    all_lg, all_offset = np.empty((batch, pairs + extra, 2)), np.empty((batch, pairs + extra))
+    all_used = np.empty((batch, pairs + extra), dtype=bool)
+    finite = _stacked_rows(
+        kernel_array(table.b, np.int64),
+        kernel_array(table.n, np.int64),
+        kernel_array(table.group, np.int64),
+        kernel_array(table.packed, np.float64),
+        kernel_array(table.offset, np.float64),
+        kernel_array(lg, np.float64),
+        kernel_array(offset, np.float64),
+        kernel_array(mask, np.bool_),
+        weight,
+        slot_lg,
+        slot_offset,
+        slot_used,
+        all_lg,
+        all_offset,
+        all_used,
+    )
+    row_weight = np.ones(pairs + extra)
+    row_weight[pairs:] = weight
+    return (
+        (slot_lg, slot_offset, slot_used),
+        (all_lg, all_offset, all_used),
+        row_weight,
+        finite,
+    )
+
+
+# no fast-math: values copied, an affine row's padding zeroed and the row times its weight
+# (itself at weight 1), as numpy's where and product give them
+@numba.njit(cache=True)
+def _stacked_rows(
+    b, n, group, packed, offset, lg, off, mask, weight,
+    slot_lg, slot_offset, slot_used, all_lg, all_offset, all_used,
+):  # fmt: skip
+    batch, num, groups = slot_used.shape
+    for k in range(b.shape[0]):
+        slot_lg[b[k], n[k], group[k], 0] = packed[k, 3]
+        slot_lg[b[k], n[k], group[k], 1] = packed[k, 4]
+        slot_offset[b[k], n[k], group[k]] = offset[k]
+        slot_used[b[k], n[k], group[k]] = True
+    finite = True
+    pairs = num * groups
+    for i in range(batch):
+        for j in range(num):
+            for g in range(groups):
+                r = j * groups + g
+                all_lg[i, r, 0], all_lg[i, r, 1] = slot_lg[i, j, g, 0], slot_lg[i, j, g, 1]
+                all_offset[i, r], all_used[i, r] = slot_offset[i, j, g], slot_used[i, j, g]
+                finite = (
+                    finite
+                    and math.isfinite(all_lg[i, r, 0])
+                    and math.isfinite(all_lg[i, r, 1])
+                    and math.isfinite(all_offset[i, r])
+                )
+        for m in range(mask.shape[1]):
+            w, r = weight[m], pairs + m
+            values = (lg[i, m, 0], lg[i, m, 1], off[i, m]) if mask[i, m] else (0.0, 0.0, 0.0)
+            if w != 1.0:
+                values = (w * values[0], w * values[1], w * values[2])
+            all_lg[i, r, 0], all_lg[i, r, 1], all_offset[i, r] = values
+            all_used[i, r] = mask[i, m]
+            finite = (
+                finite
+                and math.isfinite(values[0])
+                and math.isfinite(values[1])
+                and math.isfinite(values[2])
+            )
+    return finite
+
+
 def slot_values(
     lg: np.ndarray,
     offset: np.ndarray,

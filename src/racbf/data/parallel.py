@@ -62,6 +62,7 @@ def start_ray(workers: int, address: str | None = None) -> Any:
 
         raise RacbfError("parallel runs need the package 'ray' (pip install 'racbf[ray]')") from err
     if not ray.is_initialized():
+        _no_failure_signal_handler(ray)
         if address is None:
             with _reaped_cluster(), _own_sigterm_handler():
                 ray.init(
@@ -75,6 +76,16 @@ def start_ray(workers: int, address: str | None = None) -> Any:
             with _own_sigterm_handler():
                 ray.init(address=address, log_to_driver=False, logging_level=logging.ERROR)
     return ray
+
+
+def _no_failure_signal_handler(ray: Any) -> None:
+    """Keep Ray's C++ failure-signal handler out of this process (the driver; its workers
+    keep theirs): it also takes SIGTERM, logs a stack dump and can abort the driver (exit −6)
+    while the caller's handler is ending the run. Ray reads the flag when ``ray.init`` starts
+    the driver's core worker."""
+    constants = getattr(getattr(ray, "_private", None), "ray_constants", None)
+    if constants is not None and hasattr(constants, "RAY_DISABLE_FAILURE_SIGNAL_HANDLER"):
+        constants.RAY_DISABLE_FAILURE_SIGNAL_HANDLER = True
 
 
 def check_reachable(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:

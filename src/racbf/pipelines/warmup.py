@@ -37,7 +37,7 @@ def warm_kernels() -> None:
     from racbf.control import fast_qp
     from racbf.control.filter import FilterConfig
     from racbf.control.road import RoadConfig, road_rows, segment_joints
-    from racbf.control.rows import row_groups, slot_values
+    from racbf.control.rows import AffineRows, row_groups, row_table, slot_values, stacked_rows
     from racbf.data.recording import finite_difference_inputs
     from racbf.sim import overlap_kernel, path_kernel
 
@@ -64,6 +64,9 @@ def warm_kernels() -> None:
         extent[:1],
     )
     row_groups(ego, box, other, box[:, None], np.ones((1, 1), bool), FilterConfig(), None)
+    table = row_table(ego, box, other, box[:, None], np.ones((1, 1), bool), FilterConfig(), None)
+    road_part = AffineRows(np.zeros((1, 1, 2)), np.zeros((1, 1)), np.ones((1, 1), bool), None, 2.0)
+    stacked_rows(table, (1, 1), [road_part])
     a = np.array([[[1.0, 0.5], [-0.2, 1.0]]])
     fast_qp.solve_batch(
         np.zeros((1, 2)),
