@@ -86,7 +86,7 @@ def bench_preset(name: str, config: TrainConfig, scene, rows, args) -> None:
         s_i, s_j = net.pair_scores(
             b["rasters"], b["raster_i"], b["raster_j"], b["features_i"], b["features_j"]
         )
-        g_i, g_j = net.allocate(s_i, s_j)
+        g_i, g_j = net.gate(*net.allocate(s_i, s_j), b["features_i"])
         loss = responsibility_loss(
             g_i, g_j, b["c_i"], b["c_j"], config.loss, penalised_sum=s_i + s_j
         ).total

@@ -13,7 +13,7 @@ from racbf.learn.config import TrainConfig
 from racbf.learn.dataset import Split
 from racbf.learn.heldout import type_pair
 from racbf.learn.loss import LossConfig, balance_weights, responsibility_loss
-from racbf.learn.train import GammaModule, pair_weight_table
+from racbf.learn.train import GammaModule, pair_weight_table, type_pair_counts
 from tests.learn.test_shards import everything, stream, written
 
 
@@ -63,7 +63,9 @@ def test_the_table_balances_the_training_pairs_of_a_mixed_corpus(tmp_path):
     names = [type_pair(samples.types[a], samples.types[b]) for a, b in train[["type_i", "type_j"]]]
     counts = Counter(names)
     assert len(counts) >= 3  # vehicle-vehicle and pairs with the pedestrian and the cyclist
-    table = pair_weight_table(stream(samples, split), samples.types, 1.0)
+    table = pair_weight_table(
+        type_pair_counts(stream(samples, split), samples.types), samples.types, 1.0
+    )
     n = len(samples.types)
     weights = table[torch.from_numpy(train["type_i"] * n + train["type_j"].astype(np.int64))]
     # every training pair of class g weighs N / (G n_g): each class sums to N / G

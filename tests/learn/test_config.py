@@ -149,7 +149,12 @@ def test_every_user_preset_is_chosen_by_the_prepared_pairs():
     vehicles = {"theta_max_deg": 100.0, "radius": 30.0, "vehicles_only": True}
     every = TrainConfig.every_user()
     assert every.model.type_features and not every.model.interaction_features
-    assert replace(every, model=TrainConfig().model) == TrainConfig()  # only the model differs
+    assert every.loss.lambda0 == 2 * every.loss.lambda3 == 0.005 and every.epochs == 12
+    assert every.type_pair_minimum() == 400
+    # only the model, the norm weight and the epochs differ from the vehicle default
+    default = TrainConfig()
+    assert replace(every, model=default.model, loss=default.loss, epochs=4) == default
+    assert replace(every.loss, lambda0=0.0) == default.loss
     assert preset_for([vehicles]) == TrainConfig() == preset_for([{}])
     assert preset_for([vehicles, {**vehicles, "vehicles_only": False}]) == every
     assert preset_for([{**vehicles, "theta_max_deg": 180.0}]) == every

@@ -28,7 +28,7 @@ from racbf.learn.checkpoint import save_state_dict
 from racbf.learn.config import TrainConfig
 from racbf.learn.features import pair_features
 from racbf.learn.loss import LossConfig
-from racbf.learn.model import GammaNet, ModelConfig, feature_names
+from racbf.learn.model import TYPE_GROUPS, GammaNet, ModelConfig, feature_names
 from racbf.learn.torch_gamma import TorchGammaModel
 from tests.learn.scenes import traffic_scene
 
@@ -64,6 +64,9 @@ def seeded_run(folder: Path, config: TrainConfig, seed: int = 0) -> Path:
         for param in net.parameters():
             fan_in = param.shape[1] if param.ndim == 2 else 10
             param.normal_(0.0, 1.5 / fan_in**0.5)
+        if net.type_pairs is not None:  # γ ≡ 0 for pedestrian-vehicle and other-other pairs
+            for a, b in ((0, 1), (1, 0), (3, 3)):
+                net.type_pairs[a, b] = 0.0
     save_state_dict(net, folder / "model.pt")
     atomic.write_text(folder / "config.yaml", config_to_yaml(config))
     return folder
@@ -74,7 +77,8 @@ def real_features(config: ModelConfig, count: int = 1200) -> tuple[np.ndarray, n
     parts_i, parts_j, total, seed = [], [], 0, 0
     while total < count:
         scene = traffic_scene(seed, agents=6, steps=40)
-        rows = torch.as_tensor(pairs(scene))
+        scene = replace(scene, agent_types=[TYPE_GROUPS[(seed + a) % 4] for a in range(6)])
+        rows = torch.as_tensor(pairs(scene, vehicles_only=False))
         f_i, f_j = pair_features(scene, rows[:, 0], rows[:, 1], rows[:, 2], config)
         parts_i.append(f_i.numpy())
         parts_j.append(f_j.numpy())
@@ -98,10 +102,17 @@ def numpy_gamma(run: Path, config: ModelConfig, f_i: np.ndarray, f_j: np.ndarray
         return (x @ weights[-1].T + biases[-1])[:, 0]
 
     s_i, s_j = score(f_i.astype(np.float64)), score(f_j.astype(np.float64))
-    if config.pair_output == "penalty":
-        return s_i, s_j
-    shift = np.minimum(0.0, (s_i + s_j) / 2)
-    return s_i - shift, s_j - shift
+    if config.pair_output == "projected":
+        shift = np.minimum(0.0, (s_i + s_j) / 2)
+        s_i, s_j = s_i - shift, s_j - shift
+    if "type_pairs" in state:  # the type-pair gate: i's and j's group from i's type columns
+        k = list(feature_names(config)).index("vehicle_i")
+        own, other = f_i[:, k : k + 3], f_i[:, k + 3 : k + 6]
+        group_i = np.where(own.any(1), own.argmax(1), 3)
+        group_j = np.where(other.any(1), other.argmax(1), 3)
+        learned = state["type_pairs"][group_i, group_j]
+        s_i, s_j = s_i * learned, s_j * learned
+    return s_i, s_j
 
 
 def cli(*args: str) -> subprocess.CompletedProcess:
@@ -153,6 +164,9 @@ def test_onnx_gamma_without_torch_matches_the_torch_model(exported, tmp_path):
     ref_i, ref_j = numpy_gamma(run, config.model, f_i, f_j)
     assert np.abs(torch_i - ref_i).max() <= 1e-4 and np.abs(torch_j - ref_j).max() <= 1e-4
     assert np.ptp(ref_i) > 0.5  # γ varies far beyond the tolerance
+    if config.model.type_features:  # the gate runs in the exported graph too
+        gated = ref_i == 0
+        assert 0 < gated.mean() < 0.9 and (onnx_i[gated] == 0).all() and (onnx_j[gated] == 0).all()
     if config.model.pair_output == "projected":
         assert (onnx_i + onnx_j >= 0).all()
 

@@ -98,6 +98,23 @@ def test_fixed_seed_gives_identical_metrics_and_weights(straight, tmp_path):
     assert c["losses"] != a["losses"]
 
 
+def test_weight_seed_draws_other_weights_on_the_same_split(straight, tmp_path):
+    scenes, rows = scenes_and_rows(count=5)
+    base = fit(scenes, rows, tmp_path / "base", STATE_ONLY, progress=False)
+    same = fit(scenes, rows, tmp_path / "same", replace(STATE_ONLY, weight_seed=0), progress=False)
+    other = fit(
+        scenes, rows, tmp_path / "other", replace(STATE_ONLY, weight_seed=1), progress=False
+    )
+    moved = fit(scenes, rows, tmp_path / "moved", replace(STATE_ONLY, seed=1), progress=False)
+    assert base is not None and same is not None and other is not None and moved is not None
+    weights = (tmp_path / "base" / "model.pt").read_bytes()
+    assert (tmp_path / "same" / "model.pt").read_bytes() == weights  # weight_seed 0 is seed 0
+    assert (tmp_path / "other" / "model.pt").read_bytes() != weights
+    assert other["validation_recordings"] == base["validation_recordings"]
+    assert other["validation_constraints"] == base["validation_constraints"]
+    assert moved["validation_recordings"] != base["validation_recordings"]  # seed moves the split
+
+
 class Crash(L.Callback):
     """Simulates a kill at the start of the second epoch (after the first checkpoint)."""
 

@@ -180,6 +180,9 @@ def read_state_dict(path: str | Path) -> dict[str, torch.Tensor]:
 def load_state_dict(model: M, path: str | Path) -> M:
     """Load ``path`` into ``model`` (keys and shapes must match exactly); returns ``model``."""
     state = read_state_dict(path)
+    upgrade = getattr(model, "upgrade_state", None)
+    if upgrade is not None:  # tensors that weights saved before they existed lack
+        state = upgrade(state)
     problem = mismatch(state, model.state_dict())
     if problem is not None:
         raise RacbfError(f"{path}: {problem}")

@@ -11,6 +11,7 @@ to ``RUN/config.yaml``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -49,6 +50,9 @@ class TrainConfig:
             climb to the data's envelope, so keep batches small on small data).
         learning_rate, weight_decay: Adam settings.
         seed: seeds weights, shuffling and the validation split.
+        weight_seed: seeds the initial weights (and Lightning's global random state) in place
+            of ``seed``, so that runs with the same split and data order can start from other
+            weights (None: ``seed``).
         val_fraction: held-out share of scenes (of the time span when there is one scene).
         num_workers: DataLoader worker processes (rasters are rendered in them), at most
             :data:`MAX_NUM_WORKERS`.
@@ -68,6 +72,12 @@ class TrainConfig:
             ``metrics.json``'s ``validation_per_type_pair``), with mean weight 1
             (:func:`racbf.learn.loss.balance_weights`). 0: every pair weighs the same (the
             paper); 1: every type pair contributes equally; in between, a capped ratio.
+        min_type_pair_samples: with type features, a type pair with fewer training pairs
+            gets no learned γ: both agents' γ ≡ 0, the even split
+            (:attr:`racbf.learn.model.GammaNet.type_pairs`). None: ⌈λ1/λ3⌉
+            (:meth:`type_pair_minimum`), the fewest samples whose λ3/λ1 quantile of c, where
+            the loss puts γ, lies above the smallest of them; below it γ can only learn that
+            smallest value, or carry another type pair's level over.
     """
 
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -79,6 +89,7 @@ class TrainConfig:
     learning_rate: float = 1e-3
     weight_decay: float = 0.0
     seed: int = 0
+    weight_seed: int | None = None
     val_fraction: float = 0.2
     num_workers: int = 0
     raster_cache_mb: float = 2048.0
@@ -90,6 +101,7 @@ class TrainConfig:
     checkpoint_every_steps: int = 0
     step_stride: int = 5
     balance_power: float = 0.0
+    min_type_pair_samples: int | None = None
 
     def __post_init__(self) -> None:
         validate_finite(self)
@@ -117,10 +129,21 @@ class TrainConfig:
             raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
         if not 0.0 <= self.balance_power <= 1.0:
             raise ValueError(f"balance_power must lie in [0, 1], got {self.balance_power}")
+        if self.min_type_pair_samples is not None and self.min_type_pair_samples < 0:
+            raise ValueError(f"min_type_pair_samples must be ≥ 0, got {self.min_type_pair_samples}")
         if self.weight_decay < 0 or self.raster_cache_mb < 0:
             raise ValueError("weight_decay and raster_cache_mb must be ≥ 0")
         if not (self.accelerator and self.strategy):
             raise ValueError("accelerator and strategy must be non-empty names")
+
+    def type_pair_minimum(self) -> int:
+        """The training pairs a type pair needs for a learned γ: ``min_type_pair_samples``,
+        or ⌈λ1/λ3⌉ when it is None (1 when λ3 = 0: γ is then not pushed into c at all)."""
+        if self.min_type_pair_samples is not None:
+            return self.min_type_pair_samples
+        if self.loss.lambda3 <= 0:
+            return 1
+        return math.ceil(self.loss.lambda1 / self.loss.lambda3 - 1e-9)
 
     @classmethod
     def paper(cls) -> TrainConfig:
@@ -136,12 +159,17 @@ class TrainConfig:
     def every_user(cls) -> TrainConfig:
         """The preset for corpora of every road user at any relative heading (prepared with
         ``--all-types`` or a θ_max above the paper's 100°): γ also sees the agents' types
-        (:data:`racbf.learn.model.TYPE_FEATURES`); everything else is the default. Chosen over
-        types plus :data:`racbf.learn.model.INTERACTION_FEATURES` by held-out and
-        leave-one-source-out figures on the shared real corpus (docs/results.md, "Every road
-        user at any heading"). ``racbf train`` without ``--config`` uses it on such data
+        (:data:`racbf.learn.model.TYPE_FEATURES`) and learns only the type pairs training
+        has ``type_pair_minimum()`` pairs of; the loss adds the paper's norm term at
+        λ0 = 2 λ3 = 0.005, where its pull on a γ of the batch's root-mean-square size equals
+        λ3's push, and training runs 12 epochs. Without the norm term γ is not identified
+        where both agents' constraints hold with room to spare, and how far it climbs there
+        depended on the initial weights as much as on the data; the norm term picks the
+        smallest γ the data support. Chosen by held-out, leave-one-source-out and
+        initial-weight figures on the shared real corpus (docs/results.md, "Every road user
+        at any heading"). ``racbf train`` without ``--config`` uses it on such data
         (:func:`preset_for`)."""
-        return cls(model=ModelConfig(type_features=True))
+        return cls(model=ModelConfig(type_features=True), loss=LossConfig(lambda0=0.005), epochs=12)
 
 
 #: θ_max of the paper's vehicle pairs, deg: prepared data beyond it get the every-user preset

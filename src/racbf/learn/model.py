@@ -18,6 +18,12 @@ index of agent i's and agent j's raster.
   ≥ 0 for every input, by construction; γ_i − γ_j = s_i − s_j is unchanged. Where s_i + s_j < 0
   the projection passes no gradient to s_i + s_j, so training keeps the λ2 penalty on the raw
   scores (:func:`racbf.learn.loss.responsibility_loss`, ``penalised_sum``) to steer them back.
+
+With type features, γ is learned only for the agent-type pairs training had enough of: the
+``[4, 4]`` table ``type_pairs`` (rows and columns :data:`TYPE_GROUPS`; 1 learned, 0 not) gates
+both agents' γ, so a pair of a type pair the data did not support gets the even split γ ≡ 0
+(:func:`racbf.learn.train.type_pair_table`; Σγ = 0 ≥ 0 still holds). It is part of the
+weights, saved with them and exported with them.
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ from racbf.learn.spec import (  # the layout and feature columns need no torch: 
     STATE_FEATURES,
     TYPE_CLASSES,
     TYPE_FEATURES,
+    TYPE_GROUPS,
     ModelConfig,
     feature_names,
     relative_features,
@@ -46,6 +53,7 @@ __all__ = [
     "STATE_FEATURES",
     "TYPE_CLASSES",
     "TYPE_FEATURES",
+    "TYPE_GROUPS",
     "GammaNet",
     "ModelConfig",
     "feature_names",
@@ -117,7 +125,21 @@ class GammaNet(nn.Module):
             else None
         )
         image_dim = 0 if self.encoder is None else config.feature_dim
-        self.head = mlp_head(image_dim + len(feature_names(config)), config)
+        names = feature_names(config)
+        self.head = mlp_head(image_dim + len(names), config)
+        self._type_column = names.index(TYPE_FEATURES[0]) if config.type_features else -1
+        groups = len(TYPE_GROUPS)  # every type pair learned until training says otherwise
+        self.type_pairs: torch.Tensor | None
+        self.register_buffer(
+            "type_pairs", torch.ones(groups, groups) if config.type_features else None
+        )
+
+    def upgrade_state(self, state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """``state`` with the tensors that weights saved before they existed lack: a type
+        model's ``type_pairs`` (every type pair learned, as such a model computed)."""
+        if self.type_pairs is not None and "type_pairs" not in state:
+            state = {**state, "type_pairs": torch.ones_like(self.type_pairs)}
+        return state
 
     @property
     def uses_rasters(self) -> bool:
@@ -155,6 +177,20 @@ class GammaNet(nn.Module):
             return project_pair(s_i, s_j)
         return s_i, s_j
 
+    def gate(
+        self, gamma_i: torch.Tensor, gamma_j: torch.Tensor, features_i: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(γ_i, γ_j) ``[P]`` times ``type_pairs`` of each pair's types, read from the type
+        columns of ``features_i [P, F]`` (unchanged without type features)."""
+        if self.type_pairs is None:
+            return gamma_i, gamma_j
+        k, n = self._type_column, len(TYPE_CLASSES)
+        own, other = features_i[:, k : k + n], features_i[:, k + n : k + 2 * n]
+        group_i = torch.cat((own, 1 - own.sum(-1, keepdim=True)), -1)  # [P, 4] one-hot
+        group_j = torch.cat((other, 1 - other.sum(-1, keepdim=True)), -1)
+        learned = ((group_i @ self.type_pairs.to(group_i.dtype)) * group_j).sum(-1)
+        return gamma_i * learned.to(gamma_i.dtype), gamma_j * learned.to(gamma_j.dtype)
+
     def forward(
         self,
         rasters: torch.Tensor | None,
@@ -164,4 +200,5 @@ class GammaNet(nn.Module):
         features_j: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """(γ_i, γ_j) ``[P]`` each (arguments as in :meth:`pair_scores`)."""
-        return self.allocate(*self.pair_scores(rasters, raster_i, raster_j, features_i, features_j))
+        scores = self.pair_scores(rasters, raster_i, raster_j, features_i, features_j)
+        return self.gate(*self.allocate(*scores), features_i)

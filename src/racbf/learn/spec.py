@@ -42,6 +42,8 @@ LANE_FEATURES = (
 #: agent types with a one-hot column each for i and j (``type_features: true``); "other": zeros
 TYPE_CLASSES = ("vehicle", "pedestrian", "cyclist")
 TYPE_FEATURES = tuple(f"{c}_{k}" for k in ("i", "j") for c in TYPE_CLASSES)
+#: the type groups of :data:`TYPE_FEATURES`: each class, and "other" for every other type
+TYPE_GROUPS = (*TYPE_CLASSES, "other")
 #: what the pair is doing (``interaction_features: true``, :mod:`racbf.learn.interaction`):
 #: when i and j reach the point where their headings cross, when their centres come closest,
 #: how close, and how fast they close in.

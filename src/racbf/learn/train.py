@@ -55,7 +55,7 @@ from racbf.learn.heldout import (
     type_pair,
 )
 from racbf.learn.loss import balance_weights, responsibility_loss, violation_counts
-from racbf.learn.model import GammaNet
+from racbf.learn.model import TYPE_GROUPS, GammaNet
 from racbf.learn.resume import (
     CHECKPOINTS,
     RunCheckpoint,
@@ -112,7 +112,7 @@ class GammaModule(L.LightningModule):
             batch["features_i"],
             batch["features_j"],
         )
-        gamma_i, gamma_j = self.net.allocate(s_i, s_j)
+        gamma_i, gamma_j = self.net.gate(*self.net.allocate(s_i, s_j), batch["features_i"])
         terms = responsibility_loss(
             gamma_i,
             gamma_j,
@@ -235,21 +235,51 @@ def score(net: GammaNet, stream: PairStream, types: Sequence[str], sources: Sequ
     }
 
 
-def pair_weight_table(stream: PairStream, types: Sequence[str], power: float) -> torch.Tensor:
-    """``[T·T]`` float32 loss weights by type codes (a, b) at a·T + b (T = ``len(types)``):
-    :func:`racbf.learn.loss.balance_weights` with power ``power`` of the samples of
-    ``stream`` counted per unordered type pair (:func:`racbf.learn.heldout.type_pair`), so
-    that (a, b) and (b, a) share one class."""
+def type_pair_counts(stream: PairStream, types: Sequence[str]) -> dict[str, int]:
+    """Samples of ``stream`` per unordered agent-type pair (:func:`racbf.learn.heldout.type_pair`
+    of the type names ``types[code]``), in one pass over its shards; every type pair of
+    ``types`` is a key, with 0 where there are none."""
     n = len(types)
     codes = np.zeros(n * n, dtype=np.int64)
     for group in stream.read_groups():
         codes += np.bincount(
             group["type_i"].astype(np.int64) * n + group["type_j"], minlength=n * n
         )
-    names = sorted({type_pair(a, b) for a in types for b in types})
+    counts = dict.fromkeys(sorted({type_pair(a, b) for a in types for b in types}), 0)
+    for k in range(n * n):
+        counts[type_pair(types[k // n], types[k % n])] += int(codes[k])
+    return counts
+
+
+def pair_weight_table(counts: dict[str, int], types: Sequence[str], power: float) -> torch.Tensor:
+    """``[T·T]`` float32 loss weights by type codes (a, b) at a·T + b (T = ``len(types)``):
+    :func:`racbf.learn.loss.balance_weights` with power ``power`` of the training samples
+    ``counts`` per unordered type pair (:func:`type_pair_counts`), so that (a, b) and (b, a)
+    share one class."""
+    n, names = len(types), sorted(counts)
     class_of = np.array([names.index(type_pair(types[k // n], types[k % n])) for k in range(n * n)])
-    counts = np.bincount(class_of, weights=codes, minlength=len(names))
-    return torch.from_numpy(balance_weights(counts, power)[class_of].astype(np.float32))
+    weights = balance_weights(np.array([counts[name] for name in names], np.float64), power)
+    return torch.from_numpy(weights[class_of].astype(np.float32))
+
+
+def type_pair_table(counts: dict[str, int], minimum: int) -> torch.Tensor:
+    """The ``[4, 4]`` :attr:`racbf.learn.model.GammaNet.type_pairs` table (rows and columns
+    :data:`racbf.learn.model.TYPE_GROUPS`, the agent types of :data:`racbf.data.AGENT_TYPES`)
+    of the training samples ``counts`` per unordered type pair (:func:`type_pair_counts`):
+    1 where the type pair has at least ``minimum`` samples, else 0 (γ ≡ 0 there)."""
+    table = torch.zeros(len(TYPE_GROUPS), len(TYPE_GROUPS))
+    for a, first in enumerate(TYPE_GROUPS):
+        for b, second in enumerate(TYPE_GROUPS):
+            table[a, b] = float(counts.get(type_pair(first, second), 0) >= minimum)
+    return table
+
+
+def even_split_type_pairs(net: GammaNet) -> list[str]:
+    """The type pairs whose γ ``net`` does not learn (0 in its ``type_pairs``), sorted."""
+    if net.type_pairs is None:
+        return []
+    zero = (net.type_pairs == 0).nonzero().tolist()
+    return sorted({type_pair(TYPE_GROUPS[a], TYPE_GROUPS[b]) for a, b in zero})
 
 
 def _names(keys: torch.Tensor, name_of: Callable[[int], str]) -> np.ndarray:
@@ -578,7 +608,8 @@ def train_data(
     """Train on ``data`` with ``config`` (checked by :func:`plan_run`) into ``out``; see
     :func:`fit`. ``hardware`` and ``prepare``: Trainer arguments replacing the config's
     hardware settings and a function applied to the Trainer (Ray Train's)."""
-    L.seed_everything(config.seed, workers=True, verbose=False)
+    weight_seed = config.seed if config.weight_seed is None else config.weight_seed
+    L.seed_everything(weight_seed, workers=True, verbose=False)
     split, scenes, pair_samples = _split(data, config)
     train_stream = _stream(data, config, split, held=False, shuffle=True)
     val_stream = _stream(data, config, split, held=True, shuffle=False)
@@ -586,10 +617,15 @@ def train_data(
         raise RacbfError(
             f"too few interacting pairs ({pair_samples}) to hold out a validation split"
         )
-    weights = None
-    if config.balance_power > 0:
-        weights = pair_weight_table(train_stream, data.types, config.balance_power)
+    weights, counts = None, None
+    if config.balance_power > 0 or config.model.type_features:
+        counts = type_pair_counts(train_stream, data.types)
+    if config.balance_power > 0 and counts is not None:
+        weights = pair_weight_table(counts, data.types, config.balance_power)
     module = GammaModule(config, weights)
+    if config.model.type_features and counts is not None:
+        table = type_pair_table(counts, config.type_pair_minimum())
+        module.net.type_pairs.copy_(table)  # type: ignore[union-attr]
     if latest is not None:
         check_fits(latest[0], latest[1], module)
     trainer = _trainer(out, config, progress, list(callbacks), hardware)
@@ -634,6 +670,7 @@ def finish(
     metrics = _metrics(_summary(val), _summary(train), config, split.kind, logged)
     metrics.update({f"validation_{k}": v for k, v in heldout_figures(val).items()})
     metrics["validation_recordings"] = sorted(_held_recordings(data, split))
+    metrics["even_split_type_pairs"] = even_split_type_pairs(net)
     save_state_dict(net, out / "model.pt")
     atomic.write_text(out / "metrics.json", json.dumps(metrics, indent=2) + "\n")
     return metrics
