@@ -37,6 +37,8 @@ EXPECTED_COLUMNS = [
     "even_split_j",
     "worst_case_i",
     "worst_case_j",
+    "speed_i",
+    "speed_j",
 ]
 
 
@@ -166,6 +168,8 @@ def test_annotation_table(runs, tmp_path):
         scene.agent_ids[j],
     )
     assert float(first["t"]) == 0.1 * t == pytest.approx(scene.timestamps[t])
+    assert float(first["speed_i"]) == pytest.approx(scene.states[i, t, 2], abs=1e-12)
+    assert float(first["speed_j"]) == pytest.approx(scene.states[j, t, 2], abs=1e-12)
     x = torch.as_tensor(scene.states)
     e = torch.as_tensor(scene.extents)
     h = pairwise_barrier(

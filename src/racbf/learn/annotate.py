@@ -46,6 +46,8 @@ CSV_COLUMNS = (
     "even_split_j",
     "worst_case_i",
     "worst_case_j",
+    "speed_i",
+    "speed_j",
 )
 
 
@@ -151,7 +153,8 @@ def annotate(predictor: SceneGamma, scene: Scene, rows: np.ndarray) -> dict[str,
     the step index within the scene, ``agent_i``/``agent_j`` the scene's agent ids,
     ``type_i``/``type_j`` their types (:data:`racbf.data.scene.AGENT_TYPES`: vehicle,
     pedestrian, cyclist, other); constraint_k = c_k − γ_k (eq. 8 with the learned γ),
-    even_split_k = c_k, worst_case_k = eq. 6.
+    even_split_k = c_k, worst_case_k = eq. 6, ``speed_i``/``speed_j`` the agents' logged
+    speeds v at the step (m/s).
     """
     rows = np.asarray(rows, dtype=np.int64).reshape(-1, 3)
     cfg = predictor.config
@@ -179,6 +182,8 @@ def annotate(predictor: SceneGamma, scene: Scene, rows: np.ndarray) -> dict[str,
         "even_split_j": c_j.numpy(),
         "worst_case_i": samples.worst_i.numpy(),
         "worst_case_j": samples.worst_j.numpy(),
+        "speed_i": np.asarray(scene.states, dtype=np.float64)[rows[:, 0], rows[:, 2], 2],
+        "speed_j": np.asarray(scene.states, dtype=np.float64)[rows[:, 1], rows[:, 2], 2],
     }
 
 
