@@ -55,7 +55,7 @@ def main() -> None:
     names, t = read(args.csv)
     stopped = (np.abs(t["speed_i"]) < args.stopped) & (np.abs(t["speed_j"]) < args.stopped)
     print(
-        "| pairs | agents | pairs | even % | learned % | learned ÷ even | mean γ | "
+        "| type pair | agents | pairs | even % | learned % | learned ÷ even | mean γ | "
         "share of the extra violations |\n|---|---|---|---|---|---|---|---|"
     )
     for name in ["all", *sorted(set(names.tolist()))]:
