@@ -8,7 +8,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from racbf.arrays import is_tensor
 
 if TYPE_CHECKING:  # imported where a tensor is made: the filter runs without torch
     import torch
@@ -38,6 +42,29 @@ class InputBounds:
 
 def _input_term(lg_h: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
     return (lg_h * u).sum(-1)
+
+
+def even_share(terms: BarrierTerms, alpha: float = 0.5) -> torch.Tensor:
+    """½(α h + L_f h): each agent's even share of the pair's CBF budget (eq. 8, N = 2). ``[...]``."""
+    return 0.5 * (alpha * terms.h + terms.lf_h)
+
+
+def bounded_gamma(gamma: Any, share: Any) -> Any:
+    """γ_k clipped to [−|s|, |s|], s = ½(α h + L_f h) (:func:`even_share`) of the same pair.
+
+    With |γ_k| ≤ |s| agent k's part of the budget, s − γ_k, lies between 0 and 2s: no agent
+    is asked for more than the whole budget, nor given more than all of it. A pair of two
+    stopped agents (L_f h = 0, s = ½ α h, a few hundredths) then gets a share of that small
+    budget, not an absolute γ learned on moving pairs. The clip is odd and monotone, so
+    γ_i + γ_j ≥ 0 stays ≥ 0 (γ_i ≥ −γ_j gives clip(γ_i) ≥ −clip(γ_j)) and Theorem 1 holds.
+    Torch tensors or numpy arrays (broadcast), computed by their own library.
+    """
+    limit = abs(share)
+    if is_tensor(gamma) or is_tensor(limit):
+        import torch
+
+        return torch.minimum(torch.maximum(torch.as_tensor(gamma), -limit), limit)
+    return np.minimum(np.maximum(gamma, -limit), limit)
 
 
 def ra_cbf_offset(

@@ -4,8 +4,9 @@
 
 * ``spec``, a :class:`FeatureSpec`: which feature columns the model takes, in which order
   (:func:`racbf.learn.model.feature_names`; computed by :func:`racbf.learn.features.pair_features`
-  with the spec's scales), and whether it needs a raster encoder (the default state-only model
-  has none);
+  with the spec's scales), whether it needs a raster encoder (the default state-only model
+  has none), and how its γ is bounded where it is used (``gamma_bound``,
+  :func:`racbf.constraints.bounded_gamma`);
 * ``model(features_i, features_j) -> (gamma_i, gamma_j)``: the pair seen from i and from j,
   ``[P, F]`` arrays in, two ``[P]`` float64 arrays out.
 
@@ -48,6 +49,8 @@ MAX_MANIFEST_BYTES = 1 << 20
 MAX_ONNX_BYTES = 256 << 20
 #: largest feature width accepted from a manifest
 MAX_FEATURES = 4096
+#: :attr:`FeatureSpec.gamma_bound` values (:data:`racbf.learn.spec.GAMMA_BOUNDS`)
+GAMMA_BOUNDS = ("none", "even_share")
 
 
 @dataclass(frozen=True)
@@ -61,6 +64,9 @@ class FeatureSpec:
         encoder: raster encoder of the model, ``"none"`` for the state-only model.
         raster: the raster it encodes (:class:`racbf.data.raster.RasterConfig` as plain data),
             None without encoder.
+        gamma_bound: ``"none"`` or ``"even_share"``: the caller clips the model's γ_k to
+            ±|½(α h + L_f h)| of the pair (:func:`racbf.constraints.bounded_gamma`); a
+            manifest without the key is ``"none"``.
     """
 
     names: tuple[str, ...]
@@ -68,6 +74,11 @@ class FeatureSpec:
     speed_scale: float
     encoder: str = "none"
     raster: Mapping[str, Any] | None = field(default=None, hash=False)
+    gamma_bound: str = "none"
+
+    def __post_init__(self) -> None:
+        if self.gamma_bound not in GAMMA_BOUNDS:
+            raise ValueError(f"gamma_bound must be one of {GAMMA_BOUNDS}, got {self.gamma_bound!r}")
 
     @property
     def size(self) -> int:
@@ -86,6 +97,7 @@ class FeatureSpec:
             "speed_scale": self.speed_scale,
             "encoder": self.encoder,
             "raster": None if self.raster is None else dict(self.raster),
+            "gamma_bound": self.gamma_bound,
         }
 
     @classmethod
@@ -116,7 +128,12 @@ class FeatureSpec:
         encoder, raster = data.get("encoder"), data.get("raster")
         if not isinstance(encoder, str) or not (raster is None or isinstance(raster, dict)):
             raise RacbfError(f"{source}: 'features.encoder' must be a name, 'raster' a mapping")
-        return cls(tuple(names), scales[0], scales[1], encoder, raster)
+        bound = data.get("gamma_bound", "none")
+        if bound not in GAMMA_BOUNDS:
+            raise RacbfError(
+                f"{source}: 'features.gamma_bound' must be one of {list(GAMMA_BOUNDS)}"
+            )
+        return cls(tuple(names), scales[0], scales[1], encoder, raster, bound)
 
 
 @runtime_checkable

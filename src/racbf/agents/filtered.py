@@ -23,7 +23,7 @@ from __future__ import annotations
 import hashlib
 import math
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 
 import numpy as np
@@ -32,7 +32,7 @@ import torch
 from racbf.agents.base import EgoObservation, PolicyOutput
 from racbf.agents.prediction import chord_neighbours, yaw_rates
 from racbf.agents.timing import StageTimer
-from racbf.constraints import InputBounds
+from racbf.constraints import InputBounds, bounded_gamma
 from racbf.control.filter import FilterConfig, SafetyFilter
 from racbf.control.road import (
     RoadRows,
@@ -96,12 +96,14 @@ class FilteredEgo:
     def __init__(
         self, config: FilterConfig, model_dir: str | None = None, gamma_every: int = 1
     ) -> None:
-        self.filter = SafetyFilter(config)
         self.predictor = (
             shared_scene_gamma(model_dir) if config.mode == "learned" and model_dir else None
         )
         if config.mode == "learned" and self.predictor is None:
             raise ValueError("the 'learned' filter needs a trained model directory")
+        if self.predictor is not None:  # the model's own bound of γ
+            config = replace(config, gamma_bound=self.predictor.config.model.gamma_bound)
+        self.filter = SafetyFilter(config)
         self.gamma_every = max(1, gamma_every)
         self._held: dict[str, float] = {}
         self._segments: tuple[SceneMap | None, np.ndarray, np.ndarray] | None = None
@@ -236,6 +238,10 @@ class FilteredEgo:
         )
         if timer is not None:
             timer.lap("filter")
+        if gamma is not None and cfg.gamma_bound == "even_share":  # the γ in force
+            terms = result.rows.terms
+            share = 0.5 * (cfg.alpha * terms.h[:, :n] + terms.lf_h[:, :n])
+            gamma = bounded_gamma(gamma, share)
         unconstrained = cfg.mode == "none"
         road_slack = 0.0 if result.road_slack is None else _total(result.road_slack)
         return PolicyOutput(

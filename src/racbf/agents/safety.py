@@ -42,7 +42,7 @@ from racbf.agents.row_sources import (
     StepContext,
     empty_rows,
 )
-from racbf.constraints import InputBounds
+from racbf.constraints import InputBounds, bounded_gamma
 from racbf.control.filter import FilterConfig, solve_rows
 from racbf.control.rows import owned_values
 from racbf.dynamics import brake_floors
@@ -115,6 +115,13 @@ class SafetyFilter:
             raise ValueError(
                 "mode 'learned' needs a γ model (SafetyFilter.load(folder)) and only it takes one"
             )
+        if gamma_model is not None:  # the model's own bound of γ (FeatureSpec.gamma_bound)
+            bound = gamma_model.spec.gamma_bound
+            if "gamma_bound" in overrides and overrides["gamma_bound"] != bound:
+                raise ValueError(
+                    f"gamma_bound is the γ model's own ({bound!r}), not {overrides['gamma_bound']!r}"
+                )
+            self.config = replace(self.config, gamma_bound=bound)
         self.gamma_model = gamma_model
         self._features = None if gamma_model is None else _FeatureMaker(gamma_model)
         self.row_sources: tuple[RowSource, ...] | None = (
@@ -292,11 +299,13 @@ class SafetyFilter:
                 ego, extent, others, sizes, used, groups[0][1], gamma, rates, road, self.dt
             )
             u, slack, constraint = self._solve(context, desired)
-            h = _barrier(context, batch, num)
+            h, share = _barrier(context, batch, num)
         else:
-            u, slack, constraint, h = self._solve_groups(
+            u, slack, constraint, h, share = self._solve_groups(
                 groups, ego, extent, others, sizes, used, desired, gamma, rates, road
             )
+        if self.config.mode == "learned" and self.config.gamma_bound == "even_share":
+            gamma = np.where(used, bounded_gamma(gamma, np.where(used, share, 0.0)), 0.0)
         return u, slack, gamma, h, constraint
 
     def _solve_groups(
@@ -311,13 +320,14 @@ class SafetyFilter:
         gamma: np.ndarray,
         rates: np.ndarray | None,
         road: Road | None,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """u ``[B, 2]``, slack ``[B]``, constraint and h ``[B, N]`` of egos in several input
-        boxes (:meth:`_groups`), one QP call per box."""
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """u ``[B, 2]``, slack ``[B]``, constraint, h and the even share ``[B, N]`` of egos in
+        several input boxes (:meth:`_groups`), one QP call per box."""
         batch, num = used.shape
         u = np.zeros((batch, 2))
         slack, constraint = np.zeros(batch), np.full((batch, num), np.inf)
         h = np.full((batch, num), np.inf)  # the pairwise barrier (+inf at padding)
+        share = np.full((batch, num), np.inf)
         for rows, config in groups:
             context = StepContext(
                 ego[rows],
@@ -332,8 +342,8 @@ class SafetyFilter:
                 self.dt,
             )
             u[rows], slack[rows], constraint[rows] = self._solve(context, desired[rows])
-            h[rows] = _barrier(context, len(rows), num)
-        return u, slack, constraint, h
+            h[rows], share[rows] = _barrier(context, len(rows), num)
+        return u, slack, constraint, h, share
 
     def _groups(self, ego: np.ndarray) -> list[tuple[np.ndarray, FilterConfig]]:
         """The egos ``[B]`` split by their input box: 𝒰 with a ≥ brake_floor(v, dt)."""
@@ -389,14 +399,16 @@ class SafetyFilter:
         return u, slack, constraint
 
 
-def _barrier(context: StepContext, batch: int, num: int) -> np.ndarray:
-    """h ``[B, N]`` of the context's pairs, +inf at padding: the rows of the actual headings,
-    the first group of :attr:`StepContext.pair_table`."""
+def _barrier(context: StepContext, batch: int, num: int) -> tuple[np.ndarray, np.ndarray]:
+    """h and the even share ½(α h + L_f h) ``[B, N]`` of the context's pairs, +inf at padding:
+    the rows of the actual headings, the first group of :attr:`StepContext.pair_table`."""
     table = context.pair_table
     pairs = table.sizes[0]
-    h = np.full((batch, num), np.inf)
-    h[table.b[:pairs], table.n[:pairs]] = table.packed[:pairs, 0]
-    return h
+    h, share = np.full((batch, num), np.inf), np.full((batch, num), np.inf)
+    slot = (table.b[:pairs], table.n[:pairs])
+    h[slot] = table.packed[:pairs, 0]
+    share[slot] = 0.5 * (context.config.alpha * table.packed[:pairs, 0] + table.packed[:pairs, 9])
+    return h, share
 
 
 def _joined(

@@ -126,6 +126,7 @@ from racbf.control.rows import (
     slot_values,
     stacked_rows,
 )
+from racbf.gamma import GAMMA_BOUNDS
 
 if TYPE_CHECKING:  # tensors are taken and given back, torch itself is not needed
     import torch
@@ -157,6 +158,10 @@ class FilterConfig:
     Attributes:
         mode: one of :data:`MODES`.
         alpha: α of the linear class-K function α(h) = α h.
+        gamma_bound: how mode ``learned`` bounds γ in each row (:data:`racbf.gamma.GAMMA_BOUNDS`):
+            ``"none"`` (the paper), ``"even_share"`` γ clipped to ±|½(α h + L_f h)| of the row
+            (:func:`racbf.constraints.bounded_gamma`). The γ model's own
+            (:attr:`racbf.gamma.FeatureSpec.gamma_bound`): the filters that load a model set it.
         bounds: 𝒰_i, the box of the filtered agent's inputs.
         other_bounds: 𝒰_j assumed for the neighbour by ``worst_case`` (eq. 6).
         slack_penalty: ρ of the ℓ1 slack penalty (see :mod:`racbf.control.qp`).
@@ -193,6 +198,7 @@ class FilterConfig:
 
     mode: str = "even_split"
     alpha: float = 0.5
+    gamma_bound: str = "none"
     bounds: InputBounds = field(default_factory=InputBounds)
     other_bounds: InputBounds = field(default_factory=InputBounds)
     slack_penalty: float = DEFAULT_SLACK_PENALTY
@@ -219,6 +225,8 @@ class FilterConfig:
             raise ValueError(f"unknown filter mode {self.mode!r}; choose one of {MODES}")
         if self.solver not in SOLVERS:
             raise ValueError(f"unknown solver {self.solver!r}; choose one of {SOLVERS}")
+        if self.gamma_bound not in GAMMA_BOUNDS:
+            raise ValueError(f"gamma_bound must be one of {GAMMA_BOUNDS}, got {self.gamma_bound!r}")
         if not self.alpha > 0 or not self.slack_penalty > 0:
             raise ValueError("alpha and slack_penalty must be > 0")
         if not self.heading_margin >= 0 or min(self.input_weights) <= 0:

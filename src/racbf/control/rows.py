@@ -30,6 +30,7 @@ from racbf.barrier_kernel import (
     kernel_array,
     pair_faults,
 )
+from racbf.constraints import bounded_gamma
 
 if TYPE_CHECKING:  # the config lives with the filter, which imports this module
     import torch
@@ -494,7 +495,10 @@ def _offset(packed: np.ndarray, gamma: np.ndarray, config: FilterConfig) -> np.n
         low = np.array((box.accel[0], box.yaw_rate[0]))
         high = np.array((box.accel[1], box.yaw_rate[1]))
         return config.alpha * h + lf + np.minimum(lg_j * low, lg_j * high).sum(-1)
-    return 0.5 * (config.alpha * h + lf) - gamma
+    share = 0.5 * (config.alpha * h + lf)
+    if config.gamma_bound == "even_share":
+        gamma = bounded_gamma(gamma, share)
+    return share - gamma
 
 
 def packed_terms(

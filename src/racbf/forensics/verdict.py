@@ -26,9 +26,10 @@ import torch
 
 from racbf.barrier import BarrierConfig, barrier_terms
 from racbf.config import validate_finite
-from racbf.constraints import ra_cbf_constraint
+from racbf.constraints import bounded_gamma, even_share, ra_cbf_constraint
 from racbf.data.scene import Scene
 from racbf.forensics.crashes import Crash
+from racbf.gamma import GAMMA_BOUNDS
 
 GammaFn = Callable[[Scene, np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 """The signature of γ for a scene's pairs, ``(scene, t_idx [P], i_idx [P], j_idx [P]) -> (γ_i
@@ -56,6 +57,8 @@ class VerdictConfig:
         barrier: the barrier h (eq. 15) γ was trained with.
         unclear_margin: below this relative difference of V_a, V_b the verdict is "unclear".
         min_violation: below this largest V_k (constraint units · s) the verdict is "unclear".
+        gamma_bound: how γ is bounded (:data:`racbf.gamma.GAMMA_BOUNDS`): the model's own
+            (``"even_share"``: :func:`racbf.constraints.bounded_gamma`).
     """
 
     window: float = 3.0
@@ -63,9 +66,12 @@ class VerdictConfig:
     barrier: BarrierConfig = field(default_factory=BarrierConfig)
     unclear_margin: float = 0.2
     min_violation: float = 1e-3
+    gamma_bound: str = "none"
 
     def __post_init__(self) -> None:
         validate_finite(self)
+        if self.gamma_bound not in GAMMA_BOUNDS:
+            raise ValueError(f"gamma_bound must be one of {GAMMA_BOUNDS}")
         if self.window <= 0 or not 0.0 <= self.unclear_margin <= 1.0 or self.min_violation < 0:
             raise ValueError("window must be > 0, unclear_margin in [0, 1], min_violation ≥ 0")
 
@@ -151,7 +157,8 @@ def constraint_series(
     gamma_b: np.ndarray,
     config: VerdictConfig,
 ) -> dict[str, np.ndarray]:
-    """h ``[W]``, the RA-CBF constraints ``[W, 2]`` with γ and with γ ≡ 0 (eq. 8)."""
+    """h ``[W]``, γ in force ``[W, 2]`` (bounded by the even share where ``config`` says so)
+    and the RA-CBF constraints ``[W, 2]`` with γ and with γ ≡ 0 (eq. 8)."""
     a, b = crash.agent_a, crash.agent_b
     t = np.asarray(steps, dtype=np.int64)
 
@@ -168,6 +175,9 @@ def constraint_series(
     )
     u_a, u_b = rows(scene.inputs, a), rows(scene.inputs, b)
     g_a, g_b = (torch.as_tensor(g, dtype=torch.float64) for g in (gamma_a, gamma_b))
+    if config.gamma_bound == "even_share":
+        share = even_share(terms, config.alpha)
+        g_a, g_b = bounded_gamma(g_a, share), bounded_gamma(g_b, share)
     with_gamma = torch.stack(
         (
             ra_cbf_constraint(terms, u_a, g_a, config.alpha),
@@ -182,7 +192,12 @@ def constraint_series(
         ),
         -1,
     )
-    return {"h": terms.h.numpy(), "constraint": with_gamma.numpy(), "even_split": even.numpy()}
+    return {
+        "h": terms.h.numpy(),
+        "gamma": torch.stack((g_a, g_b), -1).numpy(),
+        "constraint": with_gamma.numpy(),
+        "even_split": even.numpy(),
+    }
 
 
 def decide(
@@ -216,6 +231,7 @@ def analyze_crash(
         gamma_a, gamma_b = gamma_fn(scene, steps, np.full(n, a), np.full(n, b))
         gamma = np.stack((np.asarray(gamma_a, float), np.asarray(gamma_b, float)), -1)
         series = constraint_series(scene, crash, steps, gamma[:, 0], gamma[:, 1], config)
+        gamma = series["gamma"]
     else:
         gamma = np.zeros((0, 2))
         series = {"h": np.zeros(0), "constraint": np.zeros((0, 2)), "even_split": np.zeros((0, 2))}

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from racbf import atomic
+from racbf.constraints import bounded_gamma
 from racbf.data.lanes import LaneIndex
 from racbf.data.raster import MapBitmap
 from racbf.data.scene import Scene
@@ -152,7 +153,8 @@ def annotate(predictor: SceneGamma, scene: Scene, rows: np.ndarray) -> dict[str,
     (``scene.timestamps[step]``: a window cut from a longer log does not start at 0), ``step``
     the step index within the scene, ``agent_i``/``agent_j`` the scene's agent ids,
     ``type_i``/``type_j`` their types (:data:`racbf.data.scene.AGENT_TYPES`: vehicle,
-    pedestrian, cyclist, other); constraint_k = c_k − γ_k (eq. 8 with the learned γ),
+    pedestrian, cyclist, other); ``gamma_i``/``gamma_j`` the γ in force (bounded by the even
+    share for a model with ``gamma_bound: even_share``); constraint_k = c_k − γ_k (eq. 8 with the learned γ),
     even_split_k = c_k, worst_case_k = eq. 6, ``speed_i``/``speed_j`` the agents' logged
     speeds v at the step (m/s).
     """
@@ -162,6 +164,9 @@ def annotate(predictor: SceneGamma, scene: Scene, rows: np.ndarray) -> dict[str,
         scene, 0, rows, cfg.model, cfg.barrier, cfg.loss.alpha, dtype=torch.float64
     )
     gamma_i, gamma_j = map(torch.from_numpy, predictor(scene, rows[:, 2], rows[:, 0], rows[:, 1]))
+    if cfg.model.gamma_bound == "even_share":
+        gamma_i = bounded_gamma(gamma_i, samples.share)
+        gamma_j = bounded_gamma(gamma_j, samples.share)
     ids = np.asarray(scene.agent_ids, dtype=object)
     types = np.asarray(scene.agent_types, dtype=object)
     c_i, c_j = samples.c_i, samples.c_j

@@ -165,11 +165,18 @@ class TrainConfig:
         λ3's push, and training runs 12 epochs. Without the norm term γ is not identified
         where both agents' constraints hold with room to spare, and how far it climbs there
         depended on the initial weights as much as on the data; the norm term picks the
-        smallest γ the data support. Chosen by held-out, leave-one-source-out and
+        smallest γ the data support. γ is bounded by each agent's even share of the pair's
+        CBF budget (``gamma_bound: even_share``, :func:`racbf.constraints.bounded_gamma`):
+        an absolute γ learned on moving pairs would otherwise exceed the few hundredths of
+        budget that two stopped agents have. Chosen by held-out, leave-one-source-out and
         initial-weight figures on the shared real corpus (docs/results.md, "Every road user
         at any heading"). ``racbf train`` without ``--config`` uses it on such data
         (:func:`preset_for`)."""
-        return cls(model=ModelConfig(type_features=True), loss=LossConfig(lambda0=0.005), epochs=12)
+        return cls(
+            model=ModelConfig(type_features=True, gamma_bound="even_share"),
+            loss=LossConfig(lambda0=0.005),
+            epochs=12,
+        )
 
 
 #: θ_max of the paper's vehicle pairs, deg: prepared data beyond it get the every-user preset
@@ -209,11 +216,12 @@ def export_train_config(manifest: dict, source: str | Path) -> TrainConfig:
     config = config_from_mapping(TrainConfig, manifest["train"], str(source), "train.")
     validate_finite(config, str(source))
     spec, model = manifest["features"], config.model
-    if (spec.names, spec.position_scale, spec.speed_scale, spec.encoder) != (
+    if (spec.names, spec.position_scale, spec.speed_scale, spec.encoder, spec.gamma_bound) != (
         feature_names(model),
         model.position_scale,
         model.speed_scale,
         model.encoder,
+        model.gamma_bound,
     ):
         raise RacbfError(f"{source}: 'features' do not match the model of 'train'")
     return config

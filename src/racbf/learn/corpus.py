@@ -22,7 +22,13 @@ from racbf.data.windows import recording_id
 from racbf.errors import RacbfError
 from racbf.learn.config import TrainConfig
 from racbf.learn.dataset import DataDigest
-from racbf.learn.shards import MANIFEST, SAMPLES, open_samples, sample_settings, write_samples
+from racbf.learn.shards import (
+    SAMPLES,
+    open_samples,
+    sample_settings,
+    samples_current,
+    write_samples,
+)
 from racbf.learn.stream import Part
 
 
@@ -102,7 +108,7 @@ def prepared_fingerprint(folders: Sequence[Path]) -> str:
     digests = []
     for folder in folders:
         summary = read_summary(folder)
-        if (folder / SAMPLES / MANIFEST).is_file():
+        if samples_current(folder / SAMPLES):
             digests.append(open_samples(folder / SAMPLES, len(summary["files"])).data)
             continue
         digest = DataDigest()
@@ -134,8 +140,7 @@ def prepared_data(folders: Sequence[Path], config: TrainConfig, scratch: Path) -
         datasets, groups = scene_labels({**summary, "source": summary.get("source") or folder.name})
         here = folder / SAMPLES
         if not (
-            (here / MANIFEST).is_file()
-            and open_samples(here, len(summary["files"])).settings == settings
+            samples_current(here) and open_samples(here, len(summary["files"])).settings == settings
         ):
             here = scratch / f"{k:03d}"
             write_samples(here, _scene_files(folder, summary), config)

@@ -21,7 +21,12 @@ import numpy as np
 import torch
 
 from racbf.barrier import BarrierConfig, barrier_terms
-from racbf.constraints import InputBounds, ra_cbf_constraint, worst_case_constraint
+from racbf.constraints import (
+    InputBounds,
+    even_share,
+    ra_cbf_constraint,
+    worst_case_constraint,
+)
 from racbf.data.scene import Scene
 from racbf.errors import RacbfError
 from racbf.learn.features import pair_features
@@ -41,6 +46,8 @@ class PairSamples:
             (:func:`racbf.learn.features.pair_features`; the first 6 are the relative states).
         c_i, c_j: even-split constraint values c_k ``[P]``; worst_i, worst_j: eq. 6 ``[P]``.
         h: barrier value ``[P]``.
+        share: ½(α h + L_f h) ``[P]``, each agent's even share of the pair's CBF budget (the
+            bound of γ with ``gamma_bound: even_share``, :func:`racbf.constraints.bounded_gamma`).
     """
 
     scene: torch.Tensor
@@ -54,6 +61,7 @@ class PairSamples:
     worst_i: torch.Tensor
     worst_j: torch.Tensor
     h: torch.Tensor
+    share: torch.Tensor
 
     def __len__(self) -> int:
         return int(self.scene.shape[0])
@@ -107,6 +115,7 @@ def scene_samples(
         worst_i=worst_case_constraint(terms, u_i, alpha, bounds).to(f32),
         worst_j=worst_case_constraint(seen_by_j, u_j, alpha, bounds).to(f32),
         h=terms.h.to(f32),
+        share=even_share(terms, alpha).to(f32),
     )
 
 

@@ -27,8 +27,14 @@ FILTER_COST = "acceleration"
 
 def run_filter_config(base: FilterConfig, train: TrainConfig) -> FilterConfig:
     """``base`` for the γ of a run trained with ``train``: mode ``learned``, the run's α (the
-    loss's) and barrier."""
-    return replace(base, mode="learned", alpha=train.loss.alpha, barrier=train.barrier)
+    loss's), barrier and γ bound."""
+    return replace(
+        base,
+        mode="learned",
+        alpha=train.loss.alpha,
+        barrier=train.barrier,
+        gamma_bound=train.model.gamma_bound,
+    )
 
 
 def load_filter_config(path: str | Path) -> FilterConfig:

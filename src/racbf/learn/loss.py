@@ -18,6 +18,11 @@ training pairs of type pair g, scaled so that the mean weight over the training 
 (Σ_g n_g w_g = N). The batch mean of the weighted terms is then an unbiased estimate of the
 loss in which type pair g carries the share n_g^{1−β} / Σ_g' n_g'^{1−β}: β = 0 is the paper's
 loss, β = 1 gives every type pair the same share.
+
+Bounded γ (``gamma_bound: even_share``, :func:`racbf.constraints.bounded_gamma`): the
+constraint, Σγ and likelihood terms take γ̃_k = clip(γ_k, ±|½(α h + L_f h)|), the γ that is
+used; the norm term takes the network's γ_k, so that where the clip holds γ̃ at the bound the
+norm still pulls the network's output back.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ import numpy as np
 import torch
 
 from racbf.config import validate_finite
+from racbf.constraints import bounded_gamma
 
 
 @dataclass(frozen=True)
@@ -106,6 +112,7 @@ def responsibility_loss(
     config: LossConfig = LossConfig(),
     penalised_sum: torch.Tensor | None = None,
     weight: torch.Tensor | None = None,
+    share: torch.Tensor | None = None,
 ) -> LossTerms:
     """ℒ of the module docstring for ``[B]`` pairs (γ and c of agents i and j).
 
@@ -113,8 +120,12 @@ def responsibility_loss(
     projected pair output passes the raw scores' sum s_i + s_j here, since its γ_i + γ_j is
     never negative and gives the scores no gradient where s_i + s_j < 0. ``weight [B]``
     multiplies each pair's terms before the batch means (:func:`balance_weights`; default 1).
+    ``share [B]``, the pairs' ½(α h + L_f h), bounds γ in every term but the norm (module
+    docstring); None: unbounded (the paper).
     """
     gamma = torch.cat((gamma_i, gamma_j))
+    if share is not None:
+        gamma_i, gamma_j = bounded_gamma(gamma_i, share), bounded_gamma(gamma_j, share)
     total_gamma = gamma_i + gamma_j
     penalised_sum = total_gamma if penalised_sum is None else penalised_sum
 

@@ -3,14 +3,14 @@
 A samples folder ``S`` (``D/samples`` of a prepared directory ``D``, written by ``racbf data
 prepare``; or one ``racbf train`` builds beside its run for other sample settings)::
 
-    S/manifest.json   {"format": "racbf-samples", "version": 1, "settings": {...},
+    S/manifest.json   {"format": "racbf-samples", "version": 2, "settings": {...},
                        "features": F, "types": [agent type names], "data": "blake2b:<hex>",
                        "scenes": [[rows, groups, t_min, t_max], ...] per scene,
                        "shards": [{"file", "rows", "bytes", "first_scene", "last_scene"}]}
     S/00000.npy       one structured array [rows] of :func:`record_dtype` per shard
 
-Rows are the pair samples of :func:`racbf.learn.dataset.scene_samples` (features, c, worst, h
-and the raster keys scene / t / agent_i / agent_j), scene after scene, steps in order, plus
+Rows are the pair samples of :func:`racbf.learn.dataset.scene_samples` (features, c, worst, h,
+the even share ½(α h + L_f h) and the raster keys scene / t / agent_i / agent_j), scene after scene, steps in order, plus
 each sample's time on its recording's clock and its agents' type codes (into ``types``).
 ``scene`` is the scene's index in ``D/summary.json``'s ``files``. A shard ends at a scene
 boundary once it holds at least ``shard_rows`` rows, so a (scene, step) group never spans two.
@@ -20,7 +20,8 @@ boundary once it holds at least ``shard_rows`` rows, so a (scene, step) group ne
 Every file is written atomically (:mod:`racbf.atomic`), the manifest last. A shard is read
 only after its header's dtype and shape and the file's size agree with the manifest, and its
 values are checked (scene range, finite numbers, type codes): a corrupt shard is a one-line
-RacbfError naming the file.
+RacbfError naming the file. A folder of another version (version 1 had no even share) is not
+read: :func:`samples_current` says so, and ``racbf train`` writes the samples anew.
 """
 
 from __future__ import annotations
@@ -39,14 +40,21 @@ from racbf.errors import RacbfError
 from racbf.learn.config import TrainConfig
 from racbf.learn.dataset import DataDigest, check_finite_samples, scene_samples, strided
 
-FORMAT, VERSION = "racbf-samples", 1
+FORMAT, VERSION = "racbf-samples", 2
 SAMPLES, MANIFEST = "samples", "manifest.json"
 SHARD_ROWS = 65536  # rows a shard holds at least (≈ 10 MiB with the default features)
 MAX_MANIFEST_BYTES = 256 * 2**20
-NETWORK_ONLY = ("encoder", "feature_dim", "hidden", "negative_slopes", "pair_output")
+NETWORK_ONLY = (
+    "encoder",
+    "feature_dim",
+    "hidden",
+    "negative_slopes",
+    "pair_output",
+    "gamma_bound",
+)
 MAX_HEADER_BYTES = 10000
 HEADERS = {(1, 0): np.lib.format.read_array_header_1_0, (2, 0): np.lib.format.read_array_header_2_0}
-FLOAT_FIELDS = ("features_i", "features_j", "c_i", "c_j", "worst_i", "worst_j", "h")
+FLOAT_FIELDS = ("features_i", "features_j", "c_i", "c_j", "worst_i", "worst_j", "h", "share")
 
 
 def record_dtype(features: int) -> np.dtype:
@@ -64,6 +72,7 @@ def record_dtype(features: int) -> np.dtype:
             ("worst_i", "<f4"),
             ("worst_j", "<f4"),
             ("h", "<f4"),
+            ("share", "<f4"),
             ("time", "<f8"),
             ("type_i", "<i2"),
             ("type_j", "<i2"),
@@ -211,6 +220,23 @@ class Samples:
             except OSError as err:
                 raise RacbfError(f"{file}: cannot be read ({err.strerror or err})") from err
         return f"sha256:{digest.hexdigest()}"
+
+
+def samples_current(folder: Path) -> bool:
+    """Whether ``folder`` holds a samples manifest of this :data:`VERSION` (False for none, for
+    another version, or for a file that is not one: :func:`open_samples` names what is wrong)."""
+    file = Path(folder) / MANIFEST
+    try:
+        if not file.is_file() or file.stat().st_size > MAX_MANIFEST_BYTES:
+            return False
+        manifest = json.loads(file.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return False
+    return (
+        isinstance(manifest, dict)
+        and manifest.get("format") == FORMAT
+        and manifest.get("version") == VERSION
+    )
 
 
 def open_samples(folder: Path, scenes: int | None = None) -> Samples:

@@ -16,11 +16,16 @@ import numpy as np
 
 from racbf.arrays import is_tensor
 from racbf.config import validate_finite
+from racbf.gamma import GAMMA_BOUNDS as _GAMMA_BOUNDS
 
 Array: TypeAlias = Any  # a torch tensor or a numpy array
 
 ENCODERS = ("resnet18", "small_cnn", "none")
 PAIR_OUTPUTS = ("projected", "penalty")
+#: how γ is bounded where it is used (:func:`racbf.constraints.bounded_gamma`): ``"none"`` (the
+#: paper) or ``"even_share"`` (|γ_k| ≤ |½(α h + L_f h)|, each agent's even share of the pair's
+#: CBF budget); one tuple with :data:`racbf.gamma.GAMMA_BOUNDS`
+GAMMA_BOUNDS = _GAMMA_BOUNDS
 #: relative-state features, in i's frame (x forward, y left): i's speed, j's position, j's speed,
 #: heading difference θ_j − θ_i as (sin, cos) so that it is continuous.
 STATE_FEATURES = ("v_i", "x_j", "y_j", "v_j", "sin_dtheta", "cos_dtheta")
@@ -72,6 +77,10 @@ class ModelConfig:
         type_features: add :data:`TYPE_FEATURES` (γ knows the agents' types).
         interaction_features: add :data:`INTERACTION_FEATURES` (γ knows whether the pair
             crosses, follows or meets head on, and who reaches the conflict point first).
+        gamma_bound: one of :data:`GAMMA_BOUNDS`; ``"even_share"`` clips the network's γ_k
+            to ±|½(α h + L_f h)| wherever γ is used (training, held-out figures, the filter,
+            the forensics and ``racbf responsibility``): no agent is asked for more than the
+            pair's whole CBF budget, nor given more than all of it.
     """
 
     encoder: str = "none"
@@ -84,9 +93,12 @@ class ModelConfig:
     lane_features: bool = True
     type_features: bool = False
     interaction_features: bool = False
+    gamma_bound: str = "none"
 
     def __post_init__(self) -> None:
         validate_finite(self)
+        if self.gamma_bound not in GAMMA_BOUNDS:
+            raise ValueError(f"gamma_bound must be one of {GAMMA_BOUNDS}, got {self.gamma_bound!r}")
         if self.encoder not in ENCODERS:
             raise ValueError(f"encoder must be one of {ENCODERS}, got {self.encoder!r}")
         if self.pair_output not in PAIR_OUTPUTS:

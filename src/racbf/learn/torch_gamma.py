@@ -31,7 +31,12 @@ def feature_spec(config: TrainConfig) -> FeatureSpec:
     model = config.model
     raster = None if model.encoder == "none" else config_to_mapping(config.raster)
     return FeatureSpec(
-        feature_names(model), model.position_scale, model.speed_scale, model.encoder, raster
+        feature_names(model),
+        model.position_scale,
+        model.speed_scale,
+        model.encoder,
+        raster,
+        model.gamma_bound,
     )
 
 

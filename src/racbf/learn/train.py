@@ -40,6 +40,7 @@ from lightning.fabric.utilities.exceptions import MisconfigurationException
 
 from racbf import atomic
 from racbf.config import config_to_yaml, replace_from_mapping
+from racbf.constraints import bounded_gamma
 from racbf.data.scene import Scene
 from racbf.errors import RacbfError
 from racbf.learn.checkpoint import first_non_finite, save_state_dict
@@ -113,6 +114,7 @@ class GammaModule(L.LightningModule):
             batch["features_j"],
         )
         gamma_i, gamma_j = self.net.gate(*self.net.allocate(s_i, s_j), batch["features_i"])
+        share = batch["share"] if self.config.model.gamma_bound == "even_share" else None
         terms = responsibility_loss(
             gamma_i,
             gamma_j,
@@ -121,7 +123,10 @@ class GammaModule(L.LightningModule):
             self.config.loss,
             penalised_sum=s_i + s_j,
             weight=self._weights(batch),
+            share=share,
         )
+        if share is not None:  # the γ that is used, for the validation counts
+            gamma_i, gamma_j = bounded_gamma(gamma_i, share), bounded_gamma(gamma_j, share)
         n = int(batch["c_i"].shape[0])
         for name in ("total", "constraint", "sum", "likelihood", "norm"):
             self.log(
@@ -216,6 +221,8 @@ def score(net: GammaNet, stream: PairStream, types: Sequence[str], sources: Sequ
             batch["features_j"],
         )
         g_i, g_j = g_i.float().cpu(), g_j.float().cpu()
+        if model.gamma_bound == "even_share":
+            g_i, g_j = bounded_gamma(g_i, batch["share"]), bounded_gamma(g_j, batch["share"])
         gamma_sum += float((g_i + g_j).sum())
         following, i_follows = following_roles(batch["features_i"], batch["features_j"], model)
         args = (g_i, g_j, batch["c_i"], batch["c_j"], batch["worst_i"], batch["worst_j"])

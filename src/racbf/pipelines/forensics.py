@@ -61,12 +61,20 @@ def load_gamma(model: str | Path) -> tuple[GammaFn, VerdictConfig]:
 
     gamma = SceneGamma(load_gamma_model(model))
     cfg = gamma.config
-    return gamma, VerdictConfig(alpha=cfg.loss.alpha, barrier=cfg.barrier)
+    verdict = VerdictConfig(
+        alpha=cfg.loss.alpha, barrier=cfg.barrier, gamma_bound=cfg.model.gamma_bound
+    )
+    return gamma, verdict
 
 
 def with_model(config: ForensicsConfig, model_verdict: VerdictConfig) -> ForensicsConfig:
-    """``config`` judged with the trained run's α and barrier."""
-    verdict = replace(config.verdict, alpha=model_verdict.alpha, barrier=model_verdict.barrier)
+    """``config`` judged with the trained run's α, barrier and γ bound."""
+    verdict = replace(
+        config.verdict,
+        alpha=model_verdict.alpha,
+        barrier=model_verdict.barrier,
+        gamma_bound=model_verdict.gamma_bound,
+    )
     return replace(config, verdict=verdict)
 
 
