@@ -235,3 +235,39 @@ def test_the_even_share_is_half_the_budget():
     terms = barrier_terms(t(EGO)[None], t(OTHERS[:1]), t(CAR)[None], t(CAR)[None])
     value = 0.5 * (0.5 * terms.h + terms.lf_h)
     assert torch.equal(even_share(terms, 0.5), value)
+
+
+def test_the_forensics_and_the_surfaces_judge_with_the_gamma_in_force():
+    from racbf.forensics.crashes import Crash
+    from racbf.forensics.verdict import VerdictConfig, constraint_series
+    from racbf.viz.surfaces import SurfaceConfig, responsibility_surface
+
+    scene = traffic_scene(3, agents=2, steps=12)
+    steps = np.arange(12)
+    crash = Crash(scene.scene_id, 0, 1, 11, 1.1, 0.1, 0.1, 1)
+    t = lambda a: torch.as_tensor(np.asarray(a, dtype=np.float64))
+    x, e = t(scene.states), t(scene.extents)
+    terms = barrier_terms(x[0], x[1], e[0].expand(12, 2), e[1].expand(12, 2))
+    share = (0.5 * (0.5 * terms.h + terms.lf_h)).numpy()
+    g = np.full(12, 1.6)
+    bound = constraint_series(scene, crash, steps, g, -g, VerdictConfig(gamma_bound="even_share"))
+    np.testing.assert_allclose(bound["gamma"][:, 0], [clip(1.6, s) for s in share])
+    np.testing.assert_allclose(bound["gamma"][:, 1], [clip(-1.6, s) for s in share])
+    assert (np.abs(share) < 1.6).any() and (np.abs(share) > 1.6).any()
+    free = constraint_series(scene, crash, steps, g, -g, VerdictConfig())
+    np.testing.assert_array_equal(free["gamma"][:, 0], g)
+    np.testing.assert_allclose(
+        free["constraint"] - bound["constraint"], bound["gamma"] - free["gamma"], atol=1e-12
+    )
+
+    def constant(scene, t_idx, i_idx, j_idx):
+        return np.full(len(t_idx), 0.9), np.full(len(t_idx), -0.9)
+
+    cfg = SurfaceConfig(speeds=(5.0,), half_width=10.0, resolution=2.0)
+    raw = responsibility_surface("two_lane", 5.0, constant, cfg)
+    held = responsibility_surface(
+        "two_lane", 5.0, constant, cfg, VerdictConfig(gamma_bound="even_share")
+    )
+    seen = np.isfinite(raw.gamma)
+    assert seen.any() and (raw.gamma[seen] == 0.9).all()
+    assert (np.abs(held.gamma[seen]) <= 0.9).all() and (held.gamma[seen] < 0.9).any()

@@ -186,6 +186,6 @@ def surface(
     )
     model_path = None if model == EVEN_SPLIT else Path(model)
     with atomic.output_dir(out, overwrite=overwrite, inputs=[model_path]) as staging:
-        gamma_fn, _ = load_gamma(model)
-        written = plot_surfaces(gamma_fn, staging, cfg, progress=progress)
+        gamma_fn, verdict = load_gamma(model)
+        written = plot_surfaces(gamma_fn, staging, cfg, progress=progress, verdict=verdict)
     typer.echo("wrote " + ", ".join(str(out / p.name) for p in written))

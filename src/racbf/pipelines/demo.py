@@ -212,11 +212,9 @@ def _forensics(d: Path, config: DemoConfig, results: dict, steps: _Steps) -> dic
 
 def _surfaces(d: Path, steps: _Steps) -> list[tuple[str, str]]:
     def work() -> tuple[list[tuple[str, str]], str]:
-        paths = [
-            p
-            for p in plot_surfaces(load_gamma(d / "model")[0], d / "figures", with_config=False)
-            if p.suffix == ".png"
-        ]
+        gamma_fn, verdict = load_gamma(d / "model")
+        written = plot_surfaces(gamma_fn, d / "figures", with_config=False, verdict=verdict)
+        paths = [p for p in written if p.suffix == ".png"]
         figures = [
             (
                 f"Responsibility surface (paper Fig. 3): {p.stem[len('surface_') :]}",

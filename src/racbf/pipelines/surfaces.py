@@ -13,7 +13,7 @@ import numpy as np
 
 from racbf import atomic
 from racbf.config import config_to_yaml
-from racbf.forensics.verdict import GammaFn
+from racbf.forensics.verdict import GammaFn, VerdictConfig
 from racbf.viz.forensics_figure import save_figure
 from racbf.viz.surfaces import (
     SURFACE_SCENES,
@@ -30,9 +30,11 @@ def plot_surfaces(
     scenes: Sequence[str] | None = None,
     progress: bool = True,
     with_config: bool = True,
+    verdict: VerdictConfig | None = None,
 ) -> list[Path]:
     """Write the surfaces of ``gamma_fn`` into the existing folder ``out_dir``; returns the
-    written paths."""
+    written paths. ``verdict``: the model's α, barrier and γ bound (the second value of
+    :func:`racbf.pipelines.forensics.load_gamma`), for the γ in force."""
     from rich.progress import Progress
 
     config = config or SurfaceConfig()
@@ -44,7 +46,7 @@ def plot_surfaces(
         for name in names:
             panels = []
             for speed in config.speeds:
-                panels.append(responsibility_surface(name, speed, gamma_fn, config))
+                panels.append(responsibility_surface(name, speed, gamma_fn, config, verdict))
                 bar.advance(task)
             written.append(out_dir / f"surface_{name}.png")
             save_figure(surface_figure(panels), written[-1])

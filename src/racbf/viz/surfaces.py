@@ -30,9 +30,11 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Polygon
 from matplotlib.path import Path as PolygonPath
 
+from racbf.barrier import barrier_terms
 from racbf.config import validate_finite
+from racbf.constraints import bounded_gamma, even_share
 from racbf.data.scene import Lane, Scene, SceneMap
-from racbf.forensics.verdict import GammaFn
+from racbf.forensics.verdict import GammaFn, VerdictConfig
 from racbf.geometry import box_corners_np, box_signed_distance
 from racbf.viz.drawing import FIGURE_STYLE, draw_map
 
@@ -225,16 +227,29 @@ def _overlaps_ego(states: np.ndarray, extents: np.ndarray) -> np.ndarray:
 
 
 def responsibility_surface(
-    name: str, speed: float, gamma_fn: GammaFn, config: SurfaceConfig = SurfaceConfig()
+    name: str,
+    speed: float,
+    gamma_fn: GammaFn,
+    config: SurfaceConfig = SurfaceConfig(),
+    verdict: VerdictConfig | None = None,
 ) -> Surface:
-    """γ(ego, x) of ``gamma_fn`` over the grid of one panel."""
+    """γ(ego, x) of ``gamma_fn`` over the grid of one panel; with ``verdict`` (the model's α,
+    barrier and γ bound, :func:`racbf.pipelines.forensics.load_gamma`) the γ in force, bounded
+    by the even share where the model says so."""
     scene, xs, ys = surface_scene(name, speed, config)
     steps = np.flatnonzero(scene.valid[1])
     gamma = np.full(scene.num_steps, np.nan)
     if len(steps):
         zeros = np.zeros(len(steps), dtype=np.int64)
         gamma_ego, _ = gamma_fn(scene, steps, zeros, zeros + 1)
-        gamma[steps] = np.asarray(gamma_ego, dtype=float)
+        gamma_ego = np.asarray(gamma_ego, dtype=float)
+        if verdict is not None and verdict.gamma_bound == "even_share":
+            x = torch.as_tensor(scene.states[:, steps], dtype=torch.float64)
+            e = torch.as_tensor(scene.extents, dtype=torch.float64)
+            n = len(steps)
+            terms = barrier_terms(x[0], x[1], e[0].expand(n, 2), e[1].expand(n, 2), verdict.barrier)
+            gamma_ego = bounded_gamma(gamma_ego, even_share(terms, verdict.alpha).numpy())
+        gamma[steps] = gamma_ego
     return Surface(
         name=name,
         speed=float(speed),
