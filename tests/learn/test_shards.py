@@ -264,3 +264,16 @@ def test_a_scene_without_pairs_keeps_its_place(tmp_path):
     samples = open_samples(tmp_path, 3)
     assert samples.scene_rows.tolist() == [len(rows[0]), 0, len(rows[2])]
     assert set(everything(samples)["scene"].tolist()) == {0, 2}
+
+
+@pytest.mark.parametrize("types", [False, True])
+def test_a_batch_of_one_row_collates_whatever_the_record_size(tmp_path, types):
+    from racbf.learn.model import ModelConfig
+
+    config = replace(EVERY_STEP, model=ModelConfig(encoder="none", type_features=types))
+    _, _, samples = written(tmp_path, config)
+    one = read_shard(samples, 0)[:1]  # a strided view of one record
+    batch = stream(samples, Split("recording", frozenset()), shuffle=False).collate(one)
+    for name in ("scene", "c_i", "share", "time", "features_i"):
+        assert np.array_equal(batch[name].numpy(), one[name]), name
+    assert samples.dtype.itemsize % 8 != 0  # a record size the float64 field does not divide

@@ -212,7 +212,7 @@ class PairStream(torch.utils.data.IterableDataset):
         type codes, ``rasters`` ``[K, C, H, W]`` of the K unique (scene, agent, step) keys
         (None without raster) and ``raster_i``, ``raster_j`` ``[B]`` indices into them."""
         out: dict[str, torch.Tensor | None] = {
-            name: torch.from_numpy(np.ascontiguousarray(records[name]))
+            name: torch.from_numpy(records[name].copy())
             for name in (*INT_FIELDS, *FLOAT_FIELDS, "time")
         }
         for name in ("type_i", "type_j"):
