@@ -44,6 +44,13 @@ def _input_term(lg_h: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
     return (lg_h * u).sum(-1)
 
 
+#: a constraint value counts as violated below −this (m/s, units of ḣ). The fitted inputs of a
+#: stopped agent are zero to about 1e-10, so where a bounded γ sits at its bound (agent k's
+#: constraint is then L_{g_k}h·u_k alone) the sign of that round-off would otherwise decide;
+#: the float32 samples of training and the held-out figures round it away in any case.
+VIOLATION_TOLERANCE = 1e-9
+
+
 def even_share(terms: BarrierTerms, alpha: float = 0.5) -> torch.Tensor:
     """½(α h + L_f h): each agent's even share of the pair's CBF budget (eq. 8, N = 2). ``[...]``."""
     return 0.5 * (alpha * terms.h + terms.lf_h)

@@ -13,7 +13,7 @@ import torch
 
 import racbf
 from racbf.barrier import barrier_terms
-from racbf.constraints import bounded_gamma, even_share
+from racbf.constraints import VIOLATION_TOLERANCE, bounded_gamma, even_share
 from racbf.data import pairs
 from racbf.errors import RacbfError
 from racbf.gamma import FeatureSpec
@@ -121,7 +121,10 @@ def test_held_out_figures_count_the_bounded_gamma(bounded_run):
     b_i = np.array([clip(g, v) for g, v in zip(g_i, s, strict=True)])
     b_j = np.array([clip(g, v) for g, v in zip(g_j, s, strict=True)])
     assert (np.abs(g_i) > np.abs(s)).any() or (np.abs(g_j) > np.abs(s)).any()
-    learned = (c_i - b_i.astype(np.float32) < 0).sum() + (c_j - b_j.astype(np.float32) < 0).sum()
+    tol = VIOLATION_TOLERANCE
+    learned = (c_i - b_i.astype(np.float32) < -tol).sum() + (
+        c_j - b_j.astype(np.float32) < -tol
+    ).sum()
     unbounded = (c_i - g_i.astype(np.float32) < 0).sum() + (c_j - g_j.astype(np.float32) < 0).sum()
     assert learned != unbounded  # the bound changes the count on these pairs
     rates = metrics["validation_constraint_violation"]
@@ -271,3 +274,16 @@ def test_the_forensics_and_the_surfaces_judge_with_the_gamma_in_force():
     seen = np.isfinite(raw.gamma)
     assert seen.any() and (raw.gamma[seen] == 0.9).all()
     assert (np.abs(held.gamma[seen]) <= 0.9).all() and (held.gamma[seen] < 0.9).any()
+
+
+def test_a_constraint_counts_as_violated_below_the_tolerance_only():
+    from racbf.learn.loss import violation_counts
+
+    # agent k at its bound: its constraint is L_gk h·u_k, the round-off of a stopped input
+    value = torch.tensor([-1e-10, -1e-8, 0.0, float("nan")], dtype=torch.float64)
+    zero = torch.zeros(4, dtype=torch.float64)
+    gamma = torch.tensor([0.03, -0.03, -1e-10, 0.0], dtype=torch.float64)
+    counts = violation_counts(gamma, -gamma, value + gamma, value - gamma, value, zero)
+    assert int(counts["learned"]) == 2 * 2  # −1e-8 and NaN from each agent
+    assert int(counts["worst_case"]) == 2
+    assert int(counts["sum_negative"]) == 0  # Σγ = 0 exactly: the sum test has no tolerance

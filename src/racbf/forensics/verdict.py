@@ -26,7 +26,7 @@ import torch
 
 from racbf.barrier import BarrierConfig, barrier_terms
 from racbf.config import validate_finite
-from racbf.constraints import bounded_gamma, even_share, ra_cbf_constraint
+from racbf.constraints import VIOLATION_TOLERANCE, bounded_gamma, even_share, ra_cbf_constraint
 from racbf.data.scene import Scene
 from racbf.forensics.crashes import Crash
 from racbf.gamma import GAMMA_BOUNDS
@@ -274,7 +274,7 @@ def explain(analysis: CrashAnalysis, config: VerdictConfig) -> str:
             f"contact{why}, so there is nothing to judge: unclear."
         )
     span = float(-analysis.times[0])
-    bad = (analysis.constraint < 0).sum(0)
+    bad = (analysis.constraint < -VIOLATION_TOLERANCE).sum(0)
     v_a, v_b = analysis.violation
     share = _burden(analysis)
     means = (

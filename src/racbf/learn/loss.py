@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from racbf.config import validate_finite
-from racbf.constraints import bounded_gamma
+from racbf.constraints import VIOLATION_TOLERANCE, bounded_gamma
 
 
 @dataclass(frozen=True)
@@ -161,13 +161,14 @@ def violation_counts(
 
     ``learned``: c_k − γ_k < 0 (eq. 8); ``even_split``: c_k < 0 (γ ≡ 0); ``worst_case``: eq. 6
     values ``worst_k`` < 0; ``sum_negative``: pairs with γ_i + γ_j < 0; ``constraints``: 2B.
+    A constraint value counts as < 0 below −:data:`racbf.constraints.VIOLATION_TOLERANCE`.
 
     A NaN value counts as a violation (and a NaN Σγ as negative): a constraint is satisfied
     only when it is known to be ≥ 0, so a diverged γ can never make a rate look better.
     """
 
-    def violated(value: torch.Tensor) -> torch.Tensor:
-        return ~(value >= 0)  # NaN >= 0 is False
+    def violated(value: torch.Tensor, tolerance: float = VIOLATION_TOLERANCE) -> torch.Tensor:
+        return ~(value >= -tolerance)  # NaN >= x is False
 
     def count(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         return violated(a).sum() + violated(b).sum()
@@ -176,6 +177,6 @@ def violation_counts(
         "learned": count(c_i - gamma_i, c_j - gamma_j),
         "even_split": count(c_i, c_j),
         "worst_case": count(worst_i, worst_j),
-        "sum_negative": violated(gamma_i + gamma_j).sum(),
+        "sum_negative": violated(gamma_i + gamma_j, 0.0).sum(),
         "constraints": torch.tensor(2 * c_i.shape[0], device=c_i.device),
     }
