@@ -132,6 +132,7 @@ def test_configs_built_in_python_are_checked_too():
     out_of_range = [
         (lambda: TrainConfig(epochs=0), "epochs must be ≥ 1, got 0"),
         (lambda: TrainConfig(learning_rate=0.0), "learning_rate must be > 0"),
+        (lambda: TrainConfig(lr_schedule="linear"), "lr_schedule must be one of"),
         (lambda: TrainConfig(checkpoint_every_steps=-1), "checkpoint_every_steps must be ≥ 0"),
         (lambda: TrainConfig(raster_cache_mb=-1.0), "raster_cache_mb must be ≥ 0"),
         (lambda: TrainConfig(accelerator=""), "non-empty"),
@@ -150,10 +151,12 @@ def test_every_user_preset_is_chosen_by_the_prepared_pairs():
     every = TrainConfig.every_user()
     assert every.model.type_features and not every.model.interaction_features
     assert every.loss.lambda0 == 2 * every.loss.lambda3 == 0.005 and every.epochs == 12
-    assert every.type_pair_minimum() == 400
-    # only the model, the norm weight and the epochs differ from the vehicle default
+    assert every.type_pair_minimum() == 400 and every.lr_schedule == "cosine"
+    # only the model, the norm weight, the epochs and the schedule differ from the vehicle default
     default = TrainConfig()
-    assert replace(every, model=default.model, loss=default.loss, epochs=4) == default
+    assert default.lr_schedule == "constant"
+    alike = replace(every, model=default.model, loss=default.loss, epochs=4, lr_schedule="constant")
+    assert alike == default
     assert replace(every.loss, lambda0=0.0) == default.loss
     assert preset_for([vehicles]) == TrainConfig() == preset_for([{}])
     assert preset_for([vehicles, {**vehicles, "vehicles_only": False}]) == every

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from dataclasses import replace
@@ -113,6 +114,44 @@ def test_weight_seed_draws_other_weights_on_the_same_split(straight, tmp_path):
     assert other["validation_recordings"] == base["validation_recordings"]
     assert other["validation_constraints"] == base["validation_constraints"]
     assert moved["validation_recordings"] != base["validation_recordings"]  # seed moves the split
+
+
+class LearningRates(L.Callback):
+    """Records the optimizer's learning rate at the first batch of every epoch."""
+
+    def __init__(self):
+        self.rates: list[float] = []
+
+    def on_train_batch_start(self, trainer, module, batch, batch_idx):
+        if batch_idx == 0:
+            self.rates.append(trainer.optimizers[0].param_groups[0]["lr"])
+
+
+def test_cosine_schedule_lowers_the_rate_along_a_half_cosine(tmp_path):
+    scenes, rows = scenes_and_rows()
+    config = replace(STATE_ONLY, epochs=4, learning_rate=2e-3, lr_schedule="cosine")
+    seen = LearningRates()
+    fit(scenes, rows, tmp_path / "cosine", config, progress=False, callbacks=[seen])
+    expected = [2e-3 * (1 + math.cos(math.pi * e / 4)) / 2 for e in range(4)]
+    assert seen.rates == pytest.approx(expected, rel=1e-12)  # 2e-3, 1.71e-3, 1e-3, 2.9e-4
+    assert load_train_config(tmp_path / "cosine" / "config.yaml").lr_schedule == "cosine"
+    constant = LearningRates()
+    fit(
+        scenes,
+        rows,
+        tmp_path / "constant",
+        replace(config, lr_schedule="constant"),
+        progress=False,
+        callbacks=[constant],
+    )
+    assert constant.rates == [2e-3] * 4
+    killed = tmp_path / "killed"  # the schedule's state is in the checkpoint
+    with pytest.raises(RuntimeError, match="killed"):
+        fit(scenes, rows, killed, config, progress=False, callbacks=[Crash()])
+    resumed = LearningRates()
+    fit(scenes, rows, killed, config, resume=True, progress=False, callbacks=[resumed])
+    assert resumed.rates == pytest.approx(expected[1:], rel=1e-12)
+    assert (killed / "model.pt").read_bytes() == (tmp_path / "cosine" / "model.pt").read_bytes()
 
 
 class Crash(L.Callback):

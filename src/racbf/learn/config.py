@@ -23,9 +23,12 @@ from racbf.learn.loss import LossConfig
 from racbf.learn.model import ModelConfig
 
 MAX_NUM_WORKERS = 64  # DataLoader workers of one process: beyond this, a typo, not a machine
+#: the learning-rate schedules of :attr:`TrainConfig.lr_schedule`
+LR_SCHEDULES = ("constant", "cosine")
 
 # the generic loader used to live here; these names stay importable from this module
 __all__ = [
+    "LR_SCHEDULES",
     "MAX_NUM_WORKERS",
     "TrainConfig",
     "config_from_mapping",
@@ -49,6 +52,12 @@ class TrainConfig:
             the shared real corpus ≈ 600 pairs; γ needs a few thousand optimizer steps to
             climb to the data's envelope, so keep batches small on small data).
         learning_rate, weight_decay: Adam settings.
+        lr_schedule: ``"constant"`` (the paper's Adam at ``learning_rate`` throughout) or
+            ``"cosine"``: the rate falls from ``learning_rate`` along a half cosine,
+            ``learning_rate · (1 + cos(π e / epochs)) / 2`` in epoch e = 0 … epochs − 1
+            (:class:`torch.optim.lr_scheduler.CosineAnnealingLR`, stepped per epoch), so
+            that the last epochs take small steps and the weights that are kept do not
+            depend on where one last large step landed.
         seed: seeds weights, shuffling and the validation split.
         weight_seed: seeds the initial weights (and Lightning's global random state) in place
             of ``seed``, so that runs with the same split and data order can start from other
@@ -88,6 +97,7 @@ class TrainConfig:
     steps_per_batch: int = 8
     learning_rate: float = 1e-3
     weight_decay: float = 0.0
+    lr_schedule: str = "constant"
     seed: int = 0
     weight_seed: int | None = None
     val_fraction: float = 0.2
@@ -127,6 +137,10 @@ class TrainConfig:
             raise ValueError(f"val_fraction must lie in (0, 1), got {self.val_fraction}")
         if not self.learning_rate > 0:
             raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(
+                f"lr_schedule must be one of {list(LR_SCHEDULES)}, got {self.lr_schedule!r}"
+            )
         if not 0.0 <= self.balance_power <= 1.0:
             raise ValueError(f"balance_power must lie in [0, 1], got {self.balance_power}")
         if self.min_type_pair_samples is not None and self.min_type_pair_samples < 0:
@@ -162,13 +176,16 @@ class TrainConfig:
         (:data:`racbf.learn.model.TYPE_FEATURES`) and learns only the type pairs training
         has ``type_pair_minimum()`` pairs of; the loss adds the paper's norm term at
         λ0 = 2 λ3 = 0.005, where its pull on a γ of the batch's root-mean-square size equals
-        λ3's push, and training runs 12 epochs. Without the norm term γ is not identified
-        where both agents' constraints hold with room to spare, and how far it climbs there
+        λ3's push, and training runs 12 epochs with the learning rate falling along a half
+        cosine (``lr_schedule: cosine``). Without the norm term γ is not identified where
+        both agents' constraints hold with room to spare, and how far it climbs there
         depended on the initial weights as much as on the data; the norm term picks the
-        smallest γ the data support. γ is bounded by each agent's even share of the pair's
-        CBF budget (``gamma_bound: even_share``, :func:`racbf.constraints.bounded_gamma`):
-        an absolute γ learned on moving pairs would otherwise exceed the few hundredths of
-        budget that two stopped agents have. Chosen by held-out, leave-one-source-out and
+        smallest γ the data support. At a constant rate the kept weights still moved with
+        where the last large step of the last epoch landed; the falling rate ends training
+        on small steps. γ is bounded by each agent's even share of the pair's CBF budget
+        (``gamma_bound: even_share``, :func:`racbf.constraints.bounded_gamma`): an absolute
+        γ learned on moving pairs would otherwise exceed the few hundredths of budget that
+        two stopped agents have. Chosen by held-out, leave-one-source-out and
         initial-weight figures on the shared real corpus (docs/results.md, "Every road user
         at any heading"). ``racbf train`` without ``--config`` uses it on such data
         (:func:`preset_for`)."""
@@ -176,6 +193,7 @@ class TrainConfig:
             model=ModelConfig(type_features=True, gamma_bound="even_share"),
             loss=LossConfig(lambda0=0.005),
             epochs=12,
+            lr_schedule="cosine",
         )
 
 

@@ -190,9 +190,17 @@ class GammaModule(L.LightningModule):
             self.log(f"val/violation_{key}", total[key] / n, sync_dist=True)  # equal on all ranks
 
     def configure_optimizers(self):
-        return torch.optim.Adam(
+        optimizer = torch.optim.Adam(
             self.parameters(), lr=self.config.learning_rate, weight_decay=self.config.weight_decay
         )
+        if self.config.lr_schedule == "constant":
+            return optimizer
+        # "cosine": lr · (1 + cos(π e / epochs)) / 2 in epoch e (TrainConfig.lr_schedule)
+        schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=self.config.epochs)
+        return {
+            "optimizer": optimizer,
+            "lr_scheduler": {"scheduler": schedule, "interval": "epoch"},
+        }
 
 
 @torch.no_grad()
