@@ -52,7 +52,7 @@ class TrainConfig:
             the shared real corpus ≈ 600 pairs; γ needs a few thousand optimizer steps to
             climb to the data's envelope, so keep batches small on small data).
         learning_rate, weight_decay: Adam settings.
-        lr_schedule: ``"constant"`` (the paper's Adam at ``learning_rate`` throughout) or
+        lr_schedule: ``"constant"`` (Adam at ``learning_rate`` throughout) or
             ``"cosine"``: the rate falls from ``learning_rate`` along a half cosine,
             ``learning_rate · (1 + cos(π e / epochs)) / 2`` in epoch e = 0 … epochs − 1
             (:class:`torch.optim.lr_scheduler.CosineAnnealingLR`, stepped per epoch), so
