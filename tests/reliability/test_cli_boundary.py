@@ -228,17 +228,22 @@ def test_concurrent_prepares_into_one_out_cannot_both_succeed(tmp_path):
     assert (out / "summary.json").exists()
 
 
-def test_sigterm_on_train_exits_143_and_keeps_the_run_resumable(tmp_path):
+@pytest.mark.parametrize(
+    "sig, code, word", [(signal.SIGTERM, 143, "terminated"), (signal.SIGINT, 130, "interrupted")]
+)
+def test_a_signal_on_train_exits_non_zero_and_keeps_the_run_resumable(tmp_path, sig, code, word):
+    """The signal is acted on at the next step boundary (a handler raising inside
+    TensorBoard's writer queue left Lightning's logger shutdown blocked for minutes)."""
     done = run(
         "data", "prepare", "--out", str(tmp_path / "P"), "-o", "num_scenes=2", "-o", "duration_s=4"
     )
     assert done.returncode == 0, done.stderr
     (tmp_path / "c.yaml").write_text("model: {encoder: none}\nepochs: 500\n")
     args = ["train", "--data", "P", "--out", "R", "--config", "c.yaml", "--no-progress"]
-    returncode, err = _interrupt(args, signal.SIGTERM, "R/checkpoints/*", tmp_path)
-    assert returncode == 143, err
+    returncode, err = _interrupt(args, sig, "R/checkpoints/*", tmp_path)
+    assert returncode == code, err
     assert "Traceback" not in err
-    assert "racbf train terminated" in err.splitlines()[-1] and "--resume" in err
+    assert f"racbf train {word}" in err.splitlines()[-1] and "--resume" in err
     assert (tmp_path / "R" / "config.yaml").exists() and not (tmp_path / "R" / "model.pt").exists()
 
 

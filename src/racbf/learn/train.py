@@ -65,6 +65,7 @@ from racbf.learn.resume import (
     point_last_at,
     reached_epochs,
 )
+from racbf.learn.signals import StepBoundarySignals
 from racbf.learn.stream import PairStream, stream_loader
 
 COUNT_KEYS = ("learned", "even_split", "worst_case", "sum_negative", "constraints")
@@ -643,7 +644,8 @@ def train_data(
         module.net.type_pairs.copy_(table)  # type: ignore[union-attr]
     if latest is not None:
         check_fits(latest[0], latest[1], module)
-    trainer = _trainer(out, config, progress, list(callbacks), hardware)
+    signals = StepBoundarySignals()
+    trainer = _trainer(out, config, progress, [*callbacks, signals], hardware)
     if prepare is not None:
         trainer = prepare(trainer)
     created = not out.exists()
@@ -651,7 +653,8 @@ def train_data(
     start = None if latest is None else point_last_at(out, latest[0])
     train_loader = stream_loader(train_stream, config.num_workers)
     val_loader = stream_loader(val_stream, config.num_workers)
-    _train(trainer, module, train_loader, val_loader, out, start, created)
+    with signals:
+        _train(trainer, module, train_loader, val_loader, out, start, created)
     if not trainer.is_global_zero:
         return None
     return finish(module.net, data, config, split, trainer, out)
