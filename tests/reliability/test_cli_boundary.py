@@ -161,15 +161,27 @@ def test_a_full_disk_is_one_line_and_leaves_nothing(tmp_path):
 
 
 def _interrupt(args: list[str], sig: int, wait_for: str, tmp_path: Path) -> tuple[int, str]:
+    """Send ``sig`` 1 s after ``wait_for`` appears; (exit status, stderr). A run still going
+    120 s later is aborted with its threads' stacks (faulthandler) in the failure message."""
     proc = subprocess.Popen(
-        [*CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path
+        [*CLI, *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=tmp_path,
+        env={**os.environ, "PYTHONFAULTHANDLER": "1"},
     )
     deadline = time.time() + 120
     while time.time() < deadline and not list(tmp_path.glob(wait_for)):
         time.sleep(0.2)
     time.sleep(1.0)
     proc.send_signal(sig)
-    _, err = proc.communicate(timeout=120)
+    try:
+        _, err = proc.communicate(timeout=120)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGABRT)
+        _, err = proc.communicate(timeout=60)
+        pytest.fail(f"still running 120 s after the signal:\n{err}")
     return proc.returncode, err
 
 
