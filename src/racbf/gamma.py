@@ -37,6 +37,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from racbf.errors import RacbfError
+from racbf.finite import all_finite
 
 FORMAT = "racbf-gamma/1"
 MANIFEST = "model.json"
@@ -162,7 +163,7 @@ def check_features(
             raise RacbfError(
                 f"{where}: {name} must have shape [P, {spec.size}], got {list(array.shape)}"
             )
-        if not np.isfinite(array).all():
+        if not all_finite(array):
             raise RacbfError(f"{where}: {name} holds a non-finite value")
         out.append(np.ascontiguousarray(array))
     if out[0].shape[0] != out[1].shape[0]:

@@ -338,3 +338,20 @@ def test_import_racbf_imports_no_torch_for_the_filter_names():
         [sys.executable, "-c", script], capture_output=True, text=True, timeout=120, check=False
     )
     assert done.returncode == 0, done.stderr
+
+
+def test_pair_values_are_numpys_scatter():
+    """h and the even share of a row table's first rows, against the numpy expressions."""
+    from racbf.agents.step_kernel import pair_values
+
+    rng = np.random.default_rng(3)
+    b = np.array([0, 0, 1, 2, 2, 2, 1], dtype=np.int64)
+    n = np.array([0, 3, 1, 0, 2, 3, 2], dtype=np.int64)
+    packed = rng.normal(size=(9, 10)) * 7.0
+    alpha = 2.7
+    h, share = pair_values(b, n, packed, 7, alpha, (3, 4))
+    want_h, want_share = np.full((3, 4), np.inf), np.full((3, 4), np.inf)
+    want_h[b, n] = packed[:7, 0]
+    want_share[b, n] = 0.5 * (alpha * packed[:7, 0] + packed[:7, 9])
+    np.testing.assert_array_equal(h, want_h)
+    np.testing.assert_array_equal(share, want_share)

@@ -18,6 +18,7 @@ LAYERS = (
         (
             "errors",
             "arrays",
+            "finite",
             "atomic",
             "config",
             "dynamics",

@@ -42,10 +42,13 @@ from racbf.agents.row_sources import (
     StepContext,
     empty_rows,
 )
+from racbf.agents.step_kernel import pair_values
+from racbf.barrier_kernel import kernel_array
 from racbf.constraints import InputBounds, bounded_gamma
 from racbf.control.filter import FilterConfig, solve_rows
 from racbf.control.rows import owned_values
 from racbf.dynamics import brake_floors
+from racbf.finite import all_finite, any_fault
 from racbf.gamma import GammaModel
 
 #: u counts as changed (``FilterStep.intervened``) where it differs from u_des by more, m/s² or
@@ -182,22 +185,9 @@ class SafetyFilter:
         ``others_extent [N, 2]`` (N ≥ 0); ``others_yaw_rate [N]`` rad/s adds the chord rows of
         turning neighbours, ``road`` the road-boundary rows. ValueError for a wrong shape or a
         non-finite value."""
-        ego = _array("ego_state", ego_state, (4,))
-        extent = _array("ego_extent", ego_extent, (2,))
-        others = np.asarray(others_state, dtype=np.float64)
-        num = others.shape[0] if others.ndim == 2 else -1
-        if num > MAX_NEIGHBOURS:
-            raise ValueError(f"others_state must have shape [N, 4], N <= {MAX_NEIGHBOURS}")
-        others = _array("others_state", others, (num, 4))
-        sizes = _array("others_extent", others_extent, (num, 2))
-        desired = _array("u_des", u_des, (2,))
-        rates = None
-        if others_yaw_rate is not None:
-            rates = _array("others_yaw_rate", others_yaw_rate, (num,))[None]
-        if (extent <= 0).any():
-            raise ValueError("ego_extent (length, width) must be > 0")
-        if (sizes <= 0).any():
-            raise ValueError("others_extent (length, width) must be > 0")
+        inputs = (ego_state, ego_extent, others_state, others_extent, u_des, others_yaw_rate)
+        ego, extent, others, sizes, desired, rates = _valid_step(inputs) or _checked_step(inputs)
+        num = others.shape[0]
         _check_road(road)
         # checked as one ego with every slot used: step_many's checks would find the same
         u, slack, gamma, h, constraint = self._filter(
@@ -216,7 +206,9 @@ class SafetyFilter:
             gamma=gamma[0],
             h=h[0],
             constraint=constraint[0],
-            intervened=bool(np.abs(u[0] - desired).max() > INTERVENED),
+            intervened=bool(
+                abs(u[0, 0] - desired[0]) > INTERVENED or abs(u[0, 1] - desired[1]) > INTERVENED
+            ),
         )
 
     def step_many(
@@ -403,12 +395,14 @@ def _barrier(context: StepContext, batch: int, num: int) -> tuple[np.ndarray, np
     """h and the even share ½(α h + L_f h) ``[B, N]`` of the context's pairs, +inf at padding:
     the rows of the actual headings, the first group of :attr:`StepContext.pair_table`."""
     table = context.pair_table
-    pairs = table.sizes[0]
-    h, share = np.full((batch, num), np.inf), np.full((batch, num), np.inf)
-    slot = (table.b[:pairs], table.n[:pairs])
-    h[slot] = table.packed[:pairs, 0]
-    share[slot] = 0.5 * (context.config.alpha * table.packed[:pairs, 0] + table.packed[:pairs, 9])
-    return h, share
+    return pair_values(
+        kernel_array(table.b, np.int64),
+        kernel_array(table.n, np.int64),
+        kernel_array(table.packed, np.float64),
+        table.sizes[0],
+        context.config.alpha,
+        (batch, num),
+    )
 
 
 def _joined(
@@ -416,15 +410,23 @@ def _joined(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The sources' rows side by side: lg ``[B, M, 2]``, offset, used, owner ``[B, M]`` (−1 =
     no neighbour's) and each row's weight ``[M]``."""
-    owners = [np.full(p.mask.shape, -1) if p.owner is None else p.owner for p in parts]
-    weight = np.concatenate([np.full(p.mask.shape[1], p.weight) for p in parts])
+    widths = [p.mask.shape[1] for p in parts]
+    weight = np.repeat(np.array([p.weight for p in parts], dtype=np.float64), widths)
     if len(parts) == 1:
-        return parts[0].lg, parts[0].offset, parts[0].mask, owners[0], weight
+        owner = parts[0].owner
+        owner = np.full(parts[0].mask.shape, -1) if owner is None else owner
+        return parts[0].lg, parts[0].offset, parts[0].mask, owner, weight
+    owner = np.full((parts[0].mask.shape[0], sum(widths)), -1)
+    start = 0
+    for p, width in zip(parts, widths, strict=True):
+        if p.owner is not None:
+            owner[:, start : start + width] = p.owner
+        start += width
     return (
         np.concatenate([p.lg for p in parts], 1),
         np.concatenate([p.offset for p in parts], 1),
         np.concatenate([p.mask for p in parts], 1),
-        np.concatenate(owners, 1),
+        owner,
         weight,
     )
 
@@ -497,6 +499,61 @@ class _FeatureMaker:
         return tuple(c[:count] for c in columns), tuple(c[count:] for c in columns)
 
 
+def _valid_step(inputs: tuple[object, ...]) -> tuple[np.ndarray, ...] | None:
+    """:meth:`SafetyFilter.step`'s inputs as float64 arrays (the yaw rates ``[1, N]`` or None)
+    when every check of :func:`_checked_step` passes, in compiled passes; None when one
+    fails (then :func:`_checked_step` says which). ``inputs``: ego_state, ego_extent,
+    others_state, others_extent, u_des, others_yaw_rate (or None), as the caller gave them."""
+    ego_state, ego_extent, others_state, others_extent, u_des, others_yaw_rate = inputs
+    try:
+        ego, extent, others, sizes, desired = (
+            np.asarray(a, dtype=np.float64)
+            for a in (ego_state, ego_extent, others_state, others_extent, u_des)
+        )
+        rates = None if others_yaw_rate is None else np.asarray(others_yaw_rate, np.float64)
+    except (TypeError, ValueError):
+        return None
+    num = others.shape[0] if others.ndim == 2 else -1
+    if not (
+        0 <= num <= MAX_NEIGHBOURS
+        and ego.shape == (4,)
+        and extent.shape == (2,)
+        and others.shape == (num, 4)
+        and sizes.shape == (num, 2)
+        and desired.shape == (2,)
+        and (rates is None or rates.shape == (num,))
+    ):
+        return None
+    finite = (ego, extent, others, sizes, desired) + (() if rates is None else (rates,))
+    if any_fault(finite, (extent, sizes)):
+        return None
+    return ego, extent, others, sizes, desired, None if rates is None else rates[None]
+
+
+def _checked_step(inputs: tuple[object, ...]) -> tuple[np.ndarray, ...]:
+    """:meth:`SafetyFilter.step`'s inputs checked one by one: ValueError naming the first that
+    has a wrong shape or a non-finite entry, or an extent that is not > 0 (``inputs`` as for
+    :func:`_valid_step`)."""
+    ego_state, ego_extent, others_state, others_extent, u_des, others_yaw_rate = inputs
+    ego = _array("ego_state", ego_state, (4,))
+    extent = _array("ego_extent", ego_extent, (2,))
+    others = np.asarray(others_state, dtype=np.float64)
+    num = others.shape[0] if others.ndim == 2 else -1
+    if num > MAX_NEIGHBOURS:
+        raise ValueError(f"others_state must have shape [N, 4], N <= {MAX_NEIGHBOURS}")
+    others = _array("others_state", others, (num, 4))
+    sizes = _array("others_extent", others_extent, (num, 2))
+    desired = _array("u_des", u_des, (2,))
+    rates = None
+    if others_yaw_rate is not None:
+        rates = _array("others_yaw_rate", others_yaw_rate, (num,))[None]
+    if (extent <= 0).any():
+        raise ValueError("ego_extent (length, width) must be > 0")
+    if (sizes <= 0).any():
+        raise ValueError("others_extent (length, width) must be > 0")
+    return ego, extent, others, sizes, desired, rates
+
+
 def _check_road(road: object) -> None:
     """ValueError unless ``road`` is None or a :class:`Road`."""
     if road is not None and not isinstance(road, Road):
@@ -531,7 +588,7 @@ def _checked(rows: AffineRows, batch: int, num: int, source: object) -> AffineRo
     used, owners in [−1, N); ValueError naming the source otherwise. The rows of racbf's own
     sources (:data:`_OWN_SOURCES`, built in that form) are checked only for finiteness."""
     if type(source) in _OWN_SOURCES:
-        if not (np.isfinite(rows.lg).all() and np.isfinite(rows.offset).all()):
+        if not all_finite(rows.lg, rows.offset):
             raise ValueError(f"row source {source!r} returned a non-finite row")
         return rows
     lg, offset, mask = (np.asarray(a) for a in rows[:3])

@@ -36,6 +36,7 @@ import numpy as np
 from racbf.arrays import like, numpy64, numpy_bool
 from racbf.constraints import InputBounds
 from racbf.control import fast_qp
+from racbf.finite import any_fault
 
 if TYPE_CHECKING:
     import torch
@@ -130,7 +131,7 @@ def solve_arrays(
     if not slack_penalty > 0:
         raise ValueError(f"slack_penalty must be > 0, got {slack_penalty}")
     root_w = np.sqrt(np.asarray(input_weights, dtype=np.float64))
-    if root_w.shape not in ((2,), (u_des.shape[0], 2)) or not (root_w > 0).all():
+    if root_w.shape not in ((2,), (u_des.shape[0], 2)) or any_fault((), (root_w,)):
         raise ValueError(f"input_weights must be two numbers > 0 (or [B, 2]), got {input_weights}")
     if box is None:
         lower = np.array((bounds.accel[0], bounds.yaw_rate[0]), dtype=np.float64)
