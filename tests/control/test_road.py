@@ -1,6 +1,7 @@
 """Road-boundary CBF rows: geometry, derivatives, and a closed loop that stays on the road."""
 
 import numpy as np
+import pytest
 import shapely
 import torch
 
@@ -484,3 +485,31 @@ def test_each_agent_gets_the_rows_of_its_arc_with_the_most_room():
         for got, want in zip(picked, (lg, offset, mask, room), strict=True):
             assert got.tobytes() == want[pick].tobytes()
         np.testing.assert_array_equal(off, (least < 0).all(0))
+
+
+@pytest.mark.parametrize("brake", [0.0, 6.0])
+def test_backup_arcs_compiled_are_the_numpy_curvature(brake):
+    """backup_arcs' compiled pass against route_curvature's numpy expressions, bit for bit:
+    curved and kinked routes, agents on and off them, forward and reversing, slow and fast,
+    the span's floor and the curvature's clip both reached."""
+    from racbf.control.road import backup_arcs
+
+    rng = np.random.default_rng(11)
+    a = np.radians(np.linspace(0.0, 200.0, 300))
+    curve = Route(np.stack((30.0 * np.cos(a), 30.0 * np.sin(a)), -1), np.full(300, 20.0))
+    hairpin = Route(np.array([[0.0, 0.0], [20.0, 0.0], [21.0, 1.5], [0.0, 3.0]]), np.full(4, 9.0))
+    config = RoadConfig(brake=brake)
+    for route in (curve, hairpin):
+        lo, hi = route.points.min(0) - 5.0, route.points.max(0) + 5.0
+        states = np.column_stack(
+            (
+                rng.uniform(lo[0], hi[0], 64),
+                rng.uniform(lo[1], hi[1], 64),
+                rng.choice([-6.0, -0.3, 0.0, 0.5, 4.0, 25.0], 64),
+                rng.uniform(-np.pi, np.pi, 64),
+            )
+        )
+        arcs = backup_arcs(route, states, 1.0, config)
+        assert arcs.shape == (64, 2)
+        np.testing.assert_array_equal(arcs[:, 0], 0.0)
+        np.testing.assert_array_equal(arcs[:, 1], route_curvature(route, states, 1.0, config))

@@ -18,6 +18,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from racbf.data.polyline_kernel import interp as _interp
 from racbf.data.polyline_kernel import project_points
 
 __all__ = [
@@ -28,26 +29,6 @@ __all__ = [
     "preview_minimum",
     "project_points",
 ]
-
-
-@numba.njit(cache=True)
-def _interp(x: float, xp: np.ndarray, fp: np.ndarray) -> float:
-    """``np.interp(x, xp, fp)`` for one x (numpy's formula: clamped, exact at a knot)."""
-    n = len(xp)
-    if x < xp[0]:
-        return fp[0]
-    if x >= xp[n - 1]:
-        return fp[n - 1]
-    j = np.searchsorted(xp, x, side="right") - 1
-    if xp[j] == x:
-        return fp[j]
-    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
-    value = slope * (x - xp[j]) + fp[j]
-    if np.isnan(value):
-        value = slope * (x - xp[j + 1]) + fp[j + 1]
-        if np.isnan(value) and fp[j] == fp[j + 1]:
-            value = fp[j]
-    return value
 
 
 @numba.njit(cache=True)

@@ -72,7 +72,7 @@ from typing import NamedTuple
 import numpy as np
 
 from racbf.config import validate_finite
-from racbf.control.road_kernel import arc_rows, near_segments, pick_arcs
+from racbf.control.road_kernel import arc_rows, near_segments, pick_arcs, route_arcs
 from racbf.data.drivable import drivable_region
 from racbf.data.route import Route
 from racbf.data.scene import SceneMap
@@ -366,6 +366,20 @@ def backup_arcs(
     straight = np.zeros((states.shape[0], 1))
     if not config.follow_route:
         return straight
+    points, xy = np.asarray(route.points), np.asarray(states)[:, :2]
+    if points.dtype == np.float64 and xy.dtype == np.float64:  # one compiled pass
+        travel, _ = _backup_travel(states[:, 2], horizon, config.brake)
+        mid, heading = route.heading_knots
+        return route_arcs(
+            np.ascontiguousarray(points),
+            route.arc_length,
+            mid,
+            heading,
+            np.ascontiguousarray(xy),
+            np.ascontiguousarray(travel, dtype=np.float64),
+            MIN_CURVE_SPAN_M,
+            MAX_CURVATURE,
+        )
     return np.concatenate((straight, route_curvature(route, states, horizon, config)[:, None]), 1)
 
 

@@ -14,6 +14,8 @@ import math
 import numba
 import numpy as np
 
+from racbf.data.polyline_kernel import interp, project_points
+
 _EPS = float(np.finfo(np.float64).eps)
 _SIGNS = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]])  # corners, body frame
 
@@ -391,3 +393,32 @@ def pick_arcs(lg, offset, mask, room, candidates):
         out_mask[b] = mask[row]
         out_room[b] = room[row]
     return out_lg, out_offset, out_mask, out_room, off
+
+
+@numba.njit(cache=True)
+def _maximum(x: float, y: float) -> float:
+    """``np.maximum(x, y)`` of two floats (NaN if either is; x on a tie)."""
+    return x if (x >= y or math.isnan(x)) else y
+
+
+@numba.njit(cache=True)
+def route_arcs(points, arc, mid, heading, xy, travel, min_span, max_curvature):
+    """``[B, 2]`` the candidate arcs of :func:`racbf.control.road.backup_arcs` with the route's
+    arc: 0 and :func:`racbf.control.road.route_curvature` of agents at ``xy [B, 2]`` whose
+    backups travel ``travel [B]`` m, on the route ``points [P, 2]`` (arc lengths ``arc [P]``,
+    segment midpoints ``mid`` and unwrapped headings ``heading [P − 1]``)."""
+    s = project_points(points, arc, xy)[0]
+    out = np.zeros((xy.shape[0], 2))
+    for b in range(xy.shape[0]):
+        sign = -1.0 if travel[b] < 0 else 1.0
+        span = sign * _maximum(abs(travel[b]), min_span)
+        turn = interp(s[b] + span, mid, heading) - interp(s[b], mid, heading)
+        out[b, 1] = _clip(turn / span, -max_curvature, max_curvature)
+    return out
+
+
+@numba.njit(cache=True)
+def _clip(x: float, lo: float, hi: float) -> float:
+    """``np.clip(x, lo, hi)`` of one float, as numpy's ufunc takes it (NaN stays NaN)."""
+    low = x if (math.isnan(x) or x > lo) else lo
+    return low if (math.isnan(low) or low < hi) else hi

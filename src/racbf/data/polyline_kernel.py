@@ -4,7 +4,7 @@ kernels of :mod:`racbf.agents.route_kernel` and :mod:`racbf.sim.path_kernel`).
 The arithmetic of :meth:`racbf.data.route.Route.project` point by point (the same operations in
 the same order, so the same float64 results; its first closest segment on a tie). A projection
 skips the runs of :data:`BLOCK` segments that cannot hold the closest one (their bounding box
-is further away).
+is further away). :func:`interp` is ``np.interp`` of one point, by numpy's formula.
 """
 
 from __future__ import annotations
@@ -137,3 +137,23 @@ def project_points(
             points, arc, 0, len(points), boxes, scale, xy[n, 0], xy[n, 1]
         )
     return s, lateral, seg_x, seg_y
+
+
+@numba.njit(cache=True)
+def interp(x: float, xp: np.ndarray, fp: np.ndarray) -> float:
+    """``np.interp(x, xp, fp)`` for one x (numpy's formula: clamped, exact at a knot)."""
+    n = len(xp)
+    if x < xp[0]:
+        return fp[0]
+    if x >= xp[n - 1]:
+        return fp[n - 1]
+    j = np.searchsorted(xp, x, side="right") - 1
+    if xp[j] == x:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    value = slope * (x - xp[j]) + fp[j]
+    if np.isnan(value):
+        value = slope * (x - xp[j + 1]) + fp[j + 1]
+        if np.isnan(value) and fp[j] == fp[j + 1]:
+            value = fp[j]
+    return value

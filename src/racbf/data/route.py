@@ -55,6 +55,12 @@ class Route:
         mid = (self.arc_length[:-1] + self.arc_length[1:]) / 2
         return mid, np.unwrap(arctan2(d[:, 1], d[:, 0]))
 
+    @property
+    def heading_knots(self) -> tuple[np.ndarray, np.ndarray]:
+        """The knots of :meth:`heading_at`: each segment's midpoint arc length and unwrapped
+        heading, ``[P-1]`` each (float64)."""
+        return self._segment_headings
+
     def heading_at(self, s: np.ndarray) -> np.ndarray:
         """``[N]`` unwrapped heading at arc lengths ``s [N]`` (left turns increase it),
         interpolated between segment midpoints and clamped at the route's ends."""

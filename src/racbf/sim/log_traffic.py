@@ -18,10 +18,11 @@ from racbf.data.recording import AgentStates
 from racbf.data.route import Route
 from racbf.data.scene import Scene
 from racbf.geometry import arctan2, wrap_angle
-from racbf.sim import path_kernel
+from racbf.sim import path_kernel, replay_kernel
 from racbf.sim.agents import EGO_ID
 
 OTHERS_MODES = ("replay", "idm")
+_NO_STATES = np.zeros((0, 4))  # the driver states of a replay without drivers
 
 
 def resample_path(points: np.ndarray, spacing: float = 1.0) -> np.ndarray:
@@ -116,12 +117,15 @@ class LogTraffic:
     def _agents(self) -> AgentStates:
         states, valid = interpolate_states(self.scene, self.time)
         d = self.drivers
-        if d.count:
-            live = d.active & ~d.done
-            valid[d.rows] = live
-            states[d.rows[live]] = d.states()[live]
-        valid[self.ego_index] = False
-        idx = np.flatnonzero(valid)
+        idx, present = replay_kernel.present_agents(
+            states,
+            valid,
+            d.rows,
+            d.active,
+            d.done,
+            d.states() if d.count else _NO_STATES,
+            self.ego_index,
+        )
         if self._present is None or not np.array_equal(self._present[0], idx):
             sc = self.scene
             extents = sc.extents[idx].astype(float)
@@ -133,7 +137,7 @@ class LogTraffic:
                 extents,
             )
         _, ids, types, extents = self._present
-        return AgentStates(ids, types, extents, states[idx].astype(float))
+        return AgentStates(ids, types, extents, present)
 
     def step(self, ego_next: np.ndarray | None = None) -> None:
         """Drivers decide on the current state (ego included), then everyone moves by dt."""
@@ -154,12 +158,12 @@ class LogTraffic:
         """Every driver's IDM step at once on the same snapshot ``others [M, 4]``: a driver not
         yet active becomes active (and moves from the next step on)."""
         d, cfg, dt = self.drivers, self.config, self.dt
-        moving = np.flatnonzero(d.active & ~d.done)
-        arriving = ~d.active & ~d.done & (self.time + dt >= d.start_time - 1e-9)
-        d.active |= arriving
+        moving = replay_kernel.moving_drivers(d.active, d.done, d.start_time, self.time + dt)
         if len(moving) == 0:
             return
-        me = d.states()[moving]
+        me_xy, me_s, corridor, me_extents, v, limit = replay_kernel.moving_inputs(
+            moving, d.states(), d.s, d.extents, d.v, d.limit, float(cfg.corridor_margin)
+        )
         # the pairs that can be leaders (the others are never inside the corridor ahead)
         row, agent, s, lateral, seg_x, seg_y = path_kernel.project_leaders(
             d.points,
@@ -168,11 +172,11 @@ class LogTraffic:
             d.boxes,
             d.box_offsets,
             moving,
-            np.ascontiguousarray(me[:, :2]),
+            me_xy,
             others,
             cfg.leader_range + 10.0,
-            d.s[moving],
-            0.5 * d.extents[moving, 1] + cfg.corridor_margin,
+            me_s,
+            corridor,
             0.5 * np.hypot(extents[:, 0], extents[:, 1]),
             cfg.leader_range,
         )
@@ -185,19 +189,17 @@ class LogTraffic:
             lateral,
             np.sin(rel),
             np.cos(rel),
-            d.s[moving],
-            d.extents[moving],
+            me_s,
+            me_extents,
             others,
             extents,
             cfg.leader_range,
             cfg.corridor_margin,
         )
-        v = d.v[moving]
-        acc = idm_accelerations(v, d.limit[moving], has, gap, speed, cfg)
-        acc = np.maximum(np.maximum(acc, -v / dt), cfg.bounds.accel[0])
-        d.s[moving] += v * dt + 0.5 * acc * dt**2
-        d.v[moving] = np.maximum(v + acc * dt, 0.0)
-        d.done[moving] = d.s[moving] >= d.length[moving]
+        acc = idm_accelerations(v, limit, has, gap, speed, cfg)
+        replay_kernel.advance(
+            moving, acc, v, d.s, d.v, d.done, d.length, dt, dt**2, float(cfg.bounds.accel[0])
+        )
         d.invalidate()
 
 
@@ -271,8 +273,9 @@ class _Drivers:
         """``[D, 4]`` (x, y, v, θ) of every driver on its path (θ along the path at s)."""
         if self._states is None:
             xy, chord = route_kernel.path_poses(self.points, self.arc, self.offsets, self.s)
-            heading = arctan2(chord[:, 1], chord[:, 0])
-            self._states = np.column_stack((xy, self.v, heading))
+            out = np.empty((len(self.s), 4))
+            out[:, :2], out[:, 2], out[:, 3] = xy, self.v, arctan2(chord[:, 1], chord[:, 0])
+            self._states = out
         return self._states
 
     def invalidate(self) -> None:
