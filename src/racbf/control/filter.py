@@ -110,8 +110,10 @@ import numpy as np
 
 from racbf.arrays import like, numpy64, numpy_bool
 from racbf.barrier import BarrierConfig
+from racbf.barrier_kernel import kernel_array
 from racbf.config import validate_finite
 from racbf.constraints import InputBounds
+from racbf.control.filter_kernel import masked, total_violation
 from racbf.control.qp import DEFAULT_SLACK_PENALTY, SOLVERS, neighbour_rows, solve_arrays
 from racbf.control.road import RoadConfig, RoadRows
 from racbf.control.rows import (
@@ -439,8 +441,12 @@ def solve_rows(
 
 def _total_violation(rows: AffineRows, u: np.ndarray) -> np.ndarray:
     """``[B]`` the summed violation max(0, −(lg·u + offset)) of the used rows at ``u [B, 2]``."""
-    value = (rows.lg * u[:, None, :]).sum(-1) + rows.offset
-    return np.where(rows.mask, np.maximum(-value, 0.0), 0.0).sum(-1)
+    return total_violation(
+        kernel_array(rows.lg, np.float64),
+        kernel_array(rows.offset, np.float64),
+        kernel_array(rows.mask, np.bool_),
+        kernel_array(u, np.float64),
+    )
 
 
 def road_affine(road: RoadRows, priority: float) -> AffineRows:
@@ -650,8 +656,7 @@ def _least_worst(
 
 def _masked(values: Any, mask: np.ndarray) -> np.ndarray:
     """float64 values with the padding rows zeroed (their values may be anything)."""
-    array = numpy64(values)
-    return np.where(mask[..., None] if array.ndim == 3 else mask, array, 0.0)
+    return masked(kernel_array(numpy64(values), np.float64), kernel_array(mask, np.bool_))
 
 
 def _box(bounds: InputBounds) -> tuple[np.ndarray, np.ndarray]:

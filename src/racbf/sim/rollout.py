@@ -29,6 +29,7 @@ from racbf.geometry import box_signed_distance
 from racbf.sim import overlap_kernel
 from racbf.sim.agents import EGO_ID
 from racbf.sim.metrics import drivable_area, off_road_flags
+from racbf.sim.neighbour_kernel import nearest_within
 from racbf.sim.scenarios import ScenarioSpec, World, build_world
 
 
@@ -101,9 +102,8 @@ class RolloutResult:
 
 
 def _neighbours(ego: np.ndarray, agents: AgentStates, radius: float) -> np.ndarray:
-    d = np.linalg.norm(agents.states[:, :2] - ego[:2], axis=1)
-    near = np.flatnonzero(d <= radius)
-    return near[np.argsort(d[near], kind="stable")]
+    """The agents within ``radius`` of the ego, nearest first (:mod:`racbf.sim.neighbour_kernel`)."""
+    return nearest_within(agents.states, ego, radius)
 
 
 def first_overlap(
