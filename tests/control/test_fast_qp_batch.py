@@ -40,3 +40,27 @@ def test_short_lists_are_sorted_as_a_stable_argsort():
         keys = r.integers(0, 4, fast_qp._SMALL_SORT).astype(float)  # many ties
         fast_qp._insertion_argsort(keys, count, order)
         assert np.array_equal(order[:count], np.argsort(keys[:count], kind="stable"))
+
+
+def test_threaded_batches_equal_the_serial_pass():
+    """The threaded pass (batches of 2·CHUNK problems and more) gives the serial pass's u and
+    slack bit for bit, with per-problem weights and boxes."""
+    r = np.random.default_rng(7)
+    batch, rows = 2 * fast_qp.CHUNK + 37, 9
+    args = [
+        r.normal(0.0, 2.0, (batch, 2)),
+        r.normal(0.0, 1.0, (batch, rows, 2)),
+        r.normal(0.0, 2.0, (batch, rows)),
+        r.random((batch, rows)) < 0.8,
+        np.tile(LOWER, (batch, 1)) * r.uniform(0.5, 1.0, (batch, 1)),
+        np.tile(UPPER, (batch, 1)),
+        np.sqrt(r.uniform(0.2, 5.0, (batch, 2))),
+        1e3,
+    ]
+    outputs = []
+    for solve in (fast_qp._solve_all, fast_qp._solve_all_threaded):
+        u, slack = np.empty((batch, 2)), np.empty((batch, rows))
+        solve(*args, u, slack)
+        outputs.append((u, slack))
+    assert outputs[0][0].tobytes() == outputs[1][0].tobytes()
+    assert outputs[0][1].tobytes() == outputs[1][1].tobytes()

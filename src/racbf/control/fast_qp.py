@@ -90,7 +90,8 @@ def solve_weighted(
     """
     shape = u_des.shape
     u, slack = np.empty(shape), np.empty(mask.shape)
-    _solve_all(
+    solve = _solve_all_threaded if shape[0] >= 2 * CHUNK else _solve_all
+    solve(
         _c64(u_des),
         _c64(a),
         _c64(b),
@@ -124,7 +125,8 @@ def _rows_of(x: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
 # no fast-math: u_des·√w, a/√w, the box·√w, then u'/√w clipped, each rounded as numpy rounds
 # the same elementwise operations
 @numba.njit(cache=True)
-def _solve_all(u_des, a, b, mask, lower, upper, root_w, rho, u, slack):
+def _solve_range(u_des, a, b, mask, lower, upper, root_w, rho, u, slack, first, stop):
+    """Problems ``first`` to ``stop − 1``, one after another, with scratch of their own."""
     rows = a.shape[1]
     # scratch for one agent at a time, sized for all N rows crossing the box
     lines = np.empty((rows + 4, 6))
@@ -144,7 +146,7 @@ def _solve_all(u_des, a, b, mask, lower, upper, root_w, rho, u, slack):
     )
     scaled_a = np.empty((rows, 2))
     target, low, high, out = np.empty(2), np.empty(2), np.empty(2), np.empty(2)
-    for p in range(u_des.shape[0]):
+    for p in range(first, stop):
         w = root_w[p]
         for c in range(2):
             target[c] = u_des[p, c] * w[c]
@@ -157,6 +159,25 @@ def _solve_all(u_des, a, b, mask, lower, upper, root_w, rho, u, slack):
         for k in range(rows):
             value = a[p, k, 0] * u[p, 0] + a[p, k, 1] * u[p, 1] + b[p, k]
             slack[p, k] = max(-value, 0.0) if mask[p, k] else 0.0
+
+
+@numba.njit(cache=True)
+def _solve_all(u_des, a, b, mask, lower, upper, root_w, rho, u, slack):
+    _solve_range(u_des, a, b, mask, lower, upper, root_w, rho, u, slack, 0, u_des.shape[0])
+
+
+#: problems per unit of threaded work; batches of at least two units run on numba's threads
+#: (each problem is solved alone, so the answers do not depend on the threads)
+CHUNK = 64
+
+
+@numba.njit(cache=True, parallel=True)
+def _solve_all_threaded(u_des, a, b, mask, lower, upper, root_w, rho, u, slack):
+    count = u_des.shape[0]
+    for chunk in numba.prange((count + CHUNK - 1) // CHUNK):
+        first = chunk * CHUNK
+        stop = min(count, first + CHUNK)
+        _solve_range(u_des, a, b, mask, lower, upper, root_w, rho, u, slack, first, stop)
 
 
 @numba.njit(cache=True)
