@@ -317,30 +317,12 @@ def stacked_rows(
             np.zeros((batch, 0), bool),
             np.zeros(0),
         )
-    pairs, extra = num * groups, mask.shape[1]
-    slot_lg, slot_offset = np.zeros((batch, num, groups, 2)), np.zeros((batch, num, groups))
-    slot_used = np.zeros((batch, num, groups), dtype=bool)
-    all_lg, all_offset = np.empty((batch, pairs + extra, 2)), np.empty((batch, pairs + extra))
-    all_used = np.empty((batch, pairs + extra), dtype=bool)
-    finite = _stacked_rows(
-        kernel_array(table.b, np.int64),
-        kernel_array(table.n, np.int64),
-        kernel_array(table.group, np.int64),
-        kernel_array(table.packed, np.float64),
-        kernel_array(table.offset, np.float64),
-        kernel_array(lg, np.float64),
-        kernel_array(offset, np.float64),
-        kernel_array(mask, np.bool_),
-        weight,
-        slot_lg,
-        slot_offset,
-        slot_used,
-        all_lg,
-        all_offset,
-        all_used,
-    )
-    row_weight = np.ones(pairs + extra)
-    row_weight[pairs:] = weight
+    slots = [kernel_array(a, np.int64) for a in (table.b, table.n, table.group)]
+    values = [kernel_array(a, np.float64) for a in (table.packed, table.offset, lg, offset)]
+    flags = kernel_array(mask, np.bool_)
+    weights = kernel_array(weight, np.float64)
+    out = _stacked_rows(*slots, *values, flags, weights, batch, num, groups)
+    slot_lg, slot_offset, slot_used, all_lg, all_offset, all_used, row_weight, finite = out
     return (
         (slot_lg, slot_offset, slot_used),
         (all_lg, all_offset, all_used),
@@ -352,18 +334,20 @@ def stacked_rows(
 # no fast-math: values copied, an affine row's padding zeroed and the row times its weight
 # (itself at weight 1), as numpy's where and product give them
 @numba.njit(cache=True)
-def _stacked_rows(
-    b, n, group, packed, offset, lg, off, mask, weight,
-    slot_lg, slot_offset, slot_used, all_lg, all_offset, all_used,
-):  # fmt: skip
-    batch, num, groups = slot_used.shape
+def _stacked_rows(b, n, group, packed, offset, lg, off, mask, weight, batch, num, groups):
+    pairs, extra = num * groups, mask.shape[1]
+    slot_lg, slot_offset = np.zeros((batch, num, groups, 2)), np.zeros((batch, num, groups))
+    slot_used = np.zeros((batch, num, groups), dtype=np.bool_)
+    all_lg, all_offset = np.empty((batch, pairs + extra, 2)), np.empty((batch, pairs + extra))
+    all_used = np.empty((batch, pairs + extra), dtype=np.bool_)
+    row_weight = np.ones(pairs + extra)
+    row_weight[pairs:] = weight
     for k in range(b.shape[0]):
         slot_lg[b[k], n[k], group[k], 0] = packed[k, 3]
         slot_lg[b[k], n[k], group[k], 1] = packed[k, 4]
         slot_offset[b[k], n[k], group[k]] = offset[k]
         slot_used[b[k], n[k], group[k]] = True
     finite = True
-    pairs = num * groups
     for i in range(batch):
         for j in range(num):
             for g in range(groups):
@@ -389,7 +373,7 @@ def _stacked_rows(
                 and math.isfinite(values[1])
                 and math.isfinite(values[2])
             )
-    return finite
+    return slot_lg, slot_offset, slot_used, all_lg, all_offset, all_used, row_weight, finite
 
 
 def slot_values(
