@@ -499,7 +499,12 @@ class _FeatureMaker:
         return tuple(c[:count] for c in columns), tuple(c[count:] for c in columns)
 
 
-def _valid_step(inputs: tuple[object, ...]) -> tuple[np.ndarray, ...] | None:
+#: a step's checked inputs: ego [4], its extent [2], the others [N, 4], their extents [N, 2],
+#: u_des [2] and the yaw rates [1, N] (or None)
+StepInputs = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]
+
+
+def _valid_step(inputs: tuple[object, ...]) -> StepInputs | None:
     """:meth:`SafetyFilter.step`'s inputs as float64 arrays (the yaw rates ``[1, N]`` or None)
     when every check of :func:`_checked_step` passes, in compiled passes; None when one
     fails (then :func:`_checked_step` says which). ``inputs``: ego_state, ego_extent,
@@ -530,7 +535,7 @@ def _valid_step(inputs: tuple[object, ...]) -> tuple[np.ndarray, ...] | None:
     return ego, extent, others, sizes, desired, None if rates is None else rates[None]
 
 
-def _checked_step(inputs: tuple[object, ...]) -> tuple[np.ndarray, ...]:
+def _checked_step(inputs: tuple[object, ...]) -> StepInputs:
     """:meth:`SafetyFilter.step`'s inputs checked one by one: ValueError naming the first that
     has a wrong shape or a non-finite entry, or an extent that is not > 0 (``inputs`` as for
     :func:`_valid_step`)."""

@@ -317,11 +317,14 @@ def stacked_rows(
             np.zeros((batch, 0), bool),
             np.zeros(0),
         )
-    slots = [kernel_array(a, np.int64) for a in (table.b, table.n, table.group)]
-    values = [kernel_array(a, np.float64) for a in (table.packed, table.offset, lg, offset)]
-    flags = kernel_array(mask, np.bool_)
-    weights = kernel_array(weight, np.float64)
-    out = _stacked_rows(*slots, *values, flags, weights, batch, num, groups)
+    b, n, group = (kernel_array(a, np.int64) for a in (table.b, table.n, table.group))
+    packed, table_offset, rows_lg, rows_offset = (
+        kernel_array(a, np.float64) for a in (table.packed, table.offset, lg, offset)
+    )
+    flags, weights = kernel_array(mask, np.bool_), kernel_array(weight, np.float64)
+    out = _stacked_rows(
+        b, n, group, packed, table_offset, rows_lg, rows_offset, flags, weights, batch, num, groups
+    )
     slot_lg, slot_offset, slot_used, all_lg, all_offset, all_used, row_weight, finite = out
     return (
         (slot_lg, slot_offset, slot_used),
