@@ -87,8 +87,6 @@ class SceneRecorder:
         self._final = 0
         self._extents: np.ndarray | None = None  # self.extents as an array
         self._rows: dict[int, tuple[tuple[str, ...], np.ndarray]] = {}  # id(ids) -> (ids, rows)
-        self._timestamps = np.arange(num_steps) * dt  # every snapshot's times are a view
-        self._timestamps.flags.writeable = False
 
     def record(self, step: int, agents: AgentStates) -> None:
         rows = self._rows_of(agents)
@@ -149,9 +147,7 @@ class SceneRecorder:
     def scene(self, upto: int, exact_inputs: dict[str, np.ndarray] | None = None) -> Scene:
         """Steps 0..upto; inputs by finite differences except ``exact_inputs[id] [≤upto+1, 2]``."""
         a, t = len(self.index), upto + 1
-        # read-only views: the recorder writes only later steps (or new, larger arrays)
-        states, valid = self.states[:a, :t], self.valid[:a, :t]
-        states.flags.writeable = valid.flags.writeable = False
+        states, valid = self.states[:a, :t].copy(), self.valid[:a, :t].copy()
         inputs = self._difference_inputs(a, t)
         for agent_id, u in (exact_inputs or {}).items():
             n = min(len(u), t)
@@ -159,7 +155,7 @@ class SceneRecorder:
         return Scene(
             scene_id=self.scene_id,
             dt=self.dt,
-            timestamps=self._timestamps[:t],
+            timestamps=np.arange(t) * self.dt,
             agent_ids=list(self.index),
             agent_types=list(self.types),
             extents=self._extents_array(a),

@@ -150,6 +150,65 @@ def warm_kernels() -> None:
         np.zeros((1, 2)),
         np.zeros((1, 2)),
     )
+    _warm_closed_loop(points, others)
+    _warm_component()
+
+
+def _warm_closed_loop(points: np.ndarray, others: np.ndarray) -> None:
+    """The closed loop's own passes: the backup arcs along a route, the neighbour search, the
+    road rows' padding and violation, the threaded QP of a large batch and the log replay's
+    step over its drivers."""
+    from racbf.control import fast_qp
+    from racbf.control.filter_kernel import masked, total_violation
+    from racbf.control.road import RoadConfig, backup_arcs
+    from racbf.data.route import Route
+    from racbf.sim import replay_kernel
+    from racbf.sim.neighbour_kernel import nearest_within
+
+    ego = np.array([[1.0, 0.5, 10.0, 0.0]])
+    backup_arcs(Route(points, np.full(len(points), 10.0)), ego, 1.0, RoadConfig())
+    nearest_within(others, ego[0], 30.0)
+    lg, offset, used = np.zeros((1, 3, 2)), np.zeros((1, 3)), np.ones((1, 3), bool)
+    total_violation(masked(lg, used), masked(offset, used), used, np.zeros((1, 2)))
+    batch = 2 * fast_qp.CHUNK
+    fast_qp.solve_batch(
+        np.zeros((batch, 2)),
+        np.ones((batch, 1, 2)),
+        np.ones((batch, 1)),
+        np.ones((batch, 1), bool),
+        np.array([-9.0, -0.5]),
+        np.array([3.0, 0.5]),
+        1.0e3,
+    )
+    drivers, flags = np.zeros((2, 4)), np.zeros(2, bool)
+    moving = replay_kernel.moving_drivers(flags.copy(), flags.copy(), np.zeros(2), 0.1)
+    v = replay_kernel.moving_inputs(
+        moving, drivers, np.zeros(2), np.ones((2, 2)), np.zeros(2), np.ones(2), 0.3
+    )[4]
+    acc, state = np.zeros(len(moving)), (np.zeros(2), np.zeros(2), flags.copy(), np.ones(2))
+    replay_kernel.advance(moving, acc, v, *state, 0.1, 0.01, -8.0)
+    replay_kernel.present_agents(
+        np.zeros((3, 4)), np.ones(3, bool), np.arange(2), flags, flags, drivers, 0
+    )
+
+
+def _warm_component() -> None:
+    """One step of :class:`racbf.SafetyFilter` with a neighbour and a road (its input checks,
+    its rows' checks and the scatter of h)."""
+    from racbf.agents.road import Road
+    from racbf.agents.safety import SafetyFilter
+
+    road = Road.from_polygons([np.array([[-50.0, -6.0], [50.0, -6.0], [50.0, 6.0], [-50.0, 6.0]])])
+    car = np.array([4.5, 1.9])
+    SafetyFilter().step(
+        np.array([0.0, 0.0, 10.0, 0.0]),
+        car,
+        np.array([[15.0, 0.5, 5.0, 0.0]]),
+        car[None],
+        np.zeros(2),
+        others_yaw_rate=np.zeros(1),
+        road=road,
+    )
 
 
 @contextlib.contextmanager
