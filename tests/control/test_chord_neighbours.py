@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from racbf.agents.filtered import FilteredEgo
-from racbf.agents.prediction import chord_neighbours, yaw_rates
+from racbf.agents.prediction import chord_neighbours, with_chord_neighbours, yaw_rates
 from racbf.data.scene import Scene
 from racbf.pipelines.evaluate import DT, HORIZON_S, EvaluationConfig
 from racbf.sim.rollout import RolloutConfig, rollout
@@ -98,6 +98,25 @@ def test_only_turning_neighbours_get_a_chord():
     assert source.tolist() == [1, 2]
     np.testing.assert_allclose(chords[:, 3], [1.0 - 0.15, 2.0 + 0.03])
     np.testing.assert_array_equal(chords[:, :3], states[1:, :3])
+
+
+def test_the_compiled_pass_appends_the_chord_neighbours_and_their_boxes():
+    rng = np.random.default_rng(4)
+    for count in (0, 1, 3, 12, 40):
+        states = rng.normal(size=(count, 4)) * [20.0, 20.0, 8.0, 3.0]
+        extents = rng.uniform(1.0, 5.0, (count, 2))
+        rates = rng.normal(0.0, 0.2, count)
+        rates[rng.random(count) < 0.1] = np.nan  # a NaN yaw rate turns nobody
+        chords, source = chord_neighbours(states, rates, 1.0, 0.05)
+        got_states, got_extents, got_source = with_chord_neighbours(
+            states, extents, rates, 1.0, 0.05
+        )
+        assert np.array_equal(got_source, source)
+        if source.size == 0:
+            assert got_states is states and got_extents is extents
+            continue
+        assert got_states.tobytes() == np.concatenate((states, chords)).tobytes()
+        assert got_extents.tobytes() == np.concatenate((extents, extents[source])).tobytes()
 
 
 def test_the_chord_rows_keep_the_ego_clear_of_a_car_circulating_in_a_roundabout():

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from racbf.agents.base import EgoObservation, PolicyOutput
-from racbf.agents.prediction import chord_neighbours, yaw_rates
+from racbf.agents.prediction import with_chord_neighbours, yaw_rates
 from racbf.agents.timing import StageTimer
 from racbf.constraints import InputBounds, bounded_gamma
 from racbf.control.filter import FilterConfig, SafetyFilter
@@ -157,12 +157,10 @@ class FilteredEgo:
         # clipped to the box 𝒰_j the unicycle model allows (logged headings jitter: a pedestrian's
         # read up to 15 rad/s on an AV2 log)
         rates = _clip(yaw_rates(obs.scene, obs.step, obs.neighbour_ids), *cfg.other_bounds.yaw_rate)
-        chords, source = chord_neighbours(states, rates, cfg.barrier.horizon, cfg.chord_min_rate)
-        if source.size == 0:
-            return states, extents, gamma
-        states = np.concatenate((states, chords))
-        extents = np.concatenate((extents, extents[source]))
-        if gamma is not None:
+        states, extents, source = with_chord_neighbours(
+            states, extents, rates, cfg.barrier.horizon, cfg.chord_min_rate
+        )
+        if gamma is not None and source.size:
             gamma = np.concatenate((gamma, gamma[:, source]), 1)
         return states, extents, gamma
 

@@ -203,6 +203,14 @@ def idm_accelerations(
         np.asarray(has_leader, dtype=np.bool_),
         np.asarray(gap, dtype=np.float64),
         np.asarray(v_lead, dtype=np.float64),
+        *idm_parameters(config),
+    )
+
+
+def idm_parameters(config: NominalConfig) -> tuple[float, ...]:
+    """The IDM parameters of :func:`racbf.agents.route_kernel.idm_many` (a_max, b, δ, s₀, T,
+    the floor at a closed gap, and the square's exponent 2.0) from ``config``."""
+    return (
         float(config.accel_max),
         float(config.decel_comfort),
         float(config.delta),

@@ -19,6 +19,7 @@ import math
 import numba
 import numpy as np
 
+from racbf.barrier_kernel import kernel_array
 from racbf.data.scene import Scene
 
 
@@ -101,3 +102,52 @@ def chord_neighbours(
     chords = states[source].copy()
     chords[:, 3] += 0.5 * rates[source] * horizon
     return chords, source
+
+
+def with_chord_neighbours(
+    states: np.ndarray, extents: np.ndarray, rates: np.ndarray, horizon: float, min_rate: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The neighbours followed by their chord neighbours (:func:`chord_neighbours`, the same
+    numbers): states ``[N + M, 4]``, extents ``[N + M, 2]`` (each chord neighbour its car's)
+    and ``source [M]``; ``states`` and ``extents [N, 2]`` themselves where no one turns. One
+    compiled pass for float64 arrays."""
+    arrays = (states, extents, rates)
+    if not all(isinstance(a, np.ndarray) and a.dtype == np.float64 for a in arrays):
+        chords, source = chord_neighbours(states, rates, horizon, min_rate)
+        if source.size == 0:
+            return states, extents, source
+        return np.concatenate((states, chords)), np.concatenate((extents, extents[source])), source
+    both, sizes, source = _with_chords(
+        kernel_array(states, np.float64),
+        kernel_array(extents, np.float64),
+        kernel_array(rates, np.float64),
+        float(horizon),
+        float(min_rate),
+    )
+    if source.size == 0:
+        return states, extents, source
+    return both, sizes, source
+
+
+# no fast-math: the chord's heading θ + (0.5 ω)·T rounded as chord_neighbours' numpy rounds it
+@numba.njit(cache=True)
+def _with_chords(states, extents, rates, horizon, min_rate):
+    count = states.shape[0]
+    turning = 0
+    for k in range(count):
+        turning += abs(rates[k]) > min_rate
+    both = np.empty((count + turning, 4))
+    sizes = np.empty((count + turning, 2))
+    source = np.empty(turning, np.int64)
+    both[:count] = states
+    sizes[:count] = extents
+    q = count
+    for k in range(count):
+        if abs(rates[k]) > min_rate:
+            source[q - count] = k
+            for c in range(3):
+                both[q, c] = states[k, c]
+            both[q, 3] = states[k, 3] + 0.5 * rates[k] * horizon
+            sizes[q, 0], sizes[q, 1] = extents[k, 0], extents[k, 1]
+            q += 1
+    return both, sizes, source

@@ -128,6 +128,7 @@ from racbf.control.rows import (
     slot_values,
     stacked_rows,
 )
+from racbf.finite import all_finite
 from racbf.gamma import GAMMA_BOUNDS
 
 if TYPE_CHECKING:  # tensors are taken and given back, torch itself is not needed
@@ -345,7 +346,7 @@ class SafetyFilter:
             table, m.shape, affine
         )
         lg, offset, used = slot_rows
-        if cfg.mode != "none" and not (finite and np.isfinite(u_np).all()):
+        if cfg.mode != "none" and not (finite and all_finite(kernel_array(u_np, np.float64))):
             raise ValueError("u_des, lg or offset contains NaN or inf in an unmasked row")
         pairs = m.shape[1] * lg.shape[2]  # rows [0, pairs) are pair rows, the rest affine rows
 
@@ -450,9 +451,9 @@ def _total_violation(rows: AffineRows, u: np.ndarray) -> np.ndarray:
 
 
 def road_affine(road: RoadRows, priority: float) -> AffineRows:
-    """The road-boundary rows as :class:`AffineRows` of weight ``priority`` (padding zeroed)."""
-    mask = numpy_bool(road.mask)
-    return AffineRows(_masked(road.lg, mask), _masked(road.offset, mask), mask, None, priority)
+    """The road-boundary rows as :class:`AffineRows` of weight ``priority`` (float64 numpy;
+    the padding as it is: no consumer of AffineRows reads it)."""
+    return AffineRows(numpy64(road.lg), numpy64(road.offset), numpy_bool(road.mask), None, priority)
 
 
 def checked_rows(rows: AffineRows, batch: int) -> AffineRows:

@@ -123,19 +123,13 @@ class SceneRecorder:
         self.extents.append(np.array(extent, dtype=float))
         return row
 
-    def _difference_inputs(self, a: int, t: int) -> np.ndarray:
-        """:func:`finite_difference_inputs` of steps 0..t-1 of the first a agents ``[a, t, 2]``:
-        the kept steps, and those from ``_final`` on by differences over their neighbours."""
+    def _snapshot(self, a: int, t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Copies of the first a agents' states ``[a, t, 4]`` and valid flags ``[a, t]`` over
+        steps 0..t-1, and their :func:`finite_difference_inputs` ``[a, t, 2]``: the kept
+        steps, and those from ``_final`` on by differences over their neighbours."""
         lo = min(self._final, t - 1)
-        start = max(lo - 1, 0)
-        new = finite_difference_inputs(self.states[:a, start:t], self.valid[:a, start:t], self.dt)[
-            :, lo - start :
-        ]
-        self._inputs[:a, lo : t - 1] = new[:, :-1]  # the last step's differs once t grows
+        out = _snapshot(self.states, self.valid, self._inputs, a, t, lo, float(self.dt))
         self._final = max(self._final, t - 1)
-        out = np.empty((a, t, 2))
-        out[:, :lo] = self._inputs[:a, :lo]
-        out[:, lo:] = new
         return out
 
     def _extents_array(self, a: int) -> np.ndarray:
@@ -147,8 +141,7 @@ class SceneRecorder:
     def scene(self, upto: int, exact_inputs: dict[str, np.ndarray] | None = None) -> Scene:
         """Steps 0..upto; inputs by finite differences except ``exact_inputs[id] [≤upto+1, 2]``."""
         a, t = len(self.index), upto + 1
-        states, valid = self.states[:a, :t].copy(), self.valid[:a, :t].copy()
-        inputs = self._difference_inputs(a, t)
+        states, valid, inputs = self._snapshot(a, t)
         for agent_id, u in (exact_inputs or {}).items():
             n = min(len(u), t)
             inputs[self.index[agent_id], :n] = u[:n]
@@ -165,3 +158,34 @@ class SceneRecorder:
             map=self.map,
             ego_id=self.ego_id,
         )
+
+
+@numba.njit(cache=True)
+def _snapshot(states, valid, inputs, a, t, lo, dt):
+    """:meth:`SceneRecorder._snapshot` in one pass: the copies, and the differences of steps
+    ``lo`` on taken over the window from ``lo - 1`` (as :func:`finite_difference_inputs` of
+    that window), written into the kept ``inputs`` up to step t - 2 (the last step's differs
+    once t grows)."""
+    start = max(lo - 1, 0)
+    window = np.zeros((a, t - start, 2))
+    _differences(
+        np.ascontiguousarray(states[:a, start:t]),
+        np.ascontiguousarray(valid[:a, start:t]),
+        dt,
+        window,
+    )
+    states_out = np.empty((a, t, 4))
+    valid_out = np.empty((a, t), np.bool_)
+    out = np.empty((a, t, 2))
+    for i in range(a):
+        for k in range(t):
+            for c in range(4):
+                states_out[i, k, c] = states[i, k, c]
+            valid_out[i, k] = valid[i, k]
+        for k in range(lo):
+            out[i, k, 0], out[i, k, 1] = inputs[i, k, 0], inputs[i, k, 1]
+        for k in range(lo, t):
+            out[i, k, 0], out[i, k, 1] = window[i, k - start, 0], window[i, k - start, 1]
+            if k < t - 1:
+                inputs[i, k, 0], inputs[i, k, 1] = out[i, k, 0], out[i, k, 1]
+    return states_out, valid_out, out

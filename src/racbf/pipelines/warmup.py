@@ -31,14 +31,14 @@ def warm_kernels() -> None:
     control filter's values per neighbour slot."""
     from racbf.agents import route_kernel
     from racbf.agents.nominal import NominalConfig, idm_accelerations
-    from racbf.agents.prediction import median_turns
+    from racbf.agents.prediction import median_turns, with_chord_neighbours
     from racbf.barrier import BarrierConfig
     from racbf.barrier_kernel import PARALLEL_MIN_PAIRS, barrier_terms_packed
     from racbf.control import fast_qp
     from racbf.control.filter import FilterConfig
     from racbf.control.road import RoadConfig, road_rows, segment_joints
     from racbf.control.rows import AffineRows, row_groups, row_table, slot_values, stacked_rows
-    from racbf.data.recording import finite_difference_inputs
+    from racbf.data.recording import AgentStates, SceneRecorder, finite_difference_inputs
     from racbf.sim import overlap_kernel, path_kernel
 
     config, nominal = BarrierConfig(), NominalConfig(extra_accel=0.0)
@@ -140,8 +140,12 @@ def warm_kernels() -> None:
     # the yaw rates of the chord neighbours: one agent over four steps
     headings = np.zeros((1, 4, 4))
     median_turns(headings, np.ones((1, 4), bool), np.zeros(1, np.int64), 0, 3, np.zeros(1))
+    with_chord_neighbours(np.zeros((1, 4)), np.ones((1, 2)), np.ones(1), 1.0, 0.05)
     # the recorder's inputs and the control filter's values per neighbour slot
     finite_difference_inputs(headings, np.ones((1, 4), bool), 0.1)
+    recorder = SceneRecorder("warm-up", 0.1, 3, None)
+    recorder.record(0, AgentStates(("a",), ("vehicle",), np.ones((1, 2)), np.zeros((1, 4))))
+    recorder.scene(0)
     slot_values(
         np.zeros((1, 1, 1, 2)),
         np.zeros((1, 1, 1)),
@@ -158,6 +162,7 @@ def _warm_closed_loop(points: np.ndarray, others: np.ndarray) -> None:
     """The closed loop's own passes: the backup arcs along a route, the neighbour search, the
     road rows' padding and violation, the threaded QP of a large batch and the log replay's
     step over its drivers."""
+    from racbf.agents.nominal import NominalConfig, idm_parameters
     from racbf.control import fast_qp
     from racbf.control.filter_kernel import masked, total_violation
     from racbf.control.road import RoadConfig, backup_arcs
@@ -187,8 +192,33 @@ def _warm_closed_loop(points: np.ndarray, others: np.ndarray) -> None:
     )[4]
     acc, state = np.zeros(len(moving)), (np.zeros(2), np.zeros(2), flags.copy(), np.ones(2))
     replay_kernel.advance(moving, acc, v, *state, 0.1, 0.01, -8.0)
+    pair = np.zeros(1, np.int64)
+    replay_kernel.drive(
+        (pair, pair, np.zeros(1), np.zeros(1), np.zeros(1), np.ones(1)),
+        (np.zeros(len(moving)), np.ones((len(moving), 2)), drivers, np.ones((2, 2)), 80.0, 0.3),
+        idm_parameters(NominalConfig(extra_accel=0.0)),
+        moving,
+        v,
+        np.ones(len(moving)),
+        *state,
+        0.1,
+        0.01,
+        -8.0,
+    )
     replay_kernel.present_agents(
         np.zeros((3, 4)), np.ones(3, bool), np.arange(2), flags, flags, drivers, 0
+    )
+    replay_kernel.log_agents(
+        np.zeros((3, 2, 4)),
+        np.ones((3, 2), bool),
+        0,
+        0.5,
+        False,
+        np.arange(2),
+        flags,
+        flags,
+        drivers,
+        0,
     )
 
 

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from racbf.agents import route_kernel
-from racbf.agents.nominal import NominalConfig, idm_accelerations
+from racbf.agents.nominal import NominalConfig, idm_parameters
+from racbf.barrier_kernel import kernel_array
 from racbf.data.recording import AgentStates
 from racbf.data.route import Route
 from racbf.data.scene import Scene
@@ -37,13 +38,21 @@ def resample_path(points: np.ndarray, spacing: float = 1.0) -> np.ndarray:
     return np.stack([np.interp(s, arc, points[:, 0]), np.interp(s, arc, points[:, 1])], -1)
 
 
-def interpolate_states(scene: Scene, t: float) -> tuple[np.ndarray, np.ndarray]:
-    """Scene states at time ``t`` by linear interpolation -> (``[A, 4]``, valid ``[A]``)."""
-    stamps = scene.timestamps
+def sample_interval(stamps: np.ndarray, t: float) -> tuple[int, float, bool]:
+    """Where time ``t`` (s) falls among the samples ``stamps [T]``: (i, w, exact), sample i
+    alone when ``exact`` (at it within 1e-9 s, or at or past the last), else between samples
+    i and i + 1 at weight w."""
     i = min(max(int(np.searchsorted(stamps, t, side="right")) - 1, 0), len(stamps) - 1)
     if i == len(stamps) - 1 or abs(t - stamps[i]) < 1e-9:
+        return i, 0.0, True
+    return i, (t - stamps[i]) / (stamps[i + 1] - stamps[i]), False
+
+
+def interpolate_states(scene: Scene, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """Scene states at time ``t`` by linear interpolation -> (``[A, 4]``, valid ``[A]``)."""
+    i, w, exact = sample_interval(scene.timestamps, t)
+    if exact:
         return scene.states[:, i].copy(), scene.valid[:, i].copy()
-    w = (t - stamps[i]) / (stamps[i + 1] - stamps[i])
     s0, s1 = scene.states[:, i], scene.states[:, i + 1]
     dtheta = wrap_angle(s1[:, 3] - s0[:, 3])
     out = s0 + w * (s1 - s0)
@@ -88,6 +97,14 @@ class LogTraffic:
             f"log-{a}" if a == EGO_ID and i != ego_index else a
             for i, a in enumerate(scene.agent_ids)
         ]
+        # the log's states and valid flags as the compiled pass takes them (writeable,
+        # C-contiguous: copied once where a loaded scene's are not); None for another dtype
+        self._log = None
+        if scene.states.dtype == np.float64 and scene.valid.dtype == np.bool_:
+            self._log = (
+                kernel_array(scene.states, np.float64),
+                kernel_array(scene.valid, np.bool_),
+            )
 
     def _make_drivers(self) -> _Drivers:
         rows, routes, starts, speeds = [], [], [], []
@@ -115,17 +132,18 @@ class LogTraffic:
         return self._now
 
     def _agents(self) -> AgentStates:
-        states, valid = interpolate_states(self.scene, self.time)
         d = self.drivers
-        idx, present = replay_kernel.present_agents(
-            states,
-            valid,
-            d.rows,
-            d.active,
-            d.done,
-            d.states() if d.count else _NO_STATES,
-            self.ego_index,
-        )
+        driver_states = d.states() if d.count else _NO_STATES
+        if self._log is not None:  # float64 log: interpolated in the compiled pass
+            i, w, exact = sample_interval(self.scene.timestamps, self.time)
+            idx, present = replay_kernel.log_agents(
+                *self._log, i, w, exact, d.rows, d.active, d.done, driver_states, self.ego_index
+            )
+        else:
+            states, valid = interpolate_states(self.scene, self.time)
+            idx, present = replay_kernel.present_agents(
+                states, valid, d.rows, d.active, d.done, driver_states, self.ego_index
+            )
         if self._present is None or not np.array_equal(self._present[0], idx):
             sc = self.scene
             extents = sc.extents[idx].astype(float)
@@ -181,24 +199,27 @@ class LogTraffic:
             cfg.leader_range,
         )
         rel = others[agent, 3] - arctan2(seg_y, seg_x)
-        has, gap, speed = route_kernel.nearest_leaders(
-            len(moving),
-            row,
-            agent,
-            s,
-            lateral,
-            np.sin(rel),
-            np.cos(rel),
-            me_s,
-            me_extents,
-            others,
-            extents,
-            cfg.leader_range,
-            cfg.corridor_margin,
-        )
-        acc = idm_accelerations(v, limit, has, gap, speed, cfg)
-        replay_kernel.advance(
-            moving, acc, v, d.s, d.v, d.done, d.length, dt, dt**2, float(cfg.bounds.accel[0])
+        replay_kernel.drive(
+            (row, agent, s, lateral, np.sin(rel), np.cos(rel)),
+            (
+                me_s,
+                me_extents,
+                others,
+                extents,
+                float(cfg.leader_range),
+                float(cfg.corridor_margin),
+            ),
+            idm_parameters(cfg),
+            moving,
+            v,
+            limit,
+            d.s,
+            d.v,
+            d.done,
+            d.length,
+            dt,
+            dt**2,
+            float(cfg.bounds.accel[0]),
         )
         d.invalidate()
 

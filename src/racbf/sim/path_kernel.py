@@ -20,7 +20,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from racbf.data.polyline_kernel import on_segment, segment_distance
+from racbf.data.polyline_kernel import box_distance, on_segment, segment_distance
 
 CHUNK = 8  # segments per bounding box
 MARGIN_M = 1e-6  # a box this much further than the closest segment so far is skipped, m
@@ -80,17 +80,19 @@ def _project(
     """(x, y) projected onto the polyline ``points[lo:hi]``: arc length s, signed lateral
     offset (left positive) and the closest segment's direction (dx, dy); its first closest
     segment on a tie. The first segment, then the nearest box's, then the other boxes' (``gaps``:
-    room for the distances to the boxes)."""
+    room for the squared distances to the boxes)."""
     best_dist, best_t = segment_distance(points, lo, x, y)
     best = lo
     nearest, nearest_gap = box_lo, np.inf
     for b in range(box_lo, box_hi):
-        gaps[b - box_lo] = _box_gap(boxes, b, x, y)
+        gaps[b - box_lo] = box_distance(boxes, b, x, y)  # squared: no root per box
         if gaps[b - box_lo] < nearest_gap:
             nearest, nearest_gap = b, gaps[b - box_lo]
     for k in range(box_lo - 1, box_hi):
         b = nearest if k < box_lo else k
-        if k >= box_lo and (b == nearest or gaps[b - box_lo] > np.sqrt(best_dist) + MARGIN_M):
+        if k >= box_lo and (
+            b == nearest or gaps[b - box_lo] > (np.sqrt(best_dist) + MARGIN_M) ** 2
+        ):
             continue
         first = lo + (b - box_lo) * CHUNK
         for p in range(first, min(first + CHUNK, hi - 1)):

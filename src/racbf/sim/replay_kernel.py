@@ -4,7 +4,10 @@ The replay steps every path driver at once; around the compiled projection
 (:mod:`racbf.sim.path_kernel`) and the IDM accelerations, a step used to be two dozen numpy
 operations on arrays of a few tens of drivers, each costing more than its arithmetic. Here
 they are three passes: which drivers move and which start, the moving drivers' inputs, and
-their step along the path. No fast-math: every value is rounded as the numpy expressions it
+their step along the path (:func:`drive`: each one's leader, its IDM acceleration and the
+step, in one call); a fourth reads the agents present at an instant, the log's
+interpolated between its two samples (:func:`racbf.sim.log_traffic.interpolate_states`) and the
+live drivers' own. No fast-math: every value is rounded as the numpy expressions it
 replaces round it (``np.maximum``'s choice included); sines, cosines, ``arctan2`` and ``hypot``
 stay numpy's.
 """
@@ -15,6 +18,8 @@ import math
 
 import numba
 import numpy as np
+
+from racbf.agents.route_kernel import idm_many, nearest_leaders
 
 
 @numba.njit(cache=True)
@@ -96,4 +101,61 @@ def present_agents(states, valid, rows, active, done, driver_states, ego_index):
             for c in range(4):
                 out[k, c] = states[a, c]
             k += 1
+    return idx, out
+
+
+@numba.njit(cache=True)
+def drive(pairs, leaders, idm, moving, v_m, limit, s, v, done, length, dt, dt_sq, accel_floor):
+    """Each moving driver's leader (:func:`racbf.agents.route_kernel.nearest_leaders` of the
+    ``pairs``: row, agent, s, lateral, sin_rel, cos_rel, with the ``leaders`` arguments
+    s_driver, extents, others, other extents, leader range and corridor margin), its IDM
+    acceleration toward ``limit`` (:func:`racbf.agents.route_kernel.idm_many`, ``idm`` its
+    parameters from a_max to square) and its :func:`advance`, the same numbers as the three
+    calls one after the other."""
+    has, gap, speed = nearest_leaders(moving.shape[0], *pairs, *leaders)
+    acc = idm_many(v_m, limit, has, gap, speed, *idm)
+    advance(moving, acc, v_m, s, v, done, length, dt, dt_sq, accel_floor)
+
+
+@numba.njit(cache=True)
+def log_agents(log_states, log_valid, i, w, exact, rows, active, done, driver_states, ego_index):
+    """:func:`present_agents` of the log's agents at an instant, interpolated here: the same
+    rows and numbers as :func:`racbf.sim.log_traffic.interpolate_states` (``log_states
+    [A, T, 4]``, ``log_valid [A, T]``; sample ``i``, or ``i`` and ``i + 1`` at weight ``w``
+    unless ``exact``) followed by :func:`present_agents`, and only the present agents' states
+    are formed. Returns their rows ``[N]`` int64 and states ``[N, 4]``."""
+    agents = log_states.shape[0]
+    valid = np.empty(agents, np.bool_)
+    for a in range(agents):
+        valid[a] = log_valid[a, i] if exact else (log_valid[a, i] and log_valid[a, i + 1])
+    driver = np.full(agents, -1, np.int64)
+    for k in range(rows.shape[0]):
+        live = active[k] and not done[k]
+        valid[rows[k]] = live
+        driver[rows[k]] = k if live else -1
+    valid[ego_index] = False
+    count = 0
+    for a in range(agents):
+        count += valid[a]
+    idx = np.empty(count, np.int64)
+    out = np.empty((count, 4))
+    k = 0
+    for a in range(agents):
+        if not valid[a]:
+            continue
+        idx[k] = a
+        if driver[a] >= 0:
+            for c in range(4):
+                out[k, c] = driver_states[driver[a], c]
+        elif exact:
+            for c in range(4):
+                out[k, c] = log_states[a, i, c]
+        else:  # s0 + w (s1 - s0); the heading by its wrapped change (geometry.wrap_angle)
+            for c in range(3):
+                out[k, c] = log_states[a, i, c] + w * (
+                    log_states[a, i + 1, c] - log_states[a, i, c]
+                )
+            turn = log_states[a, i + 1, 3] - log_states[a, i, 3]
+            out[k, 3] = log_states[a, i, 3] + w * ((turn + math.pi) % (2.0 * math.pi) - math.pi)
+        k += 1
     return idx, out
