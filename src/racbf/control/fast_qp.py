@@ -18,7 +18,8 @@ segments and the two cells beside each contains u*; all candidates lie in the bo
 candidate of least F. Rows that hold (or fail) on the whole box are dropped first (or folded into
 the target t), so only the K lines crossing the box are walked: O(K² log K) work per agent (plus
 O(K) per cell candidate inside the box, rare for large ρ), a loop over agents compiled with
-numba, float64 throughout (no fast-math: exactness matters here).
+numba, float64 throughout (no fast-math: exactness matters here). The line walks and the lines
+are inlined into the candidates' loop: a call per line cost about a tenth of the solve.
 """
 
 from __future__ import annotations
@@ -220,7 +221,7 @@ def _solve_one(u_des, a, b, mask, lower, upper, rho, out, scratch):
     out[1] = points[best, 1]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _lines(a, b, lower, upper, lines):
     """Crossing-row lines then the 4 box edges as p0 + τ d, τ ∈ [lo, hi], into ``lines[:L]``
     (``[L, 6]``, L = rows + 4)."""
@@ -285,7 +286,7 @@ def _candidates(t, a, b, lower, upper, rho, scratch):
     return count
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _walk_line(line, own, t, a, b, tol, lower, upper, rho, points, count, cross, rows, order):
     """Walk one line through its crossings with the rows, keeping F's violated set V.
 
